@@ -1,0 +1,1 @@
+"""Minimum-lap-time optimal control (CasADi direct collocation, Ipopt)."""

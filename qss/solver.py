@@ -1,0 +1,315 @@
+"""Quasi-steady-state lap-time solver (the paper's method, section 3).
+
+1. Cornering speed limits from curvature (the friction ellipse with drag and rolling
+   balanced by drive), capped at the straight-line top speed.
+2. A forward full-throttle pass and a backward full-braking pass inside the friction
+   ellipse, with drag, rolling resistance and downforce.
+3. The speed is the lower of the two; a closed flying lap starts and ends at the slowest
+   point, so its end speed equals its start speed.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from hybridlap import physics as ph
+from hybridlap.errors import InputError
+from hybridlap.params import G, Vehicle
+from hybridlap.result import LapResult
+from hybridlap.track import Track
+
+from . import kernel
+
+START_MODES = ("flying", "standing", "paper")
+
+
+@dataclass(frozen=True, eq=False)
+class _Tables:
+    gtab: np.ndarray
+    du: float
+    htab: np.ndarray
+    dw: float
+    consts: np.ndarray
+
+
+@functools.lru_cache(maxsize=64)
+def _tables(veh: Vehicle) -> _Tables:
+    if veh.engine is not None:
+        et = ph.engine_tables(veh)
+        gtab = np.ascontiguousarray(et.force.y[:-2])
+        du = float(et.force.x[1] - et.force.x[0])
+    else:
+        gtab, du = np.zeros(2), 1.0
+    if veh.motor is not None:
+        w_end = veh.motor.speed_zero_torque
+        w = np.linspace(0.0, w_end, 8001)
+        htab = np.ascontiguousarray(ph.motor_torque_max(w, veh.motor))
+        dw = float(w[1] - w[0])
+    else:
+        htab, dw = np.zeros(2), 1.0
+    a = veh.aero
+    consts = np.array([veh.mass, G, 0.5 * a.air_density * a.cl_a, 0.5 * a.air_density * a.cd_a,
+                       veh.tyre.rolling_resistance, veh.tyre.mu_x, veh.tyre.mu_y])
+    return _Tables(gtab, du, htab, dw, consts)
+
+
+def _pt(veh: Vehicle, fd: float, mr: float, tb: _Tables) -> np.ndarray:
+    return np.array([fd, mr, tb.du, tb.dw, veh.tyre.radius, veh.driveline.efficiency])
+
+
+def qss_top_speed(veh: Vehicle, fd: float, mr: float) -> float:
+    """Straight-line top speed (m/s) as the QSS kernel sees it (tabulated physics)."""
+    tb = _tables(veh)
+    cap = ph.speed_cap(fd, mr, veh)
+    cap = 150.0 if not math.isfinite(cap) else cap
+    return kernel.top_speed(tb.gtab, tb.htab, _pt(veh, fd, mr, tb), tb.consts, cap, 0.02)
+
+
+@dataclass(frozen=True, eq=False)
+class _Path:
+    """The unrolled path a lap runs on (closed laps rotated to their slowest point)."""
+
+    ds: np.ndarray
+    kappa: np.ndarray
+    vcorner: np.ndarray
+    order: np.ndarray  # track index of each path point (last repeats the first if closed)
+
+
+def _path(veh: Vehicle, track: Track, start: str) -> _Path:
+    vc = ph.cornering_speed(track.kappa, veh)
+    idx = np.arange(track.n)
+    if track.closed and start == "flying":
+        i0 = int(np.argmin(vc))
+        order = np.append(np.roll(idx, -i0), i0)
+        ds = np.roll(track.ds, -i0)
+    elif track.closed:
+        order = np.append(idx, 0)
+        ds = track.ds
+    else:
+        order, ds = idx, track.ds
+    return _Path(np.ascontiguousarray(ds), np.ascontiguousarray(track.kappa[order]),
+                 np.ascontiguousarray(np.minimum(vc[order], 1e6)), order)
+
+
+def _check_start(start: str, track: Track, v0: float | None) -> None:
+    if start not in START_MODES:
+        raise InputError(f"unknown start mode {start!r}; expected one of {START_MODES}",
+                         where="start")
+    if start == "flying" and not track.closed and v0 is None:
+        raise InputError("a flying lap needs a closed track (or give v0 in m/s)",
+                         track.source or track.name, "start")
+    if v0 is not None and not (math.isfinite(v0) and v0 >= 0):
+        raise InputError(f"v0 must be a speed >= 0 m/s, got {v0!r}", where="v0")
+
+
+def _start_speed(start: str, veh: Vehicle, fd: float, path: _Path, v0: float | None,
+                 vtop: float) -> tuple[float, float]:
+    """Return (start speed, end speed) for the passes."""
+    v_end = float(min(path.vcorner[-1], vtop))
+    if v0 is not None:
+        return float(v0), v_end
+    if start == "flying":
+        vs = float(min(path.vcorner[0], vtop))
+        return vs, vs
+    if start == "standing":
+        return 0.0, v_end
+    # the paper's start: 1st gear at idle speed (3,500 rpm)
+    if veh.engine is None:
+        return 0.0, v_end
+    return ph.engine_tables(veh).u_launch / fd, v_end
+
+
+def solve(vehicle: Vehicle, track: Track, start: str = "flying", ds: float | None = None,
+          v0: float | None = None) -> LapResult:
+    """Simulate one lap by the quasi-steady-state method.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+        The car (its ``driveline.final_drive`` and ``motor_ratio`` are used).
+    track : Track
+        The circuit.
+    start : {"flying", "standing", "paper"}
+        ``flying``: closed lap whose end speed equals its start speed (default; needs a
+        closed track). ``standing``: from rest. ``paper``: from 1st gear at idle speed,
+        as the paper's section 4.1.
+    ds : float, optional
+        Resample the track to this spacing (m) first.
+    v0 : float, optional
+        Start speed (m/s) for an open lap from a given speed; overrides ``start``.
+
+    Returns
+    -------
+    LapResult
+        With ``lap_time`` (s) and channels along ``s``; ``success`` is False (and
+        ``lap_time`` NaN) if the car cannot complete the lap.
+    """
+    t_start = time.perf_counter()
+    if ds is not None:
+        track = track.resample(ds)
+    _check_start(start, track, v0)
+    fd, mr = vehicle.driveline.final_drive, vehicle.driveline.motor_ratio
+    tb = _tables(vehicle)
+    pt = _pt(vehicle, fd, mr, tb)
+    vtop = qss_top_speed(vehicle, fd, mr)
+    params = {"final_drive": fd, "motor_ratio": mr}
+    common = dict(params=params, track_name=track.name, vehicle_name=vehicle.name)
+    if vtop <= 1e-6:
+        return LapResult("qss", False, "cannot_move",
+                         "the powertrain cannot overcome rolling resistance at this gearing",
+                         math.nan, **common)
+    path = _path(vehicle, track, start)
+    vs, ve = _start_speed(start, vehicle, fd, path, v0, vtop)
+    v, lap_time = kernel.lap(path.ds, path.kappa, path.vcorner, vs, ve, tb.gtab, tb.htab, pt,
+                             tb.consts, vtop)
+    if not math.isfinite(lap_time):
+        return LapResult("qss", False, "stalled", "the car stops on the lap (speed 0)",
+                         math.nan, **common)
+    ch = _channels(vehicle, track, path, v, fd, mr)
+    stats = {"solve_time_s": time.perf_counter() - t_start, "vtop_mps": vtop,
+             "start": start if v0 is None else "given"}
+    return LapResult("qss", True, "ok", "QSS lap complete", lap_time, ch, **common,
+                     stats=stats)
+
+
+def _channels(veh: Vehicle, track: Track, path: _Path, v_path: np.ndarray, fd: float,
+              mr: float) -> dict[str, np.ndarray]:
+    """Channels along the track from the final speed profile on the path."""
+    n = track.n
+    closed_unrolled = len(path.order) == n + 1
+    ds = path.ds
+    v2 = v_path**2
+    a_seg = np.diff(v2) / (2.0 * ds)
+    dt = 2.0 * ds / (v_path[1:] + v_path[:-1])
+    t_path = np.concatenate([[0.0], np.cumsum(dt)])
+    # point acceleration: mean of the adjacent segments (one-sided at the ends)
+    a_pt = np.empty_like(v_path)
+    a_pt[1:-1] = 0.5 * (a_seg[1:] + a_seg[:-1])
+    a_pt[0], a_pt[-1] = a_seg[0], a_seg[-1]
+    if closed_unrolled:
+        a_pt[0] = a_pt[-1] = 0.5 * (a_seg[0] + a_seg[-1])
+        # map back to track order, starting at s = 0
+        inv = np.empty(n, dtype=int)
+        inv[path.order[:-1]] = np.arange(n)
+        v, a = v_path[:-1][inv], a_pt[:-1][inv]
+        tp = t_path[:-1][inv]
+        t = (tp - tp[0]) % t_path[-1]
+    else:
+        v, a, t = v_path, a_pt, t_path
+    kappa = track.kappa
+    fz = ph.normal_load(v, veh)
+    fy = veh.mass * v**2 * kappa
+    fx = veh.mass * a + ph.resistance(v, veh)  # tyre longitudinal force needed
+    fe_max = ph.engine_force_max(v, fd, veh)
+    fm_max = ph.motor_force_max(v, fd, mr, veh)
+    drive = np.maximum(fx, 0.0)
+    lam = np.divide(drive, fe_max + fm_max, out=np.zeros_like(drive),
+                    where=(fe_max + fm_max) > 0)
+    lam = np.minimum(lam, 1.0)
+    fe, fm = lam * fe_max, lam * fm_max
+    brake = np.maximum(-fx, 0.0)
+    regen = np.minimum(brake, ph.regen_force_max(v, fd, mr, veh))
+    fm = fm - regen
+    fb = brake - regen
+    tot = fe + np.maximum(fm, 0.0)
+    share_e = np.divide(fe, tot, out=np.zeros_like(fe), where=tot > 0)
+    share_m = np.divide(np.maximum(fm, 0.0), tot, out=np.zeros_like(fe), where=tot > 0)
+    ch = {
+        "s": track.s.copy(), "t": t, "v": v, "ax": a, "ay": v**2 * kappa, "kappa": kappa.copy(),
+        "gear": ph.engine_gear(v, fd, veh), "engine_speed": ph.engine_speed(v, fd, veh),
+        "motor_speed": ph.motor_speed(v, fd, mr, veh) if veh.motor else np.zeros(n),
+        "engine_force": fe, "motor_force": fm, "brake_force": fb,
+        "engine_share": share_e, "motor_share": share_m,
+        "ellipse": (fx / (veh.tyre.mu_x * fz)) ** 2 + (fy / (veh.tyre.mu_y * fz)) ** 2,
+        "n": np.zeros(n), "xi": np.zeros(n), "x": track.x.copy(), "y": track.y.copy(),
+        "psi": track.heading,
+        "battery_power": ph.motor_electrical_power(fm, v, veh),
+        "fuel_power": ph.engine_fuel_power(fe, v, veh),
+    }
+    return ch
+
+
+def sweep(vehicle: Vehicle, track: Track, final_drive: Any, motor_ratio: Any,
+          start: str = "flying", ds: float | None = None, v0: float | None = None,
+          progress: Any = None) -> np.ndarray:
+    """Lap times (s) over a grid of final drive x motor reduction, NaN where infeasible.
+
+    Parameters
+    ----------
+    vehicle, track, start, ds, v0
+        As :func:`solve`.
+    final_drive, motor_ratio : array_like
+        The ratios to sweep (-).
+    progress : callable, optional
+        Called with the number of laps done after each row.
+
+    Returns
+    -------
+    ndarray, shape (len(final_drive), len(motor_ratio))
+    """
+    if ds is not None:
+        track = track.resample(ds)
+    _check_start(start, track, v0)
+    fds = np.atleast_1d(np.asarray(final_drive, dtype=float))
+    mrs = np.atleast_1d(np.asarray(motor_ratio, dtype=float))
+    for name, arr in (("final_drive", fds), ("motor_ratio", mrs)):
+        if arr.size == 0 or not np.all(np.isfinite(arr)) or np.any(arr <= 0):
+            raise InputError(f"{name} values must be finite numbers > 0", where=name)
+    tb = _tables(vehicle)
+    path = _path(vehicle, track, start)
+    out = np.full((fds.size, mrs.size), np.nan)
+    for i, fd in enumerate(fds):
+        for j, mr in enumerate(mrs):
+            pt = _pt(vehicle, fd, mr, tb)
+            cap = ph.speed_cap(fd, mr, vehicle)
+            cap = 150.0 if not math.isfinite(cap) else cap
+            vtop = kernel.top_speed(tb.gtab, tb.htab, pt, tb.consts, cap, 0.02)
+            if vtop <= 1e-6:
+                continue
+            vs, ve = _start_speed(start, vehicle, fd, path, v0, vtop)
+            _, t = kernel.lap(path.ds, path.kappa, path.vcorner, vs, ve, tb.gtab, tb.htab,
+                              pt, tb.consts, vtop)
+            if math.isfinite(t):
+                out[i, j] = t
+        if progress is not None:
+            progress(mrs.size)
+    return out
+
+
+def ggv(vehicle: Vehicle, speeds: Any = None, n_ay: int = 41) -> dict[str, np.ndarray]:
+    """The GGV envelope (the paper's Figure 10).
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+        The car, at its own gearing.
+    speeds : array_like, optional
+        Speeds (m/s); default 12 speeds up to the top speed.
+    n_ay : int
+        Lateral-acceleration samples per speed.
+
+    Returns
+    -------
+    dict
+        ``v`` (m/s, shape (nv,)), ``ay`` (m/s^2, (nv, n_ay)), ``ax_drive`` and
+        ``ax_brake`` (m/s^2, (nv, n_ay)): the largest acceleration and deceleration at
+        each lateral acceleration, drag and rolling resistance included.
+    """
+    fd, mr = vehicle.driveline.final_drive, vehicle.driveline.motor_ratio
+    vtop = qss_top_speed(vehicle, fd, mr)
+    v = np.linspace(0.0, vtop, 12) if speeds is None else np.asarray(speeds, dtype=float)
+    fz = ph.normal_load(v, vehicle)
+    aymax = vehicle.tyre.mu_y * fz / vehicle.mass
+    frac = np.linspace(-1.0, 1.0, n_ay)
+    ay = aymax[:, None] * frac[None, :]
+    tx = vehicle.tyre.mu_x * fz[:, None] * np.sqrt(np.maximum(1.0 - frac[None, :] ** 2, 0.0))
+    fpt = ph.drive_force_max(v, fd, mr, vehicle)[:, None]
+    res = ph.resistance(v, vehicle)[:, None]
+    return {"v": v, "ay": ay, "ax_drive": (np.minimum(fpt, tx) - res) / vehicle.mass,
+            "ax_brake": -(tx + res) / vehicle.mass}

@@ -1,0 +1,1 @@
+"""The paper's multi-input integral servo (equations 1-8)."""

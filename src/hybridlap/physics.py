@@ -1,0 +1,370 @@
+"""The car's physics, written once for both solvers.
+
+Every function takes an array backend ``xp`` (:data:`NP` for numpy, :data:`CA` for
+CasADi symbols) so that QSS (numpy, numba) and the OCP (CasADi) evaluate the same
+expressions. Final drive ``fd`` and motor reduction ``mr`` are arguments, not read from
+the vehicle, because the OCP treats them as decision variables or parameters.
+
+Powertrain (DESIGN.md):
+
+* engine -> primary -> gear -> one-way clutch -> drive shaft;
+* motor -> motor reduction -> drive shaft;
+* drive shaft -> final drive -> wheels.
+
+So ``omega_engine = v / r * primary * gear * fd`` and ``omega_motor = v / r * mr * fd``.
+The engine wheel force at speed v is ``fd * G(v * fd)``, with ``G`` a one-dimensional
+table over the "shaft speed" ``u = v * fd`` (m/s) that takes the best (or the shift
+rule's) gear; tabulating it once lets numpy and CasADi use the identical function.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .params import G as GRAVITY
+from .params import Motor, Vehicle
+
+
+class _NumpyBackend:
+    """Numpy array backend."""
+
+    name = "numpy"
+    fmin = staticmethod(np.minimum)
+    fmax = staticmethod(np.maximum)
+    sqrt = staticmethod(np.sqrt)
+
+    @staticmethod
+    def lookup(table: Table) -> Any:
+        return lambda q: np.interp(q, table.x, table.y)
+
+
+class _CasadiBackend:
+    """CasADi symbolic backend (imported lazily: QSS never needs it)."""
+
+    name = "casadi"
+
+    def __getattr__(self, item: str) -> Any:
+        import casadi as ca
+
+        return {"fmin": ca.fmin, "fmax": ca.fmax, "sqrt": ca.sqrt}[item]
+
+    @staticmethod
+    def lookup(table: Table) -> Any:
+        return table.casadi()
+
+
+NP = _NumpyBackend()
+CA = _CasadiBackend()
+
+
+@dataclass(frozen=True, eq=False)
+class Table:
+    """A piecewise-linear table ``y(x)`` on strictly increasing ``x``, zero beyond it."""
+
+    name: str
+    x: np.ndarray
+    y: np.ndarray
+
+    @functools.cached_property
+    def _uniform(self) -> tuple[float, float]:
+        return float(self.x[0]), float(self.x[1] - self.x[0])
+
+    def casadi(self) -> Any:
+        """Return the same table as a CasADi linear interpolant."""
+        return _casadi_interpolant(self)
+
+
+@functools.lru_cache(maxsize=256)
+def _casadi_interpolant_cached(name: str, xb: bytes, yb: bytes) -> Any:
+    import casadi as ca
+
+    x = np.frombuffer(xb)
+    y = np.frombuffer(yb)
+    return ca.interpolant(name, "linear", [x.tolist()], y.tolist())
+
+
+def _casadi_interpolant(t: Table) -> Any:
+    return _casadi_interpolant_cached(t.name, t.x.tobytes(), t.y.tobytes())
+
+
+# ---------------------------------------------------------------------------------
+# resistances and tyre
+# ---------------------------------------------------------------------------------
+def normal_load(v: Any, veh: Vehicle) -> Any:
+    """Total normal load ``Fz = m g + 0.5 rho C_L A v^2`` (N) at speed ``v`` (m/s)."""
+    return veh.mass * GRAVITY + 0.5 * veh.aero.air_density * veh.aero.cl_a * v**2
+
+
+def drag(v: Any, veh: Vehicle) -> Any:
+    """Aerodynamic drag ``0.5 rho C_D A v^2`` (N) at speed ``v`` (m/s)."""
+    return 0.5 * veh.aero.air_density * veh.aero.cd_a * v**2
+
+
+def resistance(v: Any, veh: Vehicle) -> Any:
+    """Drag plus rolling resistance ``c_rr Fz`` (N) at speed ``v`` (m/s)."""
+    return drag(v, veh) + veh.tyre.rolling_resistance * normal_load(v, veh)
+
+
+def ellipse_usage(fx: Any, fy: Any, v: Any, veh: Vehicle) -> Any:
+    """Friction-ellipse usage ``(Fx/(mu_x Fz))^2 + (Fy/(mu_y Fz))^2`` (-); feasible <= 1."""
+    fz = normal_load(v, veh)
+    return (fx / (veh.tyre.mu_x * fz)) ** 2 + (fy / (veh.tyre.mu_y * fz)) ** 2
+
+
+def tyre_fx_max(v: Any, kappa: Any, veh: Vehicle, xp: Any = NP) -> Any:
+    """Longitudinal tyre force left (N) after cornering at ``v`` on curvature ``kappa``."""
+    fz = normal_load(v, veh)
+    fy = veh.mass * v**2 * kappa
+    r = 1.0 - (fy / (veh.tyre.mu_y * fz)) ** 2
+    return veh.tyre.mu_x * fz * xp.sqrt(xp.fmax(r, 0.0))
+
+
+def cornering_speed(kappa: np.ndarray, veh: Vehicle) -> np.ndarray:
+    """Steady cornering speed limit (m/s) on curvature ``kappa`` (1/m).
+
+    Solves the friction ellipse with drag and rolling resistance balanced by drive,
+    ``(R(v)/(mu_x Fz))^2 + (m v^2 kappa/(mu_y Fz))^2 = 1``, exactly: with ``q = v^2``
+    it is a quadratic. It does not check that the powertrain can supply ``R(v)``; the
+    caller caps the result at the straight-line top speed. ``inf`` where unlimited.
+    """
+    k = np.abs(np.asarray(kappa, dtype=float))
+    m, mux, muy = veh.mass, veh.tyre.mu_x, veh.tyre.mu_y
+    a = 0.5 * veh.aero.air_density * veh.aero.cl_a
+    d = 0.5 * veh.aero.air_density * veh.aero.cd_a
+    crr = veh.tyre.rolling_resistance
+    mg = m * GRAVITY
+    r0, r1 = crr * mg, crr * a + d  # R(q) = r0 + r1 q
+    c2 = (r1 / mux) ** 2 + (k * m / muy) ** 2 - a**2
+    c1 = 2.0 * r0 * r1 / mux**2 - 2.0 * mg * a
+    c0 = (r0 / mux) ** 2 - mg**2  # < 0 because crr < mu_x
+    disc = c1**2 - 4.0 * c2 * c0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        den = c1 + np.sqrt(np.maximum(disc, 0.0))
+        q = np.where((disc >= 0) & (den > 0), -2.0 * c0 / den, np.inf)
+    return np.sqrt(q)
+
+
+# ---------------------------------------------------------------------------------
+# powertrain
+# ---------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class EngineTables:
+    """Engine wheel-force table over the shaft speed ``u = v * fd`` (m/s).
+
+    ``force`` is ``G(u)``: engine wheel force per unit final drive (N); the wheel force
+    is ``fd * G(v * fd)``. ``gear`` is the gear in use (1-based, 0 where none).
+    ``u_max`` is the shaft speed at the rev limit in top gear.
+    """
+
+    force: Table
+    gear: np.ndarray
+    u_max: float
+    u_launch: float
+
+
+def engine_torque(omega: np.ndarray, veh: Vehicle) -> np.ndarray:
+    """Full-load engine torque (N*m) at crank speed ``omega`` (rad/s); 0 past the rev limit.
+
+    Below idle the clutch slips and the engine delivers its idle-speed torque.
+    """
+    e = veh.engine
+    assert e is not None
+    w = np.maximum(np.asarray(omega, dtype=float), e.idle_speed)
+    t = np.interp(w, e.speed, e.torque)
+    return np.where(w <= e.rev_limit * (1 + 1e-12), t, 0.0)
+
+
+def gear_choice(u: np.ndarray, veh: Vehicle) -> tuple[np.ndarray, np.ndarray]:
+    """Gear (1-based, 0 = none) and engine wheel force per unit fd at shaft speed ``u``.
+
+    Parameters
+    ----------
+    u : ndarray
+        ``v * fd`` (m/s).
+    veh : Vehicle
+        The car (needs an engine).
+
+    Returns
+    -------
+    gear : ndarray of int
+    force : ndarray
+        ``G(u)`` (N); wheel force is ``fd * G``.
+    """
+    e, gb, r = veh.engine, veh.gearbox, veh.tyre.radius
+    assert e is not None and gb is not None
+    eta = veh.driveline.efficiency
+    u = np.asarray(u, dtype=float)
+    ratios = np.asarray(gb.ratios)
+    omega = u[..., None] * gb.primary * ratios / r  # crank speed per gear
+    force = engine_torque(omega, veh) * gb.primary * ratios * eta / r
+    ok = omega <= e.rev_limit * (1 + 1e-12)
+    if gb.shift == "best":
+        f = np.where(ok, force, -1.0)
+        idx = np.argmax(f, axis=-1)
+    else:
+        shift = e.rev_limit if gb.shift_speed is None else min(gb.shift_speed, e.rev_limit)
+        below = omega <= shift * (1 + 1e-12)
+        idx = np.where(below.any(axis=-1), np.argmax(below, axis=-1), len(ratios) - 1)
+    g = np.take_along_axis(force, idx[..., None], axis=-1)[..., 0]
+    okg = np.take_along_axis(ok, idx[..., None], axis=-1)[..., 0]
+    return np.where(okg, idx + 1, 0), np.where(okg, g, 0.0)
+
+
+@functools.lru_cache(maxsize=64)
+def engine_tables(veh: Vehicle, du: float = 0.005) -> EngineTables:
+    """Tabulate the engine wheel-force function ``G(u)`` once per vehicle.
+
+    Parameters
+    ----------
+    veh : Vehicle
+        The car (needs an engine).
+    du : float
+        Table spacing in shaft speed (m/s); a gear change is smeared over one step.
+    """
+    e, gb, r = veh.engine, veh.gearbox, veh.tyre.radius
+    assert e is not None and gb is not None
+    u_max = e.rev_limit * r / (gb.primary * gb.ratios[-1])
+    u_launch = e.idle_speed * r / (gb.primary * gb.ratios[0])
+    n = int(math.ceil(u_max / du))
+    u = np.linspace(0.0, u_max, n + 1)  # uniform: the QSS kernel indexes it directly
+    gear, force = gear_choice(u, veh)
+    # zero just past the top-gear rev limit and far beyond (the CasADi interpolant extrapolates)
+    ux = np.concatenate([u, [u_max + 1e-3 * du, 100.0 * u_max]])
+    fx = np.concatenate([force, [0.0, 0.0]])
+    return EngineTables(Table(f"engine_G_{id(veh)}", ux, fx), gear, u_max, u_launch)
+
+
+def engine_force_max(v: Any, fd: Any, veh: Vehicle, xp: Any = NP) -> Any:
+    """Full-load engine force at the wheels (N) at speed ``v`` (m/s), final drive ``fd``."""
+    if veh.engine is None:
+        return 0.0 * v
+    g = xp.lookup(engine_tables(veh).force)
+    return fd * g(v * fd)
+
+
+def engine_gear(v: np.ndarray, fd: float, veh: Vehicle) -> np.ndarray:
+    """Gear in use (1-based; 0 if none) at speed ``v`` (m/s)."""
+    if veh.engine is None:
+        return np.zeros_like(np.asarray(v), dtype=int)
+    return gear_choice(np.asarray(v) * fd, veh)[0]
+
+
+def engine_speed(v: np.ndarray, fd: float, veh: Vehicle) -> np.ndarray:
+    """Crank speed (rad/s) in the gear in use; idle while the clutch slips."""
+    if veh.engine is None:
+        return np.zeros_like(np.asarray(v, dtype=float))
+    gb = veh.gearbox
+    assert gb is not None
+    gear = engine_gear(v, fd, veh)
+    ratio = np.asarray(gb.ratios)[np.maximum(gear - 1, 0)]
+    w = np.asarray(v) / veh.tyre.radius * gb.primary * ratio * fd
+    return np.where(gear > 0, np.maximum(w, veh.engine.idle_speed), 0.0)
+
+
+def motor_speed(v: Any, fd: Any, mr: Any, veh: Vehicle) -> Any:
+    """Motor speed (rad/s): ``v / r * mr * fd`` (no clutch on the motor path)."""
+    return v / veh.tyre.radius * mr * fd
+
+
+def motor_torque_max(omega: Any, motor: Motor, xp: Any = NP) -> Any:
+    """Full-load motor torque (N*m) at ``omega`` (rad/s), for drive and regeneration.
+
+    ``min(T_peak, P_peak / omega)`` faded linearly to zero over the last ``fade`` of the
+    no-load speed (both scaled to the supply voltage), or the optional table.
+    """
+    if motor.table_speed:
+        t = Table(f"motor_{id(motor)}", np.concatenate([motor.table_speed,
+                                                        [motor.table_speed[-1] * 100.0]]),
+                  np.concatenate([motor.table_torque, [0.0]]))
+        tm = xp.lookup(t)(omega)
+        return xp.fmax(tm, 0.0) if xp is NP else tm
+    w0 = motor.speed_zero_torque
+    t = xp.fmin(motor.peak_torque, motor.power_limit / xp.fmax(omega, 1e-6))
+    fade = xp.fmin(xp.fmax((w0 - omega) / (motor.fade * w0), 0.0), 1.0)
+    return t * fade
+
+
+def motor_force_max(v: Any, fd: Any, mr: Any, veh: Vehicle, xp: Any = NP) -> Any:
+    """Full-load motor drive force at the wheels (N) at ``v`` (m/s)."""
+    if veh.motor is None:
+        return 0.0 * v
+    w = motor_speed(v, fd, mr, veh)
+    return motor_torque_max(w, veh.motor, xp) * mr * fd * veh.driveline.efficiency \
+        / veh.tyre.radius
+
+
+def regen_force_max(v: Any, fd: Any, mr: Any, veh: Vehicle, xp: Any = NP) -> Any:
+    """Largest regenerative braking force at the wheels (N, >= 0) at ``v`` (m/s)."""
+    if veh.motor is None or not veh.driveline.regen:
+        return 0.0 * v
+    w = motor_speed(v, fd, mr, veh)
+    return motor_torque_max(w, veh.motor, xp) * mr * fd / (veh.driveline.efficiency
+                                                           * veh.tyre.radius)
+
+
+def drive_force_max(v: Any, fd: Any, mr: Any, veh: Vehicle, xp: Any = NP) -> Any:
+    """Full-load powertrain force at the wheels (N): engine plus motor."""
+    return engine_force_max(v, fd, veh, xp) + motor_force_max(v, fd, mr, veh, xp)
+
+
+def speed_cap(fd: float, mr: float, veh: Vehicle) -> float:
+    """Hard speed cap (m/s) from the motor's mechanical limit (``inf`` if none)."""
+    if veh.motor is None or veh.motor.max_speed is None:
+        return math.inf
+    return veh.motor.max_speed * veh.tyre.radius / (mr * fd)
+
+
+def top_speed(veh: Vehicle, fd: float | None = None, mr: float | None = None) -> float:
+    """Straight-line top speed (m/s) for the given gearing.
+
+    The lowest speed at which full-load drive no longer exceeds drag and rolling
+    resistance, capped by the motor's mechanical limit. 0 if the car cannot move.
+    """
+    fd = veh.driveline.final_drive if fd is None else fd
+    mr = veh.driveline.motor_ratio if mr is None else mr
+    cap = speed_cap(fd, mr, veh)
+    vmax = 200.0 if not math.isfinite(cap) else cap
+    v = np.linspace(0.0, vmax, 20001)
+    net = drive_force_max(v, fd, mr, veh) - resistance(v, veh)
+    bad = np.nonzero(net <= 0.0)[0]
+    if bad.size == 0:
+        return float(vmax)
+    i = int(bad[0])
+    if i == 0:
+        return 0.0
+    # refine between v[i-1] (net > 0) and v[i] by bisection on the exact function
+    lo, hi = float(v[i - 1]), float(v[i])
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if drive_force_max(np.array(mid), fd, mr, veh) - resistance(mid, veh) > 0:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+# ---------------------------------------------------------------------------------
+# power and energy
+# ---------------------------------------------------------------------------------
+def engine_fuel_power(f_engine: Any, v: Any, veh: Vehicle) -> Any:
+    """Fuel power (W) for engine wheel force ``f_engine`` (N) at ``v`` (m/s)."""
+    if veh.engine is None:
+        return 0.0 * v
+    return f_engine * v / (veh.driveline.efficiency * veh.engine.thermal_efficiency)
+
+
+def motor_electrical_power(f_motor: Any, v: Any, veh: Vehicle, xp: Any = NP) -> Any:
+    """Electrical power drawn by the motor (W; negative when regenerating).
+
+    Driving: ``F v / (eta_drive eta_motor)``. Regenerating: ``F v eta_drive eta_motor``.
+    """
+    if veh.motor is None:
+        return 0.0 * v
+    eta = veh.driveline.efficiency * veh.motor.efficiency
+    p = f_motor * v
+    return xp.fmax(p, 0.0) / eta + xp.fmin(p, 0.0) * eta

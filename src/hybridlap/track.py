@@ -1,0 +1,342 @@
+"""The track model: centreline arc length, curvature, widths and geometry.
+
+A :class:`Track` is built either from centreline points (``Track.from_xy``), whose
+curvature comes from a smoothing spline, or from a curvature profile
+(``Track.from_curvature``), whose x, y are integrated. Both solvers read ``s``,
+``kappa``, ``w_left`` and ``w_right``; the OCP also uses ``x``, ``y`` and ``heading`` to
+draw the racing line.
+
+Curvature smoothing is a first-order effect on lap time for coarse centrelines. The
+``smoothing`` argument of :meth:`Track.from_xy` is the RMS lateral distance (m) the
+smoothing spline may move from the given points (scipy ``splprep`` with
+``s = N * smoothing**2``); 0 interpolates the points exactly.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from .errors import InputError
+
+DEFAULT_SMOOTHING = 0.10  #: m, RMS lateral deviation allowed to the smoothing spline
+
+
+def _segments_intersect(x: np.ndarray, y: np.ndarray, closed: bool) -> tuple[int, int] | None:
+    """Return the first pair of non-adjacent crossing polyline segments, or None."""
+    px, py = (np.append(x, x[0]), np.append(y, y[0])) if closed else (x, y)
+    ax, ay, bx, by = px[:-1], py[:-1], px[1:], py[1:]
+    m = len(ax)
+    if m < 4:
+        return None
+    step = 512
+    for i0 in range(0, m, step):
+        i = np.arange(i0, min(i0 + step, m))[:, None]
+        j = np.arange(m)[None, :]
+
+        def orient(p, q, rx, ry):  # noqa: ANN001
+            return (bx[p] - ax[p]) * (ry - ay[p]) - (by[p] - ay[p]) * (rx - ax[p])
+
+        d1 = orient(i, None, ax[j], ay[j])
+        d2 = orient(i, None, bx[j], by[j])
+        d3 = (bx[j] - ax[j]) * (ay[i] - ay[j]) - (by[j] - ay[j]) * (ax[i] - ax[j])
+        d4 = (bx[j] - ax[j]) * (by[i] - ay[j]) - (by[j] - ay[j]) * (bx[i] - ax[j])
+        cross = (d1 * d2 < 0) & (d3 * d4 < 0)
+        adjacent = np.abs(i - j) <= 1
+        if closed:
+            adjacent |= np.abs(i - j) >= m - 1
+        hit = np.argwhere(cross & ~adjacent & (j > i))
+        if hit.size:
+            return int(hit[0, 0] + i0), int(hit[0, 1])
+    return None
+
+
+@dataclass(frozen=True, eq=False)
+class Track:
+    """A track centreline with curvature and widths, sampled along arc length.
+
+    Attributes
+    ----------
+    name : str
+        Track name.
+    s : ndarray
+        Arc length of each point (m), from 0. A closed track's last point lies one step
+        before the start; ``length`` includes that step.
+    kappa : ndarray
+        Centreline curvature (1/m), positive turning left.
+    w_left, w_right : ndarray
+        Distance from the centreline to the left and right edges (m).
+    x, y : ndarray
+        Centreline position (m).
+    closed : bool
+        Whether the lap ends where it starts.
+    length : float
+        Lap length (m).
+    """
+
+    name: str
+    s: np.ndarray
+    kappa: np.ndarray
+    w_left: np.ndarray
+    w_right: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    closed: bool
+    length: float
+    source: str = ""
+    closure_gap: float = 0.0
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    # ------------------------------------------------------------------ builders
+    @classmethod
+    def from_curvature(cls, s: np.ndarray, kappa: np.ndarray, w_left: Any = 0.0,
+                       w_right: Any = 0.0, *, closed: bool, name: str = "track",
+                       source: str = "", length: float | None = None,
+                       x0: float = 0.0, y0: float = 0.0, heading0: float = 0.0) -> Track:
+        """Build a track from a curvature profile; x, y are integrated from it.
+
+        Parameters
+        ----------
+        s : array
+            Arc length (m), strictly increasing from 0.
+        kappa : array
+            Curvature (1/m) at ``s``.
+        w_left, w_right : float or array
+            Half widths (m).
+        closed : bool
+            Whether the lap is closed; then ``length`` (default: ``s[-1]`` plus the
+            last step) closes it.
+        """
+        s = np.asarray(s, dtype=float)
+        kappa = np.asarray(kappa, dtype=float)
+        _check_profile(s, kappa, source)
+        wl = np.broadcast_to(np.asarray(w_left, dtype=float), s.shape).copy()
+        wr = np.broadcast_to(np.asarray(w_right, dtype=float), s.shape).copy()
+        _check_widths(wl, wr, source)
+        if length is None:
+            length = float(s[-1] + (s[-1] - s[-2])) if closed else float(s[-1])
+        if (closed and length <= s[-1]) or (not closed and length < s[-1]):
+            raise InputError(f"lap length {length:g} m must exceed the last s {s[-1]:g} m",
+                             source)
+        x, y, _ = _integrate(s, kappa, x0, y0, heading0)
+        gap = 0.0
+        if closed:
+            se = np.append(s, length)
+            xe, ye, _ = _integrate(se, np.append(kappa, kappa[0]), x0, y0, heading0)
+            gap = float(math.hypot(xe[-1] - xe[0], ye[-1] - ye[0]))
+        return cls(name, s - s[0], kappa, wl, wr, x, y, closed, float(length - s[0]), source,
+                   gap)
+
+    @classmethod
+    def from_xy(cls, x: np.ndarray, y: np.ndarray, w_right: Any = 0.0, w_left: Any = 0.0, *,
+                closed: bool, name: str = "track", source: str = "",
+                smoothing: float = DEFAULT_SMOOTHING, ds: float | None = None) -> Track:
+        """Build a track from centreline points; curvature from a smoothing spline.
+
+        Parameters
+        ----------
+        x, y : array
+            Centreline points (m).
+        w_right, w_left : float or array
+            Distances to the right and left edges (m) at each point.
+        closed : bool
+            Whether the points form a loop (the last point need not repeat the first).
+        smoothing : float
+            RMS lateral deviation (m) allowed to the smoothing spline; 0 interpolates.
+        ds : float, optional
+            Output spacing (m); default: the mean input spacing, at most 1 m... the
+            input spacing is kept when it is finer.
+        """
+        from scipy.interpolate import splev, splprep
+
+        x = np.asarray(x, dtype=float)
+        y = np.asarray(y, dtype=float)
+        n = len(x)
+        if n < 3:
+            raise InputError(f"a track needs at least 3 points, got {n}", source)
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
+            bad = int(np.nonzero(~(np.isfinite(x) & np.isfinite(y)))[0][0])
+            raise InputError(f"non-finite coordinate at point {bad + 1}", source)
+        wr = np.broadcast_to(np.asarray(w_right, dtype=float), x.shape).copy()
+        wl = np.broadcast_to(np.asarray(w_left, dtype=float), x.shape).copy()
+        _check_widths(wl, wr, source)
+        if smoothing < 0 or not math.isfinite(smoothing):
+            raise InputError(f"smoothing must be >= 0 m, got {smoothing!r}", source)
+        # drop repeated points
+        step = np.hypot(np.diff(x), np.diff(y))
+        keep = np.concatenate([[True], step > 1e-9])
+        x, y, wr, wl = x[keep], y[keep], wr[keep], wl[keep]
+        step = np.hypot(np.diff(x), np.diff(y))
+        spacing = float(np.median(step))
+        gap = float(math.hypot(x[-1] - x[0], y[-1] - y[0]))
+        if closed:
+            if gap < 1e-6 * max(spacing, 1.0):
+                x, y, wr, wl = x[:-1], y[:-1], wr[:-1], wl[:-1]
+                gap = float(math.hypot(x[-1] - x[0], y[-1] - y[0]))
+            if gap > max(5.0 * spacing, 0.02 * float(step.sum())):
+                raise InputError(
+                    f"declared closed, but the last point is {gap:.1f} m from the first "
+                    f"(median spacing {spacing:.2f} m); expected a loop, or declare it open",
+                    source)
+        if len(x) < 3:
+            raise InputError("a track needs at least 3 distinct points", source)
+        hit = _segments_intersect(x, y, closed)
+        if hit is not None:
+            raise InputError(f"the centreline crosses itself (segments {hit[0] + 1} and "
+                             f"{hit[1] + 1}); expected a simple curve", source)
+        xs, ys = (np.append(x, x[0]), np.append(y, y[0])) if closed else (x, y)
+        chord = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(xs), np.diff(ys)))])
+        u = chord / chord[-1]
+        npts = len(xs)
+        k = 3 if npts > 3 else 2
+        sval = (len(x) * smoothing**2) if smoothing > 0 else 0.0
+        try:
+            tck, _ = splprep([xs, ys], u=u, s=sval, per=1 if closed else 0, k=k, quiet=2)
+        except Exception as exc:  # scipy raises bare ValueError/TypeError on bad geometry
+            raise InputError(f"cannot fit a centreline spline: {exc}", source) from None
+        # arc length of the spline by dense sampling
+        ud = np.linspace(0.0, 1.0, max(20 * npts, 2000) + 1)
+        dx, dy = splev(ud, tck, der=1)
+        speed = np.hypot(dx, dy)
+        sd = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * np.diff(ud))])
+        length = float(sd[-1])
+        h = ds if ds is not None else min(spacing, 1.0)
+        if not h > 0:
+            raise InputError(f"spacing must be > 0 m, got {h!r}", source)
+        if h >= length:
+            raise InputError(f"spacing {h:g} m is not smaller than the track ({length:.1f} m)",
+                             source)
+        m = max(3, int(round(length / h)))
+        s_new = np.linspace(0.0, length, m, endpoint=not closed)
+        u_new = np.interp(s_new, sd, ud)
+        px, py = splev(u_new, tck)
+        d1x, d1y = splev(u_new, tck, der=1)
+        d2x, d2y = splev(u_new, tck, der=2)
+        kappa = (d1x * d2y - d1y * d2x) / np.maximum(np.hypot(d1x, d1y), 1e-12) ** 3
+        s_in = np.interp(u[: len(x)], ud, sd)
+        if closed:
+            wl_new = _periodic_interp(s_new, s_in, wl, length)
+            wr_new = _periodic_interp(s_new, s_in, wr, length)
+        else:
+            wl_new = np.interp(s_new, s_in, wl)
+            wr_new = np.interp(s_new, s_in, wr)
+        return cls(name, s_new, np.asarray(kappa), wl_new, wr_new, np.asarray(px),
+                   np.asarray(py), closed, length, source, gap if closed else 0.0,
+                   {"smoothing_m": smoothing, "input_points": int(len(x)),
+                    "input_spacing_m": spacing})
+
+    # ------------------------------------------------------------------ derived
+    @property
+    def n(self) -> int:
+        """Number of points."""
+        return len(self.s)
+
+    @property
+    def ds(self) -> np.ndarray:
+        """Step to the next point (m); for a closed track, the last wraps to the start."""
+        if self.closed:
+            return np.diff(np.append(self.s, self.length))
+        return np.diff(self.s)
+
+    @property
+    def heading(self) -> np.ndarray:
+        """Centreline heading (rad) at each point, from the points' geometry."""
+        xs, ys = self.x, self.y
+        if self.closed:
+            dx = np.roll(xs, -1) - np.roll(xs, 1)
+            dy = np.roll(ys, -1) - np.roll(ys, 1)
+        else:
+            dx, dy = np.gradient(xs), np.gradient(ys)
+        return np.unwrap(np.arctan2(dy, dx))
+
+    def resample(self, ds: float) -> Track:
+        """Return the track resampled at uniform spacing ``ds`` (m).
+
+        Raises
+        ------
+        InputError
+            If ``ds`` is not positive or not smaller than the track.
+        """
+        if not (isinstance(ds, int | float) and math.isfinite(ds) and ds > 0):
+            raise InputError(f"spacing must be a number > 0 m, got {ds!r}", self.source or
+                             self.name, "ds")
+        if ds >= self.length:
+            raise InputError(f"spacing {ds:g} m is not smaller than the track "
+                             f"({self.length:.1f} m)", self.source or self.name, "ds")
+        if self.closed:
+            m = max(3, int(round(self.length / ds)))
+            s_new = np.linspace(0.0, self.length, m, endpoint=False)
+
+            def f(a: np.ndarray) -> np.ndarray:
+                return _periodic_interp(s_new, self.s, a, self.length)
+        else:
+            m = max(2, int(round(self.length / ds))) + 1
+            s_new = np.linspace(0.0, self.length, m)
+
+            def f(a: np.ndarray) -> np.ndarray:
+                return np.interp(s_new, self.s, a)
+        return replace(self, s=s_new, kappa=f(self.kappa), w_left=f(self.w_left),
+                       w_right=f(self.w_right), x=f(self.x), y=f(self.y))
+
+    def with_width(self, w_left: float, w_right: float | None = None) -> Track:
+        """Return a copy with constant half widths (m); ``with_width(0)`` for zero width."""
+        w_right = w_left if w_right is None else w_right
+        return replace(self, w_left=np.full(self.n, float(w_left)),
+                       w_right=np.full(self.n, float(w_right)))
+
+    def info(self) -> dict[str, Any]:
+        """Return the track's figures: length, closure gap, minimum radius, widths."""
+        kmax = float(np.max(np.abs(self.kappa)))
+        return {
+            "name": self.name,
+            "source": self.source,
+            "closed": self.closed,
+            "length_m": self.length,
+            "points": self.n,
+            "spacing_m": float(np.mean(self.ds)),
+            "closure_gap_m": self.closure_gap,
+            "min_radius_m": (1.0 / kmax) if kmax > 0 else math.inf,
+            "width_min_m": float(np.min(self.w_left + self.w_right)),
+            "width_max_m": float(np.max(self.w_left + self.w_right)),
+            **{k: v for k, v in self.meta.items()},
+        }
+
+
+def _integrate(s: np.ndarray, kappa: np.ndarray, x0: float, y0: float,
+               h0: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    ds = np.diff(s)
+    psi = h0 + np.concatenate([[0.0], np.cumsum(0.5 * (kappa[1:] + kappa[:-1]) * ds)])
+    # midpoint heading for each step: exact for piecewise-constant curvature steps
+    pm = 0.5 * (psi[1:] + psi[:-1])
+    x = x0 + np.concatenate([[0.0], np.cumsum(np.cos(pm) * ds)])
+    y = y0 + np.concatenate([[0.0], np.cumsum(np.sin(pm) * ds)])
+    return x, y, psi
+
+
+def _periodic_interp(s_new: np.ndarray, s: np.ndarray, a: np.ndarray, length: float) -> np.ndarray:
+    return np.interp(s_new, np.append(s, length), np.append(a, a[0]))
+
+
+def _check_profile(s: np.ndarray, kappa: np.ndarray, source: str) -> None:
+    if s.ndim != 1 or s.shape != kappa.shape:
+        raise InputError("s and kappa must be 1-D arrays of the same length", source)
+    if len(s) < 3:
+        raise InputError(f"a track needs at least 3 points, got {len(s)}", source)
+    for name, a in (("s", s), ("kappa", kappa)):
+        bad = np.nonzero(~np.isfinite(a))[0]
+        if bad.size:
+            raise InputError(f"non-finite {name} at point {int(bad[0]) + 1}", source)
+    if np.any(np.diff(s) <= 0):
+        i = int(np.nonzero(np.diff(s) <= 0)[0][0])
+        raise InputError(f"s must increase strictly (m); point {i + 2} does not", source)
+
+
+def _check_widths(wl: np.ndarray, wr: np.ndarray, source: str) -> None:
+    for name, w in (("left width", wl), ("right width", wr)):
+        bad = np.nonzero(~np.isfinite(w) | (w < 0))[0]
+        if bad.size:
+            raise InputError(f"{name} at point {int(bad[0]) + 1} is {w[bad[0]]!r}; expected "
+                             "a distance >= 0 m", source)
