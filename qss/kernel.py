@@ -1,31 +1,51 @@
 """The QSS inner loops, compiled with numba (``cache=True``: compiled once per machine).
 
 The kernels only interpolate tables that :mod:`hybridlap.physics` built, so the physics
-stays written once. ``forward.py_func`` and ``backward.py_func`` are the same loops in
-plain Python, the reference the benchmark times against.
+stays written once. :func:`plain_python` returns the same functions as plain Python
+(every kernel rebound to its ``.py_func``), the reference the tests and the benchmark
+compare against.
 
 Integration: Heun's method on ``d(v^2)/ds = 2 a(v, kappa)``, each step capped at the
 next point's speed limit (cornering speed and straight-line top speed), so a step can
-never jump past a hard rev or speed limit.
+never jump past a hard rev or speed limit. The braking pass depends on ``v^2`` only and
+runs in ``v^2``; :func:`lap` runs the forward and backward passes in one loop, so the
+CPU overlaps their two dependency chains (the result is the same as
+``min(forward(...), backward(...))``, bit for bit).
+
+Array layouts (built by :mod:`qss.solver`):
+
+* ``c`` (consts): m, g, a_lift = rho C_L A / 2, d_drag = rho C_D A / 2, c_rr, mu_x, mu_y;
+* ``pt`` (powertrain): fd, mr, du (engine table step, m/s of v*fd), dw (motor table
+  step, rad/s), r (tyre radius, m), eta (drive efficiency).
+
+Inside, these become tuples of scalars: ``P = (fd, kg, kh, cm)`` with ``kg = fd / du``
+and ``kh = mr fd / (r dw)`` (table index per m/s) and ``cm = mr fd eta / r`` (motor
+wheel force per N*m); ``C = (mg, a_lift, d_drag, c_rr, mu_x, m / mu_y, 1 / m)``.
 """
 
 from __future__ import annotations
 
 import math
+import types
+from typing import Any
 
 import numpy as np
 from numba import njit
+from numba.core.registry import CPUDispatcher
 
-# consts layout: m, g, a_lift, d_drag, crr, mu_x, mu_y
-# powertrain layout: fd, mr, du, dw, r, eta
+# error_model="numpy": a division by zero gives inf/nan instead of raising, and numba
+# need not guard every division (the loops here never divide by a speed).
+_JIT = dict(cache=True, error_model="numpy")
 
 
-@njit(cache=True)
-def _lerp(tab: np.ndarray, step: float, q: float) -> float:
-    """Uniform-grid linear interpolation from 0, zero beyond the table."""
-    if q <= 0.0:
+# ---------------------------------------------------------------------------------
+# tables and forces
+# ---------------------------------------------------------------------------------
+@njit(**_JIT)
+def _lerp_idx(tab: np.ndarray, f: float) -> float:
+    """Linear interpolation at fractional index ``f`` (>= 0); zero beyond the table."""
+    if f <= 0.0:
         return tab[0]
-    f = q / step
     i = int(f)
     if i >= tab.shape[0] - 1:
         return 0.0
@@ -33,103 +53,167 @@ def _lerp(tab: np.ndarray, step: float, q: float) -> float:
     return tab[i] * (1.0 - w) + tab[i + 1] * w
 
 
-@njit(cache=True)
-def drive_force(v: float, gtab: np.ndarray, htab: np.ndarray, pt: np.ndarray) -> float:
-    """Full-load engine + motor force at the wheels (N)."""
+@njit(**_JIT)
+def _lerp(tab: np.ndarray, step: float, q: float) -> float:
+    """Uniform-grid linear interpolation from 0 (grid step ``step``), zero beyond."""
+    return _lerp_idx(tab, q / step)
+
+
+@njit(**_JIT)
+def _pcoef(pt: np.ndarray) -> tuple[float, float, float, float]:
     fd, mr, du, dw, r, eta = pt[0], pt[1], pt[2], pt[3], pt[4], pt[5]
-    fe = fd * _lerp(gtab, du, v * fd)
-    wm = v / r * mr * fd
-    fm = _lerp(htab, dw, wm) * mr * fd * eta / r
-    return fe + fm
+    return (fd, fd / du, mr * fd / (r * dw), mr * fd * eta / r)
 
 
-@njit(cache=True)
-def _accel(v: float, k: float, gtab: np.ndarray, htab: np.ndarray, pt: np.ndarray,
-           c: np.ndarray) -> float:
+@njit(**_JIT)
+def _ccoef(c: np.ndarray) -> tuple[float, float, float, float, float, float, float]:
     m, g, a, d, crr, mux, muy = c[0], c[1], c[2], c[3], c[4], c[5], c[6]
-    v2 = v * v
-    fz = m * g + a * v2
-    fy = m * v2 * abs(k)
-    q = fy / (muy * fz)
-    rr = 1.0 - q * q
-    tx = mux * fz * math.sqrt(rr) if rr > 0.0 else 0.0
-    fdrv = drive_force(v, gtab, htab, pt)
+    return (m * g, a, d, crr, mux, m / muy, 1.0 / m)
+
+
+@njit(**_JIT)
+def _drive(v: float, gtab: np.ndarray, htab: np.ndarray, P: tuple) -> float:
+    fd, kg, kh, cm = P
+    return fd * _lerp_idx(gtab, v * kg) + cm * _lerp_idx(htab, v * kh)
+
+
+@njit(**_JIT)
+def drive_force(v: float, gtab: np.ndarray, htab: np.ndarray, pt: np.ndarray) -> float:
+    """Full-load engine + motor force at the wheels (N) at speed ``v`` (m/s)."""
+    return _drive(v, gtab, htab, _pcoef(pt))
+
+
+@njit(**_JIT)
+def _grip(v2: float, k: float, C: tuple) -> tuple[float, float]:
+    """Return the normal load and the longitudinal tyre force left after cornering (N)."""
+    mg, a, d, crr, mux, mky, inv_m = C
+    fz = mg + a * v2
+    fy = mky * v2 * abs(k)  # lateral force / mu_y
+    r2 = fz * fz - fy * fy  # = Fz^2 (1 - (Fy / (mu_y Fz))^2)
+    tx = mux * math.sqrt(r2) if r2 > 0.0 else 0.0
+    return fz, tx
+
+
+@njit(**_JIT)
+def _acc(v: float, v2: float, k: float, gtab: np.ndarray, htab: np.ndarray, P: tuple,
+         C: tuple) -> float:
+    """Full-throttle acceleration (m/s^2): drive inside the ellipse minus resistance."""
+    mg, a, d, crr, mux, mky, inv_m = C
+    fz, tx = _grip(v2, k, C)
+    fdrv = _drive(v, gtab, htab, P)
     if fdrv > tx:
         fdrv = tx
-    return (fdrv - d * v2 - crr * fz) / m
+    return (fdrv - d * v2 - crr * fz) * inv_m
 
 
-@njit(cache=True)
+@njit(**_JIT)
+def _dec(v2: float, k: float, C: tuple) -> float:
+    """Full-braking deceleration (m/s^2, > 0): tyre inside the ellipse plus resistance."""
+    mg, a, d, crr, mux, mky, inv_m = C
+    fz, tx = _grip(v2, k, C)
+    return (tx + d * v2 + crr * fz) * inv_m
+
+
+@njit(**_JIT)
+def _accel(v: float, k: float, gtab: np.ndarray, htab: np.ndarray, pt: np.ndarray,
+           c: np.ndarray) -> float:
+    """Full-throttle acceleration (m/s^2) at ``v`` (m/s) on curvature ``k`` (1/m)."""
+    return _acc(v, v * v, k, gtab, htab, _pcoef(pt), _ccoef(c))
+
+
+@njit(**_JIT)
 def _decel(v: float, k: float, c: np.ndarray) -> float:
-    m, g, a, d, crr, mux, muy = c[0], c[1], c[2], c[3], c[4], c[5], c[6]
-    v2 = v * v
-    fz = m * g + a * v2
-    fy = m * v2 * abs(k)
-    q = fy / (muy * fz)
-    rr = 1.0 - q * q
-    tx = mux * fz * math.sqrt(rr) if rr > 0.0 else 0.0
-    return (tx + d * v2 + crr * fz) / m
+    """Full-braking deceleration (m/s^2, > 0) at ``v`` (m/s) on curvature ``k`` (1/m)."""
+    return _dec(v * v, k, _ccoef(c))
 
 
-@njit(cache=True)
+# ---------------------------------------------------------------------------------
+# one Heun step of each pass (in v^2)
+# ---------------------------------------------------------------------------------
+@njit(**_JIT)
+def _fstep(v: float, v2: float, h: float, k0: float, k1: float, lim: float,
+           gtab: np.ndarray, htab: np.ndarray, P: tuple, C: tuple) -> float:
+    """Forward step over ``h`` (m) from speed ``v``; returns v^2 at the next point."""
+    lim2 = lim * lim
+    a1 = _acc(v, v2, k0, gtab, htab, P, C)
+    q = v2 + 2.0 * h * a1
+    if q < 0.0:
+        q = 0.0
+    if q > lim2:
+        q = lim2
+    a2 = _acc(math.sqrt(q), q, k1, gtab, htab, P, C)
+    q = v2 + h * (a1 + a2)
+    if q < 0.0:
+        q = 0.0
+    if q > lim2:
+        q = lim2
+    return q
+
+
+@njit(**_JIT)
+def _bstep(v2: float, h: float, k0: float, k1: float, lim: float, C: tuple) -> float:
+    """Backward (braking) step over ``h`` (m) from v^2; returns v^2 at the point before."""
+    lim2 = lim * lim
+    b1 = _dec(v2, k0, C)
+    q = v2 + 2.0 * h * b1
+    if q > lim2:
+        q = lim2
+    b2 = _dec(q, k1, C)
+    q = v2 + h * (b1 + b2)
+    if q > lim2:
+        q = lim2
+    return q
+
+
+@njit(**_JIT)
 def forward(ds: np.ndarray, kappa: np.ndarray, vlim: np.ndarray, v0: float,
             gtab: np.ndarray, htab: np.ndarray, pt: np.ndarray, c: np.ndarray) -> np.ndarray:
     """Full-throttle pass from ``v0`` (m/s) along ``len(ds)`` steps; returns v at points."""
+    P, C = _pcoef(pt), _ccoef(c)
     n = kappa.shape[0]
     v = np.empty(n)
-    v[0] = min(v0, vlim[0])
+    vi = min(v0, vlim[0])
+    v2 = vi * vi
+    v[0] = vi
     for i in range(n - 1):
-        h = ds[i]
-        a1 = _accel(v[i], kappa[i], gtab, htab, pt, c)
-        q = v[i] * v[i] + 2.0 * h * a1
-        vp = math.sqrt(q) if q > 0.0 else 0.0
-        if vp > vlim[i + 1]:
-            vp = vlim[i + 1]
-        a2 = _accel(vp, kappa[i + 1], gtab, htab, pt, c)
-        q = v[i] * v[i] + h * (a1 + a2)
-        vn = math.sqrt(q) if q > 0.0 else 0.0
-        if vn > vlim[i + 1]:
-            vn = vlim[i + 1]
-        v[i + 1] = vn
+        v2 = _fstep(vi, v2, ds[i], kappa[i], kappa[i + 1], vlim[i + 1], gtab, htab, P, C)
+        vi = math.sqrt(v2)
+        v[i + 1] = vi
     return v
 
 
-@njit(cache=True)
+@njit(**_JIT)
 def backward(ds: np.ndarray, kappa: np.ndarray, vlim: np.ndarray, v_end: float,
              c: np.ndarray) -> np.ndarray:
     """Full-braking pass backwards from ``v_end`` (m/s); returns v at points."""
+    C = _ccoef(c)
     n = kappa.shape[0]
     v = np.empty(n)
-    v[n - 1] = min(v_end, vlim[n - 1])
+    ve = min(v_end, vlim[n - 1])
+    v2 = ve * ve
+    v[n - 1] = math.sqrt(v2)
     for i in range(n - 1, 0, -1):
-        h = ds[i - 1]
-        b1 = _decel(v[i], kappa[i], c)
-        vp = math.sqrt(v[i] * v[i] + 2.0 * h * b1)
-        if vp > vlim[i - 1]:
-            vp = vlim[i - 1]
-        b2 = _decel(vp, kappa[i - 1], c)
-        vn = math.sqrt(v[i] * v[i] + h * (b1 + b2))
-        if vn > vlim[i - 1]:
-            vn = vlim[i - 1]
-        v[i - 1] = vn
+        v2 = _bstep(v2, ds[i - 1], kappa[i], kappa[i - 1], vlim[i - 1], C)
+        v[i - 1] = math.sqrt(v2)
     return v
 
 
-@njit(cache=True)
-def top_speed(gtab: np.ndarray, htab: np.ndarray, pt: np.ndarray, c: np.ndarray,
-              cap: float, dv: float) -> float:
-    """Lowest speed where full-load drive no longer beats drag + rolling (m/s), <= cap."""
-    m, g, a, d, crr = c[0], c[1], c[2], c[3], c[4]
+# ---------------------------------------------------------------------------------
+# top speed, one lap, a grid of laps
+# ---------------------------------------------------------------------------------
+@njit(**_JIT)
+def _top(gtab: np.ndarray, htab: np.ndarray, P: tuple, C: tuple, cap: float,
+         dv: float) -> float:
+    mg, a, d, crr, mux, mky, inv_m = C
     v = 0.0
     while v < cap:
         vn = min(v + dv, cap)
-        net = drive_force(vn, gtab, htab, pt) - d * vn * vn - crr * (m * g + a * vn * vn)
+        net = _drive(vn, gtab, htab, P) - d * vn * vn - crr * (mg + a * vn * vn)
         if net <= 0.0:
             lo, hi = v, vn
             for _ in range(50):
                 mid = 0.5 * (lo + hi)
-                nm = drive_force(mid, gtab, htab, pt) - d * mid * mid - crr * (
-                    m * g + a * mid * mid)
+                nm = _drive(mid, gtab, htab, P) - d * mid * mid - crr * (mg + a * mid * mid)
                 if nm > 0.0:
                     lo = mid
                 else:
@@ -139,19 +223,129 @@ def top_speed(gtab: np.ndarray, htab: np.ndarray, pt: np.ndarray, c: np.ndarray,
     return cap
 
 
-@njit(cache=True)
+@njit(**_JIT)
+def top_speed(gtab: np.ndarray, htab: np.ndarray, pt: np.ndarray, c: np.ndarray,
+              cap: float, dv: float) -> float:
+    """Lowest speed where full-load drive no longer beats drag + rolling (m/s), <= cap.
+
+    Scans upwards in steps of ``dv`` (m/s) and bisects the first sign change.
+    """
+    return _top(gtab, htab, _pcoef(pt), _ccoef(c), cap, dv)
+
+
+@njit(**_JIT)
+def _lap(ds: np.ndarray, kappa: np.ndarray, vcorner: np.ndarray, v0: float, v_end: float,
+         gtab: np.ndarray, htab: np.ndarray, P: tuple, C: tuple, vtop: float,
+         v: np.ndarray, vb2: np.ndarray) -> float:
+    """Fill ``v`` (m/s) with the lap's speed; return the lap time (s, inf if it stalls)."""
+    n = kappa.shape[0]
+    # forward from point 0 and backward from point n-1, interleaved
+    vi = min(v0, vcorner[0], vtop)
+    f2 = vi * vi
+    v[0] = vi
+    ve = min(v_end, vcorner[n - 1], vtop)
+    b2 = ve * ve
+    vb2[n - 1] = b2
+    for i in range(n - 1):
+        f2 = _fstep(vi, f2, ds[i], kappa[i], kappa[i + 1], min(vcorner[i + 1], vtop),
+                    gtab, htab, P, C)
+        j = n - 1 - i
+        b2 = _bstep(b2, ds[j - 1], kappa[j], kappa[j - 1], min(vcorner[j - 1], vtop), C)
+        vi = math.sqrt(f2)
+        v[i + 1] = vi
+        vb2[j - 1] = b2
+    # the speed is the lower of the two passes; time by constant acceleration per step
+    t = 0.0
+    vp = min(v[0], math.sqrt(vb2[0]))
+    v[0] = vp
+    for i in range(1, n):
+        vq = min(v[i], math.sqrt(vb2[i]))
+        v[i] = vq
+        sv = vp + vq
+        t += 2.0 * ds[i - 1] / sv if sv > 0.0 else math.inf
+        vp = vq
+    return t
+
+
+@njit(**_JIT)
 def lap(ds: np.ndarray, kappa: np.ndarray, vcorner: np.ndarray, v0: float, v_end: float,
         gtab: np.ndarray, htab: np.ndarray, pt: np.ndarray, c: np.ndarray,
         vtop: float) -> tuple[np.ndarray, float]:
-    """One lap on an unrolled path: returns v at points and the lap time (s)."""
+    """One lap on an unrolled path: returns v at points (m/s) and the lap time (s).
+
+    Equals ``min(forward(...), backward(...))`` with ``vlim = min(vcorner, vtop)``.
+    """
     n = kappa.shape[0]
-    vlim = np.empty(n)
-    for i in range(n):
-        vlim[i] = min(vcorner[i], vtop)
-    vf = forward(ds, kappa, vlim, v0, gtab, htab, pt, c)
-    vb = backward(ds, kappa, vlim, v_end, c)
-    v = np.minimum(vf, vb)
-    t = 0.0
-    for i in range(n - 1):
-        t += 2.0 * ds[i] / (v[i] + v[i + 1])
+    v = np.empty(n)
+    vb2 = np.empty(n)
+    t = _lap(ds, kappa, vcorner, v0, v_end, gtab, htab, _pcoef(pt), _ccoef(c), vtop, v, vb2)
     return v, t
+
+
+@njit(**_JIT)
+def lap_grid(ds: np.ndarray, kappa: np.ndarray, vcorner: np.ndarray, fds: np.ndarray,
+             mrs: np.ndarray, gtab: np.ndarray, htab: np.ndarray, pt: np.ndarray,
+             c: np.ndarray, cap_num: float, cap_default: float, dv: float, start_kind: int,
+             v_given: float, u_launch: float) -> np.ndarray:
+    """Lap times (s) over ``fds`` x ``mrs`` (NaN where the car cannot move or stalls).
+
+    ``pt`` gives du, dw, r and eta (its fd and mr are ignored). The top speed is
+    capped at ``cap_num / (mr fd)`` (the motor's mechanical limit; ``cap_default`` if
+    not finite). ``start_kind``: 0 flying (start = end = the first point's limit),
+    1 from ``v_given`` (m/s), 2 from ``u_launch / fd`` (the paper's start); the end of
+    an open lap is free (its own limit).
+    """
+    n = kappa.shape[0]
+    v = np.empty(n)
+    vb2 = np.empty(n)
+    C = _ccoef(c)
+    out = np.full((fds.shape[0], mrs.shape[0]), np.nan)
+    du, dw, r, eta = pt[2], pt[3], pt[4], pt[5]
+    for i in range(fds.shape[0]):
+        fd = fds[i]
+        for j in range(mrs.shape[0]):
+            mr = mrs[j]
+            P = (fd, fd / du, mr * fd / (r * dw), mr * fd * eta / r)
+            cap = cap_num / (mr * fd)
+            if not math.isfinite(cap):
+                cap = cap_default
+            vtop = _top(gtab, htab, P, C, cap, dv)
+            if vtop <= 1e-6:
+                continue
+            v_end = min(vcorner[n - 1], vtop)
+            if start_kind == 0:
+                vs = min(vcorner[0], vtop)
+                v_end = vs
+            elif start_kind == 1:
+                vs = v_given
+            else:
+                vs = u_launch / fd
+            t = _lap(ds, kappa, vcorner, vs, v_end, gtab, htab, P, C, vtop, v, vb2)
+            if math.isfinite(t):
+                out[i, j] = t
+    return out
+
+
+# ---------------------------------------------------------------------------------
+# the plain-Python reference
+# ---------------------------------------------------------------------------------
+_PLAIN: types.SimpleNamespace | None = None
+
+
+def plain_python() -> types.SimpleNamespace:
+    """Return every kernel of this module as plain Python (no numba anywhere).
+
+    Each compiled function is rebuilt from its ``.py_func`` code in a namespace where
+    the functions it calls are plain Python too (``lap.py_func`` alone would still call
+    the compiled helpers). Used as the reference in the tests and the benchmark.
+    """
+    global _PLAIN
+    if _PLAIN is None:
+        ns: dict[str, Any] = dict(globals())
+        names = [k for k, f in ns.items() if isinstance(f, CPUDispatcher)]
+        for k in names:
+            f = ns[k].py_func
+            ns[k] = types.FunctionType(f.__code__, ns, f.__name__, f.__defaults__,
+                                       f.__closure__)
+        _PLAIN = types.SimpleNamespace(**{k: ns[k] for k in names})
+    return _PLAIN

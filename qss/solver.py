@@ -63,12 +63,16 @@ def _pt(veh: Vehicle, fd: float, mr: float, tb: _Tables) -> np.ndarray:
     return np.array([fd, mr, tb.du, tb.dw, veh.tyre.radius, veh.driveline.efficiency])
 
 
+_CAP_DEFAULT = 150.0  #: m/s, top-speed search limit when no motor caps the speed
+_DV_TOP = 0.02  #: m/s, top-speed scan step (then bisection)
+
+
 def qss_top_speed(veh: Vehicle, fd: float, mr: float) -> float:
     """Straight-line top speed (m/s) as the QSS kernel sees it (tabulated physics)."""
     tb = _tables(veh)
     cap = ph.speed_cap(fd, mr, veh)
-    cap = 150.0 if not math.isfinite(cap) else cap
-    return kernel.top_speed(tb.gtab, tb.htab, _pt(veh, fd, mr, tb), tb.consts, cap, 0.02)
+    cap = _CAP_DEFAULT if not math.isfinite(cap) else cap
+    return kernel.top_speed(tb.gtab, tb.htab, _pt(veh, fd, mr, tb), tb.consts, cap, _DV_TOP)
 
 
 @dataclass(frozen=True, eq=False)
@@ -263,27 +267,31 @@ def sweep(vehicle: Vehicle, track: Track, final_drive: Any, motor_ratio: Any,
             raise InputError(f"{name} values must be finite numbers > 0", where=name)
     tb = _tables(vehicle)
     path = _path(vehicle, track, start)
-    out = np.full((fds.size, mrs.size), np.nan)
-    for i, fd in enumerate(fds):
-        for j, mr in enumerate(mrs):
-            pt = _pt(vehicle, fd, mr, tb)
-            cap = ph.speed_cap(fd, mr, vehicle)
-            cap = 150.0 if not math.isfinite(cap) else cap
-            vtop = kernel.top_speed(tb.gtab, tb.htab, pt, tb.consts, cap, 0.02)
-            if vtop <= 1e-6:
-                continue
-            vs, ve = _start_speed(start, vehicle, fd, path, v0, vtop)
-            _, t = kernel.lap(path.ds, path.kappa, path.vcorner, vs, ve, tb.gtab, tb.htab,
-                              pt, tb.consts, vtop)
-            if math.isfinite(t):
-                out[i, j] = t
+    # the start rule of _start_speed, as the grid kernel's start_kind
+    if v0 is not None:
+        kind, v_given = 1, float(v0)
+    elif start == "flying":
+        kind, v_given = 0, 0.0
+    elif start == "paper" and vehicle.engine is not None:
+        kind, v_given = 2, 0.0
+    else:  # standing, or the paper's start without an engine
+        kind, v_given = 1, 0.0
+    u_launch = ph.engine_tables(vehicle).u_launch if vehicle.engine is not None else 0.0
+    m = vehicle.motor
+    cap_num = math.inf if m is None or m.max_speed is None else m.max_speed * vehicle.tyre.radius
+    pt = _pt(vehicle, 1.0, 1.0, tb)
+    out = np.empty((fds.size, mrs.size))
+    for i in range(fds.size):  # one kernel call per row (for the progress callback)
+        out[i] = kernel.lap_grid(path.ds, path.kappa, path.vcorner, fds[i:i + 1], mrs,
+                                 tb.gtab, tb.htab, pt, tb.consts, cap_num, _CAP_DEFAULT,
+                                 _DV_TOP, kind, v_given, u_launch)[0]
         if progress is not None:
             progress(mrs.size)
     return out
 
 
 def ggv(vehicle: Vehicle, speeds: Any = None, n_ay: int = 41) -> dict[str, np.ndarray]:
-    """The GGV envelope (the paper's Figure 10).
+    """Return the GGV envelope (the paper's Figure 10).
 
     Parameters
     ----------

@@ -278,9 +278,13 @@ def motor_torque_max(omega: Any, motor: Motor, xp: Any = NP) -> Any:
     no-load speed (both scaled to the supply voltage), or the optional table.
     """
     if motor.table_speed:
-        t = Table(f"motor_{id(motor)}", np.concatenate([motor.table_speed,
-                                                        [motor.table_speed[-1] * 100.0]]),
-                  np.concatenate([motor.table_torque, [0.0]]))
+        # zero just past the last table speed (``speed_zero_torque``, as the QSS kernel
+        # reads it) and flat below the first (CasADi would extrapolate the first slope)
+        ws, ts = list(motor.table_speed), list(motor.table_torque)
+        if ws[0] > 0.0:
+            ws, ts = [0.0, *ws], [ts[0], *ts]
+        t = Table(f"motor_{id(motor)}", np.array([*ws, ws[-1] * (1.0 + 1e-6), ws[-1] * 100.0]),
+                  np.array([*ts, 0.0, 0.0]))
         tm = xp.lookup(t)(omega)
         return xp.fmax(tm, 0.0) if xp is NP else tm
     w0 = motor.speed_zero_torque

@@ -183,7 +183,8 @@ class Track:
                     source)
         if len(x) < 3:
             raise InputError("a track needs at least 3 distinct points", source)
-        hit = _segments_intersect(x, y, closed)
+        # an open path may cross itself (skidpad figure-of-eight); a closed lap may not
+        hit = _segments_intersect(x, y, closed) if closed else None
         if hit is not None:
             raise InputError(f"the centreline crosses itself (segments {hit[0] + 1} and "
                              f"{hit[1] + 1}); expected a simple curve", source)

@@ -1,0 +1,93 @@
+"""The lap-time OCP's model: curvilinear point-mass dynamics on the shared physics.
+
+Everything about the car comes from :mod:`hybridlap.physics` evaluated with the CasADi
+backend; this module only arranges it as ODEs in arc length ``s`` (DESIGN.md):
+
+* states ``x = (v, n, xi)``: speed (m/s), lateral offset (m, left positive), heading
+  relative to the centreline (rad);
+* controls ``u = (e, F_m, F_b, c)``: engine force as a fraction of its full-load envelope
+  (-), motor force at the wheels (N, negative when regenerating), friction brake force
+  (N, >= 0), and the curvature of the car's path (1/m);
+* parameters ``p = (fd, mr)``: final drive and motor reduction (-).
+
+``dt/ds = (1 - n kappa) / (v cos xi)``. The speed equation is also given in energy form,
+``d(v^2/2)/ds = a_x (1 - n kappa) / cos xi``, which has no ``1/v`` and so stays regular
+at a standing start; the trapezoidal transcription integrates that form, which makes it
+the same update as the QSS kernel's Heun step at zero track width.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+
+from hybridlap import physics as ph
+from hybridlap.params import G, Vehicle
+
+STATE_NAMES = ("v", "n", "xi")
+CONTROL_NAMES = ("e", "fm", "fb", "c")
+#: path constraints returned by the model, each feasible when <= 0
+PATH_NAMES = ("ellipse", "motor_drive", "motor_regen", "motor_speed")
+
+
+@dataclass(frozen=True, eq=False)
+class LapModel:
+    """CasADi functions of the curvilinear lap model for one vehicle.
+
+    Attributes
+    ----------
+    ode : casadi.Function
+        ``(x, u, p, kappa) -> (dx/ds, dphi/ds, sdot, g)`` where ``phi = (v^2/2, n, xi)``,
+        ``sdot = ds/dt`` (m/s) and ``g`` are the path constraints (``<= 0``, scaled to
+        order one), see :data:`PATH_NAMES`.
+    outputs : casadi.Function
+        ``(x, u, p, kappa) -> (F_e, F_x, F_y, ellipse, ax)`` for reporting.
+    """
+
+    vehicle: Vehicle
+    ode: Any
+    outputs: Any
+    force_scale: float
+
+
+def build_model(veh: Vehicle) -> LapModel:
+    """Build the CasADi model of ``veh`` from the shared physics functions."""
+    x = ca.SX.sym("x", 3)
+    u = ca.SX.sym("u", 4)
+    p = ca.SX.sym("p", 2)
+    kappa = ca.SX.sym("kappa")
+    v, n, xi = x[0], x[1], x[2]
+    e, fm, fb, c = u[0], u[1], u[2], u[3]
+    fd, mr = p[0], p[1]
+    mg = veh.mass * G
+
+    fe = e * ph.engine_force_max(v, fd, veh, ph.CA)
+    fx = fe + fm - fb  # tyre longitudinal force
+    fy = veh.mass * v**2 * c
+    ax = (fx - ph.resistance(v, veh)) / veh.mass
+    one_nk = 1 - n * kappa
+    cos_xi = ca.cos(xi)
+    sdot = v * cos_xi / one_nk
+    dn = one_nk * ca.tan(xi)
+    dxi = one_nk * c / cos_xi - kappa
+    dv = ax / sdot
+    dphi = ca.vertcat(ax * one_nk / cos_xi, dn, dxi)
+    dx = ca.vertcat(dv, dn, dxi)
+    ellipse = ph.ellipse_usage(fx, fy, v, veh)
+    if veh.motor is not None:
+        g_drive = (fm - ph.motor_force_max(v, fd, mr, veh, ph.CA)) / mg
+        g_regen = (-fm - ph.regen_force_max(v, fd, mr, veh, ph.CA)) / mg
+        g_speed = ph.motor_speed(v, fd, mr, veh) / veh.motor.speed_limit - 1 \
+            if veh.motor.max_speed is not None else 0 * v
+    else:
+        g_drive = fm / mg
+        g_regen = -fm / mg
+        g_speed = 0 * v
+    g = ca.vertcat(ellipse - 1, g_drive, g_regen, g_speed)
+    ode = ca.Function("lap_ode", [x, u, p, kappa], [dx, dphi, sdot, g],
+                      ["x", "u", "p", "kappa"], ["dx", "dphi", "sdot", "g"])
+    outputs = ca.Function("lap_out", [x, u, p, kappa], [fe, fx, fy, ellipse, ax],
+                          ["x", "u", "p", "kappa"], ["fe", "fx", "fy", "ellipse", "ax"])
+    return LapModel(veh, ode, outputs, mg)

@@ -1,0 +1,307 @@
+"""The minimum-lap-time NLP: built once, re-solved with new parameters.
+
+Fixed quantities (track curvature, mesh, widths, ratio bounds, start speed) are
+``opti.parameter``s, so a sweep or a batch worker re-solves without rebuilding. The
+final drive and motor reduction are always decision variables bounded by parameters:
+equal bounds fix them, distinct bounds free them.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from hybridlap import physics as ph
+from hybridlap.params import G, Vehicle
+from hybridlap.result import LapResult
+from hybridlap.track import Track
+
+from .model import build_model
+from .transcription import Transcription, make_transcription
+
+RATIO_PATHS = ("driveline.final_drive", "driveline.motor_ratio")
+
+
+@dataclass
+class SolverOptions:
+    """Ipopt options (quiet by default; ``verbose`` prints Ipopt's log)."""
+
+    max_iter: int = 3000
+    tol: float = 1e-8
+    acceptable_tol: float = 1e-5
+    mu_strategy: str = "adaptive"
+    expand: bool = True
+    verbose: bool = False
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def casadi(self) -> dict[str, Any]:
+        """Return the options dict for ``opti.solver("ipopt", ...)``."""
+        opts = {
+            "ipopt.max_iter": self.max_iter,
+            "ipopt.tol": self.tol,
+            "ipopt.acceptable_tol": self.acceptable_tol,
+            "ipopt.mu_strategy": self.mu_strategy,
+            "ipopt.print_level": 5 if self.verbose else 0,
+            "ipopt.sb": "yes",
+            "print_time": bool(self.verbose),
+            "expand": bool(self.expand),
+        }
+        opts.update({k if "." in k else f"ipopt.{k}": v for k, v in self.extra.items()})
+        return opts
+
+
+class OCPProblem:
+    """A minimum-lap-time problem for one vehicle on a mesh of a given size.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+        The car; its tables and constants define the problem's structure.
+    n_points : int
+        Mesh nodes (the track is resampled to this many points).
+    closed : bool
+        Periodic flying lap, or an open lap from a start speed.
+    transcription : str or Transcription
+        ``"trapezoidal"`` (default) or ``"radau"`` / ``Radau(degree)``.
+    options : SolverOptions, optional
+        Ipopt options.
+    """
+
+    def __init__(self, vehicle: Vehicle, n_points: int, closed: bool,
+                 transcription: str | Transcription = "trapezoidal",
+                 options: SolverOptions | None = None):
+        t0 = time.perf_counter()
+        self.vehicle = vehicle
+        self.closed = bool(closed)
+        self.m = int(n_points)
+        self.n = self.m if self.closed else self.m - 1
+        self.transcription = make_transcription(transcription)
+        self.options = options or SolverOptions()
+        self.model = build_model(vehicle)
+        veh, mg = vehicle, vehicle.mass * G
+        opti = ca.Opti()
+        self.opti = opti
+        # parameters
+        self.P_kappa = opti.parameter(1, self.m)
+        self.P_h = opti.parameter(1, self.n)
+        self.P_wl = opti.parameter(1, self.m)
+        self.P_wr = opti.parameter(1, self.m)
+        self.P_plo = opti.parameter(2)
+        self.P_phi = opti.parameter(2)
+        self.P_v0 = opti.parameter()
+        self.P_vref = opti.parameter()  # not used in constraints: kept for scaling notes
+        self.P_tref = opti.parameter()
+        # scales (fixed at build: order-one variables for the car's speed range)
+        vref = max(5.0, min(ph.top_speed(veh), 80.0))
+        self.sx = np.array([vref, 1.0, 0.2])
+        self.su = np.array([1.0, mg, mg, 0.05])
+        self.p_scale = np.array([veh.driveline.final_drive, veh.driveline.motor_ratio])
+        ps = opti.variable(2)
+        self.p_var = ps
+        p = ca.diag(self.p_scale) @ ps
+        self.p = p
+        opti.subject_to(opti.bounded(self.P_plo, p, self.P_phi))
+        dis = self.transcription.discretise(opti, self.model.ode, self.n, self.closed,
+                                            self.sx, self.su, p, self.P_h, self.P_kappa,
+                                            self.P_wl, self.P_wr)
+        self.dis = dis
+        xp, up = dis.x_path, dis.u_path
+        half = 0.5 * veh.width
+        opti.subject_to(ca.vec(dis.g_path) <= 0)
+        opti.subject_to(ca.vec(xp[1, :] - (dis.wl_path - half)) <= 0)
+        opti.subject_to(ca.vec(-(dis.wr_path - half) - xp[1, :]) <= 0)
+        xn = dis.x_nodes
+        opti.subject_to(ca.vec(xn[1, :] - (self.P_wl - half)) <= 0)
+        opti.subject_to(ca.vec(-(self.P_wr - half) - xn[1, :]) <= 0)
+        opti.subject_to(opti.bounded(0.0, ca.vec(up[0, :]), 1.0))
+        opti.subject_to(opti.bounded(0.0, ca.vec(up[2, :]) / mg, 4.0 * veh.tyre.mu_x))
+        opti.subject_to(opti.bounded(-1.2, ca.vec(xn[2, :]), 1.2))
+        opti.subject_to(ca.vec(xn[0, :]) >= 0)
+        if not self.closed:
+            opti.subject_to(xn[0, 0] == self.P_v0)
+        # objective: lap time, scaled, plus a tiny smoothing of the controls
+        T = ca.sum2(dis.dt)
+        self.T = T
+        du = ca.diff(dis.u_nodes, 1, 1) if not self.closed else \
+            ca.horzcat(dis.u_nodes[:, 1:], dis.u_nodes[:, 0]) - dis.u_nodes
+        reg = 1e-6 * (ca.sumsqr(du[0, :]) + ca.sumsqr(du[1, :] / mg) + ca.sumsqr(du[2, :] / mg)
+                      + ca.sumsqr(du[3, :] / 0.05)) / self.n + 1e-4 * ca.sum2(
+            dis.u_nodes[2, :] / mg) / self.n
+        self.reg = reg
+        opti.minimize(T / self.P_tref + reg)
+        opti.solver("ipopt", self.options.casadi())
+        self.build_time = time.perf_counter() - t0
+
+    # ------------------------------------------------------------------ solving
+    def set_solver_options(self, options: SolverOptions) -> None:
+        """Replace the Ipopt options (rebuilds the solver, not the problem)."""
+        self.options = options
+        self.opti.solver("ipopt", options.casadi())
+
+    def _set_track(self, track: Track) -> Track:
+        tr = track if track.n == self.m else _resample_to(track, self.m)
+        if tr.closed != self.closed:
+            raise ValueError("track closed flag does not match the problem")
+        o = self.opti
+        o.set_value(self.P_kappa, tr.kappa.reshape(1, -1))
+        o.set_value(self.P_h, tr.ds.reshape(1, -1))
+        o.set_value(self.P_wl, tr.w_left.reshape(1, -1))
+        o.set_value(self.P_wr, tr.w_right.reshape(1, -1))
+        return tr
+
+    def solve(self, track: Track, final_drive: float | tuple[float, float],
+              motor_ratio: float | tuple[float, float], guess: LapResult,
+              v0: float = 0.0) -> LapResult:
+        """Solve on ``track`` with ratios fixed (a number) or free (a ``(lo, hi)`` pair).
+
+        Parameters
+        ----------
+        track : Track
+            Resampled to the problem's size if needed.
+        final_drive, motor_ratio : float or (float, float)
+            A fixed value, or bounds for a free ratio.
+        guess : LapResult
+            Initial guess (QSS or an earlier OCP result) on the same track.
+        v0 : float
+            Start speed (m/s) of an open lap.
+
+        Returns
+        -------
+        LapResult
+            ``success`` False, with Ipopt's status, if it did not converge.
+        """
+        t0 = time.perf_counter()
+        tr = self._set_track(track)
+        veh = self.vehicle
+        o = self.opti
+        lo, hi = [], []
+        for val in (final_drive, motor_ratio):
+            a, b = (val, val) if np.isscalar(val) else val
+            lo.append(float(a))
+            hi.append(float(b))
+        o.set_value(self.P_plo, lo)
+        o.set_value(self.P_phi, hi)
+        o.set_value(self.P_v0, float(v0))
+        o.set_value(self.P_vref, float(self.sx[0]))
+        o.set_value(self.P_tref, float(tr.length / self.sx[0]))
+        # guess
+        xg, ug, pg = _guess_arrays(veh, tr, guess)
+        pg = np.clip(pg, lo, hi)
+        self.dis.set_guess(o, xg, ug)
+        o.set_initial(self.p_var, pg / self.p_scale)
+        try:
+            sol = o.solve()
+            stats = sol.stats()
+            getv = sol.value
+            ok = True
+        except RuntimeError as exc:
+            try:
+                stats = o.stats()
+            except RuntimeError:  # failed before Ipopt started
+                stats = {"return_status": f"solver_error: {str(exc).splitlines()[-1]}"}
+            getv = o.debug.value
+            ok = False
+        status = str(stats.get("return_status", "unknown"))
+        success = ok and bool(stats.get("success", False))
+        iters = int(stats.get("iter_count", -1))
+        t_solve = time.perf_counter() - t0
+        res_stats = {"iterations": iters, "solve_time_s": t_solve,
+                     "ipopt_time_s": float(stats.get("t_wall_total", math.nan)),
+                     "build_time_s": self.build_time, "n_points": self.m,
+                     "transcription": repr(self.transcription)}
+        try:
+            ch, params, lap = self._extract(getv, tr)
+        except Exception as exc:  # values unusable (NaN) after a failure
+            ch, params, lap = {}, {"final_drive": math.nan, "motor_ratio": math.nan}, math.nan
+            status = f"{status} ({exc})"
+            success = False
+        msg = "optimal lap found" if success else (
+            f"Ipopt did not converge: {status}; the lap time is not valid")
+        return LapResult("ocp", success, status, msg, lap if success else math.nan, ch,
+                         params, res_stats, track_name=tr.name, vehicle_name=veh.name)
+
+    def _extract(self, getv: Any, tr: Track) -> tuple[dict, dict, float]:
+        veh = self.vehicle
+        x = np.atleast_2d(np.asarray(getv(self.dis.x_nodes)))
+        u = np.atleast_2d(np.asarray(getv(self.dis.u_nodes)))
+        p = np.asarray(getv(self.p)).ravel()
+        dt = np.asarray(getv(self.dis.dt)).ravel()
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(u)) and np.all(np.isfinite(dt))):
+            raise ValueError("non-finite solution values")
+        fd, mr = float(p[0]), float(p[1])
+        v, n, xi = x
+        e, fm, fb, c = u
+        out = self.model.outputs.map(self.m)(x, u, ca.repmat(ca.DM(p), 1, self.m),
+                                             tr.kappa.reshape(1, -1))
+        fe, fx, fy, ell, ax = (np.asarray(a).ravel() for a in out)
+        t = np.concatenate([[0.0], np.cumsum(dt)])[: self.m]
+        lap = float(np.sum(dt))
+        psi_c = tr.heading
+        ch = {
+            "s": tr.s.copy(), "t": t, "v": v, "ax": ax, "ay": v**2 * c, "kappa": c,
+            "gear": ph.engine_gear(v, fd, veh), "engine_speed": ph.engine_speed(v, fd, veh),
+            "motor_speed": ph.motor_speed(v, fd, mr, veh) if veh.motor else np.zeros(self.m),
+            "engine_force": fe, "motor_force": fm, "brake_force": fb,
+            "ellipse": ell, "n": n, "xi": xi,
+            "x": tr.x - n * np.sin(psi_c), "y": tr.y + n * np.cos(psi_c), "psi": psi_c + xi,
+            "battery_power": ph.motor_electrical_power(fm, v, veh),
+            "fuel_power": ph.engine_fuel_power(fe, v, veh),
+        }
+        tot = fe + np.maximum(fm, 0.0)
+        ch["engine_share"] = np.divide(fe, tot, out=np.zeros_like(fe), where=tot > 1e-9)
+        ch["motor_share"] = np.divide(np.maximum(fm, 0.0), tot, out=np.zeros_like(fe),
+                                      where=tot > 1e-9)
+        return ch, {"final_drive": fd, "motor_ratio": mr}, lap
+
+
+def _resample_to(track: Track, m: int) -> Track:
+    ds = track.length / (m if track.closed else m - 1)
+    tr = track.resample(ds)
+    if tr.n != m:  # rounding: force the count
+        from dataclasses import replace
+
+        s_new = np.linspace(0.0, track.length, m, endpoint=not track.closed)
+        per = track.closed
+
+        def f(a: np.ndarray) -> np.ndarray:
+            if per:
+                return np.interp(s_new, np.append(track.s, track.length), np.append(a, a[0]))
+            return np.interp(s_new, track.s, a)
+        tr = replace(track, s=s_new, kappa=f(track.kappa), w_left=f(track.w_left),
+                     w_right=f(track.w_right), x=f(track.x), y=f(track.y))
+    return tr
+
+
+def _guess_arrays(veh: Vehicle, tr: Track, guess: LapResult) -> tuple[np.ndarray, np.ndarray,
+                                                                       np.ndarray]:
+    """Initial guess on the problem's nodes from a lap result (QSS or OCP)."""
+    ch = guess.channels
+    s = ch["s"]
+    L = tr.length
+
+    def at(name: str, default: float = 0.0) -> np.ndarray:
+        if name not in ch:
+            return np.full(tr.n, default)
+        if tr.closed:
+            return np.interp(tr.s, np.append(s, L), np.append(ch[name], ch[name][0]))
+        return np.interp(tr.s, s, ch[name])
+
+    fd = guess.params.get("final_drive", veh.driveline.final_drive)
+    mr = guess.params.get("motor_ratio", veh.driveline.motor_ratio)
+    v = np.maximum(at("v"), 0.5)
+    if not tr.closed:
+        v[0] = max(at("v")[0], 0.0)
+    n = np.clip(at("n"), -tr.w_right, tr.w_left)
+    xi = at("xi")
+    fe_max = ph.engine_force_max(v, fd, veh)
+    e = np.clip(np.divide(at("engine_force"), fe_max, out=np.zeros_like(v),
+                          where=fe_max > 1e-9), 0.0, 1.0)
+    c = at("kappa") if "kappa" in ch else tr.kappa
+    xg = np.vstack([v, n, xi])
+    ug = np.vstack([e, at("motor_force"), np.maximum(at("brake_force"), 0.0), c])
+    return xg, ug, np.array([fd, mr], dtype=float)

@@ -1,0 +1,592 @@
+"""The ``hybridlap`` command line.
+
+Subcommands
+-----------
+``qss``
+    One quasi-steady-state lap: ``hybridlap qss --vehicle paper --track paper_800m``.
+``track``
+    ``track list`` (bundled circuits) and ``track info TRACK`` (figures, and the effect
+    of curvature smoothing on the minimum radius and on the QSS lap time).
+``vehicle``
+    ``vehicle list`` and ``vehicle show NAME|PATH [--set k=v]``.
+``ocp``, ``batch``
+    Forwarded to ``ocp.cli.main(argv)`` and ``studies.batch.main(argv)``.
+
+Bad input (a vehicle or track file, an option) prints one line
+``hybridlap: error: <message>`` to stderr and exits with status 2; a lap the solver
+cannot complete exits with status 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import importlib
+import json
+import math
+import os
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from .errors import InputError
+
+PROG = "hybridlap"
+
+#: subcommands handed to another module's ``main(argv)``: name -> (module, help)
+FORWARDED: dict[str, tuple[str, str]] = {
+    "ocp": ("ocp.cli", "minimum-time optimal control lap (see 'hybridlap ocp --help')"),
+    "batch": ("studies.batch", "run a batch of jobs (see 'hybridlap batch --help')"),
+}
+
+
+class _UsageError(Exception):
+    """An argparse error, re-raised so that :func:`main` prints one line."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """ArgumentParser that raises instead of printing usage and exiting."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        """Raise :class:`_UsageError` with argparse's message."""
+        raise _UsageError(f"{message} (see '{self.prog} --help')")
+
+
+# ---------------------------------------------------------------------------------
+# helpers
+# ---------------------------------------------------------------------------------
+def parse_sets(items: Sequence[str] | None) -> dict[str, str]:
+    """Parse repeated ``--set key=value`` options into an override dict.
+
+    Parameters
+    ----------
+    items : sequence of str
+        Each ``"dotted.path=value"``; the value is parsed by the vehicle loader.
+
+    Returns
+    -------
+    dict
+        ``{"dotted.path": "value"}`` in the order given (a later key wins).
+
+    Raises
+    ------
+    InputError
+        If an item has no ``=`` or an empty key.
+    """
+    out: dict[str, str] = {}
+    for item in items or ():
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or not key or not value.strip():
+            raise InputError(f"expected key=value (e.g. driveline.final_drive=12), "
+                             f"got {item!r}", "--set")
+        out[key] = value.strip()
+    return out
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
+    return v
+
+
+def _nonneg(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(v) and v >= 0):
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
+    return v
+
+
+def _jsonable(value: Any) -> Any:
+    """Return ``value`` with numpy scalars made plain and non-finite floats as None."""
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if hasattr(value, "item") and callable(value.item):  # numpy scalar
+        value = value.item()
+    if isinstance(value, bool) or value is None or isinstance(value, str):
+        return value
+    if isinstance(value, int):
+        return int(value)
+    try:
+        f = float(value)
+    except (TypeError, ValueError):
+        return str(value)
+    return f if math.isfinite(f) else None
+
+
+def _default_start(track: Any) -> str:
+    return "flying" if track.closed else "standing"
+
+
+def _load_track(name: str, ds: float | None = None, smoothing: float | None = None) -> Any:
+    from . import load_track
+
+    return load_track(name, ds=ds, smoothing=smoothing)
+
+
+# ---------------------------------------------------------------------------------
+# qss
+# ---------------------------------------------------------------------------------
+def qss_summary(result: Any) -> dict[str, Any]:
+    """Return the JSON summary of a QSS lap (``hybridlap qss --json``).
+
+    Parameters
+    ----------
+    result : LapResult
+        The lap.
+
+    Returns
+    -------
+    dict
+        ``result.summary()`` with at least ``solver``, ``success``, ``lap_time_s`` (s),
+        ``n_points``, ``top_speed_mps``, ``min_speed_mps`` (m/s), ``final_drive`` and
+        ``motor_ratio`` (-). Non-finite numbers are None.
+    """
+    out = dict(result.summary())
+    ok = bool(result.success)
+    out.setdefault("solver", result.solver)
+    out["success"] = ok
+    out["lap_time_s"] = float(result.lap_time) if ok else None
+    out.setdefault("n_points", int(len(result.channels.get("s", []))))
+    out["top_speed_mps"] = float(result.top_speed) if ok else None
+    out["min_speed_mps"] = float(result.min_speed) if ok else None
+    for k in ("final_drive", "motor_ratio"):
+        out[k] = float(result.params[k]) if k in result.params else None
+    return _jsonable(out)
+
+
+def _speed_plot(result: Any, path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 4))
+    try:
+        ax.plot(result.channels["s"], result.channels["v"], lw=1.2, label="speed")
+        vtop = result.stats.get("vtop_mps")
+        if isinstance(vtop, float) and math.isfinite(vtop):
+            ax.axhline(vtop, color="0.5", ls="--", lw=0.8,
+                       label=f"straight-line top speed {vtop:.2f} m/s")
+        ax.legend(loc="lower right", fontsize="small")
+        ax.set_xlabel("distance s (m)")
+        ax.set_ylabel("speed v (m/s)")
+        ax.set_title(title)
+        ax.grid(True, alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(path, dpi=120)
+    finally:
+        plt.close(fig)
+
+
+def _write_out(result: Any, summary: dict[str, Any], out: Path, title: str) -> list[Path]:
+    from .result import CHANNELS
+
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        paths = [out / "channels.csv", out / "speed.png", out / "summary.json"]
+        frame = result.to_frame()
+        frame.to_csv(paths[0], index=False)
+        if result.success and len(result.channels.get("s", [])):
+            _speed_plot(result, paths[1], title)
+        else:
+            paths.pop(1)
+        units = {c: CHANNELS.get(c, ("", ""))[0] for c in frame.columns}
+        body = dict(summary, channel_units=units)
+        paths[-1].write_text(json.dumps(body, indent=2, allow_nan=False) + "\n",
+                             encoding="utf-8")
+    except OSError as exc:
+        raise InputError(f"cannot write output: {exc.strerror or exc}", str(out),
+                         "--out") from None
+    return paths
+
+
+def cmd_qss(args: argparse.Namespace) -> int:
+    """Run one QSS lap and print (or write) the result."""
+    import qss
+
+    from . import load_vehicle
+
+    veh = load_vehicle(args.vehicle, overrides=parse_sets(args.set))
+    track = _load_track(args.track, ds=args.ds)
+    start = args.start or _default_start(track)
+    result = qss.solve(veh, track, start=start, v0=args.v0)
+    summary = qss_summary(result)
+    summary.setdefault("start", start)
+    if args.out is not None:
+        title = f"{veh.name} on {track.name}: " + (
+            f"{result.lap_time:.3f} s" if result.success else "failed")
+        written = _write_out(result, summary, Path(args.out), title)
+    else:
+        written = []
+    if args.json:
+        print(json.dumps(summary, allow_nan=False))
+    else:
+        _print_qss(summary, track, start)
+        for p in written:
+            print(f"wrote {p}")
+    if not result.success:
+        print(f"{PROG}: qss failed: {result.status}: {result.message}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _print_qss(s: dict[str, Any], track: Any, start: str) -> None:
+    def num(v: Any, fmt: str) -> str:
+        return "n/a" if v is None else format(v, fmt)
+
+    print(f"vehicle       {s.get('vehicle', '')}")
+    print(f"track         {track.name} ({track.length:.1f} m, "
+          f"{'closed' if track.closed else 'open'}, {track.n} points)")
+    print(f"start         {start}")
+    print(f"gearing       final drive {s['final_drive']:g}, motor ratio {s['motor_ratio']:g}")
+    print(f"lap time      {num(s['lap_time_s'], '.3f')}" + (" s" if s["lap_time_s"] else ""))
+    print(f"speed         {num(s['min_speed_mps'], '.2f')} to "
+          f"{num(s['top_speed_mps'], '.2f')} m/s")
+    print(f"status        {s['status']}: {s['message']}")
+
+
+# ---------------------------------------------------------------------------------
+# track
+# ---------------------------------------------------------------------------------
+def cmd_track_list(args: argparse.Namespace) -> int:
+    """List the bundled circuits with their length and whether they are closed."""
+    from . import bundled_tracks
+
+    names = bundled_tracks()
+    if not names:
+        print("no bundled circuits")
+        return 0
+    width = max(len(n) for n in names)
+    print(f"{'name':<{width}}  {'length (m)':>10}  closed  file")
+    for name, path in names.items():
+        try:
+            tr = _load_track(name)
+            length, closed = f"{tr.length:10.1f}", "yes" if tr.closed else "no"
+        except InputError as exc:  # a broken bundled file must not hide the others
+            length, closed = f"{'error':>10}", str(exc)
+        print(f"{name:<{width}}  {length}  {closed:<6}  {Path(path).name}")
+    return 0
+
+
+def _lap_time(track: Any) -> tuple[float, str]:
+    import qss
+
+    from . import load_vehicle
+
+    res = qss.solve(load_vehicle("paper"), track, start=_default_start(track))
+    return (res.lap_time if res.success else math.nan), res.status
+
+
+def smoothing_effect(name: str, ds: float | None = None,
+                     smoothing: float | None = None) -> dict[str, Any]:
+    """Measure how curvature smoothing changes a track's minimum radius and lap time.
+
+    Parameters
+    ----------
+    name : str
+        Bundled track name or path.
+    ds : float, optional
+        Spacing (m) passed to the loader.
+    smoothing : float, optional
+        An extra smoothing (m, RMS lateral deviation) to compare, besides none and the
+        loader's default.
+
+    Returns
+    -------
+    dict
+        ``applies`` (False for formats that carry curvature directly), ``default_m``,
+        and ``rows``: a list of dicts with ``smoothing_m``, ``min_radius_m`` (m),
+        ``lap_time_s`` (s, the paper car's QSS lap, NaN if it fails) and
+        ``change_pct`` (% against the default).
+    """
+    base = _load_track(name, ds=ds)
+    if "smoothing_m" not in base.meta:
+        return {"applies": False, "default_m": None, "rows": []}
+    default = float(base.meta["smoothing_m"])
+    levels: list[tuple[str, float | None]] = [("none", 0.0), ("default", None)]
+    if smoothing is not None and not math.isclose(smoothing, default) and smoothing != 0:
+        levels.append(("given", smoothing))
+    rows = []
+    for label, sm in levels:
+        tr = base if sm is None else _load_track(name, ds=ds, smoothing=sm)
+        t, status = _lap_time(tr)
+        rows.append({"label": label, "smoothing_m": default if sm is None else sm,
+                     "min_radius_m": tr.info()["min_radius_m"], "lap_time_s": t,
+                     "status": status})
+    t_def = rows[1]["lap_time_s"]
+    for r in rows:
+        r["change_pct"] = 100.0 * (r["lap_time_s"] - t_def) / t_def if t_def > 0 else math.nan
+    return {"applies": True, "default_m": default, "rows": rows}
+
+
+def cmd_track_info(args: argparse.Namespace) -> int:
+    """Print a track's figures and the effect of curvature smoothing."""
+    track = _load_track(args.track, ds=args.ds, smoothing=args.smoothing)
+    info = track.info()
+    lines = [
+        ("name", info["name"], ""),
+        ("source", info.get("source") or "-", ""),
+        ("closed", "yes" if info["closed"] else "no", ""),
+        ("length", f"{info['length_m']:.2f}", "m"),
+        ("closure gap", f"{info['closure_gap_m']:.3f}", "m (input, before closing)"),
+        ("min radius", f"{info['min_radius_m']:.2f}", "m"),
+        ("width", f"{info['width_min_m']:.2f} to {info['width_max_m']:.2f}", "m (edge to edge)"),
+        ("points", f"{info['points']}", ""),
+        ("spacing", f"{info['spacing_m']:.3f}", "m (mean)"),
+    ]
+    known = {"name", "source", "closed", "length_m", "closure_gap_m", "min_radius_m",
+             "width_min_m", "width_max_m", "points", "spacing_m"}
+    for k, v in info.items():
+        if k not in known and isinstance(v, int | float | str | bool):
+            label, _, unit = k.rpartition("_")
+            if unit not in ("m", "deg", "s", "mps") or not label:
+                label, unit = k, ""
+            lines.append((label.replace("_", " "),
+                          f"{v:g}" if isinstance(v, float) else str(v), unit))
+    for label, value, unit in lines:
+        print(f"{label:<18}{value} {unit}".rstrip())
+    eff = smoothing_effect(args.track, ds=args.ds, smoothing=args.smoothing)
+    print()
+    if not eff["applies"]:
+        fmt = track.meta.get("format", "this")
+        print(f"curvature smoothing: not applicable (the {fmt} format gives curvature "
+              "directly)")
+        return 0
+    print(f"curvature smoothing (default {eff['default_m']:g} m RMS lateral deviation); "
+          "QSS lap of the 'paper' car:")
+    print(f"  {'smoothing (m)':>13}  {'min radius (m)':>14}  {'lap time (s)':>12}  "
+          f"{'change (%)':>10}")
+    for r in eff["rows"]:
+        t = "failed" if not math.isfinite(r["lap_time_s"]) else f"{r['lap_time_s']:.3f}"
+        pct = "n/a" if not math.isfinite(r["change_pct"]) else f"{r['change_pct']:+.2f}"
+        print(f"  {r['smoothing_m']:>13g}  {r['min_radius_m']:>14.2f}  {t:>12}  {pct:>10}"
+              f"  ({r['label']})")
+    return 0
+
+
+# ---------------------------------------------------------------------------------
+# vehicle
+# ---------------------------------------------------------------------------------
+_FILE_UNITS = {"rpm": "rpm", "wh": "Wh", "deg": "deg", "s": "deg/s"}
+
+
+def _file_unit(f: dataclasses.Field) -> str:
+    md = f.metadata
+    if md.get("scale", 1.0) == 1.0:
+        return md.get("unit", "")
+    suffix = (md.get("toml") or f.name).rsplit("_", 1)[-1]
+    return _FILE_UNITS.get(suffix, suffix)
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, float):
+        return format(v, ".12g")  # hide unit-conversion round-off (rpm, Wh, deg)
+    return str(v)
+
+
+def vehicle_toml(veh: Any) -> str:
+    """Return a vehicle's resolved parameters as commented TOML (file units).
+
+    The text loads back with :func:`hybridlap.load_vehicle` to the same vehicle; each
+    key's comment gives its unit and meaning from the field metadata.
+    """
+    from .params import Vehicle
+
+    data = veh.to_dict()
+
+    def block(cls: type, d: dict[str, Any]) -> list[str]:
+        lines = []
+        for f in dataclasses.fields(cls):
+            if f.metadata.get("section") is not None:
+                continue
+            key = f.metadata.get("toml") or f.name
+            if key not in d:
+                lines.append(f"# {key}: not set ({f.metadata.get('desc', '')})")
+                continue
+            unit = _file_unit(f)
+            lines.append(f"{key} = {_toml_value(d[key])}  # {unit}: {f.metadata.get('desc')}")
+        return lines
+
+    out = block(Vehicle, data)
+    for f in dataclasses.fields(Vehicle):
+        sub = f.metadata.get("section")
+        if sub is None:
+            continue
+        out.append("")
+        if f.name not in data:
+            out.append(f"# [{f.name}]: absent")
+            continue
+        out.append(f"[{f.name}]")
+        out.extend(block(sub, data[f.name]))
+    return "\n".join(out) + "\n"
+
+
+def cmd_vehicle_list(args: argparse.Namespace) -> int:
+    """List the bundled vehicles with mass and power sources."""
+    from . import bundled_vehicles, load_vehicle
+
+    names = bundled_vehicles()
+    width = max((len(n) for n in names), default=4)
+    print(f"{'name':<{width}}  {'mass (kg)':>9}  power sources")
+    for name in names:
+        try:
+            v = load_vehicle(name)
+            src = " + ".join(p for p, x in (("engine", v.engine), ("motor", v.motor))
+                             if x is not None)
+            print(f"{name:<{width}}  {v.mass:9.1f}  {src}")
+        except InputError as exc:
+            print(f"{name:<{width}}  {'error':>9}  {exc}")
+    return 0
+
+
+def cmd_vehicle_show(args: argparse.Namespace) -> int:
+    """Print a vehicle's resolved parameters (TOML with units)."""
+    from . import load_vehicle
+
+    veh = load_vehicle(args.vehicle, overrides=parse_sets(args.set))
+    sys.stdout.write(vehicle_toml(veh))
+    return 0
+
+
+# ---------------------------------------------------------------------------------
+# forwarded subcommands
+# ---------------------------------------------------------------------------------
+def _forward(command: str, argv: list[str]) -> int:
+    module, _ = FORWARDED[command]
+    try:
+        mod = importlib.import_module(module)
+    except ModuleNotFoundError as exc:
+        if exc.name and module.startswith(exc.name):
+            raise InputError(f"the '{command}' command is not available in this "
+                             f"installation (module {module} is missing)") from None
+        raise
+    entry: Callable[[list[str]], Any] | None = getattr(mod, "main", None)
+    if entry is None:
+        raise InputError(f"the '{command}' command is not available "
+                         f"({module} has no main(argv))")
+    rc = entry(argv)
+    return 0 if rc is None else int(rc)
+
+
+# ---------------------------------------------------------------------------------
+# parser and entry point
+# ---------------------------------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    """Build the ``hybridlap`` argument parser."""
+    from . import __version__
+
+    p = _Parser(prog=PROG, description="Minimum-lap-time toolkit for small hybrid race cars.")
+    p.add_argument("--version", action="version", version=f"{PROG} {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    q = sub.add_parser("qss", help="one quasi-steady-state lap",
+                       description="Simulate one lap by the quasi-steady-state method.")
+    q.add_argument("--vehicle", required=True, metavar="NAME|PATH",
+                   help="bundled vehicle name (see 'vehicle list') or TOML file")
+    q.add_argument("--track", required=True, metavar="NAME|PATH",
+                   help="bundled circuit name (see 'track list') or track file")
+    q.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a vehicle parameter by dotted path, in file units "
+                        "(e.g. driveline.final_drive=12); repeatable")
+    q.add_argument("--start", choices=("flying", "standing", "paper"), default=None,
+                   help="flying lap (default on closed tracks), standing start (default "
+                        "on open ones) or the paper's 1st-gear 3,500 rpm start")
+    q.add_argument("--v0", type=_nonneg, default=None, metavar="M_S",
+                   help="start speed (m/s) of an open lap")
+    q.add_argument("--ds", type=_positive, default=None, metavar="M",
+                   help="resample the track to this spacing (m)")
+    q.add_argument("--json", action="store_true", help="print one JSON object")
+    q.add_argument("--out", default=None, metavar="DIR",
+                   help="write channels.csv, speed.png and summary.json to DIR")
+    q.set_defaults(func=cmd_qss)
+
+    t = sub.add_parser("track", help="bundled circuits and track figures")
+    tsub = t.add_subparsers(dest="track_command", metavar="ACTION", required=True)
+    tl = tsub.add_parser("list", help="list the bundled circuits")
+    tl.set_defaults(func=cmd_track_list)
+    ti = tsub.add_parser("info", help="a track's figures and the effect of smoothing")
+    ti.add_argument("track", metavar="TRACK", help="bundled circuit name or track file")
+    ti.add_argument("--ds", type=_positive, default=None, metavar="M",
+                    help="spacing (m)")
+    ti.add_argument("--smoothing", type=_nonneg, default=None, metavar="M",
+                    help="curvature smoothing (m, RMS lateral deviation of the spline) "
+                         "for point-based formats; default: the loader's")
+    ti.set_defaults(func=cmd_track_info)
+
+    v = sub.add_parser("vehicle", help="bundled vehicles and their parameters")
+    vsub = v.add_subparsers(dest="vehicle_command", metavar="ACTION", required=True)
+    vl = vsub.add_parser("list", help="list the bundled vehicles")
+    vl.set_defaults(func=cmd_vehicle_list)
+    vs = vsub.add_parser("show", help="print the resolved parameters with units")
+    vs.add_argument("vehicle", metavar="NAME|PATH", help="bundled vehicle name or TOML file")
+    vs.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a parameter by dotted path; repeatable")
+    vs.set_defaults(func=cmd_vehicle_show)
+
+    for name, (_, help_text) in FORWARDED.items():
+        f = sub.add_parser(name, help=help_text, add_help=False)
+        f.add_argument("args", nargs=argparse.REMAINDER)
+    return p
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the ``hybridlap`` command line.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        Arguments without the program name; default ``sys.argv[1:]``.
+
+    Returns
+    -------
+    int
+        0 on success, 1 if the solver failed, 2 for bad input.
+    """
+    args_list = list(sys.argv[1:] if argv is None else argv)
+    try:
+        if args_list and args_list[0] in FORWARDED:
+            return _forward(args_list[0], args_list[1:])
+        parser = build_parser()
+        try:
+            args = parser.parse_args(args_list)
+        except SystemExit as exc:  # --help / --version
+            return int(exc.code or 0) if not isinstance(exc.code, str) else 2
+        return int(args.func(args))
+    except (InputError, _UsageError) as exc:
+        print(f"{PROG}: error: {_one_line(str(exc))}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # e.g. `hybridlap track info X | head`
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+        except (OSError, ValueError):  # pragma: no cover - stdout not a real file
+            pass
+        return 141
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

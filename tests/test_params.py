@@ -1,0 +1,272 @@
+"""Vehicle parameters: bad input names file, line and field; dotted paths; round trips."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import qss
+from hybridlap import InputError, Vehicle, bundled_vehicles, load_vehicle, vehicle_from_dict
+from hybridlap.params import RPM
+
+PAPER_TOML = bundled_vehicles()["paper"].read_text(encoding="utf-8")
+
+
+def _write(tmp_path: Path, text: str, name: str = "car.toml") -> Path:
+    p = tmp_path / name
+    p.write_text(text, encoding="utf-8")
+    return p
+
+
+def _line_of(text: str, pattern: str) -> int:
+    """1-based line number of the first line matching ``pattern`` (regex)."""
+    for i, line in enumerate(text.splitlines(), start=1):
+        if re.search(pattern, line):
+            return i
+    raise AssertionError(f"{pattern!r} not in the text")
+
+
+def _edit(old: str, new: str) -> str:
+    assert PAPER_TOML.count(old) == 1, old
+    return PAPER_TOML.replace(old, new)
+
+
+def _error(path: Path, **kw) -> InputError:
+    with pytest.raises(InputError) as info:
+        load_vehicle(path, **kw)
+    return info.value
+
+
+# --------------------------------------------------------------------- bad files
+# (name, edit of paper.toml, line pattern in the edited file or None, field, expected text)
+BAD_FILES = [
+    ("unknown_key", ("mu_y = 1.5", "mu_y = 1.5\ngrip_bonus = 2.0"), r"^grip_bonus",
+     "[tyre] grip_bonus", r"unknown key 'grip_bonus'.*expected one of: .*mu_x"),
+    ("negative_mass", ("mass = 369.7 ", "mass = -369.7 "), r"^mass = -369\.7",
+     "mass", r"expected a number > 0 \(kg\), got -369\.7"),
+    ("zero_tyre_radius", ("radius = 0.128", "radius = 0.0"), r"^radius = 0\.0",
+     "[tyre] radius", r"expected a number > 0 \(m\)"),
+    ("gears_not_decreasing", ("ratios = [2.642, 1.812,", "ratios = [1.812, 2.642,"),
+     r"^ratios", "[gearbox] ratios", r"strictly decreasing"),
+    ("torque_table_order", ("speed_rpm = [3000, 3500, 4000,", "speed_rpm = [3000, 4000, 3500,"),
+     r"^speed_rpm", "[engine] speed_rpm", r"strictly increasing \(rpm\)"),
+    ("torque_table_length", ("torque_nm = [15.0, 16.0, ", "torque_nm = [16.0, "),
+     r"^torque_nm", "[engine] torque_nm", r"8 values for 9 speeds.*one torque \(N\*m\)"),
+    ("string_for_number", ("primary = 3.12", 'primary = "three"'), r"^primary",
+     "[gearbox] primary", r"expected a number .*got 'three'"),
+    ("number_for_bool", ("regen = true ", "regen = 1 "), r"^regen", "[driveline] regen",
+     r"expected true or false, got 1"),
+    ("text_in_list", ("ratios = [2.642, 1.812,", 'ratios = [2.642, "x",'), r"^ratios",
+     "[gearbox] ratios", r"expected a list of numbers"),
+    ("efficiency_above_one", ("efficiency = 0.90 ", "efficiency = 1.5 "),
+     r"^efficiency = 1\.5", "[driveline] efficiency", r"expected a number <= 1"),
+    ("bad_shift_rule", ('shift = "rpm"', 'shift = "auto"'), r"^shift =", "[gearbox] shift",
+     r"expected 'best' or 'rpm'"),
+]
+
+
+@pytest.mark.parametrize("case", BAD_FILES, ids=[c[0] for c in BAD_FILES])
+def test_bad_vehicle_file_names_file_line_field_and_expectation(tmp_path, case):
+    name, (old, new), line_pat, field, expected = case
+    text = _edit(old, new)
+    path = _write(tmp_path, text, f"{name}.toml")
+    err = _error(path)
+    msg = str(err)
+    assert err.source == str(path)
+    assert str(path) in msg
+    assert field in msg, msg
+    line = _line_of(text, line_pat)
+    assert f"line {line}:" in msg, msg
+    assert re.search(expected, msg), msg
+
+
+def test_missing_required_key_is_named_with_unit(tmp_path):
+    path = _write(tmp_path, _edit("mass = 369.7 ", "# mass removed "))
+    msg = str(_error(path))
+    assert str(path) in msg
+    assert "missing required key 'mass'" in msg
+    assert "kg" in msg
+
+
+def test_missing_required_key_in_section(tmp_path):
+    path = _write(tmp_path, _edit("mu_x = 1.4 ", "# no mu_x "))
+    msg = str(_error(path))
+    assert str(path) in msg and "[tyre] mu_x" in msg and "missing required key" in msg
+
+
+def test_missing_required_section(tmp_path):
+    text = re.sub(r"\[tyre\].*?\n\n", "", PAPER_TOML, flags=re.S)
+    assert "[tyre]" not in text
+    msg = str(_error(_write(tmp_path, text)))
+    assert "missing required section [tyre]" in msg
+
+
+def test_no_power_source(tmp_path):
+    text = re.sub(r"\[(engine|gearbox|motor)\].*?\n\n", "", PAPER_TOML, flags=re.S)
+    msg = str(_error(_write(tmp_path, text)))
+    assert "at least one power source" in msg
+
+
+def test_invalid_toml_names_file_and_line(tmp_path):
+    text = _edit("mass = 369.7 ", "mass = 369.7.1 ")
+    path = _write(tmp_path, text)
+    msg = str(_error(path))
+    assert str(path) in msg and "not valid TOML" in msg
+    assert f"line {_line_of(text, r'^mass = ')}" in msg
+
+
+def test_missing_file_lists_bundled_names(tmp_path):
+    msg = str(_error(tmp_path / "nope.toml"))
+    assert "nope.toml" in msg and "paper" in msg and "fs_combustion" in msg
+
+
+# --------------------------------------------------------------------- overrides
+@pytest.mark.parametrize("path, fragment", [
+    ("driveline.fnal_drive", "unknown parameter 'fnal_drive'; expected one of: efficiency, "
+                             "final_drive"),
+    ("engin.rev_limit_rpm", "unknown section 'engin'"),
+    ("mass.value", "unknown section 'mass'"),
+    ("driveline", "unknown parameter 'driveline'"),
+])
+def test_unknown_set_path(path, fragment):
+    with pytest.raises(InputError) as info:
+        load_vehicle("paper", {path: "3"})
+    msg = str(info.value)
+    assert info.value.source == "--set"
+    assert path in msg and fragment in msg, msg
+
+
+@pytest.mark.parametrize("path, value, fragment", [
+    ("mass", "-5", "mass: expected a number > 0 (kg), got -5"),
+    ("mass", "heavy", "mass: expected a number (kg), got 'heavy'"),
+    ("gearbox.ratios", "[1.0, 2.0]", "[gearbox] ratios: gear ratios must be strictly decreasing"),
+    ("engine.rev_limit_rpm", "2000", "[engine] rev_limit_rpm: must be above idle_speed_rpm"),
+    ("driveline.regen", "maybe", "[driveline] regen: expected true or false"),
+])
+def test_bad_override_value_is_validated(path, value, fragment):
+    with pytest.raises(InputError) as info:
+        load_vehicle("paper", {path: value})
+    msg = str(info.value)
+    assert "paper.toml" in msg and "overrides" in msg
+    assert fragment in msg, msg
+
+
+def test_override_api_forms_agree():
+    a = load_vehicle("paper", {"driveline.final_drive": 12})
+    b = load_vehicle("paper", **{"driveline.final_drive": 12})
+    c = load_vehicle("paper", driveline__final_drive="12")
+    d = load_vehicle("paper").with_({"driveline.final_drive": "12.0"})
+    assert a == b == c == d
+    assert a.driveline.final_drive == 12.0
+    assert a != load_vehicle("paper")
+
+
+def test_rpm_key_is_stored_in_rad_per_s(paper):
+    v = paper.with_({"engine.rev_limit_rpm": 9000})
+    assert v.engine.rev_limit == pytest.approx(9000 * 2 * math.pi / 60, rel=1e-12)
+    assert v.get("engine.rev_limit_rpm") == v.engine.rev_limit  # get returns SI
+    assert v.get("engine.rev_limit") == v.engine.rev_limit
+    assert v.to_dict()["engine"]["rev_limit_rpm"] == pytest.approx(9000)
+    # the SI field name takes SI values
+    w = paper.with_({"engine.rev_limit": 9000 * RPM})
+    assert w.engine.rev_limit == pytest.approx(v.engine.rev_limit, rel=1e-12)
+    # a list in rpm is converted element-wise
+    speeds = paper.to_dict()["engine"]["speed_rpm"]
+    x = paper.with_({"engine.speed_rpm": [s + 1.0 for s in speeds[:-1]] + [speeds[-1]]})
+    assert x.engine.speed[0] == pytest.approx((speeds[0] + 1.0) * RPM)
+
+
+def test_get_dotted_paths(paper):
+    assert paper.get("mass") == paper.mass
+    assert paper.get("driveline.final_drive") == paper.driveline.final_drive
+    assert paper.get("gearbox.ratios") == paper.gearbox.ratios
+    assert paper.get("battery.capacity_wh") == pytest.approx(1540.0 * 3600.0)
+    with pytest.raises(InputError, match="unknown parameter 'nope'"):
+        paper.get("tyre.nope")
+    ev = paper.with_({})  # no-op copy
+    assert ev is paper
+
+
+def test_with_leaves_original_and_revalidates(paper):
+    v = paper.with_({"driveline.final_drive": 7, "driveline.motor_ratio": 5})
+    assert (v.driveline.final_drive, v.driveline.motor_ratio) == (7.0, 5.0)
+    assert paper.driveline.final_drive == pytest.approx(3.145)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        paper.mass = 1.0  # type: ignore[misc]
+    with pytest.raises(InputError):
+        paper.with_({"driveline.final_drive": 0})
+
+
+# --------------------------------------------------------------------- round trips
+@pytest.mark.parametrize("name", sorted(bundled_vehicles()))
+def test_to_dict_round_trip(name):
+    veh = load_vehicle(name)
+    again = vehicle_from_dict(veh.to_dict(), source="round trip")
+    assert again == veh
+    assert again.to_dict() == veh.to_dict()
+
+
+def test_round_trip_with_overrides(paper):
+    v = paper.with_({"engine.rev_limit_rpm": 9500, "battery.capacity_wh": 1000,
+                     "chassis.max_steer_deg": 20})
+    again = vehicle_from_dict(v.to_dict())
+    assert again == v
+    assert again.chassis.max_steer == pytest.approx(math.radians(20))
+
+
+def test_every_field_has_unit_and_description():
+    def walk(cls):
+        for f in dataclasses.fields(cls):
+            sub = f.metadata.get("section")
+            if sub is not None:
+                yield from walk(sub)
+            else:
+                yield cls, f
+
+    seen = list(walk(Vehicle))
+    assert len(seen) > 30
+    for cls, f in seen:
+        assert f.metadata.get("unit"), (cls.__name__, f.name)
+        assert f.metadata.get("desc"), (cls.__name__, f.name)
+
+
+# --------------------------------------------------------------------- power sources
+def _ev_text() -> str:
+    text = re.sub(r"\[(engine|gearbox)\].*?\n\n", "", PAPER_TOML, flags=re.S)
+    return text.replace('name = "paper"', 'name = "paper_ev"')
+
+
+def test_engine_only_car_loads_and_laps(oval_track):
+    veh = load_vehicle("fs_combustion")
+    assert veh.motor is None and veh.engine is not None
+    res = qss.solve(veh, oval_track())
+    assert res.success, res.message
+    assert res.lap_time > 0
+    assert np.all(res.channels["motor_force"] == 0)
+    assert np.max(res.channels["engine_force"]) > 0
+    assert np.all(res.channels["gear"] >= 1)
+
+
+def test_ev_loads_and_laps(tmp_path, oval_track):
+    veh = load_vehicle(_write(tmp_path, _ev_text(), "ev.toml"))
+    assert veh.engine is None and veh.gearbox is None and veh.motor is not None
+    res = qss.solve(veh, oval_track())
+    assert res.success, res.message
+    assert res.lap_time > 0
+    assert np.all(res.channels["engine_force"] == 0)
+    assert np.max(res.channels["motor_force"]) > 0
+    assert np.all(res.channels["motor_share"][res.channels["motor_force"] > 0] == 1.0)
+    # the hybrid (same car plus an engine) is never slower than its EV part
+    hybrid = qss.solve(load_vehicle("paper"), oval_track())
+    assert hybrid.lap_time <= res.lap_time * (1 + 1e-9)
+
+
+def test_ev_rejects_gearbox_keys_via_set(tmp_path):
+    path = _write(tmp_path, _ev_text(), "ev.toml")
+    with pytest.raises(InputError, match="gearbox"):
+        load_vehicle(path, {"gearbox.primary": 3})

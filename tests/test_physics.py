@@ -1,0 +1,286 @@
+"""The shared physics against closed forms: tyre, cornering, powertrain, top speed."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.optimize import brentq
+
+import hybridlap
+from hybridlap import physics as ph
+from hybridlap.params import RPM, G
+
+
+def _paper(**ov) -> hybridlap.Vehicle:
+    return hybridlap.load_vehicle("paper", ov)
+
+
+def _ellipse_residual(v: float, kappa: float, veh: hybridlap.Vehicle) -> float:
+    """(R(v)/(mu_x Fz))^2 + (m v^2 kappa/(mu_y Fz))^2 - 1, written out from the parameters."""
+    rho, cd, cl = veh.aero.air_density, veh.aero.cd_a, veh.aero.cl_a
+    fz = veh.mass * G + 0.5 * rho * cl * v**2
+    res = 0.5 * rho * cd * v**2 + veh.tyre.rolling_resistance * fz
+    fy = veh.mass * v**2 * kappa
+    return (res / (veh.tyre.mu_x * fz)) ** 2 + (fy / (veh.tyre.mu_y * fz)) ** 2 - 1.0
+
+
+# ------------------------------------------------------------------ tyre and cornering
+@pytest.mark.parametrize("radius", [5.0, 9.125, 20.0, 80.0])
+def test_cornering_speed_without_aero_is_sqrt_mu_g_r(radius):
+    veh = _paper(**{"aero.cd_a": 0.0, "aero.cl_a": 0.0, "tyre.rolling_resistance": 0.0})
+    v = ph.cornering_speed(np.array([1.0 / radius, -1.0 / radius]), veh)
+    assert v == pytest.approx(math.sqrt(veh.tyre.mu_y * G * radius), rel=1e-12)
+
+
+@pytest.mark.parametrize("cl_a", [0.0, 1.5, 4.0])
+@pytest.mark.parametrize("radius", [4.0, 9.125, 30.0, 150.0])
+def test_cornering_speed_solves_the_ellipse_with_resistance(radius, cl_a):
+    veh = _paper(**{"aero.cl_a": cl_a})
+    k = 1.0 / radius
+    v = float(ph.cornering_speed(np.array([k]), veh)[0])
+    vs = np.linspace(1e-3, 1000.0, 100001)
+    if np.all(_ellipse_residual(vs, k, veh) < 0):  # downforce outgrows the lateral load
+        assert veh.aero.cl_a > 0 and np.isinf(v)
+        return
+    exact = brentq(_ellipse_residual, 1e-6, 1000.0, args=(k, veh), xtol=1e-14, rtol=1e-15)
+    assert v == pytest.approx(exact, rel=1e-10)
+    # resistance is what is left of the ellipse: the longitudinal force left equals R(v)
+    assert ph.tyre_fx_max(v, k, veh) == pytest.approx(ph.resistance(v, veh), rel=1e-6)
+    # drag and rolling make it slower than the frictionless-drive circle
+    assert v < math.sqrt(veh.tyre.mu_y * ph.normal_load(v, veh) / (veh.mass * k))
+
+
+def test_cornering_speed_unlimited_on_a_straight_without_drag():
+    veh = _paper(**{"aero.cd_a": 0.0, "tyre.rolling_resistance": 0.0})
+    assert np.isinf(ph.cornering_speed(np.array([0.0]), veh)[0])
+    # with drag, even a straight has a grip limit: drag uses all of mu_x Fz
+    veh = _paper()
+    v = float(ph.cornering_speed(np.array([0.0]), veh)[0])
+    assert ph.resistance(v, veh) == pytest.approx(veh.tyre.mu_x * ph.normal_load(v, veh),
+                                                  rel=1e-9)
+
+
+def test_ellipse_usage_and_tyre_fx_max_agree():
+    veh = _paper(**{"aero.cl_a": 2.0})
+    v, k = 8.0, 1.0 / 15.0
+    fx = ph.tyre_fx_max(v, k, veh)
+    assert ph.ellipse_usage(fx, veh.mass * v**2 * k, v, veh) == pytest.approx(1.0, rel=1e-12)
+    assert ph.normal_load(v, veh) == pytest.approx(veh.mass * G + 0.5 * 1.1 * 2.0 * v**2)
+
+
+# ------------------------------------------------------------------ engine and gearbox
+def _engine_only(shift: str = "best", shift_rpm: float | None = None) -> hybridlap.Vehicle:
+    d = hybridlap.load_vehicle("paper").to_dict()
+    d.pop("motor")
+    d["gearbox"]["shift"] = shift
+    d["gearbox"].pop("shift_speed_rpm", None)
+    if shift_rpm is not None:
+        d["gearbox"]["shift_speed_rpm"] = shift_rpm
+    return hybridlap.vehicle_from_dict(d, source="test")
+
+
+def test_engine_torque_idle_floor_and_rev_limit():
+    veh = _paper()
+    e = veh.engine
+    w = np.array([0.0, 0.5 * e.idle_speed, e.idle_speed, 8000 * RPM, e.rev_limit,
+                  e.rev_limit * 1.001])
+    t = ph.engine_torque(w, veh)
+    t_idle = np.interp(e.idle_speed, e.speed, e.torque)
+    np.testing.assert_allclose(t, [t_idle, t_idle, t_idle, 24.0, 21.96, 0.0], rtol=1e-12)
+
+
+def _brute_force_best(u: np.ndarray, veh: hybridlap.Vehicle) -> tuple[np.ndarray, np.ndarray]:
+    e, gb, r, eta = veh.engine, veh.gearbox, veh.tyre.radius, veh.driveline.efficiency
+    gears, forces = [], []
+    for ui in u:
+        best_g, best_f = 0, 0.0
+        for g, ratio in enumerate(gb.ratios, start=1):
+            w = ui * gb.primary * ratio / r
+            if w > e.rev_limit * (1 + 1e-12):
+                continue
+            f = np.interp(max(w, e.idle_speed), e.speed, e.torque) * gb.primary * ratio * eta / r
+            if f > best_f:
+                best_g, best_f = g, f
+        gears.append(best_g)
+        forces.append(best_f)
+    return np.array(gears), np.array(forces)
+
+
+def test_best_gear_is_the_max_force_gear():
+    veh = _engine_only("best")
+    u_max = veh.engine.rev_limit * veh.tyre.radius / (veh.gearbox.primary * veh.gearbox.ratios[-1])
+    u = np.linspace(0.0, 1.02 * u_max, 1531)
+    gear, force = ph.gear_choice(u, veh)
+    g_ref, f_ref = _brute_force_best(u, veh)
+    np.testing.assert_allclose(force, f_ref, rtol=1e-12, atol=1e-9)
+    assert np.all(gear == g_ref)
+    assert np.all(gear[u > u_max * (1 + 1e-9)] == 0)
+    assert set(gear[u < u_max]) == set(range(1, 7))
+    # engine_force_max is fd * G(v fd), G tabulated every du: exact to interpolation (next
+    # to a kink of the torque table) away from a gear change, which is smeared over one step
+    du = float(np.diff(ph.engine_tables(veh).force.x[:2])[0])
+    smooth = (u < u_max) & (ph.gear_choice(u - du, veh)[0] == gear) & (
+        ph.gear_choice(u + du, veh)[0] == gear)
+    fd = 7.0
+    np.testing.assert_allclose(ph.engine_force_max(u[smooth] / fd, fd, veh),
+                               fd * force[smooth], rtol=2e-4)
+
+
+@pytest.mark.parametrize("shift_rpm", [6000.0, 8000.0, 10000.0])
+def test_rpm_rule_upshifts_at_shift_speed(shift_rpm):
+    veh = _engine_only("rpm", shift_rpm)
+    gb, r = veh.gearbox, veh.tyre.radius
+    w_shift = shift_rpm * RPM
+    for g in range(1, len(gb.ratios)):  # 1st .. 5th: up-shift where gear g reaches w_shift
+        u_sw = w_shift * r / (gb.primary * gb.ratios[g - 1])
+        gear, _ = ph.gear_choice(np.array([u_sw * (1 - 1e-6), u_sw * (1 + 1e-6)]), veh)
+        assert list(gear) == [g, g + 1]
+    # engine speed never passes the shift speed below top gear; top gear runs to the rev limit
+    fd = 5.0
+    v = np.linspace(0.0, 14.0, 4001)
+    gear = ph.engine_gear(v, fd, veh)
+    w = ph.engine_speed(v, fd, veh)
+    assert np.all(np.diff(gear[gear > 0]) >= 0)
+    assert np.all(w[(gear > 0) & (gear < 6)] <= w_shift * (1 + 1e-9))
+    assert np.all(w[gear > 0] <= veh.engine.rev_limit * (1 + 1e-9))
+    assert np.all(w[gear > 0] >= veh.engine.idle_speed)
+    assert gear[-1] == 0  # past the rev limit in 6th: no engine
+
+
+def test_engine_speed_formula():
+    veh = _paper()
+    fd, v = 4.0, np.array([2.0, 5.0, 8.0])
+    gear = ph.engine_gear(v, fd, veh)
+    ratio = np.asarray(veh.gearbox.ratios)[gear - 1]
+    w = v / veh.tyre.radius * veh.gearbox.primary * ratio * fd
+    np.testing.assert_allclose(ph.engine_speed(v, fd, veh), np.maximum(w, veh.engine.idle_speed))
+
+
+# ------------------------------------------------------------------ motor
+def test_motor_voltage_scaling():
+    m = _paper().motor
+    assert m.scale == pytest.approx(77.0 / 96.0)
+    assert m.power_limit == pytest.approx(30000.0 * 77.0 / 96.0)
+    assert m.speed_zero_torque == pytest.approx(5000 * RPM * 77.0 / 96.0)
+    assert m.max_speed == pytest.approx(5000 * RPM)
+
+
+def test_motor_envelope_closed_form():
+    m = _paper().motor
+    w0, p, tpk, fade = m.speed_zero_torque, m.power_limit, m.peak_torque, m.fade
+    w_base = p / tpk  # corner speed: torque limit -> power limit
+    w = np.array([0.0, 0.5 * w_base, w_base, 0.5 * (w_base + w0 * (1 - fade)),
+                  w0 * (1 - fade), w0 * (1 - 0.5 * fade), w0, 1.2 * w0])
+    expected = np.minimum(tpk, p / np.maximum(w, 1e-300))
+    expected *= np.clip((w0 - w) / (fade * w0), 0.0, 1.0)
+    np.testing.assert_allclose(ph.motor_torque_max(w, m), expected, rtol=1e-12, atol=1e-12)
+    assert ph.motor_torque_max(np.array([w0 * (1 - 0.5 * fade)]), m)[0] == pytest.approx(
+        0.5 * p / (w0 * (1 - 0.5 * fade)))
+    # peak power is reached, never exceeded
+    ws = np.linspace(1.0, w0, 20001)
+    pw = ph.motor_torque_max(ws, m) * ws
+    assert pw.max() == pytest.approx(p, rel=1e-9)
+
+
+def test_motor_wheel_forces_and_regeneration():
+    veh = _paper()
+    fd, mr = 3.145, 2.0
+    v = np.array([1.0, 5.0, 9.0])
+    wm = ph.motor_speed(v, fd, mr, veh)
+    np.testing.assert_allclose(wm, v / veh.tyre.radius * mr * fd)
+    t = ph.motor_torque_max(wm, veh.motor)
+    eta, r = veh.driveline.efficiency, veh.tyre.radius
+    np.testing.assert_allclose(ph.motor_force_max(v, fd, mr, veh), t * mr * fd * eta / r)
+    np.testing.assert_allclose(ph.regen_force_max(v, fd, mr, veh), t * mr * fd / (eta * r))
+    no_regen = _paper(**{"driveline.regen": False})
+    assert np.all(ph.regen_force_max(v, fd, mr, no_regen) == 0.0)
+    np.testing.assert_allclose(ph.drive_force_max(v, fd, mr, veh),
+                               ph.engine_force_max(v, fd, veh) + ph.motor_force_max(v, fd, mr,
+                                                                                    veh))
+    assert ph.speed_cap(fd, mr, veh) == pytest.approx(5000 * RPM * r / (mr * fd))
+
+
+def test_motor_table_alternative_matches_envelope():
+    env = _paper()
+    m = env.motor
+    w_rpm = np.linspace(0.0, m.speed_zero_torque / RPM, 801)
+    t = ph.motor_torque_max(w_rpm * RPM, m)
+    tab = _paper(**{"motor.table_speed_rpm": w_rpm.tolist(),
+                    "motor.table_torque_nm": t.tolist()})
+    assert tab.motor.speed_zero_torque == pytest.approx(m.speed_zero_torque)
+    w = np.linspace(0.0, 1.3 * m.speed_zero_torque, 3001)
+    # piecewise-linear interpolation of a 801-point sampling: error << 0.1 N*m
+    np.testing.assert_allclose(ph.motor_torque_max(w, tab.motor), ph.motor_torque_max(w, m),
+                               atol=0.05)
+    v = np.linspace(0.0, 12.0, 200)
+    np.testing.assert_allclose(ph.drive_force_max(v, 3.145, 2.0, tab),
+                               ph.drive_force_max(v, 3.145, 2.0, env), atol=0.5)
+
+
+def test_motor_table_zero_beyond_and_flat_below():
+    veh = _paper(**{"motor.table_speed_rpm": [500.0, 2000.0, 4000.0],
+                    "motor.table_torque_nm": [90.0, 60.0, 40.0]})
+    m = veh.motor
+    w = np.array([0.0, 300 * RPM, 500 * RPM, 3000 * RPM, 4000 * RPM, 4000 * RPM * 1.001,
+                  9000 * RPM])
+    np.testing.assert_allclose(ph.motor_torque_max(w, m), [90, 90, 90, 50, 40, 0, 0],
+                               atol=1e-9)
+
+
+def test_casadi_backend_matches_numpy():
+    ca = pytest.importorskip("casadi")
+    for veh in (_paper(),
+                _paper(**{"motor.table_speed_rpm": [500.0, 2000.0, 4000.0],
+                          "motor.table_torque_nm": [90.0, 60.0, 40.0]})):
+        fd, mr = 4.0, 3.0
+        x = ca.MX.sym("v")
+        f = ca.Function("f", [x], [ph.drive_force_max(x, fd, mr, veh, ph.CA),
+                                   ph.regen_force_max(x, fd, mr, veh, ph.CA),
+                                   ph.tyre_fx_max(x, 0.05, veh, ph.CA)])
+        v = np.linspace(0.0, 12.0, 157)
+        out = [np.array(o).ravel() for o in f.map(len(v))(v.reshape(1, -1))]
+        np.testing.assert_allclose(out[0], ph.drive_force_max(v, fd, mr, veh), rtol=1e-9,
+                                   atol=1e-9)
+        np.testing.assert_allclose(out[1], ph.regen_force_max(v, fd, mr, veh), rtol=1e-9,
+                                   atol=1e-9)
+        np.testing.assert_allclose(out[2], ph.tyre_fx_max(v, 0.05, veh), rtol=1e-12)
+
+
+# ------------------------------------------------------------------ top speed and power
+@pytest.mark.parametrize("fd,mr", [(1.0, 2.0), (3.145, 2.0), (12.0, 2.0), (12.0, 1.1),
+                                   (30.0, 15.0), (1.0, 1.0)])
+def test_top_speed_is_where_drive_stops_beating_resistance(fd, mr):
+    veh = _paper()
+    vt = ph.top_speed(veh, fd, mr)
+    cap = ph.speed_cap(fd, mr, veh)
+    assert 0.0 < vt <= cap
+    below = np.linspace(0.0, vt * (1 - 1e-6), 2001)
+    assert np.all(ph.drive_force_max(below, fd, mr, veh) > ph.resistance(below, veh))
+    if vt < cap * (1 - 1e-9):  # not capped: the net force changes sign at vt
+        above = vt * (1 + 1e-6)
+        assert ph.drive_force_max(np.array(above), fd, mr, veh) <= ph.resistance(above, veh)
+
+
+def test_top_speed_limits_by_case():
+    veh = _paper()
+    r, gb = veh.tyre.radius, veh.gearbox
+    # the paper's gearing: capped by the motor's mechanical 5,000 rpm
+    assert ph.top_speed(veh, 3.145, 2.0) == pytest.approx(ph.speed_cap(3.145, 2.0, veh),
+                                                          rel=1e-12)
+    # mr = 1.1: the motor fades out first, the engine's rev limit in 6th binds
+    u_max = veh.engine.rev_limit * r / (gb.primary * gb.ratios[-1])
+    assert ph.top_speed(veh, 12.0, 1.1) == pytest.approx(u_max / 12.0, rel=1e-3)
+    # the car cannot move when drive at standstill is below rolling resistance
+    assert ph.top_speed(veh, 0.05, 0.5) == 0.0
+
+
+def test_power_channels():
+    veh = _paper()
+    f, v = np.array([100.0, -100.0, 0.0]), np.array([10.0, 10.0, 10.0])
+    eta = veh.driveline.efficiency * veh.motor.efficiency
+    np.testing.assert_allclose(ph.motor_electrical_power(f, v, veh),
+                               [1000.0 / eta, -1000.0 * eta, 0.0])
+    np.testing.assert_allclose(ph.engine_fuel_power(np.array([100.0]), np.array([10.0]), veh),
+                               1000.0 / (veh.driveline.efficiency * 0.35))
