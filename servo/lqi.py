@@ -17,9 +17,11 @@ decide how it is used here:
 2. The three drive inputs ``T_e``, ``T_m`` and ``F_b`` act along one direction (they
    all make longitudinal wheel force), so ``B`` has rank 2. Two effective inputs
    cannot hold three integrals at zero: with ``C`` picking ``(x_dot, y, psi)`` the
-   augmented system loses one more rank at ``s = 0`` (the yaw integral is, to first
-   order, the lateral offset divided by speed). The integral action therefore acts on
-   ``(x_dot, y)``; the yaw error stays in the proportional part of the feedback.
+   augmented system loses one more rank at the eigenvalue 0 (the yaw integral is, to
+   first order, the lateral offset divided by speed; in steady state the body yaw is
+   not free but set by the sideslip the tyres need). The integral action therefore
+   acts on ``(x_dot, y)``; the yaw error stays in the proportional part of the
+   feedback, against a body-heading reference corrected by the steady-state sideslip.
 
 The LQR is designed on the virtual inputs ``(F_x, delta_f)`` (total longitudinal
 wheel force and steer), ``B_v = B T`` with ``T`` the allocation's linear map at the

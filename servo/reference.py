@@ -246,10 +246,9 @@ def _build(result: LapResult, track: Track, smooth: int = 1) -> Reference:
     kap_tr = np.asarray(track.kappa, dtype=float)
     if closed:
         ts_e = np.append(ts, track.length)
-        psi_c = np.interp(grid, ts_e, np.append(psi_c_tr, psi_c_tr[0]
-                                                + (psi_c_tr[-1] - psi_c_tr[0])
-                                                + (psi_c_tr[-1] - psi_c_tr[-2])))
-        # closed heading: the last point continues the unwrapped heading by one step
+        # back at the start, the unwrapped heading has turned a whole number of times
+        turns = round((2 * psi_c_tr[-1] - psi_c_tr[-2] - psi_c_tr[0]) / (2 * math.pi))
+        psi_c = np.interp(grid, ts_e, np.append(psi_c_tr, psi_c_tr[0] + 2 * math.pi * turns))
         kappa_c = np.interp(grid, ts_e, np.append(kap_tr, kap_tr[0]))
     else:
         psi_c = np.interp(grid, ts, psi_c_tr)

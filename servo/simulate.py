@@ -118,7 +118,8 @@ class ServoOptions:
     off_track : float
         Stop when the car is this far (m) beyond a track edge.
     v_min : float
-        Lowest start speed (m/s), and a car slower than half of it has stalled.
+        Lowest speed the servo starts from (m/s; a standing-start reference is joined
+        where it reaches it); a car slower than half of it has stalled.
     force_offset : float
         A constant longitudinal force (N) added to the plant and unknown to the
         controller (a mis-modelled drag or a grade): what integral action removes.
@@ -375,11 +376,39 @@ class ClosedLoop:
         dd = min(max(dd, -ch.max_steer_rate), ch.max_steer_rate)
         return [*xdot, dd, zvd, znd]
 
+    def operating_point(self, s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Return the reference state (6,) and feed-forward input (4,) at ``s`` (m).
+
+        ``SingleTrack.linearize(*loop.operating_point(s))`` gives eqs. 3-4 at that
+        point of the reference.
+        """
+        from .allocation import allocate
+
+        rv, rn, rnd, rxi, rr, dff, fff = self.reference_at(s)
+        a = allocate(self.model, rv, fff, split=self.opt.split)
+        return (np.array([s, rv, rn, rnd, rxi, rr]),
+                np.array([a.t_e, a.t_m, a.f_b, dff]))
+
+    def start(self) -> tuple[float, float]:
+        """Return where the closed loop starts: ``(s0, t0)`` in m and s.
+
+        At ``s = 0``, unless the reference is slower than ``v_min`` there (a standing
+        start): then at the first point where it reaches ``v_min``, and the
+        reference's own time to that point ``t0`` is added to the lap time.
+        """
+        ref = self.ref
+        fast = np.nonzero(ref.v >= self.opt.v_min)[0]
+        if fast.size == 0:
+            raise InputError(f"the reference never reaches {self.opt.v_min:g} m/s; the "
+                             "servo needs a moving car", where="v")
+        i = int(fast[0])
+        return float(ref.s[i]), float(ref.t[i] - ref.t[0])
+
     def initial_state(self) -> np.ndarray:
-        """Return the reference state at ``s = 0`` (speed >= ``v_min``), integrals zero."""
-        rv, rn, rnd, rxi, rr, dff, _ = self.reference_at(0.0)
-        rv = max(rv, self.opt.v_min)
-        return np.array([0.0, rv, rn, rnd, rxi, rr, dff, 0.0, 0.0])
+        """Return the reference state at the start (:meth:`start`), integrals zero."""
+        s0, _ = self.start()
+        rv, rn, rnd, rxi, rr, dff, _ = self.reference_at(s0)
+        return np.array([s0, max(rv, self.opt.v_min), rn, rnd, rxi, rr, dff, 0.0, 0.0])
 
     # ---------------------------------------------------------------- run
     def run(self, y0: np.ndarray | None = None, t_max: float | None = None) -> ServoResult:
@@ -440,10 +469,14 @@ class ClosedLoop:
         else:
             success, status, message = False, "timeout", (
                 f"the lap did not finish in {t_max:.1f} s (s = {ys[-1, 0]:.1f} m)")
-        ch = self._record(ts, ys)
-        lap_time = float(ts[-1]) if success else math.nan
+        s0, t0 = self.start()
+        if y0[0] != s0:
+            t0 = 0.0
+        ch = self._record(ts + t0, ys)
+        lap_time = float(ts[-1]) + t0 if success else math.nan
         stats = self._stats(ch, success)
         stats.update(run_time_s=run_time, nfev=self.nfev, steps=int(len(ts)),
+                     start_s=float(y0[0]), start_time_s=t0,
                      method=opt.method, reference_solver=self.ref.solver,
                      n_gain_speeds=int(len(self.schedule.speeds)))
         if success:

@@ -192,10 +192,14 @@ def run_chunk(chunk: dict[str, Any]) -> list[dict[str, Any]]:
     Returns
     -------
     list of dict
-        One journal row (outputs and timings) per task, with its ``key``. A task that
-        raises or whose solver fails gives a ``failed`` row; nothing is lost.
+        One journal row (outputs and timings) per task, with its ``key`` and the
+        worker's ``version`` of hybridlap. A task that raises or whose solver fails
+        gives a ``failed`` row; nothing is lost.
     """
     setup_worker()
+    import hybridlap
+
+    version = hybridlap.__version__
     solver = chunk["solver"]
     opts = chunk["options"]
     notify = _STATE["notify"]
@@ -219,7 +223,8 @@ def run_chunk(chunk: dict[str, Any]) -> list[dict[str, Any]]:
         except Exception as exc:  # noqa: BLE001 - recorded as a failed task
             row = _error_outputs(exc)
         row.update(key=key, started_at=t0, finished_at=time.time(),
-                   wall_time=time.perf_counter() - w0, worker=_STATE["ident"])
+                   wall_time=time.perf_counter() - w0, worker=_STATE["ident"],
+                   version=version)
         out.append(row)
     return out
 

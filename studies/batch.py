@@ -279,6 +279,13 @@ class Runner:
     # --------------------------------------------------------------- recording
     def _record(self, task: Task, row: dict[str, Any]) -> None:
         full = dict(row)
+        ver = full.pop("version", hybridlap.__version__)
+        if ver != hybridlap.__version__:  # a cluster worker with other code: not valid
+            full.update(status="failed", success=False, lap_time=None,
+                        solver_status="version_mismatch",
+                        message=f"the worker runs hybridlap {ver}, this client "
+                        f"{hybridlap.__version__}; install the same version on the workers "
+                        "and rerun with --resume --retry-failed")
         full.update(key=task.key, job=self.job.name, solver=task.solver,
                     vehicle=task.vehicle_label, circuit=task.circuit.label,
                     params=json.dumps(task.params, sort_keys=True), inputs=task.inputs_json,
@@ -459,19 +466,16 @@ class Runner:
 
     def _chunk_error(self, ch: Chunk, exc: BaseException, queue: deque[Chunk]) -> None:
         """Handle a chunk that failed outside the solver (Dask KilledWorker, pickling)."""
-        if len(ch.tasks) > 1:  # split it: find the task at fault
-            for t in ch.tasks:
-                self.crashes[t.key] = self.crashes.get(t.key, 0)
+        if len(ch.tasks) > 1:  # split it to find the task at fault
             for c in reversed(make_chunks(ch.tasks, 1)):
                 queue.appendleft(c)
             return
         t = ch.tasks[0]
-        n = self.crashes.get(t.key, 0) + 1
-        self.crashes[t.key] = n
-        if n >= 2:
+        if self.crashes.get(t.key, 0) >= 1:  # its retry failed too
             self._record_crash(t, f"the task failed twice outside the solver "
                                f"({type(exc).__name__}: {exc})")
         else:
+            self.crashes[t.key] = 1
             queue.appendleft(ch)
 
 
@@ -508,9 +512,12 @@ def export_table(journal: Journal, job: Job | None, out_dir: Path, fmt: str) -> 
 
 
 def _run_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=PROG, description="Run a batch job (a TOML job file) "
-                                "into a resumable SQLite journal. 'status JOURNAL' "
-                                "summarizes a journal.")
+    p = argparse.ArgumentParser(
+        prog=PROG, usage=f"{PROG} JOB.toml [options]\n       {PROG} status JOURNAL [--json]",
+        description="Run a batch job (a TOML job file) into a resumable SQLite journal; "
+        "'status JOURNAL' summarizes a journal.",
+        epilog="Example jobs: studies/jobs/. Exit status: 0 when every task is in the "
+        "journal (failed tasks included), 130 when interrupted, 2 for bad input.")
     p.add_argument("job", help="the job file (TOML); see studies/jobs/")
     p.add_argument("--workers", type=int, default=None,
                    help="worker processes (default: the CPUs available)")
@@ -668,6 +675,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except InputError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
+    except SystemExit as exc:  # argparse: --help or a usage error
+        return exc.code if isinstance(exc.code, int) else 2
 
 
 if __name__ == "__main__":

@@ -1195,23 +1195,26 @@ def _summary(study: Study, f: dict[str, Any]) -> str:
     cp, cr = study.case(main, "paper").optimum, study.case(main, racing)
     g12 = {round(r["fd"], 6): r for r in f["gearings"]}[12.0]
     lines = [
-        f"- The paper finds FD 12, MR 2 best on its 800 m circuit. With its own Table 3 "
+        f"- The paper finds FD 12, MR 2 best on its 800 m circuit. With the car's data "
         f"(tyre radius {study.vehicle.tyre.radius:g} m) FD 12, MR 2 tops out at "
         f"{g12['v_top']:.2f} m/s ({g12['limit']}) and needs {_f(g12['t_paper'], '.1f')} s "
         f"on `{main.name}`; our best in the paper's ranges is {_gear(cp)} (paper start).",
     ]
     if cr.extended is not None and cr.extended.success:
         lines.append(
-            f"- That optimum sits on the lower edge of the paper's ranges. Searching below "
-            f"them ({racing} lap): {_gear(cr.extended)}, "
-            f"{cr.optimum.lap_time - cr.extended.lap_time:.3f} s faster than the edge.")
+            f"- The {racing} lap's optimum sits on the lower edge of the paper's ranges "
+            f"({_gear(cr.optimum)}). Searching below them: {_gear(cr.extended)}, "
+            f"{cr.optimum.lap_time - cr.extended.lap_time:.3f} s faster.")
     la12, la30 = f["launch"][1], f["launch"][2]
+    motor = "" if study.vehicle.motor is None else (
+        f"; at MR 15 the tyre takes only {_pct(f['motor'][2]['share'])} of the motor's "
+        f"low-speed force, and the motor's speed limit caps the car at "
+        f"{f['motor'][2]['v_top']:.1f} m/s")
     lines.append(
-        f"- The paper's qualitative findings hold: FD 12 and FD 30 launch at the same "
-        f"{la12['a0']:.2f} / {la30['a0']:.2f} m/s^2 (the tyre limit, mu_x g - R/m); FD 30 "
-        f"is held at its {f['fd30']['v_top']:.2f} m/s limit; at MR 15 the tyre takes only "
-        f"{_pct(f['motor'][2]['share'])} of the motor's low-speed force, and the motor's "
-        f"speed limit caps the car at {f['motor'][2]['v_top']:.1f} m/s.")
+        f"- The paper's qualitative findings {'hold' if f['same_slope'] else 'partly hold'}:"
+        f" FD 12 and FD 30 launch at {la12['a0']:.2f} / {la30['a0']:.2f} m/s^2 (tyre limit "
+        f"mu_x g - R/m = {la12['a_tyre']:.2f}); FD 30 is held at its "
+        f"{f['fd30']['v_top']:.2f} m/s limit{motor}.")
     if f["moves"]:
         lines.append(
             f"- The optimum moves between circuits: best FD {_f(f['fd_span'][0])} to "
@@ -1310,7 +1313,9 @@ def report_md(study: Study, f: dict[str, Any]) -> str:
          f"force at MR 2 / 5 / 15; top speed {mo[0]['v_top']:.1f} / {mo[1]['v_top']:.1f} / "
          f"{mo[2]['v_top']:.1f} m/s; lap {_f(mo[0]['lap_time'], '.2f')} / "
          f"{_f(mo[1]['lap_time'], '.2f')} / {_f(mo[2]['lap_time'], '.2f')} s",
-         "yes, and worse: the motor's speed limit caps the car"),
+         "yes, and worse: the motor's speed limit caps the car")
+        if veh.motor is not None else
+        ("high motor reduction wasted at the tyre limit", "yes (MR 15)", "no motor", "-"),
         ("the optimum moves between circuits", "(one circuit only)",
          f"flying/standing optimum FD {_f(f['fd_span'][0])} to {_f(f['fd_span'][1])}, "
          f"motor overall ratio MR x FD {_f(f['prod_span'][0])} to "
@@ -1353,7 +1358,8 @@ def report_md(study: Study, f: dict[str, Any]) -> str:
       "has an interior optimum (table below), and the hybrid's optimum lies where the "
       "motor's speed limit, at MR x FD, still allows the circuit's top speed.\n")
     eo_r = f["single_opt"].get("engine_only", {}).get(racing)
-    if eo_r is not None and eo_r.success and veh.motor is not None and cr.optimum.success:
+    if eo_r is not None and eo_r.success and veh.motor is not None and cr.optimum.success \
+            and "motor_ratio=min" in cr.optimum.at_bound:
         cap = ph.speed_cap(eo_r.final_drive, float(mrs[0]), veh)
         w(f"Why the hybrid's optimum sits on the edge of the paper's ranges ({racing} lap): "
           f"the engine alone is best at FD {eo_r.final_drive:.3g}, but there the smallest "
@@ -1385,12 +1391,23 @@ def report_md(study: Study, f: dict[str, Any]) -> str:
       f"both {'are' if la12['traction_limited'] and la30['traction_limited'] else 'are not'}"
       f" traction-limited, as the paper says. FD 1 launches at {la1['a0']:.2f} m/s^2, "
       f"below the tyre limit: its powertrain, not the tyre, limits it.\n")
-    w(f"**FD 30 hits its speed limit**: {f['fd30']['v_top']:.2f} m/s "
-      f"({f['fd30']['limit']}; 6th-gear rev limit {f['fd30']['v_rev6']:.2f} m/s), reached "
-      f"after a few centimetres and held over "
-      f"{100 * f['fd30'].get('at_top_speed', math.nan):.0f} % of the lap.\n")
+    f30 = f["fd30"]
+    reach = ""
+    if f30["tyre_share"] > 0.99:  # traction-limited all the way: v^2 = v0^2 + 2 a s
+        d = (f30["v_top"] ** 2 - f30["v0"] ** 2) / (2.0 * f30["a_tyre"])
+        reach = f"reached within {100 * d:.0f} cm at the tyre limit and "
+    w(f"**FD 30 hits its speed limit**: {f30['v_top']:.2f} m/s "
+      f"({f30['limit']}; 6th-gear rev limit {f30['v_rev6']:.2f} m/s), {reach}held over "
+      f"{100 * f30.get('at_top_speed', math.nan):.0f} % of the lap.\n")
 
     # ------------------------------------------------------------ motor reduction
+    if veh.motor is not None:
+        _motor_section(w, f, fd_star)
+    return _report_tail(study, f, out)
+
+
+def _motor_section(w: Callable[[str], None], f: dict[str, Any], fd_star: float) -> None:
+    mo = f["motor"]
     w(f"## Motor reduction 2, 5 and 15 at FD {fd_star:.3g} (Figure 15)\n")
     w(_table(["MR", "lap, paper start (s)", "top speed (m/s)", "set by",
               "motor force at low speed (N)", "tyre room left by the engine (N)",
@@ -1404,6 +1421,10 @@ def report_md(study: Study, f: dict[str, Any]) -> str:
       "that: with the motor chained to the drive shaft, its mechanical speed limit caps "
       "the car's speed at a lower value the higher the reduction.\n")
 
+
+def _report_tail(study: Study, f: dict[str, Any], out: list[str]) -> str:
+    veh, mrs = study.vehicle, study.motor_ratios
+    w = out.append
     # ------------------------------------------------------------ circuits
     w("## The optimum per circuit\n")
     w("Within the swept ranges, and (flying/standing laps whose optimum sits on a lower "

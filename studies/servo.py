@@ -241,7 +241,7 @@ def write_report(out: Path, veh: Vehicle, track: Track, reference: LapResult, da
     lines = [
         f"# Closed-loop servo lap: {veh.name} on {track.name}",
         "",
-        f"Command: `{PROG} {' '.join(argv)}`",
+        f"Command: `{' '.join([PROG, *argv])}`",
         "",
         f"Reference: **{ref.solver.upper()}** lap ({reference.status}), "
         f"{ref.lap_time:.3f} s; final drive {veh.driveline.final_drive:g}, motor "
@@ -302,6 +302,22 @@ def write_report(out: Path, veh: Vehicle, track: Track, reference: LapResult, da
         f"{100 * st['time_brake_limited_frac']:.1f} |",
         f"| top speed (m/s) | {st['max_speed_mps']:.3f} |",
         "",
+        "Drive-limited time includes running at the speed governor (the motor's "
+        f"mechanical limit, {loop.model.speed_cap:.3f} m/s here) and traction-limited "
+        "acceleration.",
+        "",
+        "## Where the time goes",
+        "",
+        "- The reference is a point-mass lap: all of mu_x Fz drives the car and the tyres "
+        "make lateral force without drag. The single-track car drives its rear wheels "
+        f"only (the rear axle carries {100 * loop.model.wr:.1f} % of the load, no load "
+        "transfer), and its steered front tyre's lateral force has a backward component "
+        "Fy sin(delta). Where the reference accelerates on the whole friction ellipse, "
+        "the car falls behind in speed; at the limit in corners it runs a little wide.",
+        "- The track's curvature steps (straight to arc) cannot be followed by a car "
+        "with yaw inertia; the steer preview takes part of that.",
+        "- A line that touches the edges (the OCP's n = +/-(w - width/2)) leaves no room "
+        "for a lateral error there.",
         "## Controller",
         "",
         f"- LQI on eq. 8 with integral action on (x_dot, y); gains from the CARE at "

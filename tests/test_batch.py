@@ -84,6 +84,9 @@ def children(pid: int) -> list[int]:
     return [int(x) for x in txt.split()]
 
 
+HAVE_CHILDREN = Path(f"/proc/{os.getpid()}/task/{os.getpid()}/children").exists()
+
+
 def alive(pid: int) -> bool:
     try:
         st = Path(f"/proc/{pid}/stat").read_text()
@@ -193,9 +196,11 @@ def test_example_jobs_are_valid():
     gear = load_job(JOBS / "paper_gear_grid.toml", resolve=False)
     assert gear.grid["driveline.final_drive"] == [float(x) for x in range(1, 31)]
     assert gear.grid["driveline.motor_ratio"] == [float(x) for x in range(2, 16)]
-    closed = [n for n in hybridlap.bundled_tracks()
-              if hybridlap.load_track(n).closed]
-    assert sorted(c.label for c in gear.circuits) == sorted(closed)
+    # "bundled:closed" selects every bundled closed circuit, and only those
+    labels = {c.label for c in gear.circuits}
+    assert all(c.track.closed for c in gear.circuits) and "paper_800m" in labels
+    others = set(hybridlap.bundled_tracks()) - labels
+    assert others and not any(hybridlap.load_track(n).closed for n in others)
     o = load_job(JOBS / "ocp_20.toml")
     assert len(o.tasks) == 20 and {t.solver for t in o.tasks} == {"ocp"}
 
@@ -251,6 +256,23 @@ def test_run_records_every_task_and_rerun_skips(small_run, capsys):
     assert js["best"][0]["lap_time"] == best["lap_time"]
 
 
+def test_parquet_export_round_trips(small_run, tmp_path):
+    pytest.importorskip("pyarrow")
+    import pandas as pd
+
+    _, out = small_run
+    jr = Journal(journal_path(out), readonly=True)
+    try:
+        path = batch.export_table(jr, None, tmp_path, "parquet")
+        df = jr.frame()
+    finally:
+        jr.close()
+    back = pd.read_parquet(path)
+    assert list(back.columns) == list(df.columns)
+    assert list(back["key"]) == list(df["key"])
+    assert list(back["lap_time"]) == list(df["lap_time"])
+
+
 def test_failed_task_is_recorded_with_its_message(tmp_path):
     # final drive 0.05 with motor reduction 0.05: the car cannot overcome rolling
     # resistance, so qss returns success=False
@@ -258,15 +280,15 @@ def test_failed_task_is_recorded_with_its_message(tmp_path):
                                          "[0.05, 3.0]").replace("[1.0, 2.0, 5.0]", "[0.05]")
     job = write(tmp_path, text)
     out = tmp_path / "out"
-    assert run([str(job), "--out", str(out), "--workers", "1", "--export", "parquet"]) == 0
-    df = __import__("pandas").read_parquet(out / "results.parquet")
+    assert run([str(job), "--out", str(out), "--workers", "1", "--export", "csv"]) == 0
+    df = __import__("pandas").read_csv(out / "results.csv")
     assert len(df) == 2
     bad = df[df["driveline.final_drive"] == 0.05].iloc[0]
     good = df[df["driveline.final_drive"] == 3.0].iloc[0]
     assert bad["status"] == "failed" and not bad["success"]
     assert bad["solver_status"] == "cannot_move"
     assert "rolling resistance" in bad["message"]
-    assert bad["lap_time"] is None or math.isnan(bad["lap_time"])
+    assert math.isnan(bad["lap_time"])
     assert good["status"] == "ok" and good["lap_time"] > 0
     # failed tasks count as finished; --retry-failed runs them again (same key, one row)
     assert run([str(job), "--out", str(out), "--resume", "--retry-failed"]) == 0
@@ -329,6 +351,65 @@ def test_worker_crash_is_retried_once_then_recorded(tmp_path):
     assert (df.loc[df["key"] != victim.key, "status"] == "ok").all()
 
 
+class RaisingThreadBackend:
+    """In-thread executor whose chunk fails outside the solver for one task (like Dask's
+    KilledWorker or an unpicklable result)."""
+
+    capacity = 2
+    victim = ""
+    calls: list[int] = []
+
+    def __init__(self, workers):
+        from concurrent.futures import ThreadPoolExecutor
+
+        self.ex = ThreadPoolExecutor(2)
+
+    def describe(self):
+        return "threads"
+
+    def _run(self, payload):
+        keys = [k for k, _ in payload["items"]]
+        if self.victim in keys:
+            RaisingThreadBackend.calls.append(len(keys))
+            raise RuntimeError("worker lost")
+        return worker.run_chunk(payload)
+
+    def submit(self, payload):
+        return self.ex.submit(self._run, payload)
+
+    def drain(self):
+        return []
+
+    def restart(self):
+        pass
+
+    def kill(self):
+        self.close()
+
+    def close(self):
+        self.ex.shutdown(wait=True)
+
+
+def test_chunk_failing_outside_the_solver_is_split_retried_then_crashed(tmp_path):
+    job = load_job(write(tmp_path, SMALL.format(chunk=6)))
+    victim = job.tasks[7]
+    RaisingThreadBackend.victim, RaisingThreadBackend.calls = victim.key, []
+    jr = Journal(journal_path(tmp_path / "out"))
+    try:
+        st = batch.Runner(job, jr, RaisingThreadBackend, workers=2, progress=False).run(
+            job.tasks)
+        df = jr.frame().set_index("key")
+    finally:
+        jr.close()
+    # its chunk, then alone, then its one retry
+    calls = RaisingThreadBackend.calls
+    assert len(calls) == 3 and calls[0] == batch.chunk_size(24, 2, 6) > 1
+    assert calls[1:] == [1, 1]
+    assert st.crashed == 1 and st.ok == len(job.tasks) - 1
+    assert df.loc[victim.key, "status"] == "crashed" and df.loc[victim.key, "attempts"] == 2
+    assert "RuntimeError: worker lost" in df.loc[victim.key, "message"]
+
+
 def test_resume_after_kill9_equals_uninterrupted_run(small_run, tmp_path):
     # the 24 laps in chunks of 2, each slowed by 0.15 s (test hook): killed mid-way
     job, ref_out = small_run
@@ -356,7 +437,8 @@ def test_resume_after_kill9_equals_uninterrupted_run(small_run, tmp_path):
         proc.stderr.close()
     assert 4 <= n_at_kill < 24
     # the workers do not outlive the killed parent
-    assert kids and wait_gone(kids) == []
+    if HAVE_CHILDREN:  # /proc lists the workers
+        assert kids and wait_gone(kids) == []
     partial = table(out)
     assert 4 <= len(partial) < 24
     assert partial["key"].is_unique
@@ -397,7 +479,8 @@ def test_ctrl_c_stops_cleanly_and_keeps_results(small_run, tmp_path):
             proc.kill()
     assert proc.returncode == 130, err.decode()
     assert "stopping" in err.decode() and "--resume" in err.decode()
-    assert kids and wait_gone(kids) == []
+    if HAVE_CHILDREN:
+        assert kids and wait_gone(kids) == []
     df = table(out)
     assert 2 <= len(df) < 24 and df["key"].is_unique
     assert (df["status"] == "ok").all()  # the running tasks finished; none was lost

@@ -412,7 +412,9 @@ class SingleTrack:
                   kappa: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Jacobians ``A``, ``B`` and the output matrix ``C`` (eqs. 3-4) at ``(x0, u0)``.
 
-        Central differences of :meth:`rhs`, with steps scaled to each variable.
+        Central differences of :meth:`rhs`, with steps scaled to each variable; for
+        ``T_e``, ``F_b`` (both >= 0) and ``T_m`` (whose wheel-force gain differs between
+        drive and regeneration) one-sided differences on the operating side.
 
         Parameters
         ----------
@@ -445,11 +447,20 @@ class SingleTrack:
             e[j] = hx[j]
             a[:, j] = (self.rhs(x0 + e, u0, saturate, kappa)
                        - self.rhs(x0 - e, u0, saturate, kappa)) / (2 * hx[j])
+        f0 = self.rhs(x0, u0, saturate, kappa)
         for j in range(4):
             e = np.zeros(4)
             e[j] = hu[j]
-            b[:, j] = (self.rhs(x0, u0 + e, saturate, kappa)
-                       - self.rhs(x0, u0 - e, saturate, kappa)) / (2 * hu[j])
+            # T_e >= 0 and F_b >= 0, and the motor's gain differs between drive and
+            # regeneration: differentiate on the operating side of those kinks
+            side = 0 if j == 3 else (-1 if (j == 1 and u0[1] < 0) else 1)
+            if side == 0:
+                b[:, j] = (self.rhs(x0, u0 + e, saturate, kappa)
+                           - self.rhs(x0, u0 - e, saturate, kappa)) / (2 * hu[j])
+            else:  # second-order one-sided difference
+                f1 = self.rhs(x0, u0 + side * e, saturate, kappa)
+                f2 = self.rhs(x0, u0 + 2 * side * e, saturate, kappa)
+                b[:, j] = side * (-3 * f0 + 4 * f1 - f2) / (2 * hu[j])
         c = np.zeros((3, 6))
         for i, j in enumerate(OUTPUT_INDEX):
             c[i, j] = 1.0

@@ -40,9 +40,9 @@ Point formats (TUM, FS, GPS, GPX) are smoothed by :func:`smooth_xy`, a penalised
 (Whittaker, discrete cubic smoothing spline) smoother whose ``smoothing`` argument is the
 RMS distance (m) the points may move, then interpolated by ``Track.from_xy(...,
 smoothing=0)``. Defaults in ``DEFAULT_SMOOTHING_BY_FORMAT``: 0.10 m for TUM and FS,
-``GPS_SMOOTHING`` = 0.5 m for GPS and GPX. ``Track.from_xy``'s own smoothing (a
-knot-reducing FITPACK fit) is not used: it leaves a curvature ripple of about 6 % RMS
-on an exact 20 m circle at 0.10 m.
+``GPS_SMOOTHING`` = 0.5 m for GPS and GPX. ``Track.from_xy`` uses the same smoother (a
+knot-reducing FITPACK smoothing fit would leave a curvature ripple of about 6 % RMS on an
+exact 20 m circle at 0.10 m).
 
 GPS points are projected to local metres by an equirectangular projection about the
 mean position with the WGS-84 meridional and prime-vertical radii at the mean latitude

@@ -7,9 +7,10 @@ curvature comes from a smoothing spline, or from a curvature profile
 draw the racing line.
 
 Curvature smoothing is a first-order effect on lap time for coarse centrelines. The
-``smoothing`` argument of :meth:`Track.from_xy` is the RMS lateral distance (m) the
-smoothing spline may move from the given points (scipy ``splprep`` with
-``s = N * smoothing**2``); 0 interpolates the points exactly.
+``smoothing`` argument of :meth:`Track.from_xy` is the RMS distance (m) the points may
+move under a penalised (Whittaker) smoother, :func:`hybridlap.importers.smooth_xy`; an
+interpolating spline through the smoothed points then gives the curvature. 0 keeps the
+points as given.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import numpy as np
 
 from .errors import InputError
 
-DEFAULT_SMOOTHING = 0.10  #: m, RMS lateral deviation allowed to the smoothing spline
+DEFAULT_SMOOTHING = 0.10  #: m, RMS distance the smoother may move the points
 
 
 def _segments_intersect(x: np.ndarray, y: np.ndarray, closed: bool) -> tuple[int, int] | None:
@@ -134,7 +135,7 @@ class Track:
     def from_xy(cls, x: np.ndarray, y: np.ndarray, w_right: Any = 0.0, w_left: Any = 0.0, *,
                 closed: bool, name: str = "track", source: str = "",
                 smoothing: float = DEFAULT_SMOOTHING, ds: float | None = None) -> Track:
-        """Build a track from centreline points; curvature from a smoothing spline.
+        """Build a track from centreline points, smoothed, with curvature from a spline.
 
         Parameters
         ----------
@@ -145,7 +146,7 @@ class Track:
         closed : bool
             Whether the points form a loop (the last point need not repeat the first).
         smoothing : float
-            RMS lateral deviation (m) allowed to the smoothing spline; 0 interpolates.
+            RMS distance (m) the points may move under the smoother; 0 keeps them.
         ds : float, optional
             Output spacing (m); default: the mean input spacing, at most 1 m... the
             input spacing is kept when it is finer.
@@ -188,12 +189,17 @@ class Track:
         if hit is not None:
             raise InputError(f"the centreline crosses itself (segments {hit[0] + 1} and "
                              f"{hit[1] + 1}); expected a simple curve", source)
+        shift = 0.0
+        if smoothing > 0:
+            from .importers import smooth_xy  # the one smoother, shared with the loaders
+
+            x, y, shift = smooth_xy(x, y, closed, smoothing, source=source)
         xs, ys = (np.append(x, x[0]), np.append(y, y[0])) if closed else (x, y)
         chord = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(xs), np.diff(ys)))])
         u = chord / chord[-1]
         npts = len(xs)
         k = 3 if npts > 3 else 2
-        sval = (len(x) * smoothing**2) if smoothing > 0 else 0.0
+        sval = 0.0  # interpolate the (smoothed) points: a smoothing spline ripples
         try:
             tck, _ = splprep([xs, ys], u=u, s=sval, per=1 if closed else 0, k=k, quiet=2)
         except Exception as exc:  # scipy raises bare ValueError/TypeError on bad geometry
@@ -226,7 +232,8 @@ class Track:
             wr_new = np.interp(s_new, s_in, wr)
         return cls(name, s_new, np.asarray(kappa), wl_new, wr_new, np.asarray(px),
                    np.asarray(py), closed, length, source, gap if closed else 0.0,
-                   {"smoothing_m": smoothing, "input_points": int(len(x)),
+                   {"smoothing_m": smoothing, "smoothing_max_shift_m": shift,
+                    "input_points": int(len(x)),
                     "input_spacing_m": spacing})
 
     # ------------------------------------------------------------------ derived
