@@ -70,10 +70,13 @@ def run_job(job: Path, workers: int, tmp: Path, tag: str) -> tuple[float, int, d
         raise SystemExit(f"batch run failed with status {rc}")
     jr = Journal(journal_path(out), readonly=True)
     n = jr.count()
-    solve, wall, ok = jr.conn.execute("SELECT avg(solve_time), avg(wall_time), "
-                                      "sum(status = 'ok') FROM tasks").fetchone()
+    solve, wall, cpu, ok, busy = jr.conn.execute(
+        "SELECT avg(solve_time), avg(wall_time), avg(cpu_time), sum(status = 'ok'), "
+        "sum(wall_time) FROM tasks").fetchone()
     jr.close()
-    return dt, n, {"solve": solve, "wall": wall, "ok": ok}
+    # concurrency: worker-busy time over elapsed time (2 when both workers always work)
+    return dt, n, {"solve": solve, "wall": wall, "cpu": cpu, "ok": ok,
+                   "concurrency": busy / dt}
 
 
 def bare_qss(job: Path, sample: int) -> float:
@@ -121,7 +124,8 @@ def main(argv: list[str] | None = None) -> int:
             dt, n, means = run_job(big, w, tmp, "qss")
             qss_runs[w] = (dt, n, means)
             print(f"QSS job, {n} tasks, {w} worker(s): {dt:.2f} s, {n / dt:.1f} tasks/s "
-                  "(end to end, incl. pool start)")
+                  f"(end to end, incl. pool start); per lap in the worker: wall "
+                  f"{means['wall'] * 1e3:.2f} ms, CPU {means['cpu'] * 1e3:.2f} ms")
             res[f"qss_{w}w_s"] = dt
             res[f"qss_{w}w_tasks_per_s"] = n / dt
         t_big, n_big, means = qss_runs[1]
@@ -147,13 +151,19 @@ def main(argv: list[str] | None = None) -> int:
                 dt, n, means = run_job(job, w, tmp, "ocp")
                 ocp_runs[w] = dt
                 print(f"OCP job {job.name}, {n} tasks ({means['ok']} ok), {w} worker(s): "
-                      f"{dt:.1f} s, {n / dt:.3f} tasks/s (mean solve {means['solve']:.2f} s)")
+                      f"{dt:.1f} s, {n / dt:.3f} tasks/s; per task: wall {means['wall']:.2f} s, "
+                      f"CPU {means['cpu']:.2f} s; workers busy {means['concurrency']:.2f} "
+                      "of the elapsed time")
+                res[f"ocp_{w}w_task_cpu_s"] = means["cpu"]
+                res[f"ocp_{w}w_task_wall_s"] = means["wall"]
+                res[f"ocp_{w}w_concurrency"] = means["concurrency"]
                 res[f"ocp_{w}w_s"] = dt
                 res[f"ocp_{w}w_tasks_per_s"] = n / dt
                 res["ocp_tasks"] = n
             res["ocp_speedup_2v1"] = ocp_runs[1] / ocp_runs[2]
             print(f"OCP speed-up 2 vs 1 workers: {ocp_runs[1] / ocp_runs[2]:.2f}x "
-                  "(goal >= 1.7x)")
+                  "(goal >= 1.7x; needs 2 otherwise idle cores: if the per-task wall time "
+                  "grows while its CPU time does not, other processes took the cores)")
         res["load_after"] = os.getloadavg()
         print(f"load average before/after: {res['load_before']} / {res['load_after']} "
               f"on {os.cpu_count()} CPUs")

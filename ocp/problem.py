@@ -216,7 +216,7 @@ class OCPProblem:
                      "transcription": repr(self.transcription)}
         try:
             ch, params, lap = self._extract(getv, tr)
-        except Exception as exc:  # values unusable (NaN) after a failure
+        except Exception as exc:  # noqa: BLE001 - values unusable (NaN) after a failure
             ch, params, lap = {}, {"final_drive": math.nan, "motor_ratio": math.nan}, math.nan
             status = f"{status} ({exc})"
             success = False
@@ -279,7 +279,7 @@ def _resample_to(track: Track, m: int) -> Track:
 
 def _guess_arrays(veh: Vehicle, tr: Track, guess: LapResult) -> tuple[np.ndarray, np.ndarray,
                                                                        np.ndarray]:
-    """Initial guess on the problem's nodes from a lap result (QSS or OCP)."""
+    """Return the initial guess on the problem's nodes from a lap result (QSS or OCP)."""
     ch = guess.channels
     s = ch["s"]
     L = tr.length

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from hybridlap import physics as ph
+from hybridlap.energy import add_energy
 from hybridlap.errors import InputError
 from hybridlap.params import G, Vehicle
 from hybridlap.result import LapResult
@@ -42,7 +43,7 @@ class _Tables:
 def _tables(veh: Vehicle) -> _Tables:
     if veh.engine is not None:
         et = ph.engine_tables(veh)
-        gtab = np.ascontiguousarray(et.force.y[:-2])
+        gtab = np.ascontiguousarray(et.force.y[:-1])
         du = float(et.force.x[1] - et.force.x[0])
     else:
         gtab, du = np.zeros(2), 1.0
@@ -177,9 +178,11 @@ def solve(vehicle: Vehicle, track: Track, start: str = "flying", ds: float | Non
                          math.nan, **common)
     ch = _channels(vehicle, track, path, v, fd, mr)
     stats = {"solve_time_s": time.perf_counter() - t_start, "vtop_mps": vtop,
-             "start": start if v0 is None else "given"}
-    return LapResult("qss", True, "ok", "QSS lap complete", lap_time, ch, **common,
-                     stats=stats)
+             "start": start if v0 is None else "given",
+             "closed": len(path.order) == track.n + 1}
+    res = LapResult("qss", True, "ok", "QSS lap complete", lap_time, ch, **common,
+                    stats=stats)
+    return add_energy(res, vehicle)  # battery and fuel channels and totals
 
 
 def _channels(veh: Vehicle, track: Track, path: _Path, v_path: np.ndarray, fd: float,
@@ -251,7 +254,8 @@ def sweep(vehicle: Vehicle, track: Track, final_drive: Any, motor_ratio: Any,
     final_drive, motor_ratio : array_like
         The ratios to sweep (-).
     progress : callable, optional
-        Called with the number of laps done after each row.
+        Called after each row of the grid with the number of laps in that row (an
+        increment, as ``tqdm.update`` takes).
 
     Returns
     -------

@@ -40,6 +40,7 @@ COLUMNS: dict[str, tuple[str, str]] = {
     "iterations": ("INTEGER", "solver iterations (OCP)"),
     "solve_time": ("REAL", "time in the solver call (s)"),
     "wall_time": ("REAL", "worker time for the task incl. setup (s)"),
+    "cpu_time": ("REAL", "CPU time of the worker process for the task (s)"),
     "started_at": ("REAL", "start, Unix time (s)"),
     "finished_at": ("REAL", "end, Unix time (s)"),
     "worker": ("TEXT", "host:pid of the worker"),

@@ -98,13 +98,16 @@ def setup_worker(parent_pid: int | None = None, notify: Any = None) -> None:
         _STATE["notify"] = notify
     if _STATE["ready"]:
         return
-    pin_threads_env()
-    try:
-        from threadpoolctl import threadpool_limits
+    import multiprocessing
 
-        threadpool_limits(1)
-    except Exception:  # noqa: BLE001 - optional
-        pass
+    if multiprocessing.parent_process() is not None:  # a worker, not an in-process call
+        pin_threads_env()
+        try:
+            from threadpoolctl import threadpool_limits
+
+            threadpool_limits(1)
+        except Exception:  # noqa: BLE001 - optional
+            pass
     _STATE["ident"] = f"{socket.gethostname()}:{os.getpid()}"
     _STATE["ready"] = True
 
@@ -209,7 +212,7 @@ def run_chunk(chunk: dict[str, Any]) -> list[dict[str, Any]]:
     for key, vehicle in chunk["items"]:
         if notify is not None:
             notify.put((pid, key))
-        t0, w0 = time.time(), time.perf_counter()
+        t0, w0, c0 = time.time(), time.perf_counter(), time.process_time()
         try:
             if track is None:
                 ds = opts.get("ds") if solver == "qss" else None
@@ -223,7 +226,8 @@ def run_chunk(chunk: dict[str, Any]) -> list[dict[str, Any]]:
         except Exception as exc:  # noqa: BLE001 - recorded as a failed task
             row = _error_outputs(exc)
         row.update(key=key, started_at=t0, finished_at=time.time(),
-                   wall_time=time.perf_counter() - w0, worker=_STATE["ident"],
+                   wall_time=time.perf_counter() - w0, cpu_time=time.process_time() - c0,
+                   worker=_STATE["ident"],
                    version=version)
         out.append(row)
     return out

@@ -337,7 +337,6 @@ class Runner:
                                     unit="task", file=sys.stderr, dynamic_ncols=True,
                                     mininterval=0.5, smoothing=0.1)
                 backend = self.factory(self.workers)
-                self.backend_name = backend.describe()
                 n_qss = sum(t.solver == "qss" for t in tasks)
                 size = chunk_size(n_qss, backend.capacity, self.job.chunk)
                 self._execute(backend, deque(make_chunks(tasks, size)), size)

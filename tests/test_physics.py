@@ -71,13 +71,20 @@ def test_ellipse_usage_and_tyre_fx_max_agree():
 
 
 # ------------------------------------------------------------------ engine and gearbox
-def _engine_only(shift: str = "best", shift_rpm: float | None = None) -> hybridlap.Vehicle:
+# a shift blend this narrow is a hard cut: the envelope is then the textbook max over gears
+HARD_CUT_RPM = 1e-6
+
+
+def _engine_only(shift: str = "best", shift_rpm: float | None = None,
+                 blend_rpm: float | None = None) -> hybridlap.Vehicle:
     d = hybridlap.load_vehicle("paper").to_dict()
     d.pop("motor")
     d["gearbox"]["shift"] = shift
     d["gearbox"].pop("shift_speed_rpm", None)
     if shift_rpm is not None:
         d["gearbox"]["shift_speed_rpm"] = shift_rpm
+    if blend_rpm is not None:
+        d["gearbox"]["shift_blend_rpm"] = blend_rpm
     return hybridlap.vehicle_from_dict(d, source="test")
 
 
@@ -98,7 +105,7 @@ def _brute_force_best(u: np.ndarray, veh: hybridlap.Vehicle) -> tuple[np.ndarray
         best_g, best_f = 0, 0.0
         for g, ratio in enumerate(gb.ratios, start=1):
             w = ui * gb.primary * ratio / r
-            if w > e.rev_limit * (1 + 1e-12):
+            if w > e.rev_limit:  # no force past the rev limit
                 continue
             f = np.interp(max(w, e.idle_speed), e.speed, e.torque) * gb.primary * ratio * eta / r
             if f > best_f:
@@ -109,14 +116,14 @@ def _brute_force_best(u: np.ndarray, veh: hybridlap.Vehicle) -> tuple[np.ndarray
 
 
 def test_best_gear_is_the_max_force_gear():
-    veh = _engine_only("best")
+    veh = _engine_only("best", blend_rpm=HARD_CUT_RPM)
     u_max = veh.engine.rev_limit * veh.tyre.radius / (veh.gearbox.primary * veh.gearbox.ratios[-1])
-    u = np.linspace(0.0, 1.02 * u_max, 1531)
+    u = np.linspace(0.0, 1.02 * u_max, 1530)  # no point exactly on a rev limit
     gear, force = ph.gear_choice(u, veh)
     g_ref, f_ref = _brute_force_best(u, veh)
     np.testing.assert_allclose(force, f_ref, rtol=1e-12, atol=1e-9)
     assert np.all(gear == g_ref)
-    assert np.all(gear[u > u_max * (1 + 1e-9)] == 0)
+    assert np.all(gear[u > u_max] == 0)
     assert set(gear[u < u_max]) == set(range(1, 7))
     # engine_force_max is fd * G(v fd), G tabulated every du: exact to interpolation (next
     # to a kink of the torque table) away from a gear change, which is smeared over one step
@@ -128,14 +135,45 @@ def test_best_gear_is_the_max_force_gear():
                                fd * force[smooth], rtol=2e-4)
 
 
+def test_shift_blend_makes_the_envelope_continuous():
+    """The default blend passes the force smoothly over the band below each cut."""
+    for shift in ("best", "rpm"):
+        hard = _engine_only(shift, blend_rpm=HARD_CUT_RPM)
+        soft = _engine_only(shift)
+        band = soft.gearbox.shift_blend
+        gb, r, e = soft.gearbox, soft.tyre.radius, soft.engine
+        u_max = e.rev_limit * r / (gb.primary * gb.ratios[-1])
+        u = np.linspace(0.0, u_max, 200001)
+        g_hard = ph.gear_choice(u, hard)[1]
+        g_soft = ph.gear_choice(u, soft)[1]
+        # the hard envelope jumps (at the shifts or the rev limits), the soft one does not:
+        # its steps on this grid (2.7e-4 m/s) stay at the N level
+        assert np.max(np.abs(np.diff(g_hard))) > 100.0
+        assert np.max(np.abs(np.diff(g_soft))) < 5.0
+        assert g_soft[-1] == 0.0
+        # outside the bands below each gear's shift speed the two are the same
+        w = u[:, None] * gb.primary * np.asarray(gb.ratios) / r
+        in_band = np.any((w > e.rev_limit - band) & (w <= e.rev_limit * (1 + 1e-9)), axis=1)
+        np.testing.assert_allclose(g_soft[~in_band], g_hard[~in_band], rtol=1e-12)
+        assert np.all(g_soft <= g_hard * (1 + 1e-12) + 1e-9) if shift == "best" else True
+
+
 @pytest.mark.parametrize("shift_rpm", [6000.0, 8000.0, 10000.0])
 def test_rpm_rule_upshifts_at_shift_speed(shift_rpm):
-    veh = _engine_only("rpm", shift_rpm)
+    veh = _engine_only("rpm", shift_rpm, blend_rpm=HARD_CUT_RPM)
     gb, r = veh.gearbox, veh.tyre.radius
     w_shift = shift_rpm * RPM
     for g in range(1, len(gb.ratios)):  # 1st .. 5th: up-shift where gear g reaches w_shift
         u_sw = w_shift * r / (gb.primary * gb.ratios[g - 1])
         gear, _ = ph.gear_choice(np.array([u_sw * (1 - 1e-6), u_sw * (1 + 1e-6)]), veh)
+        assert list(gear) == [g, g + 1]
+    # with the default blend, the gear in use changes inside the band below the shift speed
+    soft = _engine_only("rpm", shift_rpm)
+    band = soft.gearbox.shift_blend
+    for g in range(1, len(gb.ratios)):
+        u_lo = (w_shift - band) * r / (gb.primary * gb.ratios[g - 1])
+        u_sw = w_shift * r / (gb.primary * gb.ratios[g - 1])
+        gear, _ = ph.gear_choice(np.array([u_lo * (1 - 1e-9), u_sw * (1 + 1e-9)]), soft)
         assert list(gear) == [g, g + 1]
     # engine speed never passes the shift speed below top gear; top gear runs to the rev limit
     fd = 5.0
@@ -269,9 +307,11 @@ def test_top_speed_limits_by_case():
     # the paper's gearing: capped by the motor's mechanical 5,000 rpm
     assert ph.top_speed(veh, 3.145, 2.0) == pytest.approx(ph.speed_cap(3.145, 2.0, veh),
                                                           rel=1e-12)
-    # mr = 1.1: the motor fades out first, the engine's rev limit in 6th binds
+    # mr = 1.1: the motor fades out first, the engine's rev limit in 6th binds (inside
+    # the shift blend below it)
     u_max = veh.engine.rev_limit * r / (gb.primary * gb.ratios[-1])
-    assert ph.top_speed(veh, 12.0, 1.1) == pytest.approx(u_max / 12.0, rel=1e-3)
+    blend = 1.0 - gb.shift_blend / veh.engine.rev_limit
+    assert blend * u_max / 12.0 <= ph.top_speed(veh, 12.0, 1.1) <= u_max / 12.0
     # the car cannot move when drive at standstill is below rolling resistance
     assert ph.top_speed(veh, 0.05, 0.5) == 0.0
 

@@ -28,14 +28,18 @@ def _engine_only_paper(**ov) -> hybridlap.Vehicle:
 
 
 def _flat_car(torque: float, cl_a: float = 0.0) -> hybridlap.Vehicle:
-    """One gear, a flat torque table from 1,000 to 14,000 rpm, engine only."""
+    """One gear, a flat torque table from 1,000 to 14,000 rpm, engine only.
+
+    The rev-limit blend is made negligible (1e-6 rpm): a hard cut, so the force law is
+    the textbook one, a constant force up to the rev limit.
+    """
     return hybridlap.vehicle_from_dict({
         "name": "flat", "mass": 300.0,
         "aero": {"cd_a": 1.0, "cl_a": cl_a, "air_density": 1.2},
         "tyre": {"radius": 0.25, "mu_x": 1.4, "mu_y": 1.5, "rolling_resistance": 0.02},
         "engine": {"speed_rpm": [1000.0, 14000.0], "torque_nm": [torque, torque],
                    "idle_speed_rpm": 1000.0, "rev_limit_rpm": 14000.0},
-        "gearbox": {"primary": 1.0, "ratios": [1.0]},
+        "gearbox": {"primary": 1.0, "ratios": [1.0], "shift_blend_rpm": 1e-6},
         "driveline": {"final_drive": 8.0, "efficiency": 0.9, "regen": False},
     }, source="flat-torque test car")
 
@@ -115,19 +119,24 @@ def test_circle_above_top_speed_runs_at_top_speed(circle_track):
 
 
 # ------------------------------------------------------------------ straights vs solve_ivp
-def _reference_time(veh: hybridlap.Vehicle, dist: float, f_drive, v_cap: float) -> float:
+def _reference_time(veh: hybridlap.Vehicle, dist: float, f_drive, v_cap: float,
+                    kappa: float = 0.0) -> float:
     """Time (s) to cover ``dist`` (m) from rest by solve_ivp on the same force law.
 
-    dv/dt = (min(F_drive(v), mu_x Fz(v)) - drag(v) - rolling(v)) / m. Past ``v_cap`` (the
-    straight-line top speed, a hard rev or speed limit) the car holds its speed.
+    dv/dt = (min(F_drive(v), F_x,tyre(v)) - drag(v) - rolling(v)) / m with the tyre's
+    longitudinal force left inside the friction ellipse on curvature ``kappa`` (1/m),
+    F_x,tyre = mu_x Fz sqrt(1 - (m v^2 kappa / (mu_y Fz))^2), which is mu_x Fz on a
+    straight. Past ``v_cap`` (the top speed: a hard rev or speed limit, or the cornering
+    speed, approached asymptotically) the car holds its speed.
     """
-    m, mux, rho = veh.mass, veh.tyre.mu_x, veh.aero.air_density
+    m, mux, muy, rho = veh.mass, veh.tyre.mu_x, veh.tyre.mu_y, veh.aero.air_density
 
     def rhs(_t, y):
         v = y[1]
         fz = m * G + 0.5 * rho * veh.aero.cl_a * v * v
         res = 0.5 * rho * veh.aero.cd_a * v * v + veh.tyre.rolling_resistance * fz
-        return [v, (min(f_drive(v), mux * fz) - res) / m]
+        tx = mux * fz * math.sqrt(max(1.0 - (m * v * v * kappa / (muy * fz)) ** 2, 0.0))
+        return [v, (min(f_drive(v), tx) - res) / m]
 
     def reach(_t, y):
         return y[0] - dist
@@ -147,8 +156,8 @@ def _reference_time(veh: hybridlap.Vehicle, dist: float, f_drive, v_cap: float) 
 
 
 # Heun's method is second order in v^2, but the time integral of 1/v ~ s^(-1/2) from a
-# standing start converges as ds^1.5 (measured 1.5e-5 to 8.3e-5 at 0.5 m on these cases);
-# the tolerance at 0.5 m is 1e-4.
+# standing start converges as ds^1.5 (measured 1.6e-5 to 8.3e-5 at 0.5 m on these four
+# cases, falling by 2.7-2.9x per halving); the tolerance at 0.5 m is 1e-4.
 STRAIGHT_TOL_05 = 1e-4
 
 
@@ -165,10 +174,12 @@ def test_straight_single_gear_matches_solve_ivp(straight_track, dist, torque, cl
     v_drag = brentq(lambda v: f_flat - 0.5 * 1.2 * 1.0 * v * v
                     - 0.02 * (veh.mass * G + 0.6 * cl_a * v * v), 0.0, 200.0)
     v_cap = min(v_drag, v_rev)
-    assert ph.top_speed(veh) == pytest.approx(v_cap, rel=1e-6)
+    # (the engine table's last step, 0.005 m/s of v * fd, smears the hard cut)
+    assert ph.top_speed(veh) == pytest.approx(v_cap, rel=1e-4)
     if cl_a > 0:  # the case starts traction-limited: the min() switches on the way
         assert f_flat > veh.tyre.mu_x * veh.mass * G
-    t_ref = _reference_time(veh, dist, lambda v: f_flat if v <= v_rev else 0.0, v_cap)
+    t_ref = _reference_time(veh, dist, lambda v: f_flat if v <= v_rev else 0.0,
+                            ph.top_speed(veh))
     err = {}
     for ds in (1.0, 0.5, 0.25):
         res = qss.solve(veh, straight_track(dist, ds), start="standing")
@@ -178,8 +189,9 @@ def test_straight_single_gear_matches_solve_ivp(straight_track, dist, torque, cl
     assert err[0.25] < err[1.0] / 2  # converges as ds shrinks
 
 
-# The hybrid adds force discontinuities (gear shifts at 10,000 rpm, the motor cap), each
-# an O(ds) local error: measured 6e-5 to 3.5e-4 at 0.5 m; tolerance 1e-3.
+# The hybrid adds steep force changes over a few steps (gear shifts blended over 250 rpm,
+# the motor's fade) and a hard speed cap, each an O(ds) local error: measured 2.5e-5 to
+# 3.1e-4 at 0.5 m; tolerance 1e-3.
 @pytest.mark.parametrize("fd,mr,dist", [(3.145, 2.0, 75.0), (1.5, 2.0, 75.0),
                                         (1.5, 2.0, 300.0), (8.0, 2.0, 75.0)])
 def test_straight_paper_hybrid_matches_solve_ivp(straight_track, fd, mr, dist):
@@ -193,6 +205,62 @@ def test_straight_paper_hybrid_matches_solve_ivp(straight_track, fd, mr, dist):
         err[ds] = abs(res.lap_time - t_ref) / t_ref
     assert err[0.5] < 1e-3
     assert err[0.25] < err[1.0]
+
+
+@pytest.mark.parametrize("car,fd,radius", [("paper", 3.145, 12.0), ("paper", 1.5, 10.0),
+                                           ("paper", 1.5, 30.0), ("flat", 8.0, 30.0)])
+def test_accelerating_on_a_circle_matches_solve_ivp(car, fd, radius):
+    """From rest on a circular arc: the drive is limited by what the ellipse leaves.
+
+    The flat-torque car (150 N*m) is traction-limited all the way to the cornering
+    speed, so its time depends on the ellipse at every point.
+    """
+    veh = _paper(**{"driveline.final_drive": fd}) if car == "paper" else _flat_car(150.0)
+    mr, length = veh.driveline.motor_ratio, 120.0
+    v_corner = float(ph.cornering_speed(np.array([1.0 / radius]), veh)[0])
+    v_cap = min(v_corner, ph.top_speed(veh, fd, mr))
+    t_ref = _reference_time(veh, length,
+                            lambda v: float(ph.drive_force_max(np.array(v), fd, mr, veh)),
+                            v_cap, kappa=1.0 / radius)
+    err = {}
+    for ds in (1.0, 0.5, 0.25):
+        n = int(round(length / ds)) + 1
+        arc = Track.from_curvature(np.linspace(0.0, length, n), np.full(n, 1.0 / radius),
+                                   closed=False, name="arc")
+        res = qss.solve(veh, arc, start="standing")
+        assert res.v.max() <= v_cap * (1 + 1e-9)
+        err[ds] = abs(res.lap_time - t_ref) / t_ref
+    assert err[0.5] < 1e-3
+    assert err[0.25] < err[1.0]
+
+
+@pytest.mark.parametrize("cl_a", [0.0, 2.0])
+def test_braking_curve_matches_closed_form(cl_a):
+    """Full braking on a straight into a given end speed: v^2 is linear in its ODE.
+
+    d(v^2)/ds = -(A + B v^2) with A = 2 g (mu_x + c_rr) and
+    B = 2 ((mu_x + c_rr) a_lift + d_drag) / m, so v^2(x) = (v_e^2 + A/B) e^(B (L - x)) - A/B.
+    """
+    veh = _paper(**{"aero.cl_a": cl_a, "driveline.final_drive": 1.0})
+    mux, crr, m = veh.tyre.mu_x, veh.tyre.rolling_resistance, veh.mass
+    a_lift, d_drag = 0.5 * 1.1 * cl_a, 0.5 * 1.1 * veh.aero.cd_a
+    aa, bb = 2 * G * (mux + crr), 2 * ((mux + crr) * a_lift + d_drag) / m
+    length, v_end = 60.0, 3.0
+    tb = solver._tables(veh)
+    pt = solver._pt(veh, 1.0, 2.0, tb)
+    for ds in (0.5, 0.1):
+        n = int(round(length / ds)) + 1
+        x = np.linspace(0.0, length, n)
+        v2 = (v_end**2 + aa / bb) * np.exp(bb * (length - x)) - aa / bb
+        vb = kernel.backward(np.diff(x), np.zeros(n), np.full(n, 1e6), v_end, tb.consts)
+        np.testing.assert_allclose(vb, np.sqrt(v2), rtol=2e-6 * (ds / 0.1) ** 2)
+        # the lap from the top speed: braking takes over where it meets the forward pass
+        vtop = qss.qss_top_speed(veh, 1.0, 2.0)
+        v, _ = kernel.lap(np.diff(x), np.zeros(n), np.full(n, 1e6), vtop, v_end, tb.gtab,
+                          tb.htab, pt, tb.consts, vtop)
+        brake = np.sqrt(v2) < vtop
+        np.testing.assert_allclose(v[brake], vb[brake], rtol=1e-12)
+        assert np.all(v[~brake] == vtop)
 
 
 # ------------------------------------------------------------------ closed laps
@@ -217,7 +285,7 @@ def test_flying_lap_end_speed_equals_start_speed():
 def test_flying_lap_independent_of_start_line():
     veh = _paper(**{"driveline.final_drive": 2.0})
     t0 = qss.solve(veh, _corners()).lap_time
-    for shift in (1, 137, 600):
+    for shift in (1, 137, 400, 600):  # 400: accelerating out of the R = 8 m corner
         assert qss.solve(veh, _corners(shift=shift)).lap_time == pytest.approx(t0, rel=1e-9)
 
 
@@ -254,7 +322,8 @@ def test_no_speed_above_top_speed_rev_limit(fd, car):
     gb, r = veh.gearbox, veh.tyre.radius
     v_rev = veh.engine.rev_limit * r / (gb.primary * gb.ratios[-1] * fd)
     vtop = ph.top_speed(veh, fd, mr)
-    assert vtop == pytest.approx(v_rev, rel=1e-3)  # the rev limit is what binds
+    # the rev limit is what binds (inside the shift blend below it)
+    assert v_rev * (1 - gb.shift_blend / veh.engine.rev_limit) <= vtop <= v_rev
     for ds in (0.5, 2.0):
         track = _long_straight(ds=ds)
         res = qss.solve(veh, track, start="standing")
@@ -302,11 +371,14 @@ def test_gears_on_a_standing_straight(straight_track, shift):
     assert gear[0] == 1 and gear.max() >= 4
     assert np.all(w <= veh.engine.rev_limit * (1 + 1e-9))
     if shift == "rpm":
-        # each up-shift happens where the lower gear reaches 10,000 rpm
+        # each up-shift happens as the lower gear reaches 10,000 rpm (within the blend
+        # band below it): between the two points that bracket the change
+        gb = veh.gearbox
         up = np.nonzero(np.diff(gear))[0]
-        w_before = res.v[up] / veh.tyre.radius * veh.gearbox.primary * 1.5 * np.asarray(
-            veh.gearbox.ratios)[gear[up] - 1]
-        np.testing.assert_allclose(w_before, 10000 * RPM, rtol=0.02)
+        ratio = gb.primary * 1.5 * np.asarray(gb.ratios)[gear[up] - 1] / veh.tyre.radius
+        assert len(up) >= 3
+        assert np.all(res.v[up] * ratio <= 10000 * RPM * (1 + 1e-9))
+        assert np.all(res.v[up + 1] * ratio >= 10000 * RPM - gb.shift_blend)
 
 
 # ------------------------------------------------------------------ sweep and failures

@@ -124,6 +124,11 @@ class Gearbox:
     shift_speed: float | None = param("rad/s", "up-shift engine speed for shift='rpm' "
                                       "(default: the rev limit)", None, toml="shift_speed_rpm",
                                       scale=RPM, kind="optfloat", lo=0.0, lo_open=True)
+    shift_blend: float = param("rad/s", "engine-speed band below a shift (or the rev limit) "
+                               "over which the force passes smoothly to the next gear (or "
+                               "to zero): a jump-free envelope for the optimiser",
+                               250.0 * RPM, toml="shift_blend_rpm", scale=RPM, lo=0.0,
+                               lo_open=True)
 
     def __post_init__(self) -> None:
         if not self.ratios:
@@ -162,6 +167,9 @@ class Motor:
                         "linearly to zero (back-EMF)", 0.1, lo=0.0, hi=1.0, lo_open=True)
     efficiency: float = param("-", "motor+inverter efficiency, both directions", 0.92,
                               lo=0.0, hi=1.0, lo_open=True)
+    regen_efficiency: float | None = param("-", "motor+inverter efficiency when "
+                                           "regenerating (default: efficiency)", None,
+                                           kind="optfloat", lo=0.0, hi=1.0, lo_open=True)
     table_speed: tuple[float, ...] = param("rad/s", "optional full-load table speeds",
                                            (), toml="table_speed_rpm", scale=RPM, kind="floats")
     table_torque: tuple[float, ...] = param("N*m", "optional full-load table torques", (),
@@ -213,6 +221,10 @@ class Driveline:
     efficiency: float = param("-", "mechanical efficiency from sources to wheels", 0.9,
                               lo=0.0, hi=1.0, lo_open=True)
     regen: bool = param("-", "whether the motor regenerates when braking", True, kind="bool")
+    load_point_shifting: bool = param("-", "whether the engine may charge the battery through "
+                                      "the motor while it drives (load-point shifting); the "
+                                      "energy-limited OCP forbids it when false", False,
+                                      kind="bool")
 
 
 @dataclass(frozen=True, slots=True)
@@ -228,6 +240,8 @@ class Battery:
     max_charge_power: float = param("W", "charge power limit", 1.0e9, lo=0.0, lo_open=True)
     soc_min: float = param("-", "lowest state of charge", 0.1, lo=0.0, hi=1.0)
     soc_max: float = param("-", "highest state of charge", 1.0, lo=0.0, hi=1.0)
+    aux_power: float = param("W", "constant auxiliary electrical load on the battery "
+                             "(pumps, fans, electronics)", 0.0, lo=0.0)
 
     def __post_init__(self) -> None:
         if self.soc_max <= self.soc_min:

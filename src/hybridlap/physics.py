@@ -179,8 +179,19 @@ def engine_torque(omega: np.ndarray, veh: Vehicle) -> np.ndarray:
     return np.where(w <= e.rev_limit * (1 + 1e-12), t, 0.0)
 
 
+def _cut(omega: np.ndarray, limit: float, band: float) -> np.ndarray:
+    """Smooth cut: 1 below ``limit - band``, 0 at ``limit`` and above (C1 smoothstep)."""
+    x = np.clip((omega - (limit - band)) / band, 0.0, 1.0)
+    return 1.0 - x * x * (3.0 - 2.0 * x)
+
+
 def gear_choice(u: np.ndarray, veh: Vehicle) -> tuple[np.ndarray, np.ndarray]:
     """Gear (1-based, 0 = none) and engine wheel force per unit fd at shaft speed ``u``.
+
+    Each gear's force is cut smoothly over ``gearbox.shift_blend`` below the rev limit.
+    ``shift="best"`` takes the largest; ``shift="rpm"`` passes from each gear to the next
+    over the band below ``shift_speed``. The envelope is therefore continuous (no jump at
+    a shift), which both solvers see alike.
 
     Parameters
     ----------
@@ -192,6 +203,7 @@ def gear_choice(u: np.ndarray, veh: Vehicle) -> tuple[np.ndarray, np.ndarray]:
     Returns
     -------
     gear : ndarray of int
+        The gear carrying most of the force.
     force : ndarray
         ``G(u)`` (N); wheel force is ``fd * G``.
     """
@@ -202,17 +214,23 @@ def gear_choice(u: np.ndarray, veh: Vehicle) -> tuple[np.ndarray, np.ndarray]:
     ratios = np.asarray(gb.ratios)
     omega = u[..., None] * gb.primary * ratios / r  # crank speed per gear
     force = engine_torque(omega, veh) * gb.primary * ratios * eta / r
-    ok = omega <= e.rev_limit * (1 + 1e-12)
+    band = gb.shift_blend
+    rev_cut = _cut(omega, e.rev_limit, band)
     if gb.shift == "best":
-        f = np.where(ok, force, -1.0)
+        f = force * rev_cut
         idx = np.argmax(f, axis=-1)
+        g = np.take_along_axis(f, idx[..., None], axis=-1)[..., 0]
     else:
         shift = e.rev_limit if gb.shift_speed is None else min(gb.shift_speed, e.rev_limit)
-        below = omega <= shift * (1 + 1e-12)
-        idx = np.where(below.any(axis=-1), np.argmax(below, axis=-1), len(ratios) - 1)
-    g = np.take_along_axis(force, idx[..., None], axis=-1)[..., 0]
-    okg = np.take_along_axis(ok, idx[..., None], axis=-1)[..., 0]
-    return np.where(okg, idx + 1, 0), np.where(okg, g, 0.0)
+        w = _cut(omega, shift, band)  # weight kept by each gear before passing on
+        w[..., -1] = rev_cut[..., -1]
+        g = force[..., -1] * w[..., -1]
+        shares = [np.ones_like(g)]  # share of each gear in the blend, top gear first
+        for k in range(len(ratios) - 2, -1, -1):
+            g = w[..., k] * force[..., k] + (1.0 - w[..., k]) * g
+            shares = [w[..., k]] + [(1.0 - w[..., k]) * sh for sh in shares]
+        idx = np.argmax(np.stack(shares, axis=-1), axis=-1)
+    return np.where(g > 0, idx + 1, 0), np.maximum(g, 0.0)
 
 
 @functools.lru_cache(maxsize=64)
@@ -233,9 +251,11 @@ def engine_tables(veh: Vehicle, du: float = 0.005) -> EngineTables:
     n = int(math.ceil(u_max / du))
     u = np.linspace(0.0, u_max, n + 1)  # uniform: the QSS kernel indexes it directly
     gear, force = gear_choice(u, veh)
-    # zero just past the top-gear rev limit and far beyond (the CasADi interpolant extrapolates)
-    ux = np.concatenate([u, [u_max + 1e-3 * du, 100.0 * u_max]])
-    fx = np.concatenate([force, [0.0, 0.0]])
+    # G(u_max) = 0 (smooth rev-limit cut); zero far beyond, as the CasADi interpolant
+    # extrapolates linearly
+    force[-1] = 0.0
+    ux = np.concatenate([u, [100.0 * u_max]])
+    fx = np.concatenate([force, [0.0]])
     return EngineTables(Table(f"engine_G_{id(veh)}", ux, fx), gear, u_max, u_launch)
 
 

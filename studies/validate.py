@@ -1,0 +1,317 @@
+"""Validation: OCP against QSS, and both against exact answers, as a report.
+
+``python -m studies.validate`` runs every check below and writes to ``--out`` (default
+``results/validate/``):
+
+* ``checks.csv``: one row per check: ``category, name, measured, tolerance, unit, status,
+  detail``; ``status`` is ``pass``, ``fail``, ``info`` (reported against public figures,
+  not pass/fail) or ``skipped`` (with the reason; never a pass);
+* ``report.md`` with the summary table, one section per category and its figures
+  (``*.png``); ``plausibility.csv`` (every lap's plausibility measures) and
+  ``reference_<circuit>.csv`` (the OCP reference trajectories that were checked).
+
+Categories (``--only`` selects some, comma-separated):
+
+``exact``
+    steady circles (with and without downforce), 75 m from rest and the time to top
+    speed against ``brentq`` / ``solve_ivp`` on the same force law, QSS and OCP;
+``qss_ocp``
+    QSS against OCP at zero width on the bundled closed circuits, the mesh convergence
+    table, the racing-line gain with width, and QSS re-run along the OCP path;
+``energy``
+    the work-energy balance of every lap; battery and fuel balances once the energy
+    issue has landed;
+``fs_sanity``
+    the paper car on the Formula Student acceleration and skidpad, next to public times;
+``logged``
+    the imported Paul Ricard logged lap against its logged lateral acceleration / v^2;
+``plausibility``
+    speed, friction, engine and motor limits, time and energy signs on every lap;
+``reference``
+    the OCP reference-trajectory export: t(s) from v(s), and the line inside the edges.
+
+``--quick`` (CI, under 3 minutes) runs every kind of check on coarser meshes and fewer
+circuits. Exit status: 0 if no check failed, 1 if any failed, 2 for bad arguments or an
+unwritable output folder.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import datetime as _dt
+import math
+import os
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ._validate_checks import CATEGORIES
+from ._validate_core import (
+    FAIL,
+    FULL,
+    INFO,
+    PASS,
+    QUICK,
+    SKIPPED,
+    Check,
+    Context,
+    Settings,
+    eprint,
+)
+
+PROG = "python -m studies.validate"
+DEFAULT_OUT = "results/validate"
+CSV_COLUMNS = ("category", "name", "measured", "tolerance", "unit", "status", "detail")
+REPORT = "report.md"
+CHECKS = "checks.csv"
+
+
+class _UsageError(Exception):
+    """A bad argument; :func:`main` prints it on one line and returns 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """ArgumentParser that raises instead of printing the usage and exiting."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        """Raise :class:`_UsageError` with argparse's message."""
+        raise _UsageError(message)
+
+
+def parse_only(values: Sequence[str] | None) -> list[str]:
+    """Return the selected categories, in report order, from ``--only`` values.
+
+    Raises
+    ------
+    _UsageError
+        For an unknown category name.
+    """
+    if not values:
+        return list(CATEGORIES)
+    want: set[str] = set()
+    for v in values:
+        for name in (x.strip() for x in v.split(",")):
+            if not name:
+                continue
+            if name not in CATEGORIES:
+                raise _UsageError(f"--only: unknown category {name!r}; expected any of "
+                                  f"{', '.join(CATEGORIES)}")
+            want.add(name)
+    if not want:
+        raise _UsageError("--only: no category given")
+    return [c for c in CATEGORIES if c in want]
+
+
+def _jobs(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected at least 1 job, got {v}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the command-line parser."""
+    p = _Parser(prog=PROG, description=__doc__,
+                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", default=DEFAULT_OUT, metavar="DIR",
+                   help=f"output folder (default {DEFAULT_OUT}/)")
+    p.add_argument("--quick", action="store_true",
+                   help="coarser meshes and fewer circuits, every kind of check (CI)")
+    p.add_argument("--only", action="append", default=None, metavar="CATEGORY[,...]",
+                   help=f"run only these categories: {', '.join(CATEGORIES)}")
+    p.add_argument("--jobs", type=_jobs, default=min(2, os.cpu_count() or 1), metavar="N",
+                   help="worker processes for the OCP solves (default: 2, or 1 on one core)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    return p
+
+
+@dataclass
+class Run:
+    """The outcome of a validation run."""
+
+    checks: list[Check]
+    context: Context
+    categories: list[str]
+    quick: bool
+    wall_s: float = 0.0
+    timings: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def failed(self) -> list[Check]:
+        """The failed checks."""
+        return [c for c in self.checks if c.status == FAIL]
+
+    def count(self, status: str) -> int:
+        """Return the number of checks with ``status``."""
+        return sum(c.status == status for c in self.checks)
+
+
+def run(categories: Sequence[str], settings: Settings, out: Path, jobs: int = 1,
+        log: bool = True) -> Run:
+    """Plan the laps of the selected categories, solve them, run the checks.
+
+    Parameters
+    ----------
+    categories : sequence of str
+        Category names (keys of :data:`studies._validate_checks.CATEGORIES`).
+    settings : Settings
+        :data:`FULL` or :data:`QUICK` (or a custom one).
+    out : Path
+        Output folder (must exist): figures and CSVs are written there.
+    jobs : int
+        Worker processes for OCP solves.
+    log : bool
+        Print progress lines to stderr.
+
+    Returns
+    -------
+    Run
+        The checks (a check that raised becomes a failed row naming the exception).
+    """
+    t0 = time.perf_counter()
+    say = eprint if log else (lambda msg: None)
+    ctx = Context(settings, out, jobs=jobs, log=say, selected=categories)
+    timings: dict[str, float] = {}
+    checks: list[Check] = []
+    reqs = []
+    for name in categories:
+        try:
+            reqs += CATEGORIES[name].plan(ctx)
+        except Exception as exc:  # a broken category must not hide the others
+            checks.append(Check(name, "planning", math.nan, "-", FAIL, "-",
+                                f"{type(exc).__name__}: {exc}"))
+    n_ocp = len({r.key for r in reqs if r.solver == "ocp"})
+    say(f"{PROG}: {len({r.key for r in reqs})} laps to solve ({n_ocp} OCP, jobs={jobs})")
+    ts = time.perf_counter()
+    ctx.run_planned(reqs)
+    timings["solve"] = time.perf_counter() - ts
+    for name in categories:
+        tc = time.perf_counter()
+        say(f"{PROG}: checking {name}")
+        try:
+            checks += CATEGORIES[name].check(ctx)
+        except Exception as exc:
+            import traceback
+
+            traceback.print_exc()
+            checks.append(Check(name, "checks raised", math.nan, "-", FAIL, "-",
+                                f"{type(exc).__name__}: {exc}"))
+        timings[name] = time.perf_counter() - tc
+    return Run(checks, ctx, list(categories), settings.quick, time.perf_counter() - t0,
+               timings)
+
+
+def write_checks_csv(checks: Sequence[Check], path: Path) -> Path:
+    """Write ``checks.csv`` (see :data:`CSV_COLUMNS`)."""
+    with open(path, "w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f)
+        w.writerow(CSV_COLUMNS)
+        for c in checks:
+            w.writerow([c.category, c.name, f"{c.measured:.6g}", c.tolerance, c.unit, c.status,
+                        c.detail])
+    return path
+
+
+def _md(text: str) -> str:
+    return str(text).replace("|", "\\|")
+
+
+def _val(c: Check) -> str:
+    return "-" if math.isnan(c.measured) else f"{c.measured:.4g}"
+
+
+def write_report(r: Run, out: Path, argv: Sequence[str]) -> Path:
+    """Write ``report.md``: summary table, one section per category, timings."""
+    cmd = " ".join([PROG, *argv])
+    when = _dt.datetime.now().strftime("%Y-%m-%d %H:%M")
+    verdict = "**all checks pass**" if not r.failed else f"**{len(r.failed)} checks FAIL**"
+    lines = [
+        "# hybridlap validation report", "",
+        f"Generated by `{cmd}` on {when}: {r.count(PASS)} pass, {r.count(FAIL)} fail, "
+        f"{r.count(INFO)} information, {r.count(SKIPPED)} skipped: {verdict}. Wall time "
+        f"{r.wall_s:.0f} s ({'quick' if r.quick else 'full'} run, "
+        f"{r.context.jobs} OCP worker{'s' if r.context.jobs > 1 else ''}).", "",
+        "Regenerate with `python -m studies.validate` (full run, under 10 minutes on 2 "
+        "cores) or `python -m studies.validate --quick` (CI: coarser meshes, fewer "
+        "circuits, every kind of check). The exit status is non-zero if any check fails. "
+        "Every row is in `checks.csv`: measured value, tolerance, pass or fail; "
+        "*information* rows are reported against public figures and are not pass/fail; "
+        "*skipped* rows are not passes.", "",
+        "## Summary", "",
+        "| category | check | measured | tolerance | status |", "|---|---|---|---|---|",
+    ]
+    for c in r.checks:
+        st = f"**{c.status}**" if c.status == FAIL else c.status
+        unit = "" if c.unit in ("-", "") else f" {c.unit}"
+        lines.append(f"| {c.category} | {_md(c.name)} | {_val(c)}{unit} | {_md(c.tolerance)} "
+                     f"| {st} |")
+    lines.append("")
+    for name in r.categories:
+        cat = CATEGORIES[name]
+        lines += [f"## {cat.title} (`{name}`)", ""]
+        lines += r.context.sections.get(name, [])
+        rows = [c for c in r.checks if c.category == name]
+        if rows:
+            lines += ["| check | measured | tolerance | status | detail |",
+                      "|---|---|---|---|---|"]
+            for c in rows:
+                unit = "" if c.unit in ("-", "") else f" {c.unit}"
+                lines.append(f"| {_md(c.name)} | {_val(c)}{unit} | {_md(c.tolerance)} | "
+                             f"{c.status} | {_md(c.detail)} |")
+            lines.append("")
+    lines += ["## Run time", "", "| phase | wall time (s) |", "|---|---|"]
+    for k, v in r.timings.items():
+        lines.append(f"| {'solving all laps' if k == 'solve' else 'checks: ' + k} | {v:.1f} |")
+    lines += [f"| total | {r.wall_s:.1f} |", "",
+              f"{len(r.context.laps)} laps solved; time inside the solvers "
+              f"{r.context.solve_wall_s:.0f} s (summed over workers).", ""]
+    path = out / REPORT
+    path.write_text("\n".join(lines), encoding="utf-8")
+    return path
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the validation; return 0 if no check failed, 1 if any did, 2 on bad usage.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        Arguments (default ``sys.argv[1:]``); see ``--help``.
+    """
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        args = build_parser().parse_args(argv)
+        cats = parse_only(args.only)
+    except _UsageError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        print(f"{PROG}: error: cannot create {out}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    r = run(cats, QUICK if args.quick else FULL, out, jobs=args.jobs, log=not args.quiet)
+    try:
+        write_checks_csv(r.checks, out / CHECKS)
+        write_report(r, out, argv)
+    except OSError as exc:
+        print(f"{PROG}: error: cannot write to {out}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    if not args.quiet:
+        print(f"{PROG}: {r.count(PASS)} pass, {r.count(FAIL)} fail, {r.count(INFO)} info, "
+              f"{r.count(SKIPPED)} skipped in {r.wall_s:.0f} s; report {out / REPORT}")
+        for c in r.failed:
+            print(f"  FAIL [{c.category}] {c.name}: measured {c.measured:.6g}, "
+                  f"tolerance {c.tolerance} ({c.detail})")
+    return 1 if r.failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

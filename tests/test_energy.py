@@ -1,0 +1,323 @@
+"""Battery and fuel accounting, rule-based QSS strategies, and the energy-limited OCP."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import hybridlap
+import qss
+from hybridlap import InputError, LapResult, Track
+from hybridlap import energy as en
+from hybridlap import physics as ph
+from qss import strategies as st
+
+#: the study's gearing: the motor is useful on paper_800m (near the QSS optimum)
+GEARING = {"driveline.final_drive": 2.0, "driveline.motor_ratio": 1.0}
+
+
+def _car(**ov) -> hybridlap.Vehicle:
+    return hybridlap.load_vehicle("paper", {**GEARING, **ov})
+
+
+def _without_motor(veh: hybridlap.Vehicle) -> hybridlap.Vehicle:
+    d = veh.to_dict()
+    d.pop("motor")
+    return hybridlap.vehicle_from_dict(d, source="without motor")
+
+
+def _lap_integral(ch: dict, lap_time: float, name: str, closed: bool) -> float:
+    """Independent trapezoid of a channel over one lap (closing the loop if closed)."""
+    t, y = ch["t"], ch[name]
+    if closed:
+        t, y = np.append(t, lap_time), np.append(y, y[0])
+    return float(np.trapezoid(y, t))
+
+
+@pytest.fixture(scope="module")
+def p800() -> Track:
+    return hybridlap.load_track("paper_800m")
+
+
+@pytest.fixture(scope="module")
+def corners() -> Track:
+    """A short closed lap with straights and corners of 8 to 25 m radius (0.5 m mesh)."""
+    segs = [(60.0, 0.0), (25.1, -1 / 8), (40.0, 0.0), (47.1, 1 / 15), (30.0, 0.0),
+            (39.3, 1 / 25)]
+    edges = np.cumsum([0.0] + [seg[0] for seg in segs])
+    length = float(edges[-1])
+    n = int(round(length / 0.5))
+    s = np.arange(n) * (length / n)
+    kappa = np.array([segs[int(np.searchsorted(edges, si, side="right")) - 1][1] for si in s])
+    return Track.from_curvature(s, kappa, 3.0, 3.0, closed=True, name="corners",
+                                length=length)
+
+
+# ----------------------------------------------------------------------- the model
+def test_battery_current_solves_the_terminal_equation():
+    bat = _car().battery
+    V, R = bat.voltage, bat.internal_resistance
+    p = np.array([-30e3, -5e3, 0.0, 1e3, 20e3, 0.99 * V**2 / (4 * R)])
+    i = en.battery_current(p, bat)
+    np.testing.assert_allclose(V * i - R * i**2, p, rtol=1e-10, atol=1e-6)
+    # the physical root: small current for small power, same sign as the power
+    assert np.all(np.sign(i) == np.sign(p))
+    assert abs(i[3] - 1e3 / V) < 0.02 * 1e3 / V
+    pb = en.battery_power(p, bat)
+    np.testing.assert_allclose(pb, p + R * i**2, rtol=1e-12)
+    assert np.all(pb >= p)  # the internal loss is always drawn from the store
+
+
+def test_ideal_battery_and_limits():
+    bat = _car(**{"battery.internal_resistance": 0.0}).battery
+    p = np.array([-1e4, 0.0, 2e4])
+    np.testing.assert_allclose(en.battery_power(p, bat), p)
+    np.testing.assert_allclose(en.battery_current(p, bat), p / bat.voltage)
+    p_dis, p_chg = en.terminal_limits(bat)
+    assert p_dis == pytest.approx(bat.max_discharge_power)
+    assert p_chg == pytest.approx(bat.max_charge_power)
+    real = _car().battery
+    p_dis, p_chg = en.terminal_limits(real)
+    i_d = real.max_discharge_power / real.voltage
+    assert p_dis == pytest.approx(min(real.voltage * i_d - real.internal_resistance * i_d**2,
+                                      real.voltage**2 / (4 * real.internal_resistance)))
+    assert en.usable_energy(real) == pytest.approx(real.capacity
+                                                   * (real.soc_max - real.soc_min))
+
+
+def test_motor_electrical_power_and_regen_efficiency():
+    veh = _car()
+    f = np.array([-800.0, 0.0, 500.0])
+    v = np.array([10.0, 12.0, 15.0])
+    # default: the same as the shared physics (motor efficiency both ways)
+    np.testing.assert_allclose(en.motor_electrical_power(f, v, veh),
+                               ph.motor_electrical_power(f, v, veh))
+    eta_d, eta_m = veh.driveline.efficiency, veh.motor.efficiency
+    veh2 = _car(**{"motor.regen_efficiency": 0.8})
+    p = en.motor_electrical_power(f, v, veh2)
+    assert p[0] == pytest.approx(-800.0 * 10.0 * eta_d * 0.8)
+    assert p[2] == pytest.approx(500.0 * 15.0 / (eta_d * eta_m))
+    with pytest.raises(InputError, match="regen_efficiency"):
+        _car(**{"motor.regen_efficiency": 1.5})
+
+
+def _synthetic(closed: bool, n: int = 50) -> LapResult:
+    """A lap at constant speed with a constant motor force and engine force."""
+    v = np.full(n, 10.0)
+    ds = 1.0
+    t = np.arange(n) * ds / 10.0
+    lap = n * ds / 10.0 if closed else (n - 1) * ds / 10.0
+    ch = {"s": np.arange(n) * ds, "t": t, "v": v, "engine_force": np.full(n, 300.0),
+          "motor_force": np.full(n, 200.0), "brake_force": np.zeros(n)}
+    return LapResult("qss", True, "ok", "synthetic", lap, ch,
+                     stats={"closed": closed} if closed else {})
+
+
+@pytest.mark.parametrize("closed", [True, False])
+def test_add_energy_integrates_exactly_one_lap(closed):
+    veh = _car(**{"battery.aux_power": 150.0})
+    res = en.add_energy(_synthetic(closed), veh)
+    T = res.lap_time
+    p_term = 200.0 * 10.0 / (veh.driveline.efficiency * veh.motor.efficiency) + 150.0
+    p_b = float(en.battery_power(p_term, veh.battery))
+    assert res.stats["battery_net_j"] == pytest.approx(p_b * T, rel=1e-12)
+    assert res.stats["battery_used_j"] == pytest.approx(p_b * T, rel=1e-12)
+    assert res.stats["battery_regen_j"] == 0.0
+    assert res.stats["aux_energy_j"] == pytest.approx(150.0 * T)
+    assert res.stats["battery_loss_j"] == pytest.approx((p_b - p_term) * T, rel=1e-9)
+    p_f = 300.0 * 10.0 / (veh.driveline.efficiency * veh.engine.thermal_efficiency)
+    assert res.stats["fuel_energy_j"] == pytest.approx(p_f * T, rel=1e-12)
+    assert res.stats["fuel_mass_kg"] == pytest.approx(p_f * T / veh.engine.fuel_lhv)
+    # running channels: 0 at the start, the rate times the time
+    np.testing.assert_allclose(res["battery_energy"], p_b * res["t"], atol=1e-9)
+    np.testing.assert_allclose(res["fuel_mass"], p_f * res["t"] / veh.engine.fuel_lhv,
+                               atol=1e-15)
+
+
+def test_add_energy_blends_regen_beyond_the_charge_limit_to_the_brakes():
+    veh = _car(**{"battery.max_charge_power": 2000.0, "battery.internal_resistance": 0.0})
+    res = _synthetic(True)
+    res.channels["motor_force"] = np.full(50, -1000.0)  # 10 kW at the wheels
+    res.channels["engine_force"] = np.zeros(50)
+    en.add_energy(res, veh)
+    eta = veh.driveline.efficiency * veh.motor.efficiency
+    np.testing.assert_allclose(res["motor_force"], -2000.0 / (eta * 10.0))
+    np.testing.assert_allclose(res["brake_force"], 1000.0 - 2000.0 / (eta * 10.0))
+    np.testing.assert_allclose(res["battery_power"], -2000.0)
+    assert res.stats["regen_clipped"] is True
+
+
+def test_add_energy_leaves_a_failed_result_alone():
+    res = LapResult("qss", False, "stalled", "no lap", 10.0)
+    assert en.add_energy(res, _car()) is res
+    assert "battery_net_j" not in res.stats
+
+
+# ----------------------------------------------------------------------- QSS balance
+@pytest.mark.parametrize("ov", [{}, {"battery.internal_resistance": 0.0},
+                                {"motor.regen_efficiency": 0.7, "battery.aux_power": 500.0}])
+def test_qss_energy_balance_closes(p800, ov):
+    veh = _car(**ov)
+    res = qss.solve(veh, p800)
+    st_ = res.stats
+    assert st_["battery_used_j"] > 0 and st_["battery_regen_j"] > 0
+    net = _lap_integral(res.channels, res.lap_time, "battery_power", closed=True)
+    assert net == pytest.approx(st_["battery_net_j"], rel=1e-3)
+    assert st_["battery_used_j"] - st_["battery_regen_j"] == pytest.approx(
+        st_["battery_net_j"], rel=1e-9)
+    fuel = _lap_integral(res.channels, res.lap_time, "fuel_power", closed=True)
+    assert fuel / veh.engine.fuel_lhv == pytest.approx(st_["fuel_mass_kg"], rel=1e-3)
+    # the chemical energy is the terminal energy plus the resistive loss
+    p_term = en.terminal_power(res["motor_force"], res["v"], veh)
+    term = _lap_integral({"t": res["t"], "p": p_term}, res.lap_time, "p", closed=True)
+    assert st_["battery_net_j"] - term == pytest.approx(st_["battery_loss_j"], rel=1e-6)
+    if veh.battery.internal_resistance == 0.0:
+        assert st_["battery_loss_j"] == pytest.approx(0.0, abs=1e-6 * st_["battery_used_j"])
+    else:
+        assert st_["battery_loss_j"] > 0
+
+
+def test_qss_open_lap_balance(straight_track):
+    veh = _car()
+    res = qss.solve(veh, straight_track(75.0), start="standing")
+    assert res.stats["closed"] is False
+    net = _lap_integral(res.channels, res.lap_time, "battery_power", closed=False)
+    assert net == pytest.approx(res.stats["battery_net_j"], rel=1e-3)
+    assert res["battery_energy"][-1] == pytest.approx(res.stats["battery_net_j"], rel=1e-9)
+
+
+def test_qss_mechanical_work_balance(p800):
+    """Sources minus brakes minus resistance do no net work over a flying lap."""
+    veh = _car()
+    res = qss.solve(veh, p800)
+    ch = res.channels
+    f = ch["engine_force"] + ch["motor_force"] - ch["brake_force"] - ph.resistance(ch["v"], veh)
+    work = _lap_integral({"t": ch["t"], "p": f * ch["v"]}, res.lap_time, "p", closed=True)
+    scale = _lap_integral({"t": ch["t"], "p": np.abs(f * ch["v"])}, res.lap_time, "p",
+                          closed=True)
+    assert abs(work) < 0.01 * scale
+
+
+# ----------------------------------------------------------------------- strategies
+@pytest.mark.parametrize("strategy", sorted(st.STRATEGIES))
+def test_unlimited_budget_is_the_lap_without_budget(p800, strategy):
+    veh = _car()
+    ref = qss.solve(veh, p800)
+    for budget in (None, math.inf, 1e9):
+        res = st.solve_budget(veh, p800, budget, strategy=strategy)
+        assert res.success and res.stats["budget_binds"] is False
+        assert res.lap_time == pytest.approx(ref.lap_time, rel=1e-12)
+        np.testing.assert_allclose(res.v, ref.v, rtol=1e-12)
+
+
+@pytest.mark.parametrize("strategy", sorted(st.STRATEGIES))
+def test_zero_budget_without_regen_is_the_engine_only_lap(p800, strategy):
+    veh = _car(**{"driveline.regen": False})
+    engine_only = qss.solve(_without_motor(veh), p800)
+    res = st.solve_budget(veh, p800, 0.0, strategy=strategy)
+    assert res.success
+    assert res.stats["battery_net_j"] == pytest.approx(0.0, abs=1e-9)
+    assert np.all(res["motor_force"] == 0.0)
+    assert res.lap_time == pytest.approx(engine_only.lap_time, rel=1e-9)
+    np.testing.assert_allclose(res.v, engine_only.v, rtol=1e-9)
+
+
+@pytest.mark.parametrize("strategy", sorted(st.STRATEGIES))
+def test_strategies_meet_their_budget(p800, strategy):
+    veh = _car()
+    full = st.solve_budget(veh, p800, None, strategy=strategy)
+    none = _without_motor(veh)
+    t_engine = qss.solve(none, p800).lap_time
+    times = []
+    for budget in (0.0, 20e3, 80e3):
+        res = st.solve_budget(veh, p800, budget, strategy=strategy)
+        assert res.success, res.message
+        net = res.stats["battery_net_j"]
+        assert net <= budget
+        assert net >= budget - max(2e3, 0.02 * abs(budget))  # the budget is spent
+        assert res.stats["budget_binds"] is True
+        # the balance closes on the strategy's lap too
+        assert _lap_integral(res.channels, res.lap_time, "battery_power", True) == \
+            pytest.approx(net, rel=1e-3, abs=1.0)
+        times.append(res.lap_time)
+    assert full.lap_time < times[-1] < times[0] < t_engine
+    assert all(b <= a for a, b in zip(times, times[1:], strict=False))
+
+
+def test_strategies_on_a_standing_open_lap(straight_track):
+    veh = _car()
+    tr = straight_track(75.0)
+    ref = qss.solve(veh, tr, start="standing")
+    res = st.solve_budget(veh, tr, 20e3, strategy="zone_share", start="standing")
+    assert res.success and res.stats["battery_net_j"] <= 20e3
+    assert res.lap_time > ref.lap_time
+
+
+@pytest.mark.parametrize("strategy", sorted(st.STRATEGIES))
+def test_infeasible_budgets_are_reported(p800, strategy):
+    veh = _car()
+    no_boost = st.solve_budget(veh, p800, -1e9, strategy=strategy)
+    assert not no_boost.success and no_boost.status == "budget_infeasible"
+    assert math.isnan(no_boost.lap_time)
+    regen = -no_boost.stats["min_net_j"]  # what regeneration alone supplies
+    assert regen > 0
+    # just above what regeneration supplies: feasible; below: infeasible
+    ok = st.solve_budget(veh, p800, -0.9 * regen, strategy=strategy)
+    assert ok.success and ok.stats["battery_net_j"] <= -0.9 * regen
+    bad = st.solve_budget(veh, p800, -1.1 * regen, strategy=strategy)
+    assert not bad.success and bad.status == "budget_infeasible"
+    assert "regeneration" in bad.message
+    # without regeneration, any negative budget is infeasible
+    off = st.solve_budget(_car(**{"driveline.regen": False}), p800, -100.0,
+                          strategy=strategy)
+    assert off.status == "budget_infeasible"
+    # a charge-sustaining lap whose regeneration cannot cover the auxiliary load
+    aux = _car(**{"battery.aux_power": 3000.0, "driveline.regen": False})
+    cs = st.solve_budget(aux, p800, None, strategy=strategy, charge_sustaining=True)
+    assert not cs.success and cs.status == "budget_infeasible"
+
+
+def test_strategy_bad_input(p800):
+    with pytest.raises(InputError, match="strategy"):
+        st.solve_budget(_car(), p800, 1e3, strategy="magic")
+    with pytest.raises(InputError, match="budget"):
+        st.solve_budget(_car(), p800, float("nan"))
+
+
+def test_strategy_kernel_equals_plain_python(corners):
+    veh = _car()
+    su = st._setup(veh, corners, "flying", None)
+    n = su.path.kappa.size
+    args = (su.path.ds, su.path.kappa, su.vlim, su.vb, su.vs, su.tb.gtab, su.tb.htab, su.pt,
+            su.tb.consts, su.bp, np.ones(n), 12.0, np.inf, np.full(n, -1, dtype=np.int64),
+            np.full(1, np.inf))
+    outs = []
+    for f in (st.lap_boost, _plain_lap_boost()):
+        v, b, fm, ez = np.empty(n), np.empty(n), np.empty(n), np.zeros(1)
+        t = f(*args, v, b, fm, ez)
+        outs.append((t, v, b, fm))
+    assert outs[0][0] == pytest.approx(outs[1][0], rel=1e-12)
+    for a, b in zip(outs[0][1:], outs[1][1:], strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+    assert np.any(outs[0][2] == 0) and np.any(outs[0][2] == 1)
+
+
+def _plain_lap_boost():
+    """``lap_boost`` with every numba helper replaced by its plain-Python version."""
+    import types
+
+    from numba.core.registry import CPUDispatcher
+
+    from qss import kernel
+
+    ns = dict(vars(st))
+    plain_kernel = types.SimpleNamespace(**{k: getattr(kernel.plain_python(), k)
+                                            for k in vars(kernel.plain_python())})
+    ns["kernel"] = plain_kernel
+    for k, f in list(ns.items()):
+        if isinstance(f, CPUDispatcher):
+            g = f.py_func
+            ns[k] = types.FunctionType(g.__code__, ns, g.__name__, g.__defaults__)
+    return ns["lap_boost"]

@@ -1,0 +1,332 @@
+"""The OCP against QSS and against itself, with real Ipopt solves.
+
+Un-marked tests (CI) use coarse meshes where the claim allows (2-4 m on paper_800m, an
+oval of the conftest at 2 m); the 1 m paper_800m cases and the joint optima on the long
+circuits are marked ``slow``.
+
+Claims (issue 4):
+
+- zero-width OCP and QSS agree within 0.3 % at 1 m spacing, and the gap shrinks as the
+  mesh is refined;
+- with the track's width the OCP lap is never slower than the QSS centreline lap;
+- the joint optimum (free final drive and motor ratio) is never worse than the best point
+  of a QSS grid inside the same bounds;
+- QSS run along the OCP's own path (its own path curvature, DESIGN.md) reproduces the
+  OCP lap within 0.5 %;
+- infeasible input fails with ``success=False``, a clear status and no lap time;
+- trapezoidal and Radau agree; build-once/re-solve equals a fresh build;
+- the result carries n, xi, x, y, psi; t integrates ds/v along the path; the racing line
+  stays inside the edges minus half the car's width.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+import pytest
+from conftest import oval
+
+import hybridlap
+import ocp
+import qss
+from hybridlap import Track
+
+AGREE = 3e-3  #: zero-width OCP vs QSS at 1 m (issue 4)
+ALONG_PATH = 5e-3  #: QSS along the OCP path vs the OCP (issue 4)
+METHODS_AGREE = 2e-3  #: trapezoidal vs Radau on the same mesh (stated here)
+BOTH = ("driveline.final_drive", "driveline.motor_ratio")
+
+
+# ------------------------------------------------------------------ shared solves
+@functools.cache
+def _veh(**ov: float) -> hybridlap.Vehicle:
+    return hybridlap.load_vehicle("paper", ov or None)
+
+
+@functools.cache
+def _track(name: str, ds: float) -> Track:
+    """A bundled circuit resampled at ``ds`` (m), the mesh both solvers use."""
+    return hybridlap.load_track(name).resample(ds)
+
+
+@functools.cache
+def _oval() -> Track:
+    return oval(ds=2.0)
+
+
+@functools.cache
+def _ocp(name: str, ds: float, width: bool = True, transcription: str = "trapezoidal",
+         free: tuple[str, ...] = ()) -> hybridlap.LapResult:
+    tr = _oval() if name == "oval" else _track(name, ds)
+    tm = ocp.Radau(int(transcription[5:])) if transcription.startswith("radau") \
+        else transcription
+    return ocp.solve(_veh(), tr, width=width, ds=None, transcription=tm, free=free)
+
+
+@functools.cache
+def _qss(name: str, ds: float, fd: float | None = None,
+         mr: float | None = None) -> hybridlap.LapResult:
+    veh = _veh()
+    if fd is not None:
+        veh = veh.with_({"driveline.final_drive": fd, "driveline.motor_ratio": mr})
+    tr = _oval() if name == "oval" else _track(name, ds)
+    return qss.solve(veh, tr)
+
+
+def _gap(name: str, ds: float) -> float:
+    """Relative gap between the zero-width OCP and QSS on the same ``ds`` mesh."""
+    r, q = _ocp(name, ds, width=False), _qss(name, ds)
+    assert r.success, (r.status, r.message)
+    assert q.success, q.message
+    return abs(r.lap_time - q.lap_time) / q.lap_time
+
+
+def _ok(r: hybridlap.LapResult) -> hybridlap.LapResult:
+    assert r.success, (r.status, r.message, r.stats.get("attempts"))
+    assert math.isfinite(r.lap_time) and r.lap_time > 0
+    return r
+
+
+# ------------------------------------------------------------------ zero width = QSS
+def test_zero_width_ocp_equals_qss_on_skidpad_at_1m():
+    assert _gap("skidpad", 1.0) < AGREE
+
+
+def test_zero_width_ocp_agrees_with_qss_on_paper_800m_and_converges_coarse():
+    g4, g2 = _gap("paper_800m", 4.0), _gap("paper_800m", 2.0)
+    assert g4 < AGREE and g2 < AGREE
+    assert g2 < g4, (g4, g2)
+
+
+@pytest.mark.slow
+def test_zero_width_ocp_agrees_with_qss_on_paper_800m_at_1m_and_gap_shrinks():
+    g4, g2, g1 = (_gap("paper_800m", ds) for ds in (4.0, 2.0, 1.0))
+    assert g1 < AGREE, g1
+    assert g1 < g2 < g4, (g4, g2, g1)
+
+
+def test_zero_width_ocp_keeps_the_car_on_the_centreline():
+    r = _ok(_ocp("paper_800m", 4.0, width=False))
+    assert np.max(np.abs(r["n"])) < 1e-6
+
+
+# ------------------------------------------------------------------ width
+@pytest.mark.parametrize("name", ["paper_800m", "skidpad", "fsds_competition_1"])
+def test_ocp_with_width_is_never_slower_than_qss_on_the_centreline(name):
+    r, q = _ok(_ocp(name, 2.0)), _qss(name, 2.0)
+    assert q.success
+    assert r.lap_time <= q.lap_time, (r.lap_time, q.lap_time)
+    # the stat the CLI reports is the same QSS lap
+    assert r.stats["qss_lap_time_s"] == pytest.approx(q.lap_time, rel=1e-12)
+
+
+# ------------------------------------------------------------------ joint optimum
+def _grid_best(tr: Track, start: str = "flying") -> tuple[float, float, float]:
+    """Best QSS lap on a grid inside ocp.DEFAULT_BOUNDS (linear, finer than the solver's)."""
+    (f0, f1), (m0, m1) = (ocp.DEFAULT_BOUNDS[k] for k in BOTH)
+    fds, mrs = np.linspace(f0, f1, 59), np.linspace(m0, m1, 29)
+    T = qss.sweep(_veh(), tr, fds, mrs, start=start)
+    assert np.any(np.isfinite(T))
+    i, j = np.unravel_index(np.nanargmin(T), T.shape)
+    return float(T[i, j]), float(fds[i]), float(mrs[j])
+
+
+def _check_joint(tr: Track, start: str = "flying") -> None:
+    t_grid, fd_g, mr_g = _grid_best(tr, start)
+    veh = _veh()
+    zw = _ok(ocp.solve(veh, tr, free=BOTH, width=False, ds=None, start=start))
+    lo_hi = [ocp.DEFAULT_BOUNDS[k] for k in BOTH]
+    for val, (lo, hi) in zip((zw.params["final_drive"], zw.params["motor_ratio"]), lo_hi,
+                             strict=True):
+        assert lo - 1e-6 <= val <= hi + 1e-6
+    # like with like: the zero-width OCP at the grid's best ratios ...
+    at = veh.with_({"driveline.final_drive": fd_g, "driveline.motor_ratio": mr_g})
+    fixed = _ok(ocp.solve(at, tr, width=False, ds=None, start=start))
+    assert zw.lap_time <= fixed.lap_time * (1 + 1e-6), (zw.lap_time, fixed.lap_time)
+    # ... and the QSS grid itself, up to the zero-width OCP/QSS agreement
+    assert zw.lap_time <= t_grid * (1 + AGREE), (zw.lap_time, t_grid)
+    # with the width, no tolerance: the racing line only adds freedom
+    w = _ok(ocp.solve(veh, tr, free=BOTH, width=True, ds=None, start=start))
+    assert w.lap_time <= t_grid, (w.lap_time, t_grid)
+    assert w.lap_time <= zw.lap_time * (1 + 1e-6)
+
+
+def test_joint_optimum_is_not_worse_than_the_qss_grid_on_skidpad():
+    _check_joint(_track("skidpad", 1.0))
+
+
+@pytest.mark.slow
+def test_joint_optimum_is_not_worse_than_the_qss_grid_on_paper_800m():
+    _check_joint(_track("paper_800m", 4.0))
+
+
+@pytest.mark.slow
+def test_joint_optimum_is_not_worse_than_the_qss_grid_on_acceleration():
+    _check_joint(_track("acceleration_75m", 1.0), start="standing")
+
+
+# ------------------------------------------------------------------ QSS along the path
+def path_track(result: hybridlap.LapResult, track: Track) -> Track:
+    """The OCP's own path as a Track: arc length from n, xi; curvature = its control c.
+
+    ``ds_path = ds (1 - n kappa_c) / cos(xi)`` per step (trapezoidal average of the two
+    ends); the curvature is the OCP's ``kappa`` channel, not recomputed from x, y.
+    """
+    n, xi = result["n"], result["xi"]
+    f = (1.0 - n * track.kappa) / np.cos(xi)
+    h = track.ds
+    f_next = np.roll(f, -1) if track.closed else f[1:]
+    f_this = f if track.closed else f[:-1]
+    step = h * 0.5 * (f_this + f_next)
+    s_path = np.concatenate([[0.0], np.cumsum(step)])
+    length = float(s_path[-1])
+    s_path = s_path[:-1] if track.closed else s_path
+    return Track.from_curvature(s_path, result["kappa"], closed=track.closed,
+                                name=f"{track.name} OCP path", length=length)
+
+
+@pytest.mark.parametrize("name", ["paper_800m", "fsds_competition_1"])
+def test_qss_along_the_ocp_path_reproduces_the_ocp_lap(name):
+    tr = _track(name, 2.0)
+    r = _ok(_ocp(name, 2.0))
+    assert np.max(np.abs(r["n"])) > 0.1  # the line does leave the centreline
+    path = path_track(r, tr)
+    at = _veh().with_({"driveline.final_drive": r.params["final_drive"],
+                       "driveline.motor_ratio": r.params["motor_ratio"]})
+    q = qss.solve(at, path)
+    assert q.success, q.message
+    assert q.lap_time == pytest.approx(r.lap_time, rel=ALONG_PATH)
+    # the path is not the centreline: QSS on the centreline is clearly slower
+    assert _qss(name, 2.0).lap_time > r.lap_time * (1 + ALONG_PATH)
+
+
+# ------------------------------------------------------------------ infeasible input
+def _assert_failed(r: hybridlap.LapResult, *words: str) -> None:
+    assert r.success is False
+    assert math.isnan(r.lap_time)
+    assert r.summary()["lap_time_s"] is None
+    assert r.status and r.message
+    for w in words:
+        assert w in r.status.lower() or w in r.message.lower(), (w, r.status, r.message)
+
+
+def test_ratio_bounds_excluding_every_feasible_ratio_fail():
+    r = ocp.solve(_veh(), _track("skidpad", 4.0), free=("driveline.final_drive",), ds=None,
+                  bounds={"driveline.final_drive": (0.001, 0.002)})
+    _assert_failed(r, "infeasible")
+
+
+def test_infeasible_bounds_fail_in_ipopt_too_without_the_qss_precheck():
+    # a warm start skips the QSS grid: Ipopt itself must fail, and no lap time results
+    tr = _track("skidpad", 4.0)
+    r = ocp.solve(_veh(), tr, free=("driveline.final_drive",), ds=None,
+                  bounds={"driveline.final_drive": (0.001, 0.002)},
+                  warm_start=_qss("skidpad", 4.0), options=ocp.SolverOptions(max_iter=300))
+    _assert_failed(r)
+    assert len(r.stats["attempts"]) >= 2  # the documented recovery ran
+    assert all(a["status"] != "Solve_Succeeded" for a in r.stats["attempts"])
+
+
+def test_car_wider_than_the_track_fails():
+    wide = _veh().with_({"width": 5.0})
+    r = ocp.solve(wide, _track("skidpad", 4.0), ds=None)
+    _assert_failed(r, "wider")
+    assert "width" in r.status
+
+
+def test_fixed_ratio_the_car_cannot_move_with_fails():
+    veh = _veh().with_({"driveline.final_drive": 0.001, "driveline.motor_ratio": 0.001})
+    r = ocp.solve(veh, _track("skidpad", 4.0), ds=None)
+    _assert_failed(r)
+
+
+def test_bad_free_name_is_an_input_error():
+    with pytest.raises(hybridlap.InputError, match="free"):
+        ocp.solve(_veh(), _track("skidpad", 4.0), free=("gearbox.primary",), ds=None)
+
+
+# ------------------------------------------------------------------ transcriptions
+@pytest.mark.parametrize("degree", [2, 3])
+def test_trapezoidal_and_radau_agree_on_the_oval(degree):
+    t = _ok(_ocp("oval", 2.0))
+    r = _ok(_ocp("oval", 2.0, transcription=f"radau{degree}"))
+    assert r.stats["transcription"] == f"Radau(degree={degree})"
+    assert r.lap_time == pytest.approx(t.lap_time, rel=METHODS_AGREE)
+    assert np.max(np.abs(r["n"])) > 0.1  # both use the width
+
+
+def test_radau_racing_line_stays_inside_the_edges():
+    _check_inside(_ok(_ocp("oval", 2.0, transcription="radau3")), _oval())
+
+
+def test_re_solve_with_another_final_drive_equals_a_fresh_build():
+    veh, tr = _veh(), _oval()
+    prob = ocp.get_problem(veh, tr.n, tr.closed, "trapezoidal")
+    assert ocp.get_problem(veh, tr.n, tr.closed, "trapezoidal") is prob
+    g1 = _qss("oval", 2.0)
+    fd2 = 4.0
+    g2 = _qss("oval", 2.0, fd2, veh.driveline.motor_ratio)
+    r1 = _ok(prob.solve(tr, veh.driveline.final_drive, veh.driveline.motor_ratio, g1))
+    r2 = _ok(prob.solve(tr, fd2, veh.driveline.motor_ratio, g2))
+    fresh = _ok(ocp.OCPProblem(veh, tr.n, tr.closed, "trapezoidal").solve(
+        tr, fd2, veh.driveline.motor_ratio, g2))
+    assert r2.params["final_drive"] == pytest.approx(fd2, rel=1e-9)
+    assert abs(r2.lap_time - r1.lap_time) > 1e-3 * r1.lap_time  # the ratio matters
+    assert r2.lap_time == pytest.approx(fresh.lap_time, rel=1e-6)
+    np.testing.assert_allclose(r2["v"], fresh["v"], rtol=1e-4, atol=1e-4)
+
+
+# ------------------------------------------------------------------ result channels
+def _check_inside(r: hybridlap.LapResult, tr: Track) -> None:
+    half = 0.5 * _veh().width
+    psi = tr.heading
+    dx, dy = r["x"] - tr.x, r["y"] - tr.y
+    lateral = -dx * np.sin(psi) + dy * np.cos(psi)  # offset of (x, y), left positive
+    along = dx * np.cos(psi) + dy * np.sin(psi)
+    assert np.all(lateral <= tr.w_left - half + 1e-6), np.max(lateral - tr.w_left + half)
+    assert np.all(lateral >= -(tr.w_right - half) - 1e-6)
+    assert np.max(np.abs(along)) < 1e-6
+    np.testing.assert_allclose(lateral, r["n"], atol=1e-6)
+
+
+def test_ocp_result_has_the_racing_line_channels():
+    r = _ok(_ocp("paper_800m", 2.0))
+    m = len(r["s"])
+    for ch in ("n", "xi", "x", "y", "psi", "t", "v", "kappa", "engine_force", "motor_force",
+               "brake_force", "gear"):
+        assert ch in r.channels, ch
+        assert len(r[ch]) == m and np.all(np.isfinite(r[ch])), ch
+    assert r.solver == "ocp"
+    for k in ("iterations", "solve_time_s", "build_time_s", "n_points", "transcription",
+              "attempts"):
+        assert k in r.stats, k
+    assert r.stats["n_points"] == m
+    frame = r.to_frame()
+    assert {"n", "xi", "x", "y", "psi"} <= set(frame.columns)
+
+
+def test_time_channel_integrates_ds_over_v_along_the_path():
+    tr = _track("paper_800m", 2.0)
+    r = _ok(_ocp("paper_800m", 2.0))
+    n, xi, v, t = r["n"], r["xi"], r["v"], r["t"]
+    f = (1.0 - n * tr.kappa) / np.cos(xi)
+    step = tr.ds * 0.5 * (f + np.roll(f, -1))  # closed lap: the last step wraps
+    vm = 0.5 * (v + np.roll(v, -1))
+    dt = step / vm
+    t_int = np.concatenate([[0.0], np.cumsum(dt)])
+    assert t[0] == 0.0 and np.all(np.diff(t) > 0)
+    np.testing.assert_allclose(t, t_int[:-1], rtol=2e-3, atol=1e-3)
+    assert r.lap_time == pytest.approx(t_int[-1], rel=2e-3)
+    # the path is not the centreline: s/v alone is not the lap time
+    assert abs(np.sum(tr.ds / vm) - r.lap_time) > 1e-3 * r.lap_time
+
+
+def test_racing_line_stays_inside_the_track_edges():
+    tr = _track("paper_800m", 2.0)
+    r = _ok(_ocp("paper_800m", 2.0))
+    _check_inside(r, tr)
+    half = 0.5 * _veh().width
+    # and uses the track: the line touches an edge somewhere
+    assert np.max(r["n"] - (tr.w_left - half)) > -1e-3
