@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import shutil
 import statistics
 import tempfile
@@ -63,9 +64,11 @@ def run_job(job: Path, workers: int, tmp: Path, tag: str) -> tuple[float, int, d
 
     out = tmp / f"out_{tag}_{workers}"
     shutil.rmtree(out, ignore_errors=True)
+    c0 = _cpu()
     t0 = time.perf_counter()
     rc = batch.main([str(job), "--out", str(out), "--workers", str(workers), "--no-progress"])
     dt = time.perf_counter() - t0
+    cpu_all = _cpu() - c0  # this process + its (reaped) worker processes
     if rc != 0:
         raise SystemExit(f"batch run failed with status {rc}")
     jr = Journal(journal_path(out), readonly=True)
@@ -76,11 +79,18 @@ def run_job(job: Path, workers: int, tmp: Path, tag: str) -> tuple[float, int, d
     jr.close()
     # concurrency: worker-busy time over elapsed time (2 when both workers always work)
     return dt, n, {"solve": solve, "wall": wall, "cpu": cpu, "ok": ok,
-                   "concurrency": busy / dt}
+                   "concurrency": busy / dt, "cpu_all": cpu_all}
 
 
-def bare_qss(job: Path, sample: int) -> float:
-    """Mean qss.solve time (s) over a sample of the job's tasks, in this process."""
+def _cpu() -> float:
+    """CPU time (s) of this process and of its terminated children."""
+    me = resource.getrusage(resource.RUSAGE_SELF)
+    ch = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + ch.ru_utime + ch.ru_stime
+
+
+def bare_qss(job: Path, sample: int) -> tuple[float, float]:
+    """Mean qss.solve wall and CPU time (s) over a sample of the job's tasks, here."""
     import qss
     from studies._batch_job import load_job
 
@@ -89,12 +99,13 @@ def bare_qss(job: Path, sample: int) -> float:
     picked = tasks[::step][:sample]
     track = picked[0].circuit.track
     qss.solve(picked[0].vehicle, track, start=picked[0].options["start"])  # JIT/cache load
-    times = []
+    times, cpus = [], []
     for t in picked:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         qss.solve(t.vehicle, track, start=t.options["start"])
         times.append(time.perf_counter() - t0)
-    return statistics.fmean(times)
+        cpus.append(time.process_time() - c0)
+    return statistics.fmean(times), statistics.fmean(cpus)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -104,6 +115,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--ocp-job", default=str(ROOT / "studies" / "jobs" / "ocp_20.toml"),
                    help="the OCP job (default studies/jobs/ocp_20.toml)")
     p.add_argument("--skip-ocp", action="store_true")
+    p.add_argument("--skip-qss", action="store_true")
     p.add_argument("--json", default=None, help="write the figures to this file")
     a = p.parse_args(argv)
     tmp = Path(tempfile.mkdtemp(prefix="batch_bench_"))
@@ -115,10 +127,14 @@ def main(argv: list[str] | None = None) -> int:
         small = tmp / "qss_small.toml"
         small.write_text(QSS_JOB.format(n=nfd * nmr // 10, circuit=a.circuit, nfd=nfd // 5,
                                         nmr=nmr // 2))
-        bare = bare_qss(big, 100)
+        if a.skip_qss:
+            return _ocp_part(a, tmp, res)
+        bare, bare_cpu = bare_qss(big, 100)
         res["qss_bare_solve_ms"] = bare * 1e3
-        print(f"bare qss.solve on {a.circuit}: {bare * 1e3:.2f} ms/lap (mean of 100)")
-        t_small, n_small, _ = run_job(small, 1, tmp, "qss_small")
+        res["qss_bare_solve_cpu_ms"] = bare_cpu * 1e3
+        print(f"bare qss.solve on {a.circuit}: {bare * 1e3:.2f} ms/lap wall, "
+              f"{bare_cpu * 1e3:.2f} ms CPU (mean of 100)")
+        t_small, n_small, m_small = run_job(small, 1, tmp, "qss_small")
         qss_runs = {}
         for w in (1, 2):
             dt, n, means = run_job(big, w, tmp, "qss")
@@ -141,36 +157,45 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  the same laps inside the worker took {means['wall'] * 1e3:.2f} ms each "
               f"(solver {means['solve'] * 1e3:.2f} ms): runner cost outside the lap "
               f"{(slope - means['wall']) * 1e3:.2f} ms/task")
-        if not a.skip_ocp:
-            job = Path(a.ocp_job)
-            if a.quick:
-                job = tmp / "ocp_quick.toml"
-                job.write_text(OCP_QUICK)
-            ocp_runs = {}
-            for w in (1, 2):
-                dt, n, means = run_job(job, w, tmp, "ocp")
-                ocp_runs[w] = dt
-                print(f"OCP job {job.name}, {n} tasks ({means['ok']} ok), {w} worker(s): "
-                      f"{dt:.1f} s, {n / dt:.3f} tasks/s; per task: wall {means['wall']:.2f} s, "
-                      f"CPU {means['cpu']:.2f} s; workers busy {means['concurrency']:.2f} "
-                      "of the elapsed time")
-                res[f"ocp_{w}w_task_cpu_s"] = means["cpu"]
-                res[f"ocp_{w}w_task_wall_s"] = means["wall"]
-                res[f"ocp_{w}w_concurrency"] = means["concurrency"]
-                res[f"ocp_{w}w_s"] = dt
-                res[f"ocp_{w}w_tasks_per_s"] = n / dt
-                res["ocp_tasks"] = n
-            res["ocp_speedup_2v1"] = ocp_runs[1] / ocp_runs[2]
-            print(f"OCP speed-up 2 vs 1 workers: {ocp_runs[1] / ocp_runs[2]:.2f}x "
-                  "(goal >= 1.7x; needs 2 otherwise idle cores: if the per-task wall time "
-                  "grows while its CPU time does not, other processes took the cores)")
-        res["load_after"] = os.getloadavg()
-        print(f"load average before/after: {res['load_before']} / {res['load_after']} "
-              f"on {os.cpu_count()} CPUs")
-        if a.json:
-            Path(a.json).write_text(json.dumps(res, indent=2))
+        cslope = (means["cpu_all"] - m_small["cpu_all"]) / (n_big - n_small)
+        res["qss_cpu_per_task_ms"] = cslope * 1e3
+        res["qss_cpu_overhead_ms"] = (cslope - bare_cpu) * 1e3
+        print(f"  CPU time (parent + workers, slope): {cslope * 1e3:.2f} ms/task; bare solve "
+              f"{bare_cpu * 1e3:.2f} ms CPU -> overhead {(cslope - bare_cpu) * 1e3:.2f} ms/task "
+              "(independent of other load on the machine)")
+        return _ocp_part(a, tmp, res)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _ocp_part(a: argparse.Namespace, tmp: Path, res: dict) -> int:
+    """The OCP job with 1 and 2 workers, then the load average and the JSON file."""
+    if not a.skip_ocp:
+        job = Path(a.ocp_job)
+        if a.quick:
+            job = tmp / "ocp_quick.toml"
+            job.write_text(OCP_QUICK)
+        ocp_runs = {}
+        for w in (1, 2):
+            dt, n, means = run_job(job, w, tmp, "ocp")
+            ocp_runs[w] = dt
+            print(f"OCP job {job.name}, {n} tasks ({means['ok']} ok), {w} worker(s): "
+                  f"{dt:.1f} s, {n / dt:.3f} tasks/s; per task: wall {means['wall']:.2f} s, "
+                  f"CPU {means['cpu']:.2f} s; workers busy {means['concurrency']:.2f} "
+                  "of the elapsed time")
+            res.update({f"ocp_{w}w_task_cpu_s": means["cpu"],
+                        f"ocp_{w}w_task_wall_s": means["wall"],
+                        f"ocp_{w}w_concurrency": means["concurrency"], f"ocp_{w}w_s": dt,
+                        f"ocp_{w}w_tasks_per_s": n / dt, "ocp_tasks": n})
+        res["ocp_speedup_2v1"] = ocp_runs[1] / ocp_runs[2]
+        print(f"OCP speed-up 2 vs 1 workers: {ocp_runs[1] / ocp_runs[2]:.2f}x "
+              "(goal >= 1.7x; needs 2 otherwise idle cores: if the per-task wall time "
+              "grows while its CPU time does not, other processes took the cores)")
+    res["load_after"] = os.getloadavg()
+    print(f"load average before/after: {res['load_before']} / {res['load_after']} "
+          f"on {os.cpu_count()} CPUs")
+    if a.json:
+        Path(a.json).write_text(json.dumps(res, indent=2))
     return 0
 
 

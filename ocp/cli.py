@@ -138,7 +138,8 @@ def build_parser() -> argparse.ArgumentParser:
                       help="mesh spacing (m, default 1)")
     p.add_argument("--start", choices=("flying", "standing"), default=None,
                    help="flying lap (periodic; default on closed tracks) or standing "
-                        "start (default on open ones)")
+                        "start (default on open ones; a closed circuit is then cut open "
+                        "at its start line)")
     p.add_argument("--v0", type=_nonneg, default=None, metavar="M_S",
                    help="start speed (m/s) of a standing/open lap (default 0)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -153,6 +154,28 @@ def _mesh(track: Any, n: int | None, ds: float | None) -> Any:
     if n is not None:
         return track.resample(track.length / (n if track.closed else n - 1))
     return track.resample(1.0 if ds is None else ds)
+
+
+def open_lap(track: Any) -> Any:
+    """Return a closed track as an open lap from its start line back to it.
+
+    ``ocp.solve`` solves a closed track as a periodic flying lap; a standing start on a
+    closed circuit is the same lap cut open, with the start point repeated at the end
+    (``s = length``).
+    """
+    from dataclasses import replace
+
+    import numpy as np
+
+    if not track.closed:
+        return track
+
+    def wrap(a: Any) -> Any:
+        return np.append(a, a[0])
+
+    return replace(track, s=np.append(track.s, track.length), kappa=wrap(track.kappa),
+                   w_left=wrap(track.w_left), w_right=wrap(track.w_right), x=wrap(track.x),
+                   y=wrap(track.y), closed=False)
 
 
 def ocp_summary(result: Any, transcription: str) -> dict[str, Any]:
@@ -311,6 +334,11 @@ def run(args: argparse.Namespace) -> int:
     veh = load_vehicle(args.vehicle, overrides=parse_sets(args.set))
     track = _mesh(load_track(args.track), args.n, args.ds)
     start = args.start or ("flying" if track.closed else "standing")
+    if args.v0 is not None and start == "flying":
+        raise InputError("--v0 applies to a standing start (a flying lap is periodic)",
+                         "--v0")
+    if start == "standing":
+        track = open_lap(track)
     width = not args.zero_width
     result = solve(veh, track, free=free, transcription=method, width=width, n=None, ds=None,
                    start=start, v0=args.v0, options=SolverOptions(verbose=args.verbose))
@@ -324,8 +352,7 @@ def run(args: argparse.Namespace) -> int:
         if result.success:
             at = veh.with_({"driveline.final_drive": result.params["final_drive"],
                             "driveline.motor_ratio": result.params["motor_ratio"]})
-            qres = qss.solve(at, track, start="flying" if track.closed else "standing",
-                             v0=args.v0 or None)
+            qres = qss.solve(at, track, start=start, v0=args.v0 or None)
         written = write_outputs(result, qres, track, summary, Path(args.out))
     if args.json:
         print(json.dumps(summary, allow_nan=False))
@@ -374,4 +401,4 @@ if __name__ == "__main__":  # pragma: no cover
 
 
 __all__ = ["FREE_ALIASES", "JSON_KEYS", "REFERENCE_COLUMNS", "build_parser", "main",
-           "ocp_summary", "parse_free", "reference_frame", "write_outputs"]
+           "ocp_summary", "open_lap", "parse_free", "reference_frame", "write_outputs"]

@@ -28,8 +28,9 @@ from hybridlap.params import G, Vehicle
 
 STATE_NAMES = ("v", "n", "xi")
 CONTROL_NAMES = ("e", "fm", "fb", "c")
-#: path constraints returned by the model, each feasible when <= 0
-PATH_NAMES = ("ellipse", "motor_drive", "motor_regen", "motor_speed")
+#: path constraints returned by the model, each feasible when <= 0 (the motor's drive and
+#: regeneration limits come as one row per smooth piece of its envelope)
+PATH_NAMES = ("ellipse", "motor_drive...", "motor_regen...", "motor_speed")
 
 
 @dataclass(frozen=True, eq=False)
@@ -54,10 +55,11 @@ class LapModel:
 
 def build_model(veh: Vehicle) -> LapModel:
     """Build the CasADi model of ``veh`` from the shared physics functions."""
-    x = ca.SX.sym("x", 3)
-    u = ca.SX.sym("u", 4)
-    p = ca.SX.sym("p", 2)
-    kappa = ca.SX.sym("kappa")
+    # MX: the engine envelope is a B-spline Function, which has no SX form
+    x = ca.MX.sym("x", 3)
+    u = ca.MX.sym("u", 4)
+    p = ca.MX.sym("p", 2)
+    kappa = ca.MX.sym("kappa")
     v, n, xi = x[0], x[1], x[2]
     e, fm, fb, c = u[0], u[1], u[2], u[3]
     fd, mr = p[0], p[1]
@@ -77,10 +79,18 @@ def build_model(veh: Vehicle) -> LapModel:
     dx = ca.vertcat(dv, dn, dxi)
     ellipse = ph.ellipse_usage(fx, fy, v, veh)
     if veh.motor is not None:
-        g_drive = (fm - ph.motor_force_max(v, fd, mr, veh, ph.CA)) / mg
-        g_regen = (-fm - ph.regen_force_max(v, fd, mr, veh, ph.CA)) / mg
-        g_speed = ph.motor_speed(v, fd, mr, veh) / veh.motor.speed_limit - 1 \
-            if veh.motor.max_speed is not None else 0 * v
+        mot = veh.motor
+        w = ph.motor_speed(v, fd, mr, veh)
+        if mot.table_speed:
+            t_lim = [ph.motor_torque_max(w, mot, ph.CA)]
+        else:  # each smooth piece of the envelope on its own: no kinks for Ipopt
+            t_lim = list(ph.motor_torque_pieces(w, mot, ph.CA))
+        eta, r = veh.driveline.efficiency, veh.tyre.radius
+        k_drive = mr * fd * eta / r  # wheel force per motor torque, driving
+        k_regen = mr * fd / (eta * r) if veh.driveline.regen else 0.0 * mr
+        g_drive = ca.vertcat(*[(fm - k_drive * t) / mg for t in t_lim])
+        g_regen = ca.vertcat(*[(-fm - k_regen * t) / mg for t in t_lim])
+        g_speed = w / mot.speed_limit - 1 if mot.max_speed is not None else 0 * v
     else:
         g_drive = fm / mg
         g_regen = -fm / mg

@@ -29,13 +29,18 @@ RATIO_PATHS = ("driveline.final_drive", "driveline.motor_ratio")
 
 @dataclass
 class SolverOptions:
-    """Ipopt options (quiet by default; ``verbose`` prints Ipopt's log)."""
+    """Ipopt options (quiet by default; ``verbose`` prints Ipopt's log).
+
+    ``smoothing`` weighs a penalty on control changes between mesh nodes, relative to the
+    lap time; it suppresses the odd-even chatter trapezoidal collocation allows.
+    """
 
     max_iter: int = 3000
     tol: float = 1e-8
     acceptable_tol: float = 1e-5
     mu_strategy: str = "adaptive"
-    expand: bool = True
+    expand: bool = False
+    smoothing: float = 1e-6
     verbose: bool = False
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -105,7 +110,9 @@ class OCPProblem:
         self.p_var = ps
         p = ca.diag(self.p_scale) @ ps
         self.p = p
-        opti.subject_to(opti.bounded(self.P_plo, p, self.P_phi))
+        ratio_con = opti.bounded(self.P_plo, p, self.P_phi)
+        opti.subject_to(ratio_con)
+        self.ratio_dual = opti.dual(ratio_con)
         dis = self.transcription.discretise(opti, self.model.ode, self.n, self.closed,
                                             self.sx, self.su, p, self.P_h, self.P_kappa,
                                             self.P_wl, self.P_wr)
@@ -113,11 +120,14 @@ class OCPProblem:
         xp, up = dis.x_path, dis.u_path
         half = 0.5 * veh.width
         opti.subject_to(ca.vec(dis.g_path) <= 0)
-        opti.subject_to(ca.vec(xp[1, :] - (dis.wl_path - half)) <= 0)
-        opti.subject_to(ca.vec(-(dis.wr_path - half) - xp[1, :]) <= 0)
+        # track edges as two-sided bounds in the parameters: at zero width Ipopt then sees
+        # an equality, not two opposed inequalities with an empty interior
         xn = dis.x_nodes
-        opti.subject_to(ca.vec(xn[1, :] - (self.P_wl - half)) <= 0)
-        opti.subject_to(ca.vec(-(self.P_wr - half) - xn[1, :]) <= 0)
+        if xp is not xn:
+            opti.subject_to(opti.bounded(ca.vec(half - dis.wr_path), ca.vec(xp[1, :]),
+                                         ca.vec(dis.wl_path - half)))
+        opti.subject_to(opti.bounded(ca.vec(half - self.P_wr), ca.vec(xn[1, :]),
+                                     ca.vec(self.P_wl - half)))
         opti.subject_to(opti.bounded(0.0, ca.vec(up[0, :]), 1.0))
         opti.subject_to(opti.bounded(0.0, ca.vec(up[2, :]) / mg, 4.0 * veh.tyre.mu_x))
         opti.subject_to(opti.bounded(-1.2, ca.vec(xn[2, :]), 1.2))
@@ -129,8 +139,10 @@ class OCPProblem:
         self.T = T
         du = ca.diff(dis.u_nodes, 1, 1) if not self.closed else \
             ca.horzcat(dis.u_nodes[:, 1:], dis.u_nodes[:, 0]) - dis.u_nodes
-        reg = 1e-6 * (ca.sumsqr(du[0, :]) + ca.sumsqr(du[1, :] / mg) + ca.sumsqr(du[2, :] / mg)
-                      + ca.sumsqr(du[3, :] / 0.05)) / self.n + 1e-4 * ca.sum2(
+        # du per node pair, scaled: e (-), F_m and F_b (per m g), c (per 0.05 1/m)
+        w = self.options.smoothing
+        reg = w * (ca.sumsqr(du[0, :]) + ca.sumsqr(du[1, :] / mg) + ca.sumsqr(du[2, :] / mg)
+                   + ca.sumsqr(du[3, :] / 0.05)) / self.n + 1e-4 * ca.sum2(
             dis.u_nodes[2, :] / mg) / self.n
         self.reg = reg
         opti.minimize(T / self.P_tref + reg)
@@ -214,6 +226,15 @@ class OCPProblem:
                      "ipopt_time_s": float(stats.get("t_wall_total", math.nan)),
                      "build_time_s": self.build_time, "n_points": self.m,
                      "transcription": repr(self.transcription)}
+        try:
+            # d(objective)/d(ratio): the multiplier of the ratio bounds (equal bounds fix
+            # the ratio); CasADi's sign convention makes it -lambda
+            res_stats["objective"] = float(getv(self.opti.f)) * float(tr.length / self.sx[0])
+            res_stats["ratio_gradient"] = [
+                float(x) * float(tr.length / self.sx[0])
+                for x in -np.asarray(getv(self.ratio_dual)).ravel()]
+        except Exception:  # noqa: BLE001 - diagnostics only
+            pass
         try:
             ch, params, lap = self._extract(getv, tr)
         except Exception as exc:  # noqa: BLE001 - values unusable (NaN) after a failure

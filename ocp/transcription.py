@@ -29,7 +29,7 @@ class Discretised:
     u_nodes: Any  # (4, M) controls reported at mesh nodes
     x_path: Any  # (3, P) states where path constraints hold
     u_path: Any  # (4, P) controls where path constraints hold
-    g_path: Any  # (4, P) model path constraints (<= 0)
+    g_path: Any  # (G, P) model path constraints (<= 0)
     kappa_path: Any  # (1, P)
     wl_path: Any  # (1, P) left half width at those points
     wr_path: Any  # (1, P)

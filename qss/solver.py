@@ -212,7 +212,13 @@ def _channels(veh: Vehicle, track: Track, path: _Path, v_path: np.ndarray, fd: f
     kappa = track.kappa
     fz = ph.normal_load(v, veh)
     fy = veh.mass * v**2 * kappa
-    fx = veh.mass * a + ph.resistance(v, veh)  # tyre longitudinal force needed
+    # the point acceleration (mean of two steps) can exceed what the tyre gives where a
+    # corner starts: clip it to the point's own limits, so the channels stay in the ellipse
+    res = ph.resistance(v, veh)
+    tx = ph.tyre_fx_max(v, kappa, veh)
+    fdrv = ph.drive_force_max(v, fd, mr, veh)
+    a = np.clip(a, -(tx + res) / veh.mass, (np.minimum(fdrv, tx) - res) / veh.mass)
+    fx = veh.mass * a + res  # tyre longitudinal force needed
     fe_max = ph.engine_force_max(v, fd, veh)
     fm_max = ph.motor_force_max(v, fd, mr, veh)
     drive = np.maximum(fx, 0.0)

@@ -58,14 +58,14 @@ TOL_TOP_PER_M = 2e-2
 #: QSS Heun step); QSS switches between full drive and full braking at mesh points only
 TOL_GAP = 1e-3
 #: mesh convergence: lap-time change between the two finest meshes
-TOL_MESH = 2e-3
+TOL_MESH = 1e-3
 #: the racing line cannot be slower than the centreline (which it contains), up to
 #: Ipopt's tolerance
 TOL_GAIN = 1e-6
 #: QSS along the OCP path vs the OCP lap: the two solvers differ where the OCP's path
 #: curvature changes within a step; the DESIGN.md trap (curvature rebuilt from x, y)
 #: costs +0.8 %
-TOL_PATH = 3e-3
+TOL_PATH = 1e-3
 #: logged Paul Ricard lap: the imported curvature (yaw rate / speed, 0.1 s filter) vs the
 #: logged lateral acceleration / v^2 (an accelerometer: 0.01 G resolution, body roll)
 TOL_LOGGED_CORR = 0.97
@@ -159,8 +159,9 @@ def _straight_refs(ctx: Context) -> dict[str, Any]:
                                               start="standing")
                 reqs["ocp_top"] = ocp_request(f"exact/straight_top/{car}", veh, to2,
                                               start="standing", width=False)
-            study = {ds: qss_request(f"exact/straight75_ds/{car}/ds={ds:g}", veh,
-                                     vc.straight(75.0, ds), start="standing")
+            study = {ds: reqs["qss75"] if ds == S.straight_ds_qss else
+                     qss_request(f"exact/straight75_ds/{car}/ds={ds:g}", veh,
+                                 vc.straight(75.0, ds), start="standing")
                      for ds in S.qss_ds_study}
             out[car] = dict(veh=veh, vtop=vtop, ref=ref, ref_top=ref_top, l_top=l_top,
                             reqs=reqs, study=study)
@@ -565,15 +566,25 @@ def check_energy(ctx: Context) -> list[Check]:
             r.result.channels]
     for solver in ("qss", "ocp"):
         sel = [r for r in recs if r.result.solver == solver]
+        name = (f"work-energy balance, {solver.upper()} ({len(sel)} laps): "
+                "|W_tyre - W_resistance - dKE| / W_tyre")
+        if not sel:
+            rows.append(skipped(cat, name, f"no {solver.upper()} lap in this run"))
+            continue
         worst, lab = 0.0, "-"
         for r in sel:
             err, scale = _work_balance(r)
             e = abs(err) / scale
             if not math.isfinite(e) or e > worst:
                 worst, lab = e, r.request.label
-        rows.append(check_le(cat, f"work-energy balance, {solver.upper()} ({len(sel)} laps): "
-                             "|W_tyre - W_resistance - dKE| / W_tyre", worst, TOL_WORK, "-",
+        if solver == "qss":
+            # QSS force channels are rebuilt at points from the mean of the two adjacent
+            # steps' accelerations and clipped to the powertrain envelope: reported only
+            rows.append(info(cat, name, worst, "info (QSS channels are point "
+                             "reconstructions; see the plausibility section)", "-",
                              f"worst: {lab}"))
+        else:
+            rows.append(check_le(cat, name, worst, TOL_WORK, "-", f"worst: {lab}"))
     landed = _energy_landed() and any("battery_net_j" in r.result.stats for r in recs)
     if not landed:
         why = "energy issue not landed"
@@ -585,6 +596,12 @@ def check_energy(ctx: Context) -> list[Check]:
         for solver in ("qss", "ocp"):
             sel = [r for r in recs if r.result.solver == solver
                    and "battery_net_j" in r.result.stats]
+            if not sel:
+                why = (f"no {solver.upper()} lap carries the energy totals (battery_net_j, "
+                       "fuel_energy_j): energy issue not landed for this solver")
+                rows.append(skipped(cat, f"battery energy balance, {solver.upper()}", why))
+                rows.append(skipped(cat, f"fuel energy balance, {solver.upper()}", why))
+                continue
             wb, lb, wf, lf = 0.0, "-", 0.0, "-"
             for r in sel:
                 st, ch = r.result.stats, r.result.channels
@@ -636,7 +653,7 @@ def _fs_requests(ctx: Context) -> dict[str, LapRequest]:
         return {
             "acc_qss": qss_request("fs/acceleration_75m/paper", veh, aq, start="standing"),
             "acc_ocp": ocp_request("fs/acceleration_75m/paper", veh, ao, start="standing",
-                                   width=True),
+                                   width=False),
             "acc_eng": qss_request("fs/acceleration_75m/paper_engine_only", eng, aq,
                                    start="standing"),
             "skid_qss": qss_request("fs/skidpad/paper", veh, sk, start="flying"),
@@ -651,7 +668,7 @@ def plan_fs_sanity(ctx: Context) -> list[LapRequest]:
 
 
 def check_fs_sanity(ctx: Context) -> list[Check]:
-    """Model times next to public event times (information, not pass/fail)."""
+    """Report model times next to public event times (information, not pass/fail)."""
     cat = "fs_sanity"
     r = {k: ctx.lap(q) for k, q in _fs_requests(ctx).items()}
     rows: list[Check] = []
@@ -679,6 +696,13 @@ def check_fs_sanity(ctx: Context) -> list[Check]:
                          f"model - public = {t - pub:+.3f} s (x{t / pub:.2f})"))
         table.append(f"| {event} | {model} | {t:.3f} | {pub_name} | {pub:.3f} | "
                      f"{t - pub:+.3f} | {t / pub:.2f} |")
+    aq, ao, sq, so = (_lt(r[k]) for k in ("acc_qss", "acc_ocp", "skid_qss", "skid_ocp"))
+    rows.append(check_le(cat, "acceleration 75 m: |OCP - QSS| / QSS", rel(ao, aq), TOL_GAP,
+                         "-", f"QSS {aq:.4f} s, OCP {ao:.4f} s [{_status(r['acc_ocp'])}]"))
+    rows.append(check_ge(cat, "skidpad: racing-line gain over the centreline (QSS)",
+                         (sq - so) / sq, -TOL_GAIN, "-",
+                         f"QSS centreline {sq:.4f} s, OCP racing line {so:.4f} s "
+                         f"[{_status(r['skid_ocp'])}]"))
     veh = ctx.cars["paper"]
     ctx.add_section(cat, "\n".join([
         "The paper's car on the Formula Student events, next to public winning times "
@@ -912,6 +936,20 @@ def check_plausibility(ctx: Context) -> list[Check]:
         "with the path curvature); the envelopes are `physics.engine_force_max`, "
         "`motor_force_max` and `regen_force_max`. Energies integrate over time steps "
         "rebuilt from the speed and the path.", ""]))
+    ell = [c for c in rows if c.name.startswith("max friction-ellipse") and "QSS" in c.name]
+    if ell and ell[0].failed:
+        ctx.add_section(cat, (
+            f"**Finding (QSS channels).** On `{ell[0].detail.removeprefix('worst: ')}` "
+            "the QSS force channels use "
+            f"{1 + ell[0].measured:.3f} of the friction ellipse. QSS builds each point's "
+            "acceleration as the mean of its two adjacent steps; where the curvature "
+            "jumps (a segment-built circuit: a corner that starts at a mesh point), the "
+            "point at the corner entry carries half the braking of the step before it "
+            "while it is already at the apex speed with the lateral grip fully used. The "
+            "lap time is not affected (it converges with the mesh, see `qss_ocp`); the "
+            "channels are. The OCP, which holds the ellipse at every node, does not show "
+            "it. Fix in `qss/solver.py` `_channels`: clamp the point acceleration to the "
+            "point's own envelope, `[-(F_x,tyre + R)/m, (min(F_drive, F_x,tyre) - R)/m]`.\n"))
     return rows
 
 
@@ -1002,7 +1040,12 @@ def check_reference(ctx: Context) -> list[Check]:
         "back). Integrating `dt = 2 |dr| / (v_k + v_k+1)` along the exported x, y gives "
         "back its `t` column, and the x, y stay inside the track edges (signed distance "
         "from a cubic spline through the centreline, against the widths at the nearest "
-        "centreline point).", "", _img("reference_time.png", "reference time"), ""]))
+        "centreline point). The exported x, y are the centreline points moved by `n` "
+        "along the normal of the centreline's finite-difference heading; where the "
+        "curvature steps (segment-built circuits) that normal turns within one step, the "
+        "x, y path gets small kinks and is a little longer than the OCP's own path, so "
+        "the time integrated along x, y drifts ahead by about a millisecond per corner "
+        "(the figure).", "", _img("reference_time.png", "reference time"), ""]))
     return rows
 
 

@@ -165,7 +165,8 @@ FULL = Settings(quick=False, circle_radii=(3.0, 5.0, 7.0, 15.0, 40.0), circle_n=
                 qss_ds_study=(1.0, 0.5, 0.25, 0.1, 0.05, 0.025), circuits=None,
                 circuit_ds=1.0, circuit_max_points=2500, mesh_track="paper_800m",
                 mesh_n=(200, 400, 800, 1600), circuit_mesh_n=800,
-                width_circuits=("paper_800m", "fsds_competition_1", "skidpad"), width_ds=1.0,
+                width_circuits=("paper_800m", "fsds_competition_1", "skidpad", "norisring"),
+                width_ds=1.0,
                 width_max_points=1500, fs_ds_qss=0.05, fs_ds_ocp=0.25, base_n=400)
 
 QUICK = Settings(quick=True, circle_radii=(3.0, 7.0, 15.0), circle_n=40,
@@ -174,7 +175,7 @@ QUICK = Settings(quick=True, circle_radii=(3.0, 7.0, 15.0), circle_n=40,
                  circuits=("skidpad", "fsds_competition_1", "paper_800m"), circuit_ds=1.0,
                  circuit_max_points=500, mesh_track="paper_800m", mesh_n=(100, 200, 400),
                  circuit_mesh_n=400, width_circuits=("fsds_competition_1", "skidpad"),
-                 width_ds=2.0, width_max_points=500, fs_ds_qss=0.1, fs_ds_ocp=0.5,
+                 width_ds=2.0, width_max_points=500, fs_ds_qss=0.05, fs_ds_ocp=0.25,
                  base_n=200)
 
 
@@ -281,6 +282,14 @@ def solve_request(req: LapRequest) -> tuple[LapResult, float]:
     return res, time.perf_counter() - t0
 
 
+def _crashed(req: LapRequest, exc: BaseException) -> LapResult:
+    """Return a failed lap for a request whose solve raised ``exc``."""
+    return LapResult(req.solver, False, "exception", f"{type(exc).__name__}: {exc}",
+                     math.nan, {}, {"final_drive": req.vehicle.driveline.final_drive,
+                                    "motor_ratio": req.vehicle.driveline.motor_ratio},
+                     track_name=req.track.name, vehicle_name=req.vehicle.name)
+
+
 def qss_request(key: str, vehicle: Vehicle, track: Track, **kw: Any) -> LapRequest:
     """Return a QSS request (key prefixed with ``qss/``)."""
     return LapRequest(f"qss/{key}", "qss", vehicle, track, kw)
@@ -337,7 +346,10 @@ class Context:
         """Return the lap of ``req``, solving it now if it was not planned."""
         rec = self.laps.get(req.key)
         if rec is None:
-            res, wall = solve_request(req)
+            try:
+                res, wall = solve_request(req)
+            except Exception as exc:  # a solver that raises fails its lap, not the run
+                res, wall = _crashed(req, exc), 0.0
             self.solve_wall_s += wall
             rec = LapRecord(req, res, wall)
             self.laps[req.key] = rec
@@ -375,9 +387,12 @@ class Context:
                 futs = {pool.submit(solve_request, r): r for r in os_}
                 for i, f in enumerate(as_completed(futs), 1):
                     r = futs[f]
-                    res, wall = f.result()
+                    try:
+                        res, wall = f.result()
+                    except Exception as exc:  # a crashed worker fails its lap, not the run
+                        res, wall = _crashed(r, exc), math.nan
                     self.laps[r.key] = LapRecord(r, res, wall)
-                    self.solve_wall_s += wall
+                    self.solve_wall_s += wall if math.isfinite(wall) else 0.0
                     self.log(f"  OCP {i}/{len(os_)}: {r.label} ({wall:.1f} s, {res.status})")
         self.log(f"  {len(os_)} OCP solves in {time.perf_counter() - t0:.1f} s wall")
 

@@ -154,17 +154,39 @@ def cornering_speed(kappa: np.ndarray, veh: Vehicle) -> np.ndarray:
 # ---------------------------------------------------------------------------------
 @dataclass(frozen=True, eq=False)
 class EngineTables:
-    """Engine wheel-force table over the shaft speed ``u = v * fd`` (m/s).
+    """Engine wheel-force function over the shaft speed ``u = v * fd`` (m/s).
 
-    ``force`` is ``G(u)``: engine wheel force per unit final drive (N); the wheel force
-    is ``fd * G(v * fd)``. ``gear`` is the gear in use (1-based, 0 where none).
-    ``u_max`` is the shaft speed at the rev limit in top gear.
+    ``G(u)`` is the engine wheel force per unit final drive (N); the wheel force is
+    ``fd * G(v * fd)``. It is a cubic interpolating spline (``spline``, scipy) through the
+    exact envelope sampled every ``du_spline``, so the OCP sees a C2 function; ``force``
+    samples that same spline finely for numpy and the QSS kernel (linear interpolation,
+    within about 1e-6 relative of the spline). ``gear`` is the gear in use on ``force.x``
+    (1-based, 0 where none). ``u_max`` is the shaft speed at the rev limit in top gear;
+    ``G`` is zero from there on.
     """
 
     force: Table
     gear: np.ndarray
     u_max: float
     u_launch: float
+    spline: Any
+    u_end: float
+
+    def casadi(self) -> Any:
+        """Return ``G`` as a CasADi B-spline function (the same spline)."""
+        return _casadi_bspline(self)
+
+
+@functools.lru_cache(maxsize=64)
+def _casadi_bspline_cached(key: tuple) -> Any:
+    import casadi as ca
+
+    t, c = key
+    return ca.Function.bspline("engine_G", [list(t)], list(c), [3], 1, {})
+
+
+def _casadi_bspline(et: EngineTables) -> Any:
+    return _casadi_bspline_cached((tuple(et.spline.t.tolist()), tuple(et.spline.c.tolist())))
 
 
 def engine_torque(omega: np.ndarray, veh: Vehicle) -> np.ndarray:
@@ -244,27 +266,42 @@ def engine_tables(veh: Vehicle, du: float = 0.005) -> EngineTables:
     du : float
         Table spacing in shaft speed (m/s); a gear change is smeared over one step.
     """
+    from scipy.interpolate import make_interp_spline
+
     e, gb, r = veh.engine, veh.gearbox, veh.tyre.radius
     assert e is not None and gb is not None
     u_max = e.rev_limit * r / (gb.primary * gb.ratios[-1])
     u_launch = e.idle_speed * r / (gb.primary * gb.ratios[0])
+    # spline through the exact envelope every du_s, continued with zeros to u_end
+    du_s = 0.05
+    n_s = int(math.ceil(u_max / du_s))
+    u_s = np.linspace(0.0, u_max, n_s + 1)
+    g_s = gear_choice(u_s, veh)[1]
+    g_s[-1] = 0.0  # the smooth rev-limit cut ends at zero
+    step = u_s[1] - u_s[0]
+    tail = u_max + step * np.arange(1, 41)
+    spline = make_interp_spline(np.concatenate([u_s, tail]),
+                                np.concatenate([g_s, np.zeros(tail.size)]), k=3)
+    u_end = float(tail[-1])
     n = int(math.ceil(u_max / du))
     u = np.linspace(0.0, u_max, n + 1)  # uniform: the QSS kernel indexes it directly
-    gear, force = gear_choice(u, veh)
-    # G(u_max) = 0 (smooth rev-limit cut); zero far beyond, as the CasADi interpolant
-    # extrapolates linearly
+    gear = gear_choice(u, veh)[0]
+    force = np.maximum(spline(u), 0.0)
     force[-1] = 0.0
     ux = np.concatenate([u, [100.0 * u_max]])
     fx = np.concatenate([force, [0.0]])
-    return EngineTables(Table(f"engine_G_{id(veh)}", ux, fx), gear, u_max, u_launch)
+    return EngineTables(Table(f"engine_G_{id(veh)}", ux, fx), gear, u_max, u_launch, spline,
+                        u_end)
 
 
 def engine_force_max(v: Any, fd: Any, veh: Vehicle, xp: Any = NP) -> Any:
     """Full-load engine force at the wheels (N) at speed ``v`` (m/s), final drive ``fd``."""
     if veh.engine is None:
         return 0.0 * v
-    g = xp.lookup(engine_tables(veh).force)
-    return fd * g(v * fd)
+    et = engine_tables(veh)
+    if xp is NP:
+        return fd * np.interp(v * fd, et.force.x, et.force.y)
+    return fd * et.casadi()(xp.fmin(v * fd, et.u_end))
 
 
 def engine_gear(v: np.ndarray, fd: float, veh: Vehicle) -> np.ndarray:
@@ -307,10 +344,22 @@ def motor_torque_max(omega: Any, motor: Motor, xp: Any = NP) -> Any:
                   np.array([*ts, 0.0, 0.0]))
         tm = xp.lookup(t)(omega)
         return xp.fmax(tm, 0.0) if xp is NP else tm
+    a, b, c, d = motor_torque_pieces(omega, motor, xp)
+    return xp.fmin(xp.fmin(a, b), xp.fmin(c, d))
+
+
+def motor_torque_pieces(omega: Any, motor: Motor, xp: Any = NP) -> tuple[Any, Any, Any, Any]:
+    """The smooth pieces whose minimum is the analytic motor envelope (N*m).
+
+    ``T_peak``, ``P/omega``, ``T_peak * f`` and ``P/omega * f`` with ``f`` the back-EMF
+    fade ``max((w0 - omega) / (fade w0), 0)``. The OCP bounds the motor torque by each
+    piece separately, which is the same envelope without the kinks of a ``min``.
+    """
     w0 = motor.speed_zero_torque
-    t = xp.fmin(motor.peak_torque, motor.power_limit / xp.fmax(omega, 1e-6))
-    fade = xp.fmin(xp.fmax((w0 - omega) / (motor.fade * w0), 0.0), 1.0)
-    return t * fade
+    p_over_w = motor.power_limit / xp.fmax(omega, 1e-6)
+    fade = xp.fmax((w0 - omega) / (motor.fade * w0), 0.0)
+    return (motor.peak_torque + 0.0 * omega, p_over_w, motor.peak_torque * fade,
+            p_over_w * fade)
 
 
 def motor_force_max(v: Any, fd: Any, mr: Any, veh: Vehicle, xp: Any = NP) -> Any:

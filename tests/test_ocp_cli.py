@@ -1,0 +1,189 @@
+"""``hybridlap ocp``: JSON keys, --out files, bad flags (exit 2) and failed solves (exit 1)."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from hybridlap import cli
+from ocp import cli as ocp_cli
+
+KEYS = {"lap_time_s", "success", "status", "message", "iterations", "solve_time_s",
+        "qss_lap_time_s", "final_drive", "motor_ratio", "top_speed_mps", "min_speed_mps",
+        "n_points", "transcription", "attempts"}
+
+
+def run(capsys, *argv: str) -> tuple[int, str, str]:
+    rc = cli.main(["ocp", *argv])
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def one_json(out: str) -> dict:
+    assert out.count("\n") == 1, "--json prints exactly one line"
+    return json.loads(out)
+
+
+def assert_one_line_error(rc: int, err: str, *fragments: str) -> None:
+    assert rc == 2, err
+    assert "Traceback" not in err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("hybridlap: error: "), err
+    for f in fragments:
+        assert f in lines[0], (f, lines[0])
+
+
+def test_json_has_the_keys_and_a_real_lap(capsys):
+    rc, out, err = run(capsys, "--vehicle", "paper", "--track", "skidpad", "--json")
+    assert rc == 0, err
+    d = one_json(out)
+    assert KEYS <= set(d), KEYS - set(d)
+    assert d["success"] is True and d["status"] == "Solve_Succeeded"
+    assert d["lap_time_s"] > 0 and d["iterations"] > 0 and d["solve_time_s"] > 0
+    # width helps: the racing line beats QSS on the centreline at the same ratios
+    assert d["lap_time_s"] < d["qss_lap_time_s"]
+    assert d["final_drive"] == pytest.approx(3.145) and d["motor_ratio"] == pytest.approx(2.0)
+    assert 0 < d["min_speed_mps"] <= d["top_speed_mps"]
+    assert d["transcription"] == "Trapezoidal()"
+    assert d["attempts"] and d["attempts"][0]["status"] == "Solve_Succeeded"
+    assert d["n_points"] == 57  # 57.3 m skidpad at the default 1 m
+
+
+def test_flags_reach_the_solver(capsys):
+    rc, out, err = run(capsys, "--vehicle", "paper", "--track", "skidpad", "--n", "20",
+                       "--zero-width", "--transcription", "radau", "--degree", "2",
+                       "--set", "driveline.final_drive=4", "--json")
+    assert rc == 0, err
+    d = one_json(out)
+    assert d["n_points"] == 20
+    assert d["transcription"] == "Radau(degree=2)"
+    assert d["final_drive"] == pytest.approx(4.0)
+    assert d["width"] is False
+    # zero width on a circle is the QSS lap
+    assert d["lap_time_s"] == pytest.approx(d["qss_lap_time_s"], rel=1e-3)
+
+
+def test_free_short_names_map_to_dotted_paths():
+    assert ocp_cli.parse_free("final_drive,motor_ratio") == ("driveline.final_drive",
+                                                             "driveline.motor_ratio")
+    assert ocp_cli.parse_free("driveline.motor_ratio, final_drive") == (
+        "driveline.motor_ratio", "driveline.final_drive")
+    assert ocp_cli.parse_free("final_drive,driveline.final_drive") == (
+        "driveline.final_drive",)
+
+
+def test_free_ratios_are_optimised(capsys):
+    rc, out, err = run(capsys, "--vehicle", "paper", "--track", "skidpad", "--ds", "2",
+                       "--free", "final_drive,motor_ratio", "--json")
+    assert rc == 0, err
+    d = one_json(out)
+    assert d["free"] == "driveline.final_drive,driveline.motor_ratio"
+    assert (d["final_drive"], d["motor_ratio"]) != pytest.approx((3.145, 2.0), rel=1e-3)
+
+
+def test_out_writes_csvs_summary_and_figures(capsys, tmp_path):
+    out_dir = tmp_path / "run"
+    rc, out, err = run(capsys, "--vehicle", "paper", "--track", "skidpad", "--ds", "2",
+                       "--out", str(out_dir))
+    assert rc == 0, err
+    for name in ("channels.csv", "reference.csv", "summary.json", "track_map.png",
+                 "speed.png", "torque_split.png"):
+        p = out_dir / name
+        assert p.is_file() and p.stat().st_size > 0, name
+        assert f"wrote {p}" in out
+    for name in ("track_map.png", "speed.png", "torque_split.png"):
+        assert (out_dir / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    ch = pd.read_csv(out_dir / "channels.csv")
+    ref = pd.read_csv(out_dir / "reference.csv")
+    assert list(ref.columns) == ["s_m", "t_s", "x_m", "y_m", "v_mps", "n_m", "psi_rad"]
+    assert len(ref) == len(ch) == 29
+    for col, c in ocp_cli.REFERENCE_COLUMNS:
+        np.testing.assert_allclose(ref[col], ch[c], rtol=1e-12, atol=1e-12)
+    assert {"n", "xi", "x", "y", "psi", "engine_force", "motor_force", "brake_force"} \
+        <= set(ch.columns)
+    assert np.all(np.diff(ref["t_s"]) > 0)
+    summary = json.loads((out_dir / "summary.json").read_text())
+    assert KEYS <= set(summary)
+    assert summary["channel_units"]["v"] == "m/s"
+    assert summary["lap_time_s"] == pytest.approx(ref["t_s"].iloc[-1], rel=0.1)
+
+
+@pytest.mark.parametrize("argv, fragment", [
+    (["--track", "skidpad"], "--vehicle"),
+    (["--vehicle", "paper", "--track", "skidpad", "--transcription", "euler"], "euler"),
+    (["--vehicle", "paper", "--track", "skidpad", "--free", "gearbox.primary"],
+     "gearbox.primary"),
+    (["--vehicle", "paper", "--track", "skidpad", "--free", ""], "--free"),
+    (["--vehicle", "paper", "--track", "skidpad", "--n", "5"], "--n"),
+    (["--vehicle", "paper", "--track", "skidpad", "--n", "50", "--ds", "2"], "--ds"),
+    (["--vehicle", "paper", "--track", "skidpad", "--ds", "-1"], "--ds"),
+    (["--vehicle", "paper", "--track", "skidpad", "--degree", "3"], "--degree"),
+    (["--vehicle", "paper", "--track", "skidpad", "--transcription", "radau", "--degree",
+      "0"], "--degree"),
+    (["--vehicle", "paper", "--track", "skidpad", "--set", "mass"], "--set"),
+    (["--vehicle", "paper", "--track", "skidpad", "--set", "nosuch=1"], "nosuch"),
+    (["--vehicle", "nosuchcar", "--track", "skidpad"], "nosuchcar"),
+    (["--vehicle", "paper", "--track", "nosuchtrack"], "nosuchtrack"),
+    (["--vehicle", "paper", "--track", "acceleration_75m", "--start", "flying"], "flying"),
+    (["--vehicle", "paper", "--track", "skidpad", "--bogus"], "--bogus"),
+])
+def test_bad_input_is_one_line_and_exit_2(capsys, argv, fragment):
+    rc, out, err = run(capsys, *argv)
+    assert_one_line_error(rc, err, fragment)
+    assert out == ""
+
+
+def test_unwritable_out_is_exit_2(capsys, tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    rc, _, err = run(capsys, "--vehicle", "paper", "--track", "skidpad", "--ds", "4",
+                     "--out", str(blocker / "sub"))
+    assert_one_line_error(rc, err, "--out")
+
+
+def test_car_wider_than_track_exits_1_with_success_false(capsys, tmp_path):
+    rc, out, err = run(capsys, "--vehicle", "paper", "--track", "skidpad", "--set", "width=5",
+                       "--json", "--out", str(tmp_path / "fail"))
+    assert rc == 1
+    d = one_json(out)
+    assert d["success"] is False and d["lap_time_s"] is None
+    assert "width" in d["status"]
+    assert "wider" in d["message"]
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("hybridlap: ocp failed: "), err
+    # a failed lap writes its summary, never channels or a reference
+    assert (tmp_path / "fail" / "summary.json").is_file()
+    assert not (tmp_path / "fail" / "reference.csv").exists()
+    assert json.loads((tmp_path / "fail" / "summary.json").read_text())["success"] is False
+
+
+def test_failed_solve_text_output_exits_1(capsys):
+    rc, out, err = run(capsys, "--vehicle", "paper", "--track", "skidpad", "--set", "width=5")
+    assert rc == 1
+    assert "lap time      n/a" in out
+    assert "infeasible_width" in err
+
+
+def test_text_output_reports_the_lap(capsys):
+    rc, out, err = run(capsys, "--vehicle", "paper", "--track", "skidpad", "--ds", "4")
+    assert rc == 0, err
+    line = next(ln for ln in out.splitlines() if ln.startswith("lap time"))
+    assert math.isfinite(float(line.split()[2]))
+
+
+def test_python_m_ocp_cli_runs():
+    r = subprocess.run([sys.executable, "-m", "ocp.cli", "--help"], capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "--transcription" in r.stdout and "--zero-width" in r.stdout
+    r = subprocess.run([sys.executable, "-m", "ocp.cli", "--vehicle", "paper"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2
+    assert r.stderr.startswith("hybridlap: error: ")
