@@ -99,7 +99,6 @@ class OCPProblem:
         self.P_plo = opti.parameter(2)
         self.P_phi = opti.parameter(2)
         self.P_v0 = opti.parameter()
-        self.P_vref = opti.parameter()  # not used in constraints: kept for scaling notes
         self.P_tref = opti.parameter()
         # scales (fixed at build: order-one variables for the car's speed range)
         vref = max(5.0, min(ph.top_speed(veh), 80.0))
@@ -199,7 +198,6 @@ class OCPProblem:
         o.set_value(self.P_plo, lo)
         o.set_value(self.P_phi, hi)
         o.set_value(self.P_v0, float(v0))
-        o.set_value(self.P_vref, float(self.sx[0]))
         o.set_value(self.P_tref, float(tr.length / self.sx[0]))
         # guess
         xg, ug, pg = _guess_arrays(veh, tr, guess)

@@ -125,14 +125,15 @@ def test_best_gear_is_the_max_force_gear():
     assert np.all(gear == g_ref)
     assert np.all(gear[u > u_max] == 0)
     assert set(gear[u < u_max]) == set(range(1, 7))
-    # engine_force_max is fd * G(v fd), G tabulated every du: exact to interpolation (next
-    # to a kink of the torque table) away from a gear change, which is smeared over one step
-    du = float(np.diff(ph.engine_tables(veh).force.x[:2])[0])
-    smooth = (u < u_max) & (ph.gear_choice(u - du, veh)[0] == gear) & (
-        ph.gear_choice(u + du, veh)[0] == gear)
+    # engine_force_max is fd * G(v fd), with G the cubic spline through the envelope
+    # sampled every 0.05 m/s (a C2 function for the OCP): with the default shift blend it
+    # follows the exact envelope to within 1 % of the peak force (it rounds the kinks where
+    # the best gear changes and where the torque table bends)
+    soft = _engine_only("best")
     fd = 7.0
-    np.testing.assert_allclose(ph.engine_force_max(u[smooth] / fd, fd, veh),
-                               fd * force[smooth], rtol=2e-4)
+    exact = fd * ph.gear_choice(u, soft)[1]
+    np.testing.assert_allclose(ph.engine_force_max(u / fd, fd, soft), exact, rtol=0,
+                               atol=0.01 * exact.max())
 
 
 def test_shift_blend_makes_the_envelope_continuous():
@@ -279,8 +280,9 @@ def test_casadi_backend_matches_numpy():
                                    ph.tyre_fx_max(x, 0.05, veh, ph.CA)])
         v = np.linspace(0.0, 12.0, 157)
         out = [np.array(o).ravel() for o in f.map(len(v))(v.reshape(1, -1))]
-        np.testing.assert_allclose(out[0], ph.drive_force_max(v, fd, mr, veh), rtol=1e-9,
-                                   atol=1e-9)
+        # numpy reads the engine spline from a fine table (linear), CasADi the spline
+        np.testing.assert_allclose(out[0], ph.drive_force_max(v, fd, mr, veh), rtol=1e-4,
+                                   atol=1e-6)
         np.testing.assert_allclose(out[1], ph.regen_force_max(v, fd, mr, veh), rtol=1e-9,
                                    atol=1e-9)
         np.testing.assert_allclose(out[2], ph.tyre_fx_max(v, 0.05, veh), rtol=1e-12)

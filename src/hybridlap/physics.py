@@ -349,7 +349,7 @@ def motor_torque_max(omega: Any, motor: Motor, xp: Any = NP) -> Any:
 
 
 def motor_torque_pieces(omega: Any, motor: Motor, xp: Any = NP) -> tuple[Any, Any, Any, Any]:
-    """The smooth pieces whose minimum is the analytic motor envelope (N*m).
+    """Return the smooth pieces whose minimum is the analytic motor envelope (N*m).
 
     ``T_peak``, ``P/omega``, ``T_peak * f`` and ``P/omega * f`` with ``f`` the back-EMF
     fade ``max((w0 - omega) / (fade w0), 0)``. The OCP bounds the motor torque by each
