@@ -74,7 +74,7 @@ def build_model(veh: Vehicle) -> LapModel:
     sdot = v * cos_xi / one_nk
     dn = one_nk * ca.tan(xi)
     dxi = one_nk * c / cos_xi - kappa
-    dv = ax / sdot
+    dv = ax / ca.fmax(sdot, 1e-6)  # the energy form (dphi) is what holds at v = 0
     dphi = ca.vertcat(ax * one_nk / cos_xi, dn, dxi)
     dx = ca.vertcat(dv, dn, dxi)
     ellipse = ph.ellipse_usage(fx, fy, v, veh)

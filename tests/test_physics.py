@@ -280,9 +280,8 @@ def test_casadi_backend_matches_numpy():
                                    ph.tyre_fx_max(x, 0.05, veh, ph.CA)])
         v = np.linspace(0.0, 12.0, 157)
         out = [np.array(o).ravel() for o in f.map(len(v))(v.reshape(1, -1))]
-        # numpy reads the engine spline from a fine table (linear), CasADi the spline
-        np.testing.assert_allclose(out[0], ph.drive_force_max(v, fd, mr, veh), rtol=1e-4,
-                                   atol=1e-6)
+        np.testing.assert_allclose(out[0], ph.drive_force_max(v, fd, mr, veh), rtol=1e-9,
+                                   atol=1e-9)
         np.testing.assert_allclose(out[1], ph.regen_force_max(v, fd, mr, veh), rtol=1e-9,
                                    atol=1e-9)
         np.testing.assert_allclose(out[2], ph.tyre_fx_max(v, 0.05, veh), rtol=1e-12)

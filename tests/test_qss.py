@@ -533,10 +533,11 @@ def test_kernel_tables_equal_the_physics(name, ov):
         v = np.linspace(0.0, vmax, 997)
         k = np.array([kernel.drive_force(x, tb.gtab, tb.htab, pt) for x in v])
         ref = ph.drive_force_max(v, fd, mr, veh)
-        # the motor is tabulated for the kernel (8001 points): interpolation error only
-        np.testing.assert_allclose(k, ref, rtol=1e-6, atol=1e-6)
+        # the kernel reads fine tables of the engine spline (every 0.005 m/s) and of the
+        # motor envelope (8001 points): linear-interpolation error only
+        np.testing.assert_allclose(k, ref, rtol=1e-4, atol=0.05)
         assert qss.qss_top_speed(veh, fd, mr) == pytest.approx(ph.top_speed(veh, fd, mr),
-                                                               rel=1e-6)
+                                                               rel=1e-5)
 
 
 def _lap_args(veh: hybridlap.Vehicle, track: Track, fd: float, mr: float, start: str):

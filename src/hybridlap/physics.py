@@ -158,9 +158,9 @@ class EngineTables:
 
     ``G(u)`` is the engine wheel force per unit final drive (N); the wheel force is
     ``fd * G(v * fd)``. It is a cubic interpolating spline (``spline``, scipy) through the
-    exact envelope sampled every ``du_spline``, so the OCP sees a C2 function; ``force``
-    samples that same spline finely for numpy and the QSS kernel (linear interpolation,
-    within about 1e-6 relative of the spline). ``gear`` is the gear in use on ``force.x``
+    exact envelope sampled every 0.05 m/s, so the OCP sees a C2 function (clipped at 0);
+    numpy evaluates the same spline, and ``force`` samples it finely for the QSS kernel
+    (linear interpolation, within about 1e-5 relative of the spline). ``gear`` is the gear in use on ``force.x``
     (1-based, 0 where none). ``u_max`` is the shaft speed at the rev limit in top gear;
     ``G`` is zero from there on.
     """
@@ -299,9 +299,10 @@ def engine_force_max(v: Any, fd: Any, veh: Vehicle, xp: Any = NP) -> Any:
     if veh.engine is None:
         return 0.0 * v
     et = engine_tables(veh)
-    if xp is NP:
-        return fd * np.interp(v * fd, et.force.x, et.force.y)
-    return fd * et.casadi()(xp.fmin(v * fd, et.u_end))
+    if xp is NP:  # the same spline as CasADi's (the QSS kernel reads a fine table of it)
+        u = np.minimum(np.asarray(v * fd, dtype=float), et.u_end)
+        return fd * np.maximum(et.spline(u), 0.0)
+    return fd * xp.fmax(et.casadi()(xp.fmin(v * fd, et.u_end)), 0.0)
 
 
 def engine_gear(v: np.ndarray, fd: float, veh: Vehicle) -> np.ndarray:
