@@ -145,6 +145,10 @@ def solve(vehicle: Vehicle, track: Track, free: tuple[str, ...] | list[str] = ()
                          track.source or track.name, "start")
     if options is None:
         options = SolverOptions(verbose=verbose)
+    if start == "standing" and options.tol > 1e-10:
+        # at a standing start the launch node's controls can stop at a spurious stationary
+        # point under the default tolerance (engine off at v = 0); a tighter one avoids it
+        options = replace(options, tol=1e-10, acceptable_tol=1e-10)
     if n is not None:
         if n < 10:
             raise InputError(f"mesh needs at least 10 points, got {n}", where="n")
