@@ -15,6 +15,21 @@ Start modes (``qss.solve(start=...)``):
   optimum per circuit is given in both modes; the comparison between circuits
   (``optimum_by_circuit.png``) uses this one, the lap a circuit is really driven in.
 
+The OCP (``ocp.solve``, issue 4) then adds, on each closed circuit in the flying lap:
+
+* the joint optimum of the final drive and the motor reduction with the track's width
+  (both ratios free within the swept ranges), warm-started from QSS at the circuit's QSS
+  grid optimum (and, where it differs, at its refined optimum), beside the QSS optimum;
+* the racing-line gain at the QSS optimum's fixed ratios: (OCP at zero width - OCP with
+  the width) / OCP at zero width, on the same mesh;
+* a figure of the racing line (``racing_line_<circuit>.png``) and its trajectory as CSV.
+
+Open circuits (the acceleration run) are skipped: a straight has no racing line to gain,
+and the s-domain OCP from rest (dt = ds / v at v = 0) is the least robust case. The OCP
+mesh is ``length / 200`` clipped to 2-10 m (``--ocp-ds`` overrides; ``--quick``: 4 m on the
+main circuit only); the solves run in ``--jobs`` worker processes (default 2) while QSS
+goes on. ``--no-ocp`` skips the OCP.
+
 Ranges are ``START:STOP:NUM`` (``numpy.linspace``: NUM values from START to STOP, both
 included) or a single value ``V`` that fixes the ratio, e.g. ``--fd-range 1:30:30
 --mr-range 2``.
@@ -75,6 +90,22 @@ REPORT = "report.md"
 MAIN_FIGURE = FIGURES["map"]
 
 GRID_COLUMNS = ("circuit", "mode", "final_drive", "motor_ratio", "lap_time_s", "success")
+
+#: the OCP (issue 4): files written when it runs (``{circuit}``: the circuit's name)
+OCP_TABLES = {"racing_line": "racing_line.csv"}
+RACING_LINE_FIGURE = "racing_line_{circuit}.png"
+RACING_LINE_TRAJECTORY = "racing_line_{circuit}.csv"
+#: the ratios the joint OCP frees
+OCP_FREE = ("driveline.final_drive", "driveline.motor_ratio")
+#: OCP mesh: about this many points per circuit, spacing clipped to OCP_DS_LIMITS (m)
+OCP_TARGET_POINTS = 200
+OCP_DS_LIMITS = (2.0, 10.0)
+QUICK_OCP_DS = 4.0
+#: caps on each Ipopt call (iterations, wall time in s): a solve that hits one is reported
+#: as failed with Ipopt's status, so a hard case cannot hold the study up
+OCP_MAX_ITER = 500
+OCP_MAX_WALL_S = 60.0
+DEFAULT_JOBS = 2
 
 
 # ---------------------------------------------------------------------------------
@@ -156,7 +187,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ds", type=_positive, default=None, metavar="M",
                    help="resample every circuit to this spacing (m); default: as loaded")
     p.add_argument("--quick", action="store_true",
-                   help="coarse grid and fewer circuits (for CI)")
+                   help="coarse grid and fewer circuits; the OCP on the main circuit only, "
+                        f"at {QUICK_OCP_DS:g} m (for CI)")
+    p.add_argument("--no-ocp", action="store_true",
+                   help="skip the OCP (joint optimum and racing line)")
+    p.add_argument("--ocp-ds", type=_positive, default=None, metavar="M",
+                   help=f"OCP mesh spacing (m) on every circuit; default: length / "
+                        f"{OCP_TARGET_POINTS} clipped to {OCP_DS_LIMITS[0]:g}-"
+                        f"{OCP_DS_LIMITS[1]:g} m (--quick: {QUICK_OCP_DS:g} m)")
+    p.add_argument("--jobs", type=_count, default=DEFAULT_JOBS, metavar="N",
+                   help=f"worker processes for the OCP solves (default {DEFAULT_JOBS}; 1: "
+                        "in this process, after the QSS sweeps)")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
     return p
 
@@ -168,6 +209,16 @@ def _positive(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
     if not (math.isfinite(v) and v > 0):
         raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
+    return v
+
+
+def _count(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
     return v
 
 
@@ -416,6 +467,9 @@ class Study:
     cases: list[Case]
     quick: bool
     timings: dict[str, float] = field(default_factory=dict)
+    #: the OCP per circuit (empty if it did not run) and why it did not run, if so
+    ocp: list[OCPCase] = field(default_factory=list)
+    ocp_off: str = ""
 
     @property
     def main(self) -> Track:
@@ -463,7 +517,8 @@ def extended_search(veh: Vehicle, track: Track, fds: np.ndarray, mrs: np.ndarray
 
 
 def run(veh: Vehicle, tracks: Sequence[Track], fds: np.ndarray, mrs: np.ndarray,
-        quick: bool = False, progress: Callable[[int], Any] | None = None) -> Study:
+        quick: bool = False, progress: Callable[[int], Any] | None = None,
+        on_case: Callable[[Case, np.ndarray, np.ndarray], Any] | None = None) -> Study:
     """Run the sweeps and refinements on every circuit in both start modes.
 
     Parameters
@@ -478,6 +533,9 @@ def run(veh: Vehicle, tracks: Sequence[Track], fds: np.ndarray, mrs: np.ndarray,
         Coarser refinement (for CI).
     progress : callable, optional
         Called with the number of laps done, as :func:`qss.sweep`.
+    on_case : callable, optional
+        Called as ``on_case(case, fds, mrs)`` as soon as each case is complete (the OCP
+        runner starts its solves from it while the sweeps go on).
 
     Returns
     -------
@@ -493,8 +551,6 @@ def run(veh: Vehicle, tracks: Sequence[Track], fds: np.ndarray, mrs: np.ndarray,
         for mode in modes_for(track):
             grid = qss.sweep(veh, track, fds, mrs, start=mode, progress=progress)
             opt = refine(veh, track, fds, mrs, grid, mode, n_dense)
-            # OCP: a solver column (e.g. ocp.solve warm-started from `opt`) belongs here,
-            # next to the QSS optimum of each case.
             case = Case(track, mode, grid, opt)
             for name, car in cars.items():
                 if name == "hybrid" or (name == "motor_only" and mode == "paper"):
@@ -510,6 +566,8 @@ def run(veh: Vehicle, tracks: Sequence[Track], fds: np.ndarray, mrs: np.ndarray,
                 if ext is not None:
                     case.extended, case.extended_axes, case.extended_grid = ext
             cases.append(case)
+            if on_case is not None:
+                on_case(case, fds, mrs)
     study = Study(veh, cars, list(tracks), fds, mrs, cases, quick)
     study.timings["sweeps_s"] = time.perf_counter() - t0
     return study
@@ -521,6 +579,308 @@ def n_laps(veh: Vehicle, tracks: Sequence[Track], fds: np.ndarray, mrs: np.ndarr
     hybrid = veh.engine is not None and veh.motor is not None
     per_track = 2 * n_mr + (3 if hybrid else 0)  # motor-only: not in the paper's start
     return len(tracks) * fds.size * per_track
+
+
+# ---------------------------------------------------------------------------------
+# the OCP: joint optimum and racing line (issue 4)
+# ---------------------------------------------------------------------------------
+def ocp_spacing(track: Track, override: float | None = None, quick: bool = False) -> float:
+    """OCP mesh spacing (m) on a circuit.
+
+    ``override`` if given, else :data:`QUICK_OCP_DS` with ``quick``, else the track's
+    length over :data:`OCP_TARGET_POINTS`, clipped to :data:`OCP_DS_LIMITS`.
+    """
+    if override is not None:
+        return float(override)
+    if quick:
+        return QUICK_OCP_DS
+    return float(np.clip(track.length / OCP_TARGET_POINTS, *OCP_DS_LIMITS))
+
+
+def _ocp_options() -> Any:
+    import ocp
+
+    return ocp.SolverOptions(max_iter=OCP_MAX_ITER, extra={"max_wall_time": OCP_MAX_WALL_S})
+
+
+def _ocp_solve(veh: Vehicle, track: Track, mode: str, ds: float, fd: float, mr: float,
+               warm: hybridlap.LapResult, free: tuple[str, ...] = (),
+               bounds: dict[str, tuple[float, float]] | None = None,
+               width: bool = True) -> hybridlap.LapResult:
+    """One capped Ipopt solve, no recovery (the study's own sequence is the recovery)."""
+    import ocp
+
+    return ocp.solve(geared(veh, fd, mr), track, free=free, bounds=bounds, width=width,
+                     ds=ds, warm_start=warm, start=mode, options=_ocp_options(),
+                     recover=False)
+
+
+def _best(runs: Sequence[tuple[str, hybridlap.LapResult]]
+          ) -> tuple[str, hybridlap.LapResult] | None:
+    ok = [r for r in runs if r[1].success]
+    return min(ok, key=lambda r: r[1].lap_time) if ok else None
+
+
+#: labels of the joint solves, by warm start
+START_GRID = "QSS grid optimum"
+START_REFINED = "QSS refined optimum"
+START_FIXED = "OCP at the QSS optimum's fixed ratios"
+
+
+def ocp_joint_job(veh: Vehicle, track: Track, mode: str, ds: float,
+                  bounds: dict[str, tuple[float, float]], grid_point: tuple[float, float],
+                  refined_point: tuple[float, float]) -> dict[str, Any]:
+    """Joint OCP optimum with the track's width, then the OCP at the QSS optimum's ratios.
+
+    1. The ratios free within ``bounds``, warm-started from ``qss.solve`` at the QSS grid
+       optimum; again from the refined optimum if that differs.
+    2. The ratios fixed at the refined QSS optimum, with the width, warm-started from the
+       best joint lap (its racing line), or from QSS if none converged.
+    3. If step 2 is faster than every joint lap (the joint solve stopped in a worse local
+       optimum of the racing line) or no joint solve converged: the joint solve again,
+       warm-started from step 2.
+
+    Returns
+    -------
+    dict
+        ``runs``: [(warm-start label, LapResult)] of the joint solves; ``width``: the
+        fixed-ratio LapResult; ``wall_s``: the job's wall time (s).
+    """
+    t0 = time.perf_counter()
+    free = tuple(k for k in OCP_FREE if bounds[k][1] > bounds[k][0]
+                 and (k != "driveline.motor_ratio" or veh.motor is not None))
+    starts = [(START_GRID, grid_point)]
+    if not np.allclose(refined_point, grid_point, rtol=1e-9, atol=0.0):
+        starts.append((START_REFINED, refined_point))
+    runs: list[tuple[str, hybridlap.LapResult]] = []
+    warm_refined = None
+    for label, (fd, mr) in starts:
+        ws = qss.solve(geared(veh, fd, mr), track, start=mode)
+        if (fd, mr) == tuple(refined_point):
+            warm_refined = ws
+        if free:
+            runs.append((label, _ocp_solve(veh, track, mode, ds, fd, mr, ws, free, bounds)))
+    if warm_refined is None:
+        warm_refined = qss.solve(geared(veh, *refined_point), track, start=mode)
+    best = _best(runs)
+    width = _ocp_solve(veh, track, mode, ds, *refined_point,
+                       best[1] if best is not None else warm_refined)
+    if free and width.success and (best is None or
+                                   width.lap_time < best[1].lap_time * (1.0 - 1e-6)):
+        runs.append((START_FIXED, _ocp_solve(veh, track, mode, ds, *refined_point, width,
+                                             free, bounds)))
+    return {"runs": runs, "width": width, "wall_s": time.perf_counter() - t0}
+
+
+def ocp_zero_job(veh: Vehicle, track: Track, mode: str, ds: float,
+                 refined_point: tuple[float, float]) -> dict[str, Any]:
+    """Solve the OCP at zero width (on the centreline) at the QSS optimum's ratios.
+
+    Warm-started from QSS at the same ratios (the same problem on the centreline).
+
+    Returns
+    -------
+    dict
+        ``zero``: the LapResult; ``wall_s``: the job's wall time (s).
+    """
+    t0 = time.perf_counter()
+    ws = qss.solve(geared(veh, *refined_point), track, start=mode)
+    zero = _ocp_solve(veh, track, mode, ds, *refined_point, ws, width=False)
+    return {"zero": zero, "wall_s": time.perf_counter() - t0}
+
+
+@dataclass
+class OCPCase:
+    """The OCP on one circuit, beside its QSS optimum (flying lap).
+
+    Attributes
+    ----------
+    track : Track
+        The circuit as the study loaded it (the OCP resamples it to ``ds``).
+    mode : str
+        ``flying``.
+    ds : float
+        OCP mesh spacing (m).
+    grid, refined : tuple of float
+        QSS grid and refined optimum: (final drive (-), motor reduction (-), lap (s)).
+    bounds : dict
+        The ranges the joint solve frees the ratios in (-).
+    runs : list of (str, LapResult)
+        Every joint solve, labelled by its warm start (``START_*``).
+    width, zero : LapResult or None
+        The OCP at the refined QSS optimum's ratios, with the track's width and at zero
+        width (``width=False``).
+    qss_mesh : dict
+        QSS laps (s) on the OCP's mesh: ``grid`` and ``refined`` ratios.
+    wall_s : dict
+        Wall time (s) of each job (``joint``, ``zero``).
+    error : str
+        A job that raised (its solves count as failed).
+    """
+
+    track: Track
+    mode: str
+    ds: float
+    grid: tuple[float, float, float]
+    refined: tuple[float, float, float]
+    bounds: dict[str, tuple[float, float]]
+    runs: list[tuple[str, hybridlap.LapResult]] = field(default_factory=list)
+    width: hybridlap.LapResult | None = None
+    zero: hybridlap.LapResult | None = None
+    qss_mesh: dict[str, float] = field(default_factory=dict)
+    wall_s: dict[str, float] = field(default_factory=dict)
+    error: str = ""
+
+    @property
+    def n_points(self) -> int:
+        """Mesh points of the OCP (-)."""
+        return int(self.track.resample(self.ds).n)
+
+    @property
+    def joint(self) -> tuple[str, hybridlap.LapResult | None]:
+        """The joint optimum: the fastest converged joint solve, with its warm start.
+
+        If none converged: the first joint solve (failed). With no free ratio: the
+        fixed-ratio solve.
+        """
+        best = _best(self.runs)
+        if best is not None:
+            return best
+        if self.runs:
+            return self.runs[0]
+        return ("no free ratio: the fixed-ratio solve", self.width)
+
+    @property
+    def line(self) -> hybridlap.LapResult | None:
+        """The racing line drawn: the joint optimum's, else the fixed-ratio one."""
+        for res in (self.joint[1], self.width):
+            if res is not None and res.success:
+                return res
+        return None
+
+    @property
+    def gain(self) -> tuple[float, float]:
+        """Racing-line gain at the QSS optimum's ratios, (s) and (%).
+
+        (zero width - width), and that over the zero-width lap; NaN unless both solves
+        converged.
+        """
+        if self.width is None or self.zero is None or not (self.width.success
+                                                           and self.zero.success):
+            return math.nan, math.nan
+        d = self.zero.lap_time - self.width.lap_time
+        return d, 100.0 * d / self.zero.lap_time
+
+
+def _failed(status: str, message: str) -> hybridlap.LapResult:
+    return hybridlap.LapResult("ocp", False, status, message, math.nan)
+
+
+class OCPRunner:
+    """Start the OCP of each circuit as soon as its QSS case is done; collect the results.
+
+    Used as the ``on_case`` callback of :func:`run`. Each circuit's OCP is two jobs (the
+    joint solve and the fixed-ratio solve with width, :func:`ocp_joint_job`; the
+    zero-width solve, :func:`ocp_zero_job`), run in ``jobs`` worker processes (spawned)
+    while the sweeps of the next circuits go on, or, with ``jobs=1``, in this process at
+    :meth:`collect`.
+
+    Parameters
+    ----------
+    veh : Vehicle
+        The car.
+    main : str
+        Name of the main circuit (``--quick`` runs the OCP on it only).
+    jobs : int
+        Worker processes (1: none).
+    quick : bool
+        The main circuit only, at :data:`QUICK_OCP_DS`.
+    ds : float, optional
+        Mesh spacing (m) on every circuit (default: :func:`ocp_spacing`).
+    """
+
+    def __init__(self, veh: Vehicle, main: str, jobs: int = DEFAULT_JOBS,
+                 quick: bool = False, ds: float | None = None):
+        self.veh, self.main, self.jobs, self.quick, self.ds = veh, main, jobs, quick, ds
+        self.pending: list[tuple[OCPCase, dict[str, Any]]] = []
+        #: (circuit, reason) of the circuits the OCP does not run on
+        self.skipped: list[tuple[str, str]] = []
+        self.pool: Any = None
+        self.t0 = time.perf_counter()
+
+    def __call__(self, case: Case, fds: np.ndarray, mrs: np.ndarray) -> None:
+        """Submit the OCP jobs of ``case`` if it qualifies (see the module docstring)."""
+        if case.mode == "paper":
+            return
+        track, o = case.track, case.optimum
+        if not track.closed:
+            self.skipped.append((track.name, "open circuit (standing start from rest: no "
+                                             "racing line to gain on a straight)"))
+            return
+        if self.quick and track.name != self.main:
+            self.skipped.append((track.name, "--quick: the main circuit only"))
+            return
+        if not o.success:
+            self.skipped.append((track.name, "no feasible QSS gearing to start from"))
+            return
+        bounds = {"driveline.final_drive": (float(fds[0]), float(fds[-1])),
+                  "driveline.motor_ratio": (float(mrs[0]), float(mrs[-1]))}
+        ds = ocp_spacing(track, self.ds, self.quick)
+        oc = OCPCase(track, case.mode, ds, (o.grid_final_drive, o.grid_motor_ratio,
+                                            o.grid_lap_time),
+                     (o.final_drive, o.motor_ratio, o.lap_time), bounds)
+        grid_pt, ref_pt = (o.grid_final_drive, o.grid_motor_ratio), (o.final_drive,
+                                                                     o.motor_ratio)
+        self.pending.append((oc, {
+            "joint": self._submit(ocp_joint_job, self.veh, track, case.mode, ds, bounds,
+                                  grid_pt, ref_pt),
+            "zero": self._submit(ocp_zero_job, self.veh, track, case.mode, ds, ref_pt)}))
+
+    def _submit(self, fn: Callable[..., dict[str, Any]], *args: Any) -> Any:
+        if self.jobs <= 1:
+            return (fn, args)  # run at collect()
+        if self.pool is None:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            self.pool = ProcessPoolExecutor(self.jobs,
+                                            mp_context=multiprocessing.get_context("spawn"))
+        # by the module's import name, so that workers find it under `python -m` too
+        mod = sys.modules.get("studies.gear_opt") or __import__(
+            "studies.gear_opt", fromlist=["_"])
+        return self.pool.submit(getattr(mod, fn.__name__), *args)
+
+    def collect(self) -> list[OCPCase]:
+        """Wait for every job; return the OCP cases (a job that raised counts as failed)."""
+        for oc, jobs in self.pending:
+            for key, job in jobs.items():
+                try:
+                    out = job[0](*job[1]) if isinstance(job, tuple) else job.result()
+                except Exception as exc:  # noqa: BLE001 - reported, never a lap time
+                    msg = f"{type(exc).__name__}: {exc}".splitlines()[0]
+                    oc.error = "; ".join(filter(None, [oc.error, f"{key} job: {msg}"]))
+                    if key == "joint":
+                        oc.width = _failed("error", msg)
+                    else:
+                        oc.zero = _failed("error", msg)
+                    continue
+                oc.wall_s[key] = float(out["wall_s"])
+                if key == "joint":
+                    oc.runs, oc.width = list(out["runs"]), out["width"]
+                else:
+                    oc.zero = out["zero"]
+            mesh = oc.track.resample(oc.ds)
+            for name, (fd, mr, _) in (("grid", oc.grid), ("refined", oc.refined)):
+                oc.qss_mesh[name] = qss.solve(geared(self.veh, fd, mr), mesh,
+                                              start=oc.mode).lap_time
+        self.close()
+        return [oc for oc, _ in self.pending]
+
+    def close(self) -> None:
+        """Shut the worker processes down (cancelling what has not started)."""
+        if self.pool is not None:
+            self.pool.shutdown(wait=True, cancel_futures=True)
+            self.pool = None
 
 
 # ---------------------------------------------------------------------------------
@@ -646,11 +1006,75 @@ OPTIMUM_COLUMNS = (
     "circuit", "mode", "length_m", "closed", "solver", "grid_final_drive",
     "grid_motor_ratio", "grid_lap_time_s", "final_drive", "motor_ratio", "lap_time_s",
     "refine_method", "refine_evaluations", "at_bound", "note", "top_speed_mps",
-    "mean_speed_mps", "v_top_gearing_mps", "speed_limit")
+    "mean_speed_mps", "v_top_gearing_mps", "speed_limit", "success", "status", "warm_start",
+    "ocp_ds_m", "ocp_points", "ocp_iterations", "ocp_solve_time_s", "ocp_solves",
+    "qss_grid_same_mesh_lap_time_s")
+
+
+def _at_bound(fd: float, mr: float, fds: np.ndarray, mrs: np.ndarray,
+              rel: float = 1e-6) -> str:
+    out = []
+    for name, x, ax in (("final_drive", fd, fds), ("motor_ratio", mr, mrs)):
+        if ax.size > 1 and math.isclose(x, ax[0], rel_tol=rel):
+            out.append(f"{name}=min")
+        elif ax.size > 1 and math.isclose(x, ax[-1], rel_tol=rel):
+            out.append(f"{name}=max")
+    return " ".join(out)
+
+
+def _it(res: hybridlap.LapResult | None) -> int:
+    return int(res.stats.get("iterations", -1)) if res is not None else -1
+
+
+def _solve_s(res: hybridlap.LapResult | None) -> float:
+    return float(res.stats.get("solve_time_s", math.nan)) if res is not None else math.nan
+
+
+def _runs_note(oc: OCPCase) -> str:
+    parts = [f"from the {lab}: {_lap_or_status(r)} ({_it(r)} it)" for lab, r in oc.runs]
+    if oc.error:
+        parts.append(oc.error)
+    return "; ".join(parts)
+
+
+def _lap_or_status(res: hybridlap.LapResult | None, spec: str = ".3f") -> str:
+    if res is None:
+        return "not run"
+    return f"{format(res.lap_time, spec)} s" if res.success else f"failed ({res.status})"
+
+
+def ocp_rows(study: Study) -> list[tuple[Any, ...]]:
+    """Rows of ``optimum.csv`` with ``solver = "ocp"``: the joint optimum per circuit.
+
+    ``grid_*`` is the QSS grid optimum the joint solve starts from; the ratios and the
+    lap time are the joint optimum's, empty unless it converged (``success``, ``status``).
+    """
+    rows = []
+    for oc in study.ocp:
+        label, res = oc.joint
+        ok = res is not None and res.success
+        fd = res.params["final_drive"] if ok else math.nan
+        mr = res.params["motor_ratio"] if ok else math.nan
+        lap = res.lap_time if ok else math.nan
+        vtop, limit = math.nan, ""
+        if ok:
+            lim = gearing_limits(study.vehicle, fd, mr)
+            vtop, limit = lim["v_top"], lim["limit"]
+        t = oc.track
+        rows.append((t.name, oc.mode, t.length, t.closed, "ocp", oc.grid[0], oc.grid[1],
+                     oc.grid[2], fd, mr, lap, "ipopt joint (free ratios, track width)",
+                     len(oc.runs), _at_bound(fd, mr, study.final_drives,
+                                             study.motor_ratios, 1e-5) if ok else "",
+                     _runs_note(oc), res.top_speed if ok else math.nan,
+                     t.length / lap if ok else math.nan, vtop, limit, ok,
+                     res.status if res is not None else "not run", label, oc.ds,
+                     oc.n_points, _it(res), _solve_s(res), len(oc.runs),
+                     oc.qss_mesh.get("grid", math.nan)))
+    return rows
 
 
 def optimum_rows(study: Study) -> list[tuple[Any, ...]]:
-    """Rows of ``optimum.csv``, one per circuit and start mode (QSS)."""
+    """Rows of ``optimum.csv``: one per circuit and start mode (QSS), then the OCP's."""
     rows = []
     for c in study.cases:
         o = c.optimum
@@ -665,8 +1089,59 @@ def optimum_rows(study: Study) -> list[tuple[Any, ...]]:
         rows.append((c.track.name, c.mode, c.track.length, c.track.closed, "qss",
                      o.grid_final_drive, o.grid_motor_ratio, o.grid_lap_time, o.final_drive,
                      o.motor_ratio, o.lap_time, o.method, o.evaluations, o.at_bound, o.note,
-                     top, mean, vtop, limit))
+                     top, mean, vtop, limit, o.success, "ok" if o.success else "infeasible",
+                     "", math.nan, "", "", math.nan, "", math.nan))
+    return rows + ocp_rows(study)
+
+
+RACING_COLUMNS = (
+    "circuit", "mode", "ocp_ds_m", "ocp_points", "final_drive", "motor_ratio",
+    "qss_lap_time_s", "qss_same_mesh_lap_time_s", "zero_width_success", "zero_width_status",
+    "zero_width_lap_time_s", "zero_width_iterations", "zero_width_solve_time_s",
+    "width_success", "width_status", "width_lap_time_s", "width_iterations",
+    "width_solve_time_s", "gain_s", "gain_pct", "zero_width_vs_qss_same_mesh_pct")
+
+
+def racing_rows(study: Study) -> list[tuple[Any, ...]]:
+    """Rows of ``racing_line.csv``: the OCP at the QSS optimum's ratios, width and none.
+
+    ``gain_s`` / ``gain_pct``: (zero width - width) and that over the zero-width lap,
+    on the same mesh; empty unless both converged.
+    """
+    rows = []
+    for oc in study.ocp:
+        z, wd = oc.zero, oc.width
+        zl = z.lap_time if z is not None and z.success else math.nan
+        wl = wd.lap_time if wd is not None and wd.success else math.nan
+        qm = oc.qss_mesh.get("refined", math.nan)
+        g, gp = oc.gain
+        rows.append((oc.track.name, oc.mode, oc.ds, oc.n_points, oc.refined[0], oc.refined[1],
+                     oc.refined[2], qm, bool(z is not None and z.success),
+                     z.status if z is not None else "not run", zl, _it(z), _solve_s(z),
+                     bool(wd is not None and wd.success),
+                     wd.status if wd is not None else "not run", wl, _it(wd), _solve_s(wd),
+                     g, gp, 100.0 * (zl - qm) / qm))
     return rows
+
+
+TRAJECTORY_COLUMNS = ("s_m", "t_s", "x_m", "y_m", "n_m", "xi_rad", "v_mps")
+
+
+def _safe(name: str) -> str:
+    return "".join(c if c.isalnum() or c in "_.-" else "_" for c in name)
+
+
+def racing_line_files(oc: OCPCase) -> tuple[str, str]:
+    """File names of a circuit's racing-line figure and trajectory CSV."""
+    return (RACING_LINE_FIGURE.format(circuit=_safe(oc.track.name)),
+            RACING_LINE_TRAJECTORY.format(circuit=_safe(oc.track.name)))
+
+
+def trajectory_rows(res: hybridlap.LapResult) -> list[tuple[Any, ...]]:
+    """Rows of ``racing_line_<circuit>.csv``: the joint optimum's lap along ``s``."""
+    ch = res.channels
+    return [tuple(float(ch[k][i]) for k in ("s", "t", "x", "y", "n", "xi", "v"))
+            for i in range(ch["s"].size)]
 
 
 def _gain(other: Optimum, hybrid: Optimum) -> tuple[float, float]:
@@ -1045,6 +1520,86 @@ def fig_torque(path: Path, veh: Vehicle) -> None:
             axes[1].text(0.5, 0.5, "no motor", ha="center", transform=axes[1].transAxes)
 
 
+def fig_racing_line(path: Path, veh: Vehicle, oc: OCPCase) -> None:
+    """Draw the racing line of the joint OCP optimum on one circuit.
+
+    Left: the track edges (the centreline plus ``w_left`` and minus ``w_right`` along its
+    normal) and the racing line coloured by speed, equal aspect. Right: speed against
+    distance for the OCP with the width, the OCP at zero width and QSS (at the QSS
+    optimum's ratios), and the lateral offset ``n`` within the usable width (the track
+    edges minus half the car's width).
+    """
+    from matplotlib.collections import LineCollection
+    from matplotlib.colors import Normalize
+
+    from ocp.plots import track_edges
+
+    pl = _plots()
+    track, res = oc.track, oc.line
+    fd_q, mr_q = oc.refined[0], oc.refined[1]
+
+    def closed(a: np.ndarray) -> np.ndarray:
+        return np.append(a, a[0]) if track.closed else a
+
+    with pl.figure(path, 2, 2, figsize=(13.0, 6.6),
+                   gridspec_kw={"width_ratios": [1.2, 1]}) as (fig, axes):
+        gs = axes[0, 0].get_gridspec()
+        for a in axes[:, 0]:
+            a.remove()
+        ax = fig.add_subplot(gs[:, 0])
+        ax_v, ax_n = axes[0, 1], axes[1, 1]
+        xl, yl, xr, yr = track_edges(track)
+        ax.plot(closed(xl), closed(yl), color="0.2", lw=0.9, label="track edges")
+        ax.plot(closed(xr), closed(yr), color="0.2", lw=0.9)
+        ax.plot(closed(track.x), closed(track.y), color="0.6", lw=0.6, ls="--",
+                label="centreline")
+        if res is not None:
+            ch = res.channels
+            x, y, v = (closed(np.asarray(ch[k], float)) for k in ("x", "y", "v"))
+            seg = np.stack([np.column_stack([x[:-1], y[:-1]]),
+                            np.column_stack([x[1:], y[1:]])], axis=1)
+            lc = LineCollection(seg, cmap="plasma", lw=2.4,
+                                norm=Normalize(float(v.min()), float(v.max())))
+            lc.set_array(0.5 * (v[:-1] + v[1:]))
+            ax.add_collection(lc)
+            fig.colorbar(lc, ax=ax, label="speed v (m/s)", shrink=0.85)
+            title = (f"{track.name}: racing line, FD {res.params['final_drive']:.3g}, "
+                     f"MR {res.params['motor_ratio']:.3g}, lap {res.lap_time:.3f} s")
+        else:
+            status = oc.joint[1].status if oc.joint[1] is not None else "not run"
+            ax.text(0.5, 0.5, f"OCP failed: {status}", transform=ax.transAxes,
+                    ha="center", color="r")
+            title = f"{track.name}: OCP failed"
+        ax.set_aspect("equal", adjustable="datalim")
+        pl.style_axes(ax, "x (m)", "y (m)", title)
+        # speed traces
+        q = qss.solve(geared(veh, fd_q, mr_q), track, start=oc.mode)
+        traces = [(res, f"OCP with width (joint optimum): {_lap_or_status(res)}", "C3",
+                   "-"),
+                  (oc.zero, f"OCP at zero width, FD {fd_q:.3g}, MR {mr_q:.3g}: "
+                            f"{_lap_or_status(oc.zero)}", "C0", "-"),
+                  (q, f"QSS on the centreline, same ratios: {_lap_or_status(q)}", "k", ":")]
+        for r, lab, col, ls in traces:
+            if r is not None and r.success:
+                ax_v.plot(r.channels["s"], r.channels["v"], color=col, ls=ls, lw=1.2,
+                          label=lab)
+        pl.style_axes(ax_v, "distance s (m)", "speed v (m/s)",
+                      f"speed; racing-line gain {_f(oc.gain[1], '.1f')} % at the QSS "
+                      f"optimum's ratios")
+        # lateral offset within the usable width
+        mesh = track.resample(oc.ds)
+        half = 0.5 * veh.width
+        ax_n.fill_between(mesh.s, -(mesh.w_right - half), mesh.w_left - half,
+                          color="0.85", label="usable width (edges - half the car)")
+        if res is not None:
+            ax_n.plot(res.channels["s"], res.channels["n"], "C3", lw=1.2,
+                      label="racing line n (positive left)")
+        ax_n.axhline(0.0, color="0.5", lw=0.6, ls="--")
+        pl.style_axes(ax_n, "distance s (m)", "lateral offset n (m)",
+                      f"offset from the centreline (OCP mesh {oc.ds:g} m, "
+                      f"{oc.n_points} points)")
+
+
 # ---------------------------------------------------------------------------------
 # findings and report
 # ---------------------------------------------------------------------------------
@@ -1219,6 +1774,21 @@ def _summary(study: Study, f: dict[str, Any]) -> str:
         lines.append(
             f"- The optimum moves between circuits: best FD {_f(f['fd_span'][0])} to "
             f"{_f(f['fd_span'][1])} in the flying/standing mode.")
+    for oc in study.ocp[:1]:
+        label, res = oc.joint
+        if res is not None and res.success:
+            g, gp = oc.gain
+            lines.append(
+                f"- With the track's width (OCP, racing line) the joint optimum on "
+                f"`{oc.track.name}` is FD {res.params['final_drive']:.3f}, MR "
+                f"{res.params['motor_ratio']:.3f}: {res.lap_time:.3f} s, "
+                f"{100 * (oc.grid[2] - res.lap_time) / oc.grid[2]:.1f} % faster than the "
+                f"QSS grid optimum ({oc.grid[2]:.3f} s on the centreline)"
+                + (f"; the racing line alone is worth {gp:.1f} % ({g:.2f} s) at the QSS "
+                   f"optimum's ratios." if math.isfinite(g) else "."))
+        else:
+            lines.append(f"- The joint OCP on `{oc.track.name}` did not converge "
+                         f"({_lap_or_status(res)}).")
     gains = [r for r in gain_rows(study) if r[1] != "paper" and math.isfinite(r[15])]
     if gains:
         lo, hi = min(r[15] for r in gains), max(r[15] for r in gains)
@@ -1244,10 +1814,17 @@ def report_md(study: Study, f: dict[str, Any]) -> str:
     w = out.append
 
     w(f"# Gear-ratio study: the paper's section 4 with QSS ({veh.name} car)\n")
+    tm = study.timings
+    total = time.perf_counter() - tm["start"] if "start" in tm else \
+        tm.get("sweeps_s", math.nan) + tm.get("outputs_s", 0.0)
     w(f"Written by `python -m studies.gear_opt`{' --quick' if study.quick else ''} in "
-      f"{study.timings.get('sweeps_s', math.nan) + study.timings.get('outputs_s', 0):.1f} s. "
-      f"Solver: QSS (`qss.sweep` for the grids, `qss.solve` for the traces). "
-      f"Main figure: `{MAIN_FIGURE}`.\n")
+      f"{total:.1f} s (QSS sweeps {tm.get('sweeps_s', math.nan):.1f} s, figures "
+      f"{tm.get('outputs_s', math.nan):.1f} s"
+      + (f"; the OCP, in parallel with both: {tm['ocp_s']:.1f} s" if "ocp_s" in tm else "")
+      + "). "
+      "Solvers: QSS (`qss.sweep` for the grids, `qss.solve` for the traces)"
+      + ("; OCP (`ocp.solve`) for the joint optimum and the racing line" if study.ocp
+         else "") + f". Main figure: `{MAIN_FIGURE}`.\n")
     w("## Summary\n")
     w(_summary(study, f))
     w("## Set-up\n")
@@ -1422,6 +1999,115 @@ def _motor_section(w: Callable[[str], None], f: dict[str, Any], fd_star: float) 
       "the car's speed at a lower value the higher the reduction.\n")
 
 
+def _ocp_check(study: Study) -> tuple[list[OCPCase], list[OCPCase], list[OCPCase]]:
+    """Split the OCP cases by the joint optimum against the QSS grid optimum.
+
+    Returns (no slower, slower, not converged).
+    """
+    ok, slower, failed = [], [], []
+    for oc in study.ocp:
+        res = oc.joint[1]
+        if res is None or not res.success:
+            failed.append(oc)
+        elif res.lap_time <= oc.grid[2]:
+            ok.append(oc)
+        else:
+            slower.append(oc)
+    return ok, slower, failed
+
+
+def _ocp_section(study: Study, w: Callable[[str], None]) -> None:
+    """Write the report's OCP section: joint optimum vs QSS, racing-line gain, stats."""
+    w("## The OCP: joint gear optimum and the racing line\n")
+    if not study.ocp:
+        w(f"Not run ({study.ocp_off or 'no closed circuit'}).\n")
+        return
+    fds, mrs = study.final_drives, study.motor_ratios
+    w("`ocp.solve` (CasADi, Ipopt, trapezoidal collocation in s; states v, n, xi) with the "
+      "track's width, minus half the car's, on each closed circuit in the flying lap. "
+      f"**Joint optimum**: final drive ({_f(fds[0])} to {_f(fds[-1])}) and motor reduction "
+      f"({_f(mrs[0])} to {_f(mrs[-1])}) free within the swept ranges, warm-started from "
+      "`qss.solve` at the circuit's QSS grid optimum (and from the refined optimum where "
+      "it differs). **Racing-line gain**: the OCP at the QSS refined optimum's fixed "
+      "ratios with the width against the same OCP at zero width (`width=False`, the car "
+      "on the centreline), (zero width - width) / zero width, on the same mesh. Mesh: "
+      f"length / {OCP_TARGET_POINTS} clipped to {OCP_DS_LIMITS[0]:g}-"
+      f"{OCP_DS_LIMITS[1]:g} m (`--ocp-ds` sets it"
+      + (f"; `--quick`: {QUICK_OCP_DS:g} m, main circuit only" if study.quick else "")
+      + f"). Each Ipopt call stops at {OCP_MAX_ITER} iterations or {OCP_MAX_WALL_S:g} s, "
+      "without `ocp.solve`'s own recovery, to bound the study's time; instead, if the "
+      "fixed-ratio solve beats every joint solve (or none converged), the joint solve "
+      "runs again from that racing line. A solve that does not converge is listed with "
+      "Ipopt's status, never with a lap time.\n")
+    rows = []
+    for oc in study.ocp:
+        label, res = oc.joint
+        ok = res is not None and res.success
+        d = res.lap_time - oc.grid[2] if ok else math.nan
+        joint = (f"FD {res.params['final_drive']:.3f}, MR {res.params['motor_ratio']:.3f}: "
+                 f"{res.lap_time:.3f} s" if ok else _lap_or_status(res))
+        rows.append((oc.track.name, oc.mode, f"{oc.ds:g} m ({oc.n_points})",
+                     f"FD {oc.grid[0]:.3f}, MR {oc.grid[1]:.3f}: {oc.grid[2]:.3f} s",
+                     f"FD {oc.refined[0]:.3f}, MR {oc.refined[1]:.3f}: {oc.refined[2]:.3f} s",
+                     joint, f"{d:+.3f} s ({100 * d / oc.grid[2]:+.1f} %)" if ok else "-",
+                     label, res.status if res is not None else "not run",
+                     " / ".join(str(_it(r)) for _, r in oc.runs) or "-",
+                     " / ".join(f"{_solve_s(r):.1f}" for _, r in oc.runs) or "-"))
+    w(_table(["circuit", "mode", "OCP mesh (points)", "QSS grid optimum",
+              "QSS refined optimum", "OCP joint optimum", "OCP - QSS grid",
+              "best joint solve from", "Ipopt status", "iterations (each joint solve)",
+              "solve time (s)"], rows) + "\n")
+    good, slower, failed = _ocp_check(study)
+    n = len(study.ocp)
+    verdict = "holds" if not slower and not failed else (
+        "fails" if slower else "holds where the OCP converged")
+    parts = [f"{oc.track.name} {oc.joint[1].lap_time:.3f} <= {oc.grid[2]:.3f} s"
+             for oc in good]
+    parts += [f"{oc.track.name} {oc.joint[1].lap_time:.3f} > {oc.grid[2]:.3f} s (SLOWER)"
+              for oc in slower]
+    parts += [f"{oc.track.name}: not checked, the OCP failed ({_lap_or_status(oc.joint[1])})"
+              for oc in failed]
+    w(f"**Check: the joint OCP optimum is never slower than the best QSS grid point: "
+      f"{verdict}** ({len(good)} of {n} circuits: " + "; ".join(parts) + "). "
+      "It should hold: the OCP adds the racing line and moves the ratios locally. On the "
+      "OCP's own mesh, QSS at the grid optimum laps in "
+      + ", ".join(f"{oc.track.name} {_f(oc.qss_mesh.get('grid'), '.3f')} s"
+                  for oc in study.ocp)
+      + " (the resampled mesh smooths the curvature peaks a little).\n")
+    polished = [oc.track.name for oc in study.ocp if oc.joint[0] == START_FIXED]
+    if polished:
+        w(f"On {', '.join(polished)} the first joint solve stopped in a slower local optimum "
+          "of the racing line than the fixed-ratio solve; the joint solve started from "
+          "that line gives the joint optimum above.\n")
+    w("### Racing-line gain at the QSS optimum's ratios\n")
+    rows = []
+    for oc in study.ocp:
+        g, gp = oc.gain
+        qm = oc.qss_mesh.get("refined", math.nan)
+        z = oc.zero
+        gap = 100.0 * (z.lap_time - qm) / qm if z is not None and z.success else math.nan
+        rows.append((oc.track.name, f"FD {oc.refined[0]:.3f}, MR {oc.refined[1]:.3f}",
+                     _lap_or_status(oc.zero), _lap_or_status(oc.width),
+                     f"{g:.3f} s ({gp:.1f} %)" if math.isfinite(g) else "-",
+                     f"{_f(qm, '.3f')} s", _f(gap, "+.2f") + " %" if math.isfinite(gap)
+                     else "-",
+                     f"{_it(oc.width)} / {_it(oc.zero)}",
+                     f"{_solve_s(oc.width):.1f} / {_solve_s(oc.zero):.1f}",
+                     f"`{racing_line_files(oc)[0]}`"))
+    w(_table(["circuit", "ratios (QSS optimum)", "OCP, zero width", "OCP, with width",
+              "racing-line gain", "QSS on the OCP mesh", "zero-width OCP vs QSS",
+              "iterations (width / zero)", "solve time (s) (width / zero)", "figure"],
+             rows) + "\n")
+    w("At zero width the OCP solves the QSS problem on the centreline; their gap on the "
+      "same mesh is the transcription's error, so the gain measures the racing line "
+      "alone. The wall time of each circuit's jobs: "
+      + ", ".join(f"{oc.track.name} " + " + ".join(f"{k} {v:.1f} s"
+                                                    for k, v in oc.wall_s.items())
+                  for oc in study.ocp) + ".\n")
+    if study.ocp_off:
+        w(f"Not run on: {study.ocp_off}.\n")
+
+
 def _report_tail(study: Study, f: dict[str, Any], out: list[str]) -> str:
     veh, mrs = study.vehicle, study.motor_ratios
     w = out.append
@@ -1443,6 +2129,9 @@ def _report_tail(study: Study, f: dict[str, Any], out: list[str]) -> str:
       f"{_f(f['fd_span'][0])} to {_f(f['fd_span'][1])} between circuits in the "
       f"flying/standing mode (motor overall ratio MR x FD {_f(f['prod_span'][0])} to "
       f"{_f(f['prod_span'][1])}), " + trend + "\n")
+
+    # ------------------------------------------------------------ the OCP
+    _ocp_section(study, w)
 
     # ------------------------------------------------------------ hybrid gain
     gains = gain_rows(study)
@@ -1479,8 +2168,17 @@ def _report_tail(study: Study, f: dict[str, Any], out: list[str]) -> str:
     w("## Files\n")
     w(f"- `{TABLES['grid']}`: every grid point (circuit, mode, final_drive, motor_ratio, "
       "lap_time_s, success; an empty lap time where the car cannot finish).")
-    w(f"- `{TABLES['optimum']}`: grid and refined optimum per circuit and mode.")
+    w(f"- `{TABLES['optimum']}`: grid and refined optimum per circuit and mode "
+      "(`solver` = qss), and the joint OCP optimum per circuit (`solver` = ocp; its "
+      "`grid_*` columns are the QSS grid optimum it starts from).")
     w(f"- `{TABLES['gain']}`: hybrid vs engine-only vs motor-only.")
+    if study.ocp:
+        w(f"- `{OCP_TABLES['racing_line']}`: the OCP at the QSS optimum's ratios, with "
+          "and without the track's width, and the racing-line gain.")
+        for oc in study.ocp:
+            fig, traj = racing_line_files(oc)
+            w(f"- `{fig}`, `{traj}`: the racing line on `{oc.track.name}` (s, t, x, y, "
+              "n, xi, v of the joint optimum)")
     for k, name in FIGURES.items():
         w(f"- `{name}`" + (" (main figure)" if name == MAIN_FIGURE else "") + f" [{k}]")
     w("")
@@ -1490,15 +2188,24 @@ def _report_tail(study: Study, f: dict[str, Any], out: list[str]) -> str:
 # ---------------------------------------------------------------------------------
 # driver
 # ---------------------------------------------------------------------------------
-def write_all(study: Study, out: Path) -> dict[str, Path]:
-    """Write every figure, table and the report; return their paths by key."""
+def write_all(study: Study, out: Path,
+              ocp_collect: Callable[[], list[OCPCase]] | None = None) -> dict[str, Path]:
+    """Write every figure, table and the report; return their paths by key.
+
+    Parameters
+    ----------
+    study : Study
+        The computed study.
+    out : Path
+        Output folder (created).
+    ocp_collect : callable, optional
+        Returns the OCP cases (:meth:`OCPRunner.collect`); called after the QSS figures,
+        so that the OCP workers run meanwhile. Default: ``study.ocp`` as it is.
+    """
     t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     veh, track = study.vehicle, study.main
     paths = {k: out / v for k, v in {**FIGURES, **TABLES, "report": REPORT}.items()}
-    _write_csv(paths["grid"], GRID_COLUMNS, grid_rows(study))
-    _write_csv(paths["optimum"], OPTIMUM_COLUMNS, optimum_rows(study))
-    _write_csv(paths["gain"], GAIN_COLUMNS, gain_rows(study))
     opt = study.case(track, "paper").optimum
     fd_star = opt.final_drive if opt.success else veh.driveline.final_drive
     mr_star = opt.motor_ratio if opt.success else veh.driveline.motor_ratio
@@ -1520,7 +2227,25 @@ def write_all(study: Study, out: Path) -> dict[str, Path]:
     fig_ggv(paths["ggv"], geared(veh, fd_star, mr_star),
             f"{veh.name} at FD {fd_star:.3g}, MR {mr_star:.3g}")
     fig_torque(paths["torque"], veh)
-    study.timings["outputs_s"] = time.perf_counter() - t0
+    wait = 0.0
+    if ocp_collect is not None:
+        t1 = time.perf_counter()
+        study.ocp = ocp_collect()
+        wait = time.perf_counter() - t1
+    _write_csv(paths["grid"], GRID_COLUMNS, grid_rows(study))
+    _write_csv(paths["optimum"], OPTIMUM_COLUMNS, optimum_rows(study))
+    _write_csv(paths["gain"], GAIN_COLUMNS, gain_rows(study))
+    if study.ocp:
+        paths["racing_line"] = out / OCP_TABLES["racing_line"]
+        _write_csv(paths["racing_line"], RACING_COLUMNS, racing_rows(study))
+        for oc in study.ocp:
+            fig, traj = racing_line_files(oc)
+            paths[f"racing_line:{oc.track.name}"] = out / fig
+            fig_racing_line(out / fig, veh, oc)
+            if oc.line is not None:
+                paths[f"trajectory:{oc.track.name}"] = out / traj
+                _write_csv(out / traj, TRAJECTORY_COLUMNS, trajectory_rows(oc.line))
+    study.timings["outputs_s"] = time.perf_counter() - t0 - wait
     facts = findings(study, traces14, traces15, curves16)
     paths["report"].write_text(report_md(study, facts), encoding="utf-8")
     return paths
@@ -1550,18 +2275,35 @@ def main(argv: Sequence[str] | None = None) -> int:
     t0 = time.perf_counter()
     from tqdm import tqdm
 
+    runner = None if args.no_ocp else OCPRunner(veh, tracks[0].name, jobs=args.jobs,
+                                                quick=args.quick, ds=args.ocp_ds)
     bar = tqdm(total=n_laps(veh, tracks, fds, mrs), unit="lap", desc="gear sweeps",
                disable=args.quiet or not sys.stderr.isatty(), leave=False)
     try:
-        study = run(veh, tracks, fds, mrs, quick=args.quick, progress=bar.update)
+        try:
+            study = run(veh, tracks, fds, mrs, quick=args.quick, progress=bar.update,
+                        on_case=runner)
+        finally:
+            bar.close()
+        study.timings["start"] = t0
+        study.ocp_off = "--no-ocp" if runner is None else "; ".join(
+            f"`{name}`: {why}" for name, why in runner.skipped)
+
+        def collect() -> list[OCPCase]:
+            res = runner.collect() if runner is not None else []
+            if runner is not None:
+                study.timings["ocp_s"] = time.perf_counter() - runner.t0
+            return res
+
+        try:
+            paths = write_all(study, Path(args.out), ocp_collect=collect)
+        except OSError as exc:
+            print(f"{PROG}: error: cannot write to {args.out}: {exc.strerror or exc}",
+                  file=sys.stderr)
+            return 2
     finally:
-        bar.close()
-    try:
-        paths = write_all(study, Path(args.out))
-    except OSError as exc:
-        print(f"{PROG}: error: cannot write to {args.out}: {exc.strerror or exc}",
-              file=sys.stderr)
-        return 2
+        if runner is not None:
+            runner.close()
     study.timings["total_s"] = time.perf_counter() - t0
     if not args.quiet:
         for c in study.cases:
@@ -1572,6 +2314,16 @@ def main(argv: Sequence[str] | None = None) -> int:
                       f"({o.method}{', ' + o.at_bound if o.at_bound else ''})")
             else:
                 print(f"{c.track.name:>20} {c.mode:>8}: no feasible gearing")
+        for oc in study.ocp:
+            label, res = oc.joint
+            g = oc.gain[1]
+            if res is not None and res.success:
+                print(f"{oc.track.name:>20} {'ocp':>8}: final drive "
+                      f"{res.params['final_drive']:7.3f}, motor reduction "
+                      f"{res.params['motor_ratio']:6.3f}, lap {res.lap_time:8.3f} s "
+                      f"(joint, width; racing-line gain {_f(g, '.1f')} %)")
+            else:
+                print(f"{oc.track.name:>20} {'ocp':>8}: {_lap_or_status(res)}")
         print(f"wrote {len(paths)} files to {args.out} in {study.timings['total_s']:.1f} s "
               f"(main figure: {paths['map']})")
     return 0

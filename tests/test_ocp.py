@@ -118,8 +118,20 @@ def test_ocp_with_width_is_never_slower_than_qss_on_the_centreline(name):
     r, q = _ok(_ocp(name, 2.0)), _qss(name, 2.0)
     assert q.success
     assert r.lap_time <= q.lap_time, (r.lap_time, q.lap_time)
+    if name != "fsds_competition_1":  # long straights (or a speed-capped circle): the
+        # optimum reaches the straight-line top speed, which a spurious stationary point
+        # with the speed pinned below it does not
+        assert r.top_speed >= 0.99 * q.top_speed, (r.top_speed, q.top_speed)
     # the stat the CLI reports is the same QSS lap
     assert r.stats["qss_lap_time_s"] == pytest.approx(q.lap_time, rel=1e-12)
+
+
+@pytest.mark.slow
+def test_ocp_with_width_at_1m_is_not_slower_than_qss_on_paper_800m():
+    r, q = _ok(_ocp("paper_800m", 1.0)), _qss("paper_800m", 1.0)
+    assert r.lap_time <= q.lap_time, (r.lap_time, q.lap_time)
+    # a converged lap reaches the straight-line top speed somewhere (the long straights)
+    assert r.top_speed >= 0.99 * q.top_speed, (r.top_speed, q.top_speed)
 
 
 # ------------------------------------------------------------------ joint optimum

@@ -187,3 +187,31 @@ def test_python_m_ocp_cli_runs():
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 2
     assert r.stderr.startswith("hybridlap: error: ")
+
+
+def test_open_lap_cuts_a_closed_track_at_its_start_line():
+    from hybridlap import load_track
+
+    tr = load_track("skidpad").resample(2.0)
+    op = ocp_cli.open_lap(tr)
+    assert tr.closed and not op.closed
+    assert op.n == tr.n + 1
+    assert op.s[-1] == pytest.approx(tr.length) and op.length == pytest.approx(tr.length)
+    assert op.kappa[-1] == tr.kappa[0] and (op.x[-1], op.y[-1]) == (tr.x[0], tr.y[0])
+    np.testing.assert_allclose(op.ds, tr.ds)
+    assert ocp_cli.open_lap(op) is op
+
+
+@pytest.mark.slow
+def test_standing_start_on_a_closed_track(capsys):
+    rc, out, err = run(capsys, "--vehicle", "paper", "--track", "skidpad", "--ds", "2",
+                       "--start", "standing", "--json")
+    assert rc == 0, err
+    d = one_json(out)
+    assert d["start"] == "standing" and d["n_points"] == 30
+    assert abs(d["min_speed_mps"]) < 1e-6  # from rest
+    rc, out, err = run(capsys, "--vehicle", "paper", "--track", "skidpad", "--ds", "2",
+                       "--json")
+    assert rc == 0, err
+    assert d["lap_time_s"] > one_json(out)["lap_time_s"]  # slower than the flying lap
+    assert d["lap_time_s"] <= d["qss_lap_time_s"]

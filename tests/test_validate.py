@@ -107,6 +107,7 @@ def test_doubled_drag_on_the_qss_side_fails(tmp_path, monkeypatch):
                if r["name"].startswith("circle") and r["name"].endswith("OCP lap time"))
 
 
+@pytest.mark.slow  # the broken OCP struggles for minutes; the QSS-side test runs in CI
 def test_doubled_drag_in_physics_fails_the_ocp_side(tmp_path, monkeypatch):
     real = ph.drag
     monkeypatch.setattr(ph, "drag", lambda v, veh: 2.0 * real(v, veh))
