@@ -83,13 +83,15 @@ def build_model(veh: Vehicle) -> LapModel:
         w = ph.motor_speed(v, fd, mr, veh)
         if mot.table_speed:
             t_lim = [ph.motor_torque_max(w, mot, ph.CA)]
+            t_reg = [ph.motor_regen_torque_max(w, mot, ph.CA)]
         else:  # each smooth piece of the envelope on its own: no kinks for Ipopt
             t_lim = list(ph.motor_torque_pieces(w, mot, ph.CA))
+            t_reg = t_lim[:2]  # regeneration: current and power limits, no back-EMF fade
         eta, r = veh.driveline.efficiency, veh.tyre.radius
         k_drive = mr * fd * eta / r  # wheel force per motor torque, driving
         k_regen = mr * fd / (eta * r) if veh.driveline.regen else 0.0 * mr
         g_drive = ca.vertcat(*[(fm - k_drive * t) / mg for t in t_lim])
-        g_regen = ca.vertcat(*[(-fm - k_regen * t) / mg for t in t_lim])
+        g_regen = ca.vertcat(*[(-fm - k_regen * t) / mg for t in t_reg])
         g_speed = w / mot.speed_limit - 1 if mot.max_speed is not None else 0 * v
     else:
         g_drive = fm / mg

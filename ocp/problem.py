@@ -17,10 +17,12 @@ import casadi as ca
 import numpy as np
 
 from hybridlap import physics as ph
+from hybridlap.energy import add_energy
 from hybridlap.params import G, Vehicle
 from hybridlap.result import LapResult
 from hybridlap.track import Track
 
+from .budget import EnergyBlock, lps_energy
 from .model import build_model
 from .transcription import Transcription, make_transcription
 
@@ -75,11 +77,14 @@ class OCPProblem:
         ``"trapezoidal"`` (default) or ``"radau"`` / ``Radau(degree)``.
     options : SolverOptions, optional
         Ipopt options.
+    energy : bool
+        Add the battery and fuel states and their per-lap budgets (:mod:`ocp.budget`);
+        the budgets are then arguments of :meth:`solve`.
     """
 
     def __init__(self, vehicle: Vehicle, n_points: int, closed: bool,
                  transcription: str | Transcription = "trapezoidal",
-                 options: SolverOptions | None = None):
+                 options: SolverOptions | None = None, energy: bool = False):
         t0 = time.perf_counter()
         self.vehicle = vehicle
         self.closed = bool(closed)
@@ -143,6 +148,10 @@ class OCPProblem:
         reg = w * (ca.sumsqr(du[0, :]) + ca.sumsqr(du[1, :] / mg) + ca.sumsqr(du[2, :] / mg)
                    + ca.sumsqr(du[3, :] / 0.05)) / self.n + 1e-4 * ca.sum2(
             dis.u_nodes[2, :] / mg) / self.n
+        self.energy: EnergyBlock | None = None
+        if energy:  # battery and fuel states, budgets as parameters (ocp.budget)
+            self.energy = EnergyBlock(self)
+            reg = reg + self.energy.objective
         self.reg = reg
         opti.minimize(T / self.P_tref + reg)
         opti.solver("ipopt", self.options.casadi())
@@ -167,7 +176,9 @@ class OCPProblem:
 
     def solve(self, track: Track, final_drive: float | tuple[float, float],
               motor_ratio: float | tuple[float, float], guess: LapResult,
-              v0: float = 0.0) -> LapResult:
+              v0: float = 0.0, battery_budget: float | None = None,
+              charge_sustaining: bool = False,
+              fuel_budget: float | None = None) -> LapResult:
         """Solve on ``track`` with ratios fixed (a number) or free (a ``(lo, hi)`` pair).
 
         Parameters
@@ -180,12 +191,23 @@ class OCPProblem:
             Initial guess (QSS or an earlier OCP result) on the same track.
         v0 : float
             Start speed (m/s) of an open lap.
+        battery_budget : float, optional
+            Cap on the lap's net battery energy (J); ``None``: unlimited. Needs a
+            problem built with ``energy=True``, as do the next two.
+        charge_sustaining : bool
+            Net battery energy 0 over the lap.
+        fuel_budget : float, optional
+            Cap on the lap's fuel (kg).
 
         Returns
         -------
         LapResult
-            ``success`` False, with Ipopt's status, if it did not converge.
+            ``success`` False, with Ipopt's status, if it did not converge. Battery and
+            fuel channels and totals by :func:`hybridlap.energy.add_energy`.
         """
+        if self.energy is None and (battery_budget is not None or charge_sustaining
+                                    or fuel_budget is not None):
+            raise ValueError("energy budgets need a problem built with energy=True")
         t0 = time.perf_counter()
         tr = self._set_track(track)
         veh = self.vehicle
@@ -204,6 +226,9 @@ class OCPProblem:
         pg = np.clip(pg, lo, hi)
         self.dis.set_guess(o, xg, ug)
         o.set_initial(self.p_var, pg / self.p_scale)
+        if self.energy is not None:
+            self.energy.set_budget(battery_budget, charge_sustaining, fuel_budget)
+            self.energy.set_guess(guess, tr, xg, ug)
         try:
             sol = o.solve()
             stats = sol.stats()
@@ -241,8 +266,14 @@ class OCPProblem:
             success = False
         msg = "optimal lap found" if success else (
             f"Ipopt did not converge: {status}; the lap time is not valid")
-        return LapResult("ocp", success, status, msg, lap if success else math.nan, ch,
-                         params, res_stats, track_name=tr.name, vehicle_name=veh.name)
+        res = LapResult("ocp", success, status, msg, lap if success else math.nan, ch,
+                        params, res_stats, track_name=tr.name, vehicle_name=veh.name)
+        res.stats["closed"] = self.closed
+        add_energy(res, veh)  # battery and fuel channels and totals
+        if self.energy is not None and res.success:
+            res.stats.update(self.energy.stats(getv))
+            res.stats["lps_energy_j"] = lps_energy(res, self.closed)
+        return res
 
     def _extract(self, getv: Any, tr: Track) -> tuple[dict, dict, float]:
         veh = self.vehicle

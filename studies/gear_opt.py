@@ -636,17 +636,17 @@ def ocp_joint_job(veh: Vehicle, track: Track, mode: str, ds: float,
        optimum; again from the refined optimum if that differs.
     2. The ratios fixed at the refined QSS optimum, with the width, warm-started from the
        best joint lap (its racing line), or from QSS if none converged.
-    3. If step 2 is faster than every joint lap (the joint solve stopped in a worse local
-       optimum of the racing line) or no joint solve converged: the joint solve again,
-       warm-started from step 2.
+    3. If step 2 is faster than every joint lap by more than :data:`SAME_LAP_REL` (the
+       joint solve stopped in a worse local optimum of the racing line) or no joint solve
+       converged: the joint solve again, warm-started from step 2.
 
     Returns
     -------
     dict
         ``runs``: [(warm-start label, LapResult)] of the joint solves; ``width``: the
-        fixed-ratio LapResult; ``wall_s``: the job's wall time (s).
+        fixed-ratio LapResult; ``wall_s``, ``cpu_s``: the job's wall and CPU time (s).
     """
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     free = tuple(k for k in OCP_FREE if bounds[k][1] > bounds[k][0]
                  and (k != "driveline.motor_ratio" or veh.motor is not None))
     starts = [(START_GRID, grid_point)]
@@ -666,10 +666,11 @@ def ocp_joint_job(veh: Vehicle, track: Track, mode: str, ds: float,
     width = _ocp_solve(veh, track, mode, ds, *refined_point,
                        best[1] if best is not None else warm_refined)
     if free and width.success and (best is None or
-                                   width.lap_time < best[1].lap_time * (1.0 - 1e-6)):
+                                   width.lap_time < best[1].lap_time * (1.0 - SAME_LAP_REL)):
         runs.append((START_FIXED, _ocp_solve(veh, track, mode, ds, *refined_point, width,
                                              free, bounds)))
-    return {"runs": runs, "width": width, "wall_s": time.perf_counter() - t0}
+    return {"runs": runs, "width": width, "wall_s": time.perf_counter() - t0,
+            "cpu_s": time.process_time() - c0}
 
 
 def ocp_zero_job(veh: Vehicle, track: Track, mode: str, ds: float,
@@ -681,12 +682,13 @@ def ocp_zero_job(veh: Vehicle, track: Track, mode: str, ds: float,
     Returns
     -------
     dict
-        ``zero``: the LapResult; ``wall_s``: the job's wall time (s).
+        ``zero``: the LapResult; ``wall_s``, ``cpu_s``: the job's wall and CPU time (s).
     """
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     ws = qss.solve(geared(veh, *refined_point), track, start=mode)
     zero = _ocp_solve(veh, track, mode, ds, *refined_point, ws, width=False)
-    return {"zero": zero, "wall_s": time.perf_counter() - t0}
+    return {"zero": zero, "wall_s": time.perf_counter() - t0,
+            "cpu_s": time.process_time() - c0}
 
 
 @dataclass
@@ -712,8 +714,8 @@ class OCPCase:
         width (``width=False``).
     qss_mesh : dict
         QSS laps (s) on the OCP's mesh: ``grid`` and ``refined`` ratios.
-    wall_s : dict
-        Wall time (s) of each job (``joint``, ``zero``).
+    wall_s, cpu_s : dict
+        Wall and CPU time (s) of each job (``joint``, ``zero``).
     error : str
         A job that raised (its solves count as failed).
     """
@@ -729,6 +731,7 @@ class OCPCase:
     zero: hybridlap.LapResult | None = None
     qss_mesh: dict[str, float] = field(default_factory=dict)
     wall_s: dict[str, float] = field(default_factory=dict)
+    cpu_s: dict[str, float] = field(default_factory=dict)
     error: str = ""
 
     @property
@@ -759,17 +762,42 @@ class OCPCase:
         return None
 
     @property
+    def width_best(self) -> tuple[str, hybridlap.LapResult | None]:
+        """The fastest converged lap with the width at the QSS optimum's ratios.
+
+        The fixed-ratio solve, unless a joint solve that ended at the same ratios (its
+        KKT point is one of the fixed-ratio problem too; the racing line has local
+        optima) is faster by more than :data:`SAME_LAP_REL`.
+        """
+        fd, mr = self.refined[0], self.refined[1]
+        fixed = ("fixed-ratio solve", self.width)
+        same = [(f"joint solve from the {lab}", r) for lab, r in self.runs
+                if r.success and math.isclose(r.params["final_drive"], fd, rel_tol=1e-6)
+                and math.isclose(r.params["motor_ratio"], mr, rel_tol=1e-6)]
+        if not same:
+            return fixed
+        best = min(same, key=lambda c: c[1].lap_time)
+        if self.width is None or not self.width.success or \
+                best[1].lap_time < self.width.lap_time * (1.0 - SAME_LAP_REL):
+            return best
+        return fixed
+
+    @property
     def gain(self) -> tuple[float, float]:
         """Racing-line gain at the QSS optimum's ratios, (s) and (%).
 
-        (zero width - width), and that over the zero-width lap; NaN unless both solves
-        converged.
+        (zero width - width), and that over the zero-width lap, with the width lap of
+        :attr:`width_best`; NaN unless both converged.
         """
-        if self.width is None or self.zero is None or not (self.width.success
-                                                           and self.zero.success):
+        wd = self.width_best[1]
+        if wd is None or self.zero is None or not (wd.success and self.zero.success):
             return math.nan, math.nan
-        d = self.zero.lap_time - self.width.lap_time
+        d = self.zero.lap_time - wd.lap_time
         return d, 100.0 * d / self.zero.lap_time
+
+
+#: two OCP laps closer than this (relative) count as the same lap
+SAME_LAP_REL = 1e-4
 
 
 def _failed(status: str, message: str) -> hybridlap.LapResult:
@@ -779,11 +807,11 @@ def _failed(status: str, message: str) -> hybridlap.LapResult:
 class OCPRunner:
     """Start the OCP of each circuit as soon as its QSS case is done; collect the results.
 
-    Used as the ``on_case`` callback of :func:`run`. Each circuit's OCP is two jobs (the
-    joint solve and the fixed-ratio solve with width, :func:`ocp_joint_job`; the
-    zero-width solve, :func:`ocp_zero_job`), run in ``jobs`` worker processes (spawned)
-    while the sweeps of the next circuits go on, or, with ``jobs=1``, in this process at
-    :meth:`collect`.
+    Used as the ``on_case`` callback of :func:`run`, which queues each circuit's OCP as
+    two jobs (the joint solve and the fixed-ratio solve with width, :func:`ocp_joint_job`;
+    the zero-width solve, :func:`ocp_zero_job`). :meth:`start` hands them, longest first
+    (by mesh points), to ``jobs`` worker processes (spawned) that run while the figures
+    are drawn; with ``jobs=1`` they run in this process at :meth:`collect`.
 
     Parameters
     ----------
@@ -803,13 +831,14 @@ class OCPRunner:
                  quick: bool = False, ds: float | None = None):
         self.veh, self.main, self.jobs, self.quick, self.ds = veh, main, jobs, quick, ds
         self.pending: list[tuple[OCPCase, dict[str, Any]]] = []
+        self.queue: list[tuple[float, dict[str, Any], str, Callable[..., Any], tuple]] = []
         #: (circuit, reason) of the circuits the OCP does not run on
         self.skipped: list[tuple[str, str]] = []
         self.pool: Any = None
         self.t0 = time.perf_counter()
 
     def __call__(self, case: Case, fds: np.ndarray, mrs: np.ndarray) -> None:
-        """Submit the OCP jobs of ``case`` if it qualifies (see the module docstring)."""
+        """Queue the OCP jobs of ``case`` if it qualifies (see the module docstring)."""
         if case.mode == "paper":
             return
         track, o = case.track, case.optimum
@@ -831,10 +860,19 @@ class OCPRunner:
                      (o.final_drive, o.motor_ratio, o.lap_time), bounds)
         grid_pt, ref_pt = (o.grid_final_drive, o.grid_motor_ratio), (o.final_drive,
                                                                      o.motor_ratio)
-        self.pending.append((oc, {
-            "joint": self._submit(ocp_joint_job, self.veh, track, case.mode, ds, bounds,
-                                  grid_pt, ref_pt),
-            "zero": self._submit(ocp_zero_job, self.veh, track, case.mode, ds, ref_pt)}))
+        jobs: dict[str, Any] = {}
+        self.pending.append((oc, jobs))
+        n = track.length / ds  # cost: the joint job runs 2-3 solves, the zero-width one 1
+        self.queue.append((3.0 * n, jobs, "joint", ocp_joint_job,
+                           (self.veh, track, case.mode, ds, bounds, grid_pt, ref_pt)))
+        self.queue.append((n, jobs, "zero", ocp_zero_job,
+                           (self.veh, track, case.mode, ds, ref_pt)))
+
+    def start(self) -> None:
+        """Submit the queued jobs, longest first (no-op when already started)."""
+        for _, jobs, key, fn, args in sorted(self.queue, key=lambda q: -q[0]):
+            jobs[key] = self._submit(fn, *args)
+        self.queue = []
 
     def _submit(self, fn: Callable[..., dict[str, Any]], *args: Any) -> Any:
         if self.jobs <= 1:
@@ -852,8 +890,9 @@ class OCPRunner:
 
     def collect(self) -> list[OCPCase]:
         """Wait for every job; return the OCP cases (a job that raised counts as failed)."""
+        self.start()
         for oc, jobs in self.pending:
-            for key, job in jobs.items():
+            for key, job in sorted(jobs.items()):
                 try:
                     out = job[0](*job[1]) if isinstance(job, tuple) else job.result()
                 except Exception as exc:  # noqa: BLE001 - reported, never a lap time
@@ -865,6 +904,7 @@ class OCPRunner:
                         oc.zero = _failed("error", msg)
                     continue
                 oc.wall_s[key] = float(out["wall_s"])
+                oc.cpu_s[key] = float(out["cpu_s"])
                 if key == "joint":
                     oc.runs, oc.width = list(out["runs"]), out["width"]
                 else:
@@ -1099,18 +1139,21 @@ RACING_COLUMNS = (
     "qss_lap_time_s", "qss_same_mesh_lap_time_s", "zero_width_success", "zero_width_status",
     "zero_width_lap_time_s", "zero_width_iterations", "zero_width_solve_time_s",
     "width_success", "width_status", "width_lap_time_s", "width_iterations",
-    "width_solve_time_s", "gain_s", "gain_pct", "zero_width_vs_qss_same_mesh_pct")
+    "width_solve_time_s", "width_from", "gain_s", "gain_pct",
+    "zero_width_vs_qss_same_mesh_pct")
 
 
 def racing_rows(study: Study) -> list[tuple[Any, ...]]:
     """Rows of ``racing_line.csv``: the OCP at the QSS optimum's ratios, width and none.
 
     ``gain_s`` / ``gain_pct``: (zero width - width) and that over the zero-width lap,
-    on the same mesh; empty unless both converged.
+    on the same mesh; empty unless both converged. The width lap is
+    :attr:`OCPCase.width_best` (``width_from`` says which solve).
     """
     rows = []
     for oc in study.ocp:
-        z, wd = oc.zero, oc.width
+        z = oc.zero
+        src, wd = oc.width_best
         zl = z.lap_time if z is not None and z.success else math.nan
         wl = wd.lap_time if wd is not None and wd.success else math.nan
         qm = oc.qss_mesh.get("refined", math.nan)
@@ -1120,7 +1163,7 @@ def racing_rows(study: Study) -> list[tuple[Any, ...]]:
                      z.status if z is not None else "not run", zl, _it(z), _solve_s(z),
                      bool(wd is not None and wd.success),
                      wd.status if wd is not None else "not run", wl, _it(wd), _solve_s(wd),
-                     g, gp, 100.0 * (zl - qm) / qm))
+                     src, g, gp, 100.0 * (zl - qm) / qm))
     return rows
 
 
@@ -2059,8 +2102,13 @@ def _ocp_section(study: Study, w: Callable[[str], None]) -> None:
               "solve time (s)"], rows) + "\n")
     good, slower, failed = _ocp_check(study)
     n = len(study.ocp)
-    verdict = "holds" if not slower and not failed else (
-        "fails" if slower else "holds where the OCP converged")
+    if slower:
+        verdict = "FAILS"
+    elif failed:
+        verdict = "holds where the OCP converged" if good else \
+            "not checked, no joint OCP solve converged"
+    else:
+        verdict = "holds"
     parts = [f"{oc.track.name} {oc.joint[1].lap_time:.3f} <= {oc.grid[2]:.3f} s"
              for oc in good]
     parts += [f"{oc.track.name} {oc.joint[1].lap_time:.3f} > {oc.grid[2]:.3f} s (SLOWER)"
@@ -2079,6 +2127,17 @@ def _ocp_section(study: Study, w: Callable[[str], None]) -> None:
         w(f"On {', '.join(polished)} the first joint solve stopped in a slower local optimum "
           "of the racing line than the fixed-ratio solve; the joint solve started from "
           "that line gives the joint optimum above.\n")
+    edge = []
+    for oc in study.ocp:
+        r = oc.joint[1]
+        b = _at_bound(r.params["final_drive"], r.params["motor_ratio"], fds, mrs, 1e-5) \
+            if r is not None and r.success else ""
+        if b:
+            edge.append(f"{oc.track.name} ({b})")
+    if edge:
+        w("The joint optimum sits on the edge of the swept ranges on " + ", ".join(edge)
+          + ", as QSS's does: with the racing line too, the car wants a lower motor "
+          "overall ratio than the ranges allow (see the extended QSS search above).\n")
     w("### Racing-line gain at the QSS optimum's ratios\n")
     rows = []
     for oc in study.ocp:
@@ -2086,13 +2145,15 @@ def _ocp_section(study: Study, w: Callable[[str], None]) -> None:
         qm = oc.qss_mesh.get("refined", math.nan)
         z = oc.zero
         gap = 100.0 * (z.lap_time - qm) / qm if z is not None and z.success else math.nan
+        src, wd = oc.width_best
         rows.append((oc.track.name, f"FD {oc.refined[0]:.3f}, MR {oc.refined[1]:.3f}",
-                     _lap_or_status(oc.zero), _lap_or_status(oc.width),
+                     _lap_or_status(oc.zero), _lap_or_status(wd) + (
+                         f" ({src})" if src != "fixed-ratio solve" else ""),
                      f"{g:.3f} s ({gp:.1f} %)" if math.isfinite(g) else "-",
                      f"{_f(qm, '.3f')} s", _f(gap, "+.2f") + " %" if math.isfinite(gap)
                      else "-",
-                     f"{_it(oc.width)} / {_it(oc.zero)}",
-                     f"{_solve_s(oc.width):.1f} / {_solve_s(oc.zero):.1f}",
+                     f"{_it(wd)} / {_it(oc.zero)}",
+                     f"{_solve_s(wd):.1f} / {_solve_s(oc.zero):.1f}",
                      f"`{racing_line_files(oc)[0]}`"))
     w(_table(["circuit", "ratios (QSS optimum)", "OCP, zero width", "OCP, with width",
               "racing-line gain", "QSS on the OCP mesh", "zero-width OCP vs QSS",
@@ -2100,9 +2161,11 @@ def _ocp_section(study: Study, w: Callable[[str], None]) -> None:
              rows) + "\n")
     w("At zero width the OCP solves the QSS problem on the centreline; their gap on the "
       "same mesh is the transcription's error, so the gain measures the racing line "
-      "alone. The wall time of each circuit's jobs: "
-      + ", ".join(f"{oc.track.name} " + " + ".join(f"{k} {v:.1f} s"
-                                                    for k, v in oc.wall_s.items())
+      "alone. Solve times are wall times in the worker processes (they share the cores "
+      "with each other and with the figures); CPU time of each circuit's jobs "
+      "(joint + fixed-ratio with width, zero width): "
+      + ", ".join(f"{oc.track.name} " + " + ".join(f"{oc.cpu_s.get(k, math.nan):.1f}"
+                                                    for k in ("joint", "zero")) + " s"
                   for oc in study.ocp) + ".\n")
     if study.ocp_off:
         w(f"Not run on: {study.ocp_off}.\n")
@@ -2285,6 +2348,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                         on_case=runner)
         finally:
             bar.close()
+        if runner is not None:
+            runner.start()  # the workers solve while the figures are drawn
         study.timings["start"] = t0
         study.ocp_off = "--no-ocp" if runner is None else "; ".join(
             f"`{name}`: {why}" for name, why in runner.skipped)

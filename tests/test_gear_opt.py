@@ -1,12 +1,15 @@
-"""The gear-ratio study (issue 3): ``python -m studies.gear_opt --quick`` end to end.
+"""The gear-ratio study (issues 3 and 4): ``python -m studies.gear_opt --quick`` end to end.
 
-One quick run (module fixture) is checked against the CLI (``hybridlap qss --json``) and
-against ``qss.solve``/``qss.sweep`` directly; the helpers are checked against closed forms.
+One quick run (module fixture; its OCP on ``paper_800m`` at 4 m, in the worker processes) is
+checked against the CLI (``hybridlap qss --json``) and against ``qss.solve``/``qss.sweep``
+directly; the helpers are checked against closed forms. The OCP's in-process path and its
+failure reporting run on the 57 m skidpad, where a solve takes a fraction of a second.
 """
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -43,21 +46,39 @@ def grid(quick):
 
 
 @pytest.fixture(scope="module")
-def optimum(quick):
+def optimum_all(quick):
     return _read(quick[1] / go.TABLES["optimum"])
+
+
+@pytest.fixture(scope="module")
+def optimum(optimum_all):
+    """The QSS rows of ``optimum.csv``."""
+    return [o for o in optimum_all if o["solver"] == "qss"]
+
+
+@pytest.fixture(scope="module")
+def ocp_rows(optimum_all):
+    return [o for o in optimum_all if o["solver"] == "ocp"]
+
+
+@pytest.fixture(scope="module")
+def racing(quick):
+    return _read(quick[1] / go.OCP_TABLES["racing_line"])
 
 
 def test_quick_run_writes_every_file(quick):
     rc, out = quick
     assert rc == 0
-    for name in [*go.FIGURES.values(), *go.TABLES.values(), go.REPORT]:
+    ocp_files = [*go.OCP_TABLES.values(), "racing_line_paper_800m.png",
+                 "racing_line_paper_800m.csv"]
+    for name in [*go.FIGURES.values(), *go.TABLES.values(), go.REPORT, *ocp_files]:
         p = out / name
         assert p.is_file() and p.stat().st_size > 0, name
         if name.endswith(".png"):
             assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
     report = (out / go.REPORT).read_text(encoding="utf-8")
     for section in ("## Summary", "point by point", "## Launch slope", "## The optimum per",
-                    "## The hybrid against"):
+                    "## The OCP", "### Racing-line gain", "## The hybrid against"):
         assert section in report
 
 
@@ -119,7 +140,9 @@ def test_grid_matches_qss_solve(grid):
             assert res.lap_time == pytest.approx(float(r["lap_time_s"]), abs=2e-6)
 
 
-def test_optimum_is_the_grid_minimum_and_refinement_no_worse(grid, optimum):
+def test_optimum_is_the_grid_minimum_and_refinement_no_worse(grid, optimum, optimum_all):
+    assert tuple(optimum_all[0].keys()) == go.OPTIMUM_COLUMNS
+    assert {o["solver"] for o in optimum_all} == {"qss", "ocp"}
     keys = {(r["circuit"], r["mode"]) for r in grid}
     assert {(o["circuit"], o["mode"]) for o in optimum} == keys
     for o in optimum:
@@ -132,7 +155,7 @@ def test_optimum_is_the_grid_minimum_and_refinement_no_worse(grid, optimum):
         assert float(o["grid_motor_ratio"]) == pytest.approx(float(best["motor_ratio"]))
         # no worse than any grid point
         assert float(o["lap_time_s"]) <= min(float(r["lap_time_s"]) for r in rows) + 1e-9
-        assert o["solver"] == "qss"
+        assert o["success"] == "True" and o["status"] == "ok"
 
 
 def test_refined_optimum_is_a_real_lap(optimum, capsys):
@@ -174,6 +197,162 @@ def test_report_quotes_the_tables(quick, optimum):
                 f"{float(o['lap_time_s']):.3f} s") in report
 
 
+# ---------------------------------------------------------------------------------
+# the OCP (issue 4)
+# ---------------------------------------------------------------------------------
+def test_ocp_joint_optimum_converges_and_beats_the_qss_grid(grid, optimum, ocp_rows):
+    """--quick: the OCP on paper_800m only (flying lap); the open acceleration run skipped."""
+    assert [(o["circuit"], o["mode"]) for o in ocp_rows] == [("paper_800m", "flying")]
+    o = ocp_rows[0]
+    assert o["success"] == "True" and o["status"] == "Solve_Succeeded"
+    assert float(o["ocp_ds_m"]) == go.QUICK_OCP_DS
+    assert int(o["ocp_points"]) == round(800.0 / go.QUICK_OCP_DS)
+    lap = float(o["lap_time_s"])
+    assert math.isfinite(lap) and lap > 0
+    q = next(r for r in optimum if (r["circuit"], r["mode"]) == ("paper_800m", "flying"))
+    # it starts from the QSS grid optimum and is never slower than any QSS grid point
+    assert float(o["grid_lap_time_s"]) == pytest.approx(float(q["grid_lap_time_s"]))
+    assert (float(o["grid_final_drive"]), float(o["grid_motor_ratio"])) == pytest.approx(
+        (float(q["grid_final_drive"]), float(q["grid_motor_ratio"])))
+    best_grid = min(float(r["lap_time_s"]) for r in grid if r["success"] == "True"
+                    and (r["circuit"], r["mode"]) == ("paper_800m", "flying"))
+    assert lap <= best_grid
+    # within the swept ranges
+    fds, mrs = go.parse_range(go.QUICK_FD_RANGE), go.parse_range(go.QUICK_MR_RANGE)
+    assert fds[0] - 1e-6 <= float(o["final_drive"]) <= fds[-1] + 1e-6
+    assert mrs[0] - 1e-6 <= float(o["motor_ratio"]) <= mrs[-1] + 1e-6
+    assert int(o["ocp_iterations"]) > 0 and float(o["ocp_solve_time_s"]) > 0
+    assert float(o["mean_speed_mps"]) == pytest.approx(800.0 / lap, rel=1e-9)
+
+
+def test_ocp_racing_line_gain(racing, ocp_rows, optimum):
+    assert tuple(racing[0].keys()) == go.RACING_COLUMNS
+    assert [r["circuit"] for r in racing] == ["paper_800m"]
+    r = racing[0]
+    assert r["zero_width_success"] == "True" and r["width_success"] == "True"
+    zero, width = float(r["zero_width_lap_time_s"]), float(r["width_lap_time_s"])
+    assert float(r["gain_s"]) == pytest.approx(zero - width, abs=1e-9)
+    assert float(r["gain_pct"]) == pytest.approx(100 * (zero - width) / zero, abs=1e-9)
+    assert float(r["gain_pct"]) >= 0.0
+    # at the QSS optimum's ratios; the joint optimum is no slower than that lap
+    q = next(o for o in optimum if (o["circuit"], o["mode"]) == ("paper_800m", "flying"))
+    assert (float(r["final_drive"]), float(r["motor_ratio"])) == pytest.approx(
+        (float(q["final_drive"]), float(q["motor_ratio"])))
+    assert float(ocp_rows[0]["lap_time_s"]) <= width * (1 + 1e-6)
+    assert r["width_from"] == "fixed-ratio solve" or r["width_from"].startswith("joint")
+    # the zero-width OCP solves the QSS problem on the centreline (same mesh)
+    qm = float(r["qss_same_mesh_lap_time_s"])
+    assert float(r["zero_width_vs_qss_same_mesh_pct"]) == pytest.approx(
+        100 * (zero - qm) / qm, abs=1e-9)
+    assert abs(zero - qm) / qm < 0.01
+
+
+def test_ocp_racing_line_figure_and_trajectory(quick, ocp_rows):
+    out = quick[1]
+    png = out / "racing_line_paper_800m.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    traj = _read(out / "racing_line_paper_800m.csv")
+    assert tuple(traj[0].keys()) == go.TRAJECTORY_COLUMNS
+    track, veh = hybridlap.load_track("paper_800m"), hybridlap.load_vehicle("paper")
+    mesh = track.resample(go.QUICK_OCP_DS)
+    s, n, t = (np.array([float(r[k]) for r in traj]) for k in ("s_m", "n_m", "t_s"))
+    assert np.allclose(s, mesh.s)
+    # inside the track edges less half the car, and a lap no longer than reported
+    half = 0.5 * veh.width
+    assert np.all(n <= mesh.w_left - half + 1e-6) and np.all(n >= -(mesh.w_right - half) - 1e-6)
+    assert np.ptp(n) > 0.5 * (mesh.w_left + mesh.w_right - 2 * half).min()  # uses the width
+    assert np.all(np.diff(t) > 0) and t[-1] < float(ocp_rows[0]["lap_time_s"])
+    # x, y: the centreline moved by n along its normal
+    x, y = (np.array([float(r[k]) for r in traj]) for k in ("x_m", "y_m"))
+    assert np.allclose(np.hypot(x - mesh.x, y - mesh.y), np.abs(n), atol=1e-6)
+
+
+def test_ocp_report_section(quick, ocp_rows):
+    report = (quick[1] / go.REPORT).read_text(encoding="utf-8")
+    sec = report.split("## The OCP")[1].split("\n## ")[0]
+    o = ocp_rows[0]
+    assert (f"FD {float(o['final_drive']):.3f}, MR {float(o['motor_ratio']):.3f}: "
+            f"{float(o['lap_time_s']):.3f} s") in sec
+    assert "never slower than the best QSS grid point: holds** (1 of 1" in sec
+    assert "`acceleration_75m`: open circuit" in sec
+    assert "racing_line_paper_800m.png" in sec
+
+
+def _skidpad_case(veh: hybridlap.Vehicle, fds: np.ndarray, mrs: np.ndarray) -> go.Case:
+    track = hybridlap.load_track("skidpad")
+    g = qss.sweep(veh, track, fds, mrs, start="flying")
+    return go.Case(track, "flying", g, go.refine(veh, track, fds, mrs, g, "flying", 3))
+
+
+def test_ocp_runner_in_process_on_the_skidpad(paper):
+    fds, mrs = np.array([1.0, 2.0, 4.0]), np.array([2.0, 4.0])
+    case = _skidpad_case(paper, fds, mrs)
+    runner = go.OCPRunner(paper, "skidpad", jobs=1, ds=2.0)
+    runner(dataclasses.replace(case, mode="paper"), fds, mrs)  # not for the paper start
+    runner(case, fds, mrs)
+    [oc] = runner.collect()
+    label, res = oc.joint
+    assert res.success and res.lap_time <= np.nanmin(case.grid)
+    assert oc.width.success and oc.zero.success and res.lap_time <= oc.width.lap_time * (
+        1 + 1e-6)
+    g, gp = oc.gain
+    assert g == pytest.approx(oc.zero.lap_time - oc.width.lap_time) and gp >= 0.0
+    assert oc.bounds["driveline.final_drive"] == (1.0, 4.0)
+    assert oc.bounds["driveline.motor_ratio"] == (2.0, 4.0)
+    assert oc.qss_mesh["grid"] == pytest.approx(
+        qss.solve(go.geared(paper, *oc.grid[:2]), oc.track.resample(2.0),
+                  start="flying").lap_time)
+
+
+def test_ocp_failed_solves_are_reported_as_failed(paper, monkeypatch):
+    """A solve that stops at the iteration cap has no lap time in the tables or report."""
+    monkeypatch.setattr(go, "OCP_MAX_ITER", 1)
+    fds, mrs = np.array([1.0, 2.0, 4.0]), np.array([2.0, 4.0])
+    case = _skidpad_case(paper, fds, mrs)
+    runner = go.OCPRunner(paper, "skidpad", jobs=1, ds=2.0)
+    runner(case, fds, mrs)
+    [oc] = runner.collect()
+    assert not oc.joint[1].success and not oc.width.success and not oc.zero.success
+    study = go.Study(paper, {"hybrid": paper}, [case.track], fds, mrs, [case], True,
+                     ocp=[oc])
+    [row] = go.ocp_rows(study)
+    rec = dict(zip(go.OPTIMUM_COLUMNS, row, strict=True))
+    assert rec["success"] is False and "Maximum_Iterations" in rec["status"]
+    assert math.isnan(rec["lap_time_s"]) and math.isnan(rec["final_drive"])
+    [rl] = go.racing_rows(study)
+    rl = dict(zip(go.RACING_COLUMNS, rl, strict=True))
+    assert math.isnan(rl["gain_s"]) and math.isnan(rl["width_lap_time_s"])
+    out: list[str] = []
+    go._ocp_section(study, out.append)
+    text = "\n".join(out)
+    assert "failed (Maximum_Iterations_Exceeded)" in text
+    assert "not checked, the OCP failed" in text and ": holds**" not in text
+
+
+def test_ocp_runner_skips_open_circuits_and_quick_extras(paper):
+    fds, mrs = np.array([1.0, 2.0]), np.array([2.0])
+    acc = hybridlap.load_track("acceleration_75m")
+    g = qss.sweep(paper, acc, fds, mrs, start="standing")
+    acc_case = go.Case(acc, "standing", g, go.refine(paper, acc, fds, mrs, g, "standing", 3))
+    sk = _skidpad_case(paper, fds, mrs)
+    runner = go.OCPRunner(paper, "paper_800m", jobs=2, quick=True)
+    runner(acc_case, fds, mrs)
+    runner(sk, fds, mrs)
+    assert runner.queue == [] and runner.pool is None
+    assert [name for name, _ in runner.skipped] == ["acceleration_75m", "skidpad"]
+    assert "open circuit" in runner.skipped[0][1] and "--quick" in runner.skipped[1][1]
+    assert runner.collect() == []
+
+
+def test_ocp_spacing():
+    t800, t2294 = hybridlap.load_track("paper_800m"), hybridlap.load_track("norisring")
+    assert go.ocp_spacing(t800) == pytest.approx(800.0 / go.OCP_TARGET_POINTS)
+    assert go.ocp_spacing(t2294) == go.OCP_DS_LIMITS[1]  # clipped
+    assert go.ocp_spacing(hybridlap.load_track("skidpad")) == go.OCP_DS_LIMITS[0]
+    assert go.ocp_spacing(t2294, quick=True) == go.QUICK_OCP_DS
+    assert go.ocp_spacing(t2294, override=3.0, quick=True) == 3.0
+
+
 @pytest.mark.parametrize("argv", [
     ["--fd-range", "5:1:10"],          # decreasing
     ["--fd-range", "1:30:0"],          # empty
@@ -184,6 +363,8 @@ def test_report_quotes_the_tables(quick, optimum):
     ["--track", "no_such_circuit"],
     ["--vehicle", "no_such_car"],
     ["--ds", "0"],
+    ["--ocp-ds", "-1"],
+    ["--jobs", "0"],
     ["--no-such-option"],
 ])
 def test_bad_arguments_exit_2_with_one_line(argv, tmp_path, capsys):

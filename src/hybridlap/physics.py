@@ -373,12 +373,25 @@ def motor_force_max(v: Any, fd: Any, mr: Any, veh: Vehicle, xp: Any = NP) -> Any
 
 
 def regen_force_max(v: Any, fd: Any, mr: Any, veh: Vehicle, xp: Any = NP) -> Any:
-    """Largest regenerative braking force at the wheels (N, >= 0) at ``v`` (m/s)."""
+    """Largest regenerative braking force at the wheels (N, >= 0) at ``v`` (m/s).
+
+    Regeneration is limited by the current (peak torque) and the power, not by the
+    back-EMF fade: above its no-load speed the motor's back-EMF exceeds the supply, so it
+    can still brake. (This also keeps the OCP's motor-force interval open there.)
+    """
     if veh.motor is None or not veh.driveline.regen:
         return 0.0 * v
     w = motor_speed(v, fd, mr, veh)
-    return motor_torque_max(w, veh.motor, xp) * mr * fd / (veh.driveline.efficiency
-                                                           * veh.tyre.radius)
+    return motor_regen_torque_max(w, veh.motor, xp) * mr * fd / (
+        veh.driveline.efficiency * veh.tyre.radius)
+
+
+def motor_regen_torque_max(omega: Any, motor: Motor, xp: Any = NP) -> Any:
+    """Largest regenerative torque (N*m) at ``omega``: ``min(T_peak, P/omega)`` (or the table)."""
+    if motor.table_speed:
+        return motor_torque_max(omega, motor, xp)
+    a, b, _, _ = motor_torque_pieces(omega, motor, xp)
+    return xp.fmin(a, b)
 
 
 def drive_force_max(v: Any, fd: Any, mr: Any, veh: Vehicle, xp: Any = NP) -> Any:

@@ -1,0 +1,214 @@
+"""The OCP's energy block: battery and fuel states, per-lap budgets, the torque split.
+
+Added to an :class:`~ocp.problem.OCPProblem` built with ``energy=True``. Everything is
+vectorised over the mesh nodes (one ``Function.map`` per quantity) and every budget is an
+``opti.parameter``, so a new budget re-solves the same problem without rebuilding it.
+
+Formulation (SI inside, scaled to order one):
+
+* **Power.** At each node the motor's electrical power is ``P_e = a p + b y`` with
+  ``p = F_m v`` (W), ``a = (1/(eta_d eta_m) + eta_d eta_r) / 2``,
+  ``b = (1/(eta_d eta_m) - eta_d eta_r) / 2`` and an epigraph variable ``y >= |p|``:
+  exactly :func:`hybridlap.energy.motor_electrical_power` when ``y = |p|``, and smooth,
+  where the kink of ``max(p, 0)`` at ``p = 0`` would stall Ipopt. A larger ``y`` only
+  overstates the energy used, so wherever the budget binds the optimum takes
+  ``y = |p|``; a tiny weight on ``y`` keeps it there elsewhere. The terminal power
+  ``P_t = P_e + P_aux`` stays within the battery's limits
+  (:func:`hybridlap.energy.terminal_limits`), and the store delivers
+  ``P_b = V I(P_t)`` (:func:`hybridlap.energy.battery_power`).
+* **States.** Net battery energy ``E`` and fuel mass ``m_f`` since the start, on the
+  lap's intervals: ``E_{k+1} = E_k + (P_b,k + P_b,k+1) dt_k / 2`` with the
+  transcription's own interval times ``dt_k``; the same trapezoid in time that
+  :func:`hybridlap.energy.add_energy` reports, so the budget the optimiser is held to and
+  the reported net are the same number. Sparse: one equality per interval, no dense row.
+* **Budgets.** ``E_end <= B`` (``battery_budget``, J), or ``E_end = 0``
+  (charge-sustaining), and ``m_f,end <= fuel_budget`` (kg); unlimited by default.
+* **No load-point shifting** (unless ``driveline.load_point_shifting``): the engine may
+  not charge the battery through the motor while it drives. That is the complementarity
+  ``e * max(-p, 0) = 0``, relaxed to ``e (y - p) / 2 <= delta`` with ``delta`` a small
+  parameter (:data:`LPS_DELTA`, in units of 10 kW); the leak it allows is reported as
+  ``stats["lps_energy_j"]``. Without it the optimiser would charge the battery with the
+  engine wherever the engine runs at part load, and the budget would not bind at all.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from hybridlap import energy as en
+from hybridlap.result import LapResult
+from hybridlap.track import Track
+
+from .transcription import _next, _this
+
+E_REF = 1.0e5  #: J, battery-energy scale
+P_REF = 1.0e4  #: W, power scale
+F_REF = 0.01  #: kg, fuel-mass scale
+BIG = 1.0e20  #: an unlimited bound (Ipopt reads |bound| >= 1e19 as none)
+LPS_DELTA = 1.0e-5  #: relaxation of the no-load-point-shifting complementarity (-)
+Y_WEIGHT = 1.0e-6  #: weight of the epigraph variable in the objective (-)
+
+
+class EnergyBlock:
+    """Battery and fuel states with per-lap budgets on a built problem.
+
+    Parameters
+    ----------
+    prob : OCPProblem
+        The problem under construction (its transcription has been discretised).
+    """
+
+    def __init__(self, prob: Any):
+        veh = prob.vehicle
+        if veh.battery is None and veh.motor is not None:
+            raise ValueError("[battery]: an energy budget needs a battery section")
+        self.vehicle = veh
+        self.closed = prob.closed
+        opti, dis = prob.opti, prob.dis
+        m, n = prob.m, prob.n
+        x, u = dis.x_nodes, dis.u_nodes
+        v, fm, e = x[0, :], u[1, :], u[0, :]
+        # engine force at the nodes from the model's own outputs (no second model)
+        outs = prob.model.outputs.map(m)(x, u, ca.repmat(prob.p, 1, m), prob.P_kappa)
+        fe = outs[0]
+        # ---- battery power (epigraph of |F_m v|)
+        if veh.motor is not None:
+            eta_d = veh.driveline.efficiency
+            a1 = 1.0 / (eta_d * veh.motor.efficiency)
+            a2 = eta_d * en.regen_efficiency(veh)
+        else:
+            a1 = a2 = 0.0
+        p = fm * v
+        ys = opti.variable(1, m)
+        y = P_REF * ys
+        opti.subject_to(ca.vec((y - p) / P_REF) >= 0)
+        opti.subject_to(ca.vec((y + p) / P_REF) >= 0)
+        aux = veh.battery.aux_power if veh.battery is not None else 0.0
+        pt = 0.5 * (a1 + a2) * p + 0.5 * (a1 - a2) * y + aux
+        p_dis, p_chg = en.terminal_limits(veh.battery)
+        lo_t = -p_chg / P_REF if math.isfinite(p_chg) else -BIG
+        hi_t = p_dis / P_REF if math.isfinite(p_dis) else BIG
+        opti.subject_to(opti.bounded(lo_t, ca.vec(pt) / P_REF, hi_t))
+        y_max = 2.0 * max(abs(lo_t), abs(hi_t)) / max(min(a2, 1.0), 1e-3) \
+            if math.isfinite(max(p_dis, p_chg)) else BIG
+        opti.subject_to(ca.vec(ys) <= y_max)
+        bat = veh.battery
+        if bat is not None and bat.internal_resistance > 0:
+            V, R = bat.voltage, bat.internal_resistance
+            # V I with I = 2 P / (V + sqrt(V^2 - 4 R P)); the floor keeps the root defined
+            # in Ipopt's trial points (the limit on P_t keeps the solution well inside)
+            pb = V * 2.0 * pt / (V + ca.sqrt(ca.fmax(V * V - 4.0 * R * pt, 1e-4 * V * V)))
+        else:
+            pb = pt
+        # ---- fuel flow (kg/s)
+        if veh.engine is not None:
+            ff = fe * v / (veh.driveline.efficiency * veh.engine.thermal_efficiency
+                           * veh.engine.fuel_lhv)
+            lhv = veh.engine.fuel_lhv
+        else:
+            ff = 0 * v
+            lhv = 43e6
+        # ---- states on the intervals (the transcription's own dt)
+        dE = 0.5 * (_this(pb, self.closed) + _next(pb, self.closed)) * dis.dt
+        dF = 0.5 * (_this(ff, self.closed) + _next(ff, self.closed)) * dis.dt
+        Es = opti.variable(1, n + 1)
+        Fs = opti.variable(1, n + 1)
+        step = P_REF / float(prob.sx[0])  # J per metre at 10 kW and the reference speed
+        opti.subject_to(Es[0] == 0)
+        opti.subject_to(Fs[0] == 0)
+        opti.subject_to(ca.vec((E_REF * (Es[1:] - Es[:-1]) - dE) / step) == 0)
+        opti.subject_to(ca.vec((F_REF * (Fs[1:] - Fs[:-1]) - dF) / (step / lhv)) == 0)
+        self.P_elo = opti.parameter()
+        self.P_ehi = opti.parameter()
+        self.P_fhi = opti.parameter()
+        self.P_delta = opti.parameter()
+        opti.subject_to(opti.bounded(self.P_elo, Es[-1], self.P_ehi))
+        opti.subject_to(Fs[-1] <= self.P_fhi)
+        if veh.motor is not None and not veh.driveline.load_point_shifting:
+            opti.subject_to(ca.vec(e * (y - p) / (2.0 * P_REF)) <= self.P_delta)
+        # ---- objective term: keep y on |p| where the budget does not bind
+        h = prob.P_h
+        hw = 0.5 * (h + ca.horzcat(h[:, -1], h[:, :-1])) if self.closed else \
+            ca.horzcat(0.5 * h[:, 0], 0.5 * (h[:, 1:] + h[:, :-1]), 0.5 * h[:, -1])
+        self.objective = Y_WEIGHT * ca.sum2(ys * hw) / ca.sum2(h)
+        self.ys, self.Es, self.Fs = ys, Es, Fs
+        self.p_expr, self.pb_expr = p, pb
+        self.opti = opti
+        self.budget: dict[str, Any] = {}
+        self.set_budget()
+
+    # ------------------------------------------------------------------ budgets
+    def set_budget(self, battery_budget: float | None = None, charge_sustaining: bool = False,
+                   fuel_budget: float | None = None, delta: float = LPS_DELTA) -> None:
+        """Set the per-lap budgets (parameters only: no rebuild).
+
+        Parameters
+        ----------
+        battery_budget : float, optional
+            Cap on the net battery energy (J); ``None`` or ``inf``: unlimited.
+        charge_sustaining : bool
+            Net battery energy exactly 0 (overrides ``battery_budget``).
+        fuel_budget : float, optional
+            Cap on the fuel mass (kg); ``None`` or ``inf``: unlimited.
+        delta : float
+            Relaxation of the no-load-point-shifting complementarity.
+        """
+        o = self.opti
+        usable = en.usable_energy(self.vehicle.battery)
+        if charge_sustaining:
+            hi = lo = 0.0
+        else:
+            b = math.inf if battery_budget is None else float(battery_budget)
+            b = min(b, usable)
+            hi = BIG if math.isinf(b) else b / E_REF
+            lo = -BIG if math.isinf(usable) else -usable / E_REF
+        o.set_value(self.P_ehi, hi)
+        o.set_value(self.P_elo, lo)
+        f = math.inf if fuel_budget is None else float(fuel_budget)
+        o.set_value(self.P_fhi, BIG if math.isinf(f) else f / F_REF)
+        o.set_value(self.P_delta, float(delta))
+        self.budget = {"battery_budget": battery_budget, "charge_sustaining": charge_sustaining,
+                       "fuel_budget": fuel_budget}
+
+    def set_guess(self, guess: LapResult, tr: Track, x_nodes: np.ndarray,
+                  u_nodes: np.ndarray) -> None:
+        """Initial values of ``y``, ``E`` and ``m_f`` from the guess's channels."""
+        o = self.opti
+        p = u_nodes[1] * x_nodes[0]
+        o.set_initial(self.ys, np.abs(p).reshape(1, -1) / P_REF)
+        ch, st = guess.channels, guess.stats
+        s = tr.s
+
+        def cum(name: str, total: str) -> np.ndarray:
+            if name not in ch or total not in st:
+                return np.zeros(s.size + (1 if self.closed else 0))
+            val = np.interp(s, ch["s"], ch[name])
+            return np.append(val, st[total]) if self.closed else val
+
+        E = cum("battery_energy", "battery_net_j")
+        Fm = cum("fuel_mass", "fuel_mass_kg")
+        n1 = self.Es.shape[1]
+        o.set_initial(self.Es, E[:n1].reshape(1, -1) / E_REF)
+        o.set_initial(self.Fs, Fm[:n1].reshape(1, -1) / F_REF)
+
+    def stats(self, getv: Any) -> dict[str, float]:
+        """The optimiser's own totals (its states at the lap's end)."""
+        return {"ocp_battery_net_j": float(np.asarray(getv(self.Es)).ravel()[-1]) * E_REF,
+                "ocp_fuel_mass_kg": float(np.asarray(getv(self.Fs)).ravel()[-1]) * F_REF}
+
+
+def lps_energy(result: LapResult, closed: bool) -> float:
+    """Energy the engine put into the battery through the motor while driving (J).
+
+    ``min(F_e, max(-F_m, 0)) v`` integrated over the lap: 0 without load-point
+    shifting (up to the relaxation's leak).
+    """
+    ch = result.channels
+    if not result.success or "motor_force" not in ch:
+        return math.nan
+    f = np.minimum(ch["engine_force"], np.maximum(-ch["motor_force"], 0.0)) * ch["v"]
+    return en.lap_integral(f, ch["t"], result.lap_time, closed)
