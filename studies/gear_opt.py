@@ -24,11 +24,13 @@ The OCP (``ocp.solve``, issue 4) then adds, on each closed circuit in the flying
   the width) / OCP at zero width, on the same mesh;
 * a figure of the racing line (``racing_line_<circuit>.png``) and its trajectory as CSV.
 
-Open circuits (the acceleration run) are skipped: a straight has no racing line to gain,
-and the s-domain OCP from rest (dt = ds / v at v = 0) is the least robust case. The OCP
-mesh is ``length / 200`` clipped to 2-10 m (``--ocp-ds`` overrides; ``--quick``: 4 m on the
-main circuit only); the solves run in ``--jobs`` worker processes (default 2) while QSS
-goes on. ``--no-ocp`` skips the OCP.
+Open circuits (the acceleration run) are skipped: a straight has no racing line to gain
+(there the OCP laps the same with and without the width), and the standing-start OCP
+takes hundreds of Ipopt iterations (about 360 for the joint solve at 1 m), more than the
+study's time budget allows for nothing to show. The OCP mesh is ``length / 200``
+clipped to 2-10 m (``--ocp-ds`` overrides; ``--quick``: 4 m, on the main circuit only);
+the solves run in ``--jobs`` worker processes (default 2), longest first, while the
+figures are drawn. ``--no-ocp`` skips the OCP.
 
 Ranges are ``START:STOP:NUM`` (``numpy.linspace``: NUM values from START to STOP, both
 included) or a single value ``V`` that fixes the ratio, e.g. ``--fd-range 1:30:30
@@ -197,7 +199,7 @@ def build_parser() -> argparse.ArgumentParser:
                         f"{OCP_DS_LIMITS[1]:g} m (--quick: {QUICK_OCP_DS:g} m)")
     p.add_argument("--jobs", type=_count, default=DEFAULT_JOBS, metavar="N",
                    help=f"worker processes for the OCP solves (default {DEFAULT_JOBS}; 1: "
-                        "in this process, after the QSS sweeps)")
+                        "in this process, after the figures)")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
     return p
 
@@ -588,13 +590,14 @@ def ocp_spacing(track: Track, override: float | None = None, quick: bool = False
     """OCP mesh spacing (m) on a circuit.
 
     ``override`` if given, else :data:`QUICK_OCP_DS` with ``quick``, else the track's
-    length over :data:`OCP_TARGET_POINTS`, clipped to :data:`OCP_DS_LIMITS`.
+    length over :data:`OCP_TARGET_POINTS`, clipped to :data:`OCP_DS_LIMITS` and rounded
+    to 1 cm.
     """
     if override is not None:
         return float(override)
     if quick:
         return QUICK_OCP_DS
-    return float(np.clip(track.length / OCP_TARGET_POINTS, *OCP_DS_LIMITS))
+    return round(float(np.clip(track.length / OCP_TARGET_POINTS, *OCP_DS_LIMITS)), 2)
 
 
 def _ocp_options() -> Any:
@@ -843,8 +846,8 @@ class OCPRunner:
             return
         track, o = case.track, case.optimum
         if not track.closed:
-            self.skipped.append((track.name, "open circuit (standing start from rest: no "
-                                             "racing line to gain on a straight)"))
+            self.skipped.append((track.name, "open circuit (no racing line to gain on a "
+                                             "straight; the standing-start OCP is slow)"))
             return
         if self.quick and track.name != self.main:
             self.skipped.append((track.name, "--quick: the main circuit only"))

@@ -232,7 +232,12 @@ def test_motor_wheel_forces_and_regeneration():
     t = ph.motor_torque_max(wm, veh.motor)
     eta, r = veh.driveline.efficiency, veh.tyre.radius
     np.testing.assert_allclose(ph.motor_force_max(v, fd, mr, veh), t * mr * fd * eta / r)
-    np.testing.assert_allclose(ph.regen_force_max(v, fd, mr, veh), t * mr * fd / (eta * r))
+    # regeneration: current and power limits, without the back-EMF fade (so at 9 m/s,
+    # above the no-load speed, the motor cannot drive but can still brake)
+    m = veh.motor
+    t_reg = np.minimum(m.peak_torque, m.power_limit / wm)
+    np.testing.assert_allclose(ph.regen_force_max(v, fd, mr, veh), t_reg * mr * fd / (eta * r))
+    assert t[-1] == 0.0 and t_reg[-1] > 0.0
     no_regen = _paper(**{"driveline.regen": False})
     assert np.all(ph.regen_force_max(v, fd, mr, no_regen) == 0.0)
     np.testing.assert_allclose(ph.drive_force_max(v, fd, mr, veh),
