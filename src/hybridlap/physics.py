@@ -161,8 +161,8 @@ class EngineTables:
     exact envelope sampled every 0.05 m/s, so the OCP sees a C2 function (clipped at 0);
     numpy evaluates the same spline, and ``force`` samples it finely for the QSS kernel
     (linear interpolation, within about 1e-5 relative of the spline). ``gear`` is the
-    gear in use on ``force.x`` (1-based, 0 where none). ``u_max`` is the shaft speed at the rev limit in top gear;
-    ``G`` is zero from there on.
+    gear in use on ``force.x`` (1-based, 0 where none). ``u_max`` is the shaft speed at
+    the rev limit in top gear; ``G`` is zero from there on.
     """
 
     force: Table
