@@ -38,7 +38,6 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
-
 from hybridlap import energy as en
 from hybridlap.result import LapResult
 from hybridlap.track import Track
@@ -176,7 +175,7 @@ class EnergyBlock:
 
     def set_guess(self, guess: LapResult, tr: Track, x_nodes: np.ndarray,
                   u_nodes: np.ndarray) -> None:
-        """Initial values of ``y``, ``E`` and ``m_f`` from the guess's channels."""
+        """Return the initial values of ``y``, ``E`` and ``m_f`` from the guess's channels."""
         o = self.opti
         p = u_nodes[1] * x_nodes[0]
         o.set_initial(self.ys, np.abs(p).reshape(1, -1) / P_REF)
@@ -196,7 +195,7 @@ class EnergyBlock:
         o.set_initial(self.Fs, Fm[:n1].reshape(1, -1) / F_REF)
 
     def stats(self, getv: Any) -> dict[str, float]:
-        """The optimiser's own totals (its states at the lap's end)."""
+        """Return the optimiser's own totals (its states at the lap's end)."""
         return {"ocp_battery_net_j": float(np.asarray(getv(self.Es)).ravel()[-1]) * E_REF,
                 "ocp_fuel_mass_kg": float(np.asarray(getv(self.Fs)).ravel()[-1]) * F_REF}
 

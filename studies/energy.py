@@ -41,7 +41,6 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -165,7 +164,7 @@ class Row:
         return bool(self.result.success)
 
     def get(self, key: str) -> float:
-        """A stat of the lap (NaN if absent or the lap failed)."""
+        """Return a stat of the lap (NaN if absent or the lap failed)."""
         if not self.ok:
             return math.nan
         v = self.result.stats.get(key, math.nan)
@@ -195,7 +194,7 @@ class Study:
     timings: dict[str, float] = field(default_factory=dict)
 
     def row(self, method: str, budget_j: float) -> Row | None:
-        """The row of a method at a budget."""
+        """Return the row of a method at a budget."""
         for r in self.rows:
             if r.method == method and (r.budget_j == budget_j):
                 return r
@@ -209,7 +208,7 @@ class Study:
 
 
 def without_motor(veh: Vehicle) -> Vehicle:
-    """The same car with its motor removed (the engine-only lap)."""
+    """Return the same car with its motor removed (the engine-only lap)."""
     d = veh.to_dict()
     d.pop("motor", None)
     return hybridlap.vehicle_from_dict(d, source=f"{veh.name} without motor")
@@ -497,7 +496,7 @@ def _f(v: float, spec: str = ".3f") -> str:
 
 
 def write_report(study: Study, out: Path, paths: dict[str, Path]) -> Path:
-    """The report: set-up, lap times per budget, gain of optimal over rule-based."""
+    """Write the report: set-up, lap times per budget, gain of optimal over rule-based."""
     veh, tr = study.vehicle, study.track
     fd, mr = veh.driveline.final_drive, veh.driveline.motor_ratio
     bat = veh.battery
@@ -525,7 +524,9 @@ def write_report(study: Study, out: Path, paths: dict[str, Path]) -> Path:
              f"{study.default_gearing_net_j / 1e3:.1f} kJ, so a budget would change nothing.")
     L.append(f"- Track: {tr.length:.0f} m; QSS on the centreline. OCP: trapezoidal, "
              f"{study.ocp_ds:g} m mesh, "
-             f"{'using the track width' if study.ocp_width else 'on the centreline (the QSS path), so the gain is the split alone'}"
+             + ("using the track width" if study.ocp_width else
+                "on the centreline (the QSS path), so the gain is the split alone")
+             +
              "; the engine may not charge the battery through the motor "
              "(`driveline.load_point_shifting = false`), as no rule can.")
     L.append("")
