@@ -38,6 +38,7 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
+
 from hybridlap import energy as en
 from hybridlap.result import LapResult
 from hybridlap.track import Track
