@@ -55,11 +55,11 @@ class LapModel:
 
 def build_model(veh: Vehicle) -> LapModel:
     """Build the CasADi model of ``veh`` from the shared physics functions."""
-    # MX: the engine envelope is a B-spline Function, which has no SX form
-    x = ca.MX.sym("x", 3)
-    u = ca.MX.sym("u", 4)
-    p = ca.MX.sym("p", 2)
-    kappa = ca.MX.sym("kappa")
+    # SX: the engine envelope's B-spline enters as a call node (physics.EngineTables.casadi)
+    x = ca.SX.sym("x", 3)
+    u = ca.SX.sym("u", 4)
+    p = ca.SX.sym("p", 2)
+    kappa = ca.SX.sym("kappa")
     v, n, xi = x[0], x[1], x[2]
     e, fm, fb, c = u[0], u[1], u[2], u[3]
     fd, mr = p[0], p[1]

@@ -41,7 +41,7 @@ class SolverOptions:
     tol: float = 1e-8
     acceptable_tol: float = 1e-5
     mu_strategy: str = "adaptive"
-    expand: bool = False
+    expand: bool = True
     smoothing: float = 1e-6
     verbose: bool = False
     extra: dict[str, Any] = field(default_factory=dict)

@@ -182,7 +182,10 @@ def _casadi_bspline_cached(key: tuple) -> Any:
     import casadi as ca
 
     t, c = key
-    return ca.Function.bspline("engine_G", [list(t)], list(c), [3], 1, {})
+    bs = ca.Function.bspline("engine_G_bspline", [list(t)], list(c), [3], 1, {})
+    u = ca.MX.sym("u")
+    # wrapped, never inlined: an SX graph (and an expanded NLP) can call it as one node
+    return ca.Function("engine_G", [u], [bs(u)], ["u"], ["G"], {"never_inline": True})
 
 
 def _casadi_bspline(et: EngineTables) -> Any:
