@@ -27,6 +27,8 @@ from .model import build_model
 from .transcription import Transcription, make_transcription
 
 RATIO_PATHS = ("driveline.final_drive", "driveline.motor_ratio")
+V_SCALE = 20.0  #: m/s, speed scale (order one for 5-40 m/s)
+RATIO_SCALE = (5.0, 3.0)  #: scales of final drive and motor reduction (-)
 
 
 @dataclass
@@ -35,12 +37,17 @@ class SolverOptions:
 
     ``smoothing`` weighs a penalty on control changes between mesh nodes, relative to the
     lap time; it suppresses the odd-even chatter trapezoidal collocation allows.
+    ``mu_max`` caps the adaptive barrier parameter: from a QSS warm start an uncapped one
+    can climb to 1 and drift to a crawling lap that never converges (seen at final drive
+    3.5, motor reduction 3 on ``paper_800m``). ``expand`` turns the NLP into SX
+    (the engine B-spline stays one call node): about 4x faster Ipopt iterations.
     """
 
     max_iter: int = 3000
     tol: float = 1e-8
     acceptable_tol: float = 1e-5
     mu_strategy: str = "adaptive"
+    mu_max: float = 1e-3
     expand: bool = True
     smoothing: float = 1e-6
     verbose: bool = False
@@ -53,6 +60,7 @@ class SolverOptions:
             "ipopt.tol": self.tol,
             "ipopt.acceptable_tol": self.acceptable_tol,
             "ipopt.mu_strategy": self.mu_strategy,
+            "ipopt.mu_max": self.mu_max,
             "ipopt.print_level": 5 if self.verbose else 0,
             "ipopt.sb": "yes",
             "print_time": bool(self.verbose),
@@ -105,11 +113,10 @@ class OCPProblem:
         self.P_phi = opti.parameter(2)
         self.P_v0 = opti.parameter()
         self.P_tref = opti.parameter()
-        # scales (fixed at build: order-one variables for the car's speed range)
-        vref = max(5.0, min(ph.top_speed(veh), 80.0))
-        self.sx = np.array([vref, 1.0, 0.2])
+        # scales: fixed, independent of the ratios, so one built problem serves any gearing
+        self.sx = np.array([V_SCALE, 1.0, 0.2])
         self.su = np.array([1.0, mg, mg, 0.05])
-        self.p_scale = np.array([veh.driveline.final_drive, veh.driveline.motor_ratio])
+        self.p_scale = np.array(RATIO_SCALE)
         ps = opti.variable(2)
         self.p_var = ps
         p = ca.diag(self.p_scale) @ ps
