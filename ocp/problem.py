@@ -145,7 +145,8 @@ class OCPProblem:
         opti.subject_to(ca.vec(xn[0, :]) >= 0)
         if not self.closed:
             opti.subject_to(xn[0, 0] == self.P_v0)
-        # objective: lap time, scaled, plus a tiny smoothing of the controls
+        # objective: lap time, scaled, plus a tiny smoothing of the controls, friction
+        # brakes after regeneration
         T = ca.sum2(dis.dt)
         self.T = T
         du = ca.diff(dis.u_nodes, 1, 1) if not self.closed else \
@@ -155,6 +156,10 @@ class OCPProblem:
         reg = w * (ca.sumsqr(du[0, :]) + ca.sumsqr(du[1, :] / mg) + ca.sumsqr(du[2, :] / mg)
                    + ca.sumsqr(du[3, :] / 0.05)) / self.n + 1e-4 * ca.sum2(
             dis.u_nodes[2, :] / mg) / self.n
+        if veh.motor is not None and not veh.driveline.load_point_shifting:
+            # where the split does not change the lap (e.g. held at a speed limit), prefer
+            # the motor idle while the engine drives: no charging through the engine
+            reg = reg + 1e-4 * ca.sum2(dis.u_nodes[0, :] * (dis.u_nodes[1, :] / mg) ** 2) / self.n
         self.energy: EnergyBlock | None = None
         if energy:  # battery and fuel states, budgets as parameters (ocp.budget)
             self.energy = EnergyBlock(self)

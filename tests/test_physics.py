@@ -293,6 +293,18 @@ def test_casadi_backend_matches_numpy():
 
 
 # ------------------------------------------------------------------ top speed and power
+
+
+def test_engine_envelope_is_clamped_just_below_zero_speed():
+    # Ipopt relaxes v >= 0 by ~1e-9: the launch force must not drop to 0 there
+    ca = pytest.importorskip("casadi")
+    veh = _paper()
+    x = ca.SX.sym("v")
+    f = ca.Function("f", [x], [ph.engine_force_max(x, 3.145, veh, ph.CA)])
+    at0 = float(f(0.0))
+    assert at0 > 0.0
+    assert float(f(-1e-9)) == pytest.approx(at0, rel=1e-12)
+    assert ph.engine_force_max(np.array([-1e-9]), 3.145, veh)[0] == pytest.approx(at0, rel=1e-9)
 @pytest.mark.parametrize("fd,mr", [(1.0, 2.0), (3.145, 2.0), (12.0, 2.0), (12.0, 1.1),
                                    (30.0, 15.0), (1.0, 1.0)])
 def test_top_speed_is_where_drive_stops_beating_resistance(fd, mr):

@@ -303,9 +303,11 @@ def engine_force_max(v: Any, fd: Any, veh: Vehicle, xp: Any = NP) -> Any:
         return 0.0 * v
     et = engine_tables(veh)
     if xp is NP:  # the same spline as CasADi's (the QSS kernel reads a fine table of it)
-        u = np.minimum(np.asarray(v * fd, dtype=float), et.u_end)
+        u = np.clip(np.asarray(v * fd, dtype=float), 0.0, et.u_end)
         return fd * np.maximum(et.spline(u), 0.0)
-    return fd * xp.fmax(et.casadi()(xp.fmin(v * fd, et.u_end)), 0.0)
+    # clamped at u = 0 too: the B-spline is 0 left of its first knot, and Ipopt's relaxed
+    # bound v >= 0 lets a standing start's first node sit at v = -1e-9 (engine force 0)
+    return fd * xp.fmax(et.casadi()(xp.fmin(xp.fmax(v * fd, 0.0), et.u_end)), 0.0)
 
 
 def engine_gear(v: np.ndarray, fd: float, veh: Vehicle) -> np.ndarray:
