@@ -25,7 +25,8 @@ from hybridlap import physics as ph
 from hybridlap.params import G
 
 from . import _validate_core as vc
-from ._plotting import figure, style_axes
+from ._plotting import figure as _figure
+from ._plotting import style_axes
 from ._validate_core import (
     Check,
     Context,
@@ -93,6 +94,15 @@ FS_ACCEL_HYBRID = 5.857  #: s, Formula Hybrid acceleration win (hybrid class)
 
 #: fraction of the straight-line top speed that defines "time to top speed"
 TOP_FRACTION = 0.99
+
+#: resolution of the report's figures (dots per inch): small PNGs for the repository
+FIG_DPI = 100
+
+
+def figure(path: Path, *args: Any, **kw: Any) -> Any:
+    """:func:`studies._plotting.figure` at :data:`FIG_DPI`."""
+    kw.setdefault("dpi", FIG_DPI)
+    return _figure(path, *args, **kw)
 
 
 def _fig(ctx: Context, name: str) -> Path:
@@ -163,6 +173,10 @@ def _straight_refs(ctx: Context) -> dict[str, Any]:
                      qss_request(f"exact/straight75_ds/{car}/ds={ds:g}", veh,
                                  vc.straight(75.0, ds), start="standing")
                      for ds in S.qss_ds_study}
+            # QSS on the OCP's own mesh: isolates the solvers' difference from the mesh's
+            reqs["qss_same"] = study.get(S.straight_ds_ocp) or qss_request(
+                f"exact/straight75_ds/{car}/ds={S.straight_ds_ocp:g}", veh, to,
+                start="standing")
             out[car] = dict(veh=veh, vtop=vtop, ref=ref, ref_top=ref_top, l_top=l_top,
                             reqs=reqs, study=study)
         return out
@@ -203,7 +217,8 @@ def check_exact(ctx: Context) -> list[Check]:
                                               2 * math.pi * r / to if to else math.nan))
     # straights
     sl = ["| car | top speed (m/s) | exact 75 m (s) | QSS (s) | OCP (s) | exact t99 (s) "
-          "| QSS t99 (s) | OCP t99 (s) |", "|---|---|---|---|---|---|---|---|"]
+          "| QSS t99 (s) | OCP t99 (s) | OCP 75 m iterations | OCP 75 m solve (s) |",
+          "|---|---|---|---|---|---|---|---|---|---|"]
     refs = _straight_refs(ctx)
     for car, d in refs.items():
         ref, ref_top, vtop = d["ref"], d["ref_top"], d["vtop"]
@@ -230,8 +245,18 @@ def check_exact(ctx: Context) -> list[Check]:
         rows.append(check_le(cat, f"time to top speed, {car}: OCP",
                              rel(to99, ref_top.t_target), TOL_TOP_PER_M * do, "-",
                              det + f"OCP {to99:.5f} s"))
+        rs = ctx.lap(d["reqs"]["qss_same"])
+        ts = _lt(rs)
+        rows.append(check_le(cat, f"straight 75 m from rest, {car}: |OCP - QSS| / QSS on the "
+                             f"same mesh (ds {do:g} m)", rel(to, ts), TOL_GAP, "-",
+                             f"QSS {ts:.5f} s, OCP {to:.5f} s: both step v^2 trapezoidally "
+                             "in s (QSS by Heun's explicit step, the OCP implicitly); they differ "
+                             "where the force changes steeply within a step (the standing "
+                             "start, the gear shifts)"))
         sl.append(f"| {car} | {vtop:.4f} | {ref.time_at:.4f} | {tq:.4f} | {to:.4f} | "
-                  f"{ref_top.t_target:.4f} | {tq99:.4f} | {to99:.4f} |")
+                  f"{ref_top.t_target:.4f} | {tq99:.4f} | {to99:.4f} | "
+                  f"{ro.stats.get('iterations', '-')} | "
+                  f"{ctx.record(d['reqs']['ocp75'].key).wall_s:.1f} |")
     # convergence study (QSS vs ds)
     conv = {car: [(ds, rel(_lt(ctx.lap(r)), d["ref"].time_at)) for ds, r in d["study"].items()]
             for car, d in refs.items()}
@@ -354,6 +379,8 @@ def plan_qss_ocp(ctx: Context) -> list[LapRequest]:
     reqs: list[LapRequest] = []
     for name in _circuit_names(ctx):
         reqs += list(_zero_width(ctx, _circuit_mesh(ctx, name)))
+    for name in ctx.settings.engine_only_circuits:
+        reqs += list(_zero_width(ctx, _circuit_mesh(ctx, name), "paper_engine_only"))
     for _, tr in _mesh_cases(ctx):
         reqs += list(_zero_width(ctx, tr))
     for *_, q0, o0, ow in _width_cases(ctx):
@@ -366,21 +393,25 @@ def check_qss_ocp(ctx: Context) -> list[Check]:
     cat = "qss_ocp"
     rows: list[Check] = []
     gaps = []
-    lines = ["| circuit | length (m) | N | QSS lap (s) | OCP lap (s) | gap (OCP-QSS)/QSS "
-             "| OCP iterations | OCP solve (s) |", "|---|---|---|---|---|---|---|---|"]
-    for name in _circuit_names(ctx):
+    lines = ["| circuit | car | length (m) | N | QSS lap (s) | OCP lap (s) | gap "
+             "(OCP-QSS)/QSS | OCP iterations | OCP solve (s) |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    cases = [(n, "paper") for n in _circuit_names(ctx)] + \
+        [(n, "paper_engine_only") for n in ctx.settings.engine_only_circuits]
+    for name, car in cases:
         tr = _circuit_mesh(ctx, name)
-        q, o = _zero_width(ctx, tr)
+        q, o = _zero_width(ctx, tr, car)
         rq, ro = ctx.lap(q), ctx.lap(o)
         tq, to = _lt(rq), _lt(ro)
         g = (to - tq) / tq
-        gaps.append((name, g))
-        rows.append(check_le(cat, f"zero width, {name} (N={tr.n}): |OCP - QSS| / QSS",
+        gaps.append((name if car == "paper" else f"{name} ({car})", g))
+        who = "" if car == "paper" else f", {car}"
+        rows.append(check_le(cat, f"zero width, {name} (N={tr.n}){who}: |OCP - QSS| / QSS",
                              abs(g), TOL_GAP, "-",
                              f"QSS {tq:.4f} s, OCP {to:.4f} s [{_status(ro)}]"))
         rec = ctx.record(o.key)
-        lines.append(f"| {name} | {tr.length:.1f} | {tr.n} | {tq:.4f} | {to:.4f} | {g:+.2e} | "
-                     f"{ro.stats.get('iterations', '-')} | {rec.wall_s:.1f} |")
+        lines.append(f"| {name} | {car} | {tr.length:.1f} | {tr.n} | {tq:.4f} | {to:.4f} | "
+                     f"{g:+.2e} | {ro.stats.get('iterations', '-')} | {rec.wall_s:.1f} |")
     # mesh convergence
     mesh_rows = []
     ml = [f"Mesh convergence on `{ctx.settings.mesh_track}` (zero width):", "",
@@ -431,7 +462,12 @@ def check_qss_ocp(ctx: Context) -> list[Check]:
     ctx.add_section(cat, "\n".join([
         "At zero width the OCP is pinned to the centreline and must give the QSS lap. "
         "Every circuit is meshed with the same points for both (flying laps, the paper "
-        "car at its own gearing).", "", *lines, "", _img("qss_vs_ocp.png", "gap"), "",
+        "car at its own gearing). The paper car's motor caps it at "
+        f"{vc.top_speed_ref(ctx.cars['paper']):.2f} m/s, which it holds on much of each "
+        "circuit; `paper_engine_only` (no motor: gear shifts, "
+        f"{vc.top_speed_ref(ctx.cars['paper_engine_only']):.2f} m/s top speed) repeats the "
+        "comparison on some circuits where the engine's torque curve and shifts matter.", "",
+        *lines, "", _img("qss_vs_ocp.png", "gap"), "",
         *ml, "", _img("mesh_convergence.png", "mesh convergence"), "",
         "With the track's width the OCP finds a racing line; the centreline is one of its "
         "feasible paths, so the gain cannot be negative. QSS re-run along the OCP path "
@@ -553,6 +589,40 @@ def _integral(y: np.ndarray, dt: np.ndarray, closed: bool) -> float:
     return float(np.sum(0.5 * (y0 + y1) * dt))
 
 
+def _chain_powers(rec: vc.LapRecord) -> tuple[np.ndarray, np.ndarray]:
+    """Battery and fuel power (W) rebuilt from the force channels, written out here.
+
+    Fuel: ``F_e v / (eta_d eta_th)``. Battery: terminal power ``P_t = F_m v / (eta_d
+    eta_m)`` driving, ``F_m v eta_d eta_r`` regenerating, plus the auxiliary load; current
+    the root of ``P_t = V I - R I^2`` continuous through 0; drawn power ``V I``.
+    Independent of :mod:`hybridlap.energy` (same documented model).
+    """
+    veh, ch = rec.request.vehicle, rec.result.channels
+    v = np.asarray(ch["v"], dtype=float)
+    eta_d = veh.driveline.efficiency
+    p_fuel = np.zeros_like(v)
+    if veh.engine is not None:
+        p_fuel = ch["engine_force"] * v / (eta_d * veh.engine.thermal_efficiency)
+    p_batt = np.zeros_like(v)
+    if veh.motor is not None:
+        m = veh.motor
+        eta_r = m.efficiency if m.regen_efficiency is None else m.regen_efficiency
+        pm = ch["motor_force"] * v
+        pt = np.where(pm > 0, pm / (eta_d * m.efficiency), pm * eta_d * eta_r)
+        bat = veh.battery
+        if bat is not None:
+            pt = pt + bat.aux_power
+            V, R = bat.voltage, bat.internal_resistance
+            if R > 0:
+                cur = (V - np.sqrt(np.maximum(V * V - 4.0 * R * pt, 0.0))) / (2.0 * R)
+                p_batt = V * cur
+            else:
+                p_batt = pt
+        else:
+            p_batt = pt
+    return p_batt, p_fuel
+
+
 def plan_energy(ctx: Context) -> list[LapRequest]:
     """Return no laps (it checks the others'); alone, the base laps."""
     return _base_requests(ctx)
@@ -625,6 +695,30 @@ def check_energy(ctx: Context) -> list[Check]:
             rows.append(check_le(cat, f"fuel energy balance, {solver.upper()} ({len(sel)} "
                                  "laps): |integral of P_fuel dt - fuel_energy_j| / fuel",
                                  wf, TOL_ENERGY, "-", f"worst: {lf}"))
+            # the chain: the totals from the force channels through the efficiencies
+            cb, lcb, cf, lcf = 0.0, "-", 0.0, "-"
+            for r in sel:
+                st = r.result.stats
+                closed = vc.request_closed(r.request)
+                dt = _own_dt(r)
+                pb, pf = _chain_powers(r)
+                if r.request.vehicle.motor is not None:
+                    scale = max(st.get("battery_used_j", 0.0) + st.get("battery_regen_j", 0.0),
+                                1e-9)
+                    e = abs(_integral(pb, dt, closed) - st["battery_net_j"]) / scale
+                    if not math.isfinite(e) or e > cb:
+                        cb, lcb = e, r.request.label
+                if r.request.vehicle.engine is not None:
+                    ef = _integral(pf, dt, closed)
+                    e = abs(ef - st.get("fuel_energy_j", math.nan)) / max(ef, 1e-9)
+                    if not math.isfinite(e) or e > cf:
+                        cf, lcf = e, r.request.label
+            rows.append(check_le(cat, f"battery energy from the motor force, {solver.upper()}: "
+                                 "|integral of V I(F_m v / eta + P_aux) dt - battery_net_j| / "
+                                 "(used + regen)", cb, TOL_ENERGY, "-", f"worst: {lcb}"))
+            rows.append(check_le(cat, f"fuel energy from the engine force, {solver.upper()}: "
+                                 "|integral of F_e v / (eta_d eta_th) dt - fuel_energy_j| / fuel",
+                                 cf, TOL_ENERGY, "-", f"worst: {lcf}"))
     ctx.add_section(cat, "\n".join([
         "Work-energy balance of every lap: the tyre force `F_e + F_m - F_b` minus drag and "
         "rolling resistance, integrated along the path (trapezoidal in s, the OCP's own "
@@ -635,7 +729,11 @@ def check_energy(ctx: Context) -> list[Check]:
         "Battery and fuel balances (when present) integrate `battery_power` and "
         "`fuel_power` over time steps rebuilt from the speed and the path "
         "(`dt = 2 h / (v_k + v_k+1)`), not the `t` channel, and compare with the reported "
-        "totals." if landed else ""]))
+        "totals. The chain rows rebuild both powers here from the force channels and the "
+        "documented efficiencies (fuel `F_e v / (eta_d eta_th)`; battery `V I` with "
+        "`P_t = V I - R I^2`, `P_t = F_m v / (eta_d eta_m)` driving, `F_m v eta_d eta_r` "
+        "regenerating, plus the auxiliary load), independently of `hybridlap.energy`."
+        if landed else ""]))
     return rows
 
 

@@ -158,6 +158,8 @@ class Settings:
     fs_ds_qss: float  #: Formula Student events: QSS spacing (m)
     fs_ds_ocp: float  #: and OCP spacing (m)
     base_n: int  #: mesh of the laps a category solves when it runs alone
+    #: zero-width circuits also driven by ``paper_engine_only`` (gears, higher top speed)
+    engine_only_circuits: tuple[str, ...] = ()
 
 
 FULL = Settings(quick=False, circle_radii=(3.0, 5.0, 7.0, 15.0, 40.0), circle_n=80,
@@ -167,7 +169,8 @@ FULL = Settings(quick=False, circle_radii=(3.0, 5.0, 7.0, 15.0, 40.0), circle_n=
                 mesh_n=(200, 400, 800, 1600), circuit_mesh_n=800,
                 width_circuits=("paper_800m", "fsds_competition_1", "skidpad", "norisring"),
                 width_ds=1.0,
-                width_max_points=1500, fs_ds_qss=0.05, fs_ds_ocp=0.25, base_n=400)
+                width_max_points=1500, fs_ds_qss=0.05, fs_ds_ocp=0.25, base_n=400,
+                engine_only_circuits=("fsds_competition_1", "paper_800m", "skidpad"))
 
 QUICK = Settings(quick=True, circle_radii=(3.0, 7.0, 15.0), circle_n=40,
                  straight_ds_qss=0.05, straight_ds_ocp=0.25,
@@ -176,7 +179,7 @@ QUICK = Settings(quick=True, circle_radii=(3.0, 7.0, 15.0), circle_n=40,
                  circuit_max_points=500, mesh_track="paper_800m", mesh_n=(100, 200, 400),
                  circuit_mesh_n=400, width_circuits=("fsds_competition_1", "skidpad"),
                  width_ds=2.0, width_max_points=500, fs_ds_qss=0.05, fs_ds_ocp=0.25,
-                 base_n=200)
+                 base_n=200, engine_only_circuits=("skidpad",))
 
 
 def spacing(length: float, ds: float, max_points: int, min_points: int = 100) -> float:

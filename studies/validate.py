@@ -42,6 +42,7 @@ import csv
 import datetime as _dt
 import math
 import os
+import platform
 import sys
 import time
 from collections.abc import Sequence
@@ -141,6 +142,9 @@ class Run:
     quick: bool
     wall_s: float = 0.0
     timings: dict[str, float] = field(default_factory=dict)
+    cpu_s: float = math.nan
+    load_start: tuple[float, float, float] | None = None
+    load_end: tuple[float, float, float] | None = None
 
     @property
     def failed(self) -> list[Check]:
@@ -175,6 +179,8 @@ def run(categories: Sequence[str], settings: Settings, out: Path, jobs: int = 1,
         The checks (a check that raised becomes a failed row naming the exception).
     """
     t0 = time.perf_counter()
+    cpu0 = _cpu_seconds()
+    load0 = _loadavg()
     say = eprint if log else (lambda msg: None)
     ctx = Context(settings, out, jobs=jobs, log=say, selected=categories)
     timings: dict[str, float] = {}
@@ -204,7 +210,50 @@ def run(categories: Sequence[str], settings: Settings, out: Path, jobs: int = 1,
                                 f"{type(exc).__name__}: {exc}"))
         timings[name] = time.perf_counter() - tc
     return Run(checks, ctx, list(categories), settings.quick, time.perf_counter() - t0,
-               timings)
+               timings, _cpu_seconds() - cpu0, load0, _loadavg())
+
+
+def _cpu_seconds() -> float:
+    """CPU time (s) of this process and its finished children (the OCP workers)."""
+    try:
+        import resource
+    except ImportError:  # pragma: no cover - not on Windows
+        return time.process_time()
+    me = resource.getrusage(resource.RUSAGE_SELF)
+    ch = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + ch.ru_utime + ch.ru_stime
+
+
+def _loadavg() -> tuple[float, float, float] | None:
+    """Return the 1, 5 and 15 minute load averages, if the platform has them."""
+    try:
+        return os.getloadavg()
+    except (AttributeError, OSError):  # pragma: no cover - not on Windows
+        return None
+
+
+def _cpu_model() -> str:
+    """Return the processor name (Linux: /proc/cpuinfo), else the platform's."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def machine_line(r: Run) -> str:
+    """One line on the machine and its load during the run."""
+    def la(x: tuple[float, float, float] | None) -> str:
+        return "n/a" if x is None else " / ".join(f"{v:.2f}" for v in x)
+
+    return (f"Machine: {os.cpu_count()} logical cores ({_cpu_model()}), Python "
+            f"{platform.python_version()}, {platform.system()}; load average (1 / 5 / 15 "
+            f"min) {la(r.load_start)} at the start, {la(r.load_end)} at the end (other jobs "
+            "shared the machine when the load exceeds the workers' count, which inflates the "
+            "wall time).")
 
 
 def write_checks_csv(checks: Sequence[Check], path: Path) -> Path:
@@ -226,6 +275,70 @@ def _val(c: Check) -> str:
     return "-" if math.isnan(c.measured) else f"{c.measured:.4g}"
 
 
+def _worst(checks: Sequence[Check], *words: str, lowest: bool = False) -> float:
+    """Return the largest (or lowest) pass/fail value of checks naming all ``words``."""
+    vals = [c.measured for c in checks if all(w in c.name for w in words)
+            and c.status in (PASS, FAIL) and not math.isnan(c.measured)]
+    if not vals:
+        return math.nan
+    return min(vals) if lowest else max(vals)
+
+
+def _g(x: float, fmt: str = ".1e") -> str:
+    return "-" if math.isnan(x) else format(x, fmt)
+
+
+def key_figures(category: str, checks: Sequence[Check]) -> str:
+    """Return one line of a category's key numbers, from its checks (worst cases)."""
+    c = [x for x in checks if x.category == category]
+    w = _worst
+    if category == "exact":
+        return (f"circles: QSS {_g(w(c, 'circle', 'QSS'))}, OCP {_g(w(c, 'circle', 'OCP'))}; "
+                f"75 m: QSS {_g(w(c, 'from rest', 'QSS time'))}, OCP "
+                f"{_g(w(c, 'from rest', 'OCP time'))}; time to top speed: QSS "
+                f"{_g(w(c, 'top speed', 'QSS'))}, OCP {_g(w(c, 'top speed', 'OCP'))} "
+                "(relative errors)")
+    if category == "qss_ocp":
+        lo, hi = w(c, "racing line", lowest=True), w(c, "racing line")
+        return (f"zero-width OCP-QSS gap <= {_g(w(c, 'zero width'))} over "
+                f"{sum('zero width' in x.name for x in c)} circuit laps; racing-line gain "
+                f"{_g(100 * lo, '.1f')}-{_g(100 * hi, '.1f')} %; QSS along the OCP path "
+                f"{_g(w(c, 'QSS along the OCP path'))}")
+    if category == "energy":
+        return (f"work-energy (OCP) {_g(w(c, 'work-energy', 'OCP'))}; battery "
+                f"{_g(w(c, 'battery energy'))}; fuel {_g(w(c, 'fuel energy'))} (relative)")
+    if category == "fs_sanity":
+        acc = [x for x in c if x.status == INFO and x.name.endswith("paper, QSS")]
+        sk = [x for x in c if x.status == INFO and "OCP racing line" in x.name]
+        a = f"75 m {acc[0].measured:.2f} s (public 3.816-5.857 s)" if acc else ""
+        k = f"; skidpad {sk[0].measured:.2f} s (public 4.974 s)" if sk else ""
+        return a + k + " (reported, not pass/fail)"
+    if category == "logged":
+        return f"curvature vs a_y/v^2: correlation {_g(w(c, 'a_y / v^2', 'correlation'), '.3f')}"
+    if category == "plausibility":
+        return (f"friction-ellipse usage - 1 <= {_g(w(c, 'friction-ellipse'))}; limits "
+                f"exceeded by <= {_g(max(w(c, 'engine force'), w(c, 'motor force')))} m g")
+    if category == "reference":
+        return (f"t(s) from v(s): {_g(w(c, 't(s) from v(s)'))}; smallest clearance "
+                f"{_g(w(c, 'inside the track edges', lowest=True), '.2f')} m")
+    return ""
+
+
+def summary_table(r: Run) -> list[str]:
+    """Return the per-category summary (markdown): counts by status, key figures."""
+    lines = ["| category | checks | pass | fail | info | skipped | key figures (worst) |",
+             "|---|---|---|---|---|---|---|"]
+    for name in r.categories:
+        rows = [c for c in r.checks if c.category == name]
+        n = {s: sum(c.status == s for c in rows) for s in (PASS, FAIL, INFO, SKIPPED)}
+        fail = f"**{n[FAIL]}**" if n[FAIL] else "0"
+        lines.append(f"| {CATEGORIES[name].title} | {len(rows)} | {n[PASS]} | {fail} | "
+                     f"{n[INFO]} | {n[SKIPPED]} | {_md(key_figures(name, r.checks))} |")
+    lines.append(f"| **total** | {len(r.checks)} | {r.count(PASS)} | {r.count(FAIL)} | "
+                 f"{r.count(INFO)} | {r.count(SKIPPED)} | |")
+    return lines
+
+
 def write_report(r: Run, out: Path, argv: Sequence[str]) -> Path:
     """Write ``report.md``: summary table, one section per category, timings."""
     cmd = " ".join([PROG, *argv])
@@ -237,15 +350,18 @@ def write_report(r: Run, out: Path, argv: Sequence[str]) -> Path:
         "# hybridlap validation report", "",
         f"Generated by `{cmd}` on {when}: {r.count(PASS)} pass, {r.count(FAIL)} fail, "
         f"{r.count(INFO)} information, {r.count(SKIPPED)} skipped: {verdict}. Wall time "
-        f"{r.wall_s:.0f} s ({'quick' if r.quick else 'full'} run, "
+        f"{r.wall_s:.0f} s, CPU time {r.cpu_s:.0f} s ({'quick' if r.quick else 'full'} run, "
         f"{r.context.jobs} OCP worker{'s' if r.context.jobs > 1 else ''}).", "",
+        machine_line(r), "",
         "Regenerate with `python -m studies.validate` (full run, under 10 minutes on 2 "
-        "cores) or `python -m studies.validate --quick` (CI: coarser meshes, fewer "
-        "circuits, every kind of check). The exit status is non-zero if any check fails. "
+        "cores; `--out docs/validation` rewrites this committed copy) or "
+        "`python -m studies.validate --quick` (CI: coarser meshes, fewer circuits, every "
+        "kind of check). The exit status is non-zero if any check fails. "
         "Every row is in `checks.csv`: measured value, tolerance, pass or fail; "
         "*information* rows are reported against public figures and are not pass/fail; "
         "*skipped* rows are not passes.", "",
-        "## Summary", "",
+        "## Summary", "", *summary_table(r), "",
+        "## All checks", "",
         "| category | check | measured | tolerance | status |", "|---|---|---|---|---|",
     ]
     for c in r.checks:
@@ -270,7 +386,8 @@ def write_report(r: Run, out: Path, argv: Sequence[str]) -> Path:
     lines += ["## Run time", "", "| phase | wall time (s) |", "|---|---|"]
     for k, v in r.timings.items():
         lines.append(f"| {'solving all laps' if k == 'solve' else 'checks: ' + k} | {v:.1f} |")
-    lines += [f"| total | {r.wall_s:.1f} |", "",
+    lines += [f"| total | {r.wall_s:.1f} |", "", f"CPU time {r.cpu_s:.1f} s (this process and "
+              "its OCP workers). " + machine_line(r), "",
               f"{len(r.context.laps)} laps solved; time inside the solvers "
               f"{r.context.solve_wall_s:.0f} s (summed over workers).", ""]
     path = out / REPORT
