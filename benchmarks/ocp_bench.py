@@ -4,6 +4,8 @@
                                                         # trapezoidal and Radau-3
     python benchmarks/ocp_bench.py --ds 1 --cases free  # one mesh, the issue's case only
     python benchmarks/ocp_bench.py --json out.json      # also write the rows as JSON
+    python benchmarks/ocp_bench.py --ds 1 --methods trapezoidal --energy 0.5
+                                  # each case also with a battery budget (issue 5's check)
 
 Cases, each with the track's width (racing line):
 
@@ -25,6 +27,11 @@ on the track resampled at ``stepsize_reg = 3.0 m`` (``params/racecar.ini``), so 
 2400 m / 3 m = 800 points, i.e. about 130 s / 800 = 163 ms per point. Their model has
 more states and controls per point than ours (3 states, 4 controls), so the per-point
 figure compares problem sizes only roughly.
+
+``--energy F``: after each case's solve without a budget, the same case is solved with
+``battery_budget = F x`` that lap's net battery energy (so the budget binds), in the same
+run and from the same QSS start; the row gains ``energy_wall_s`` and the ratio to the
+no-budget wall time (issue 5's goal: within 2x).
 
 The goal of issue 4 is <= 5 s wall at 1 m on one core: BLAS threads are limited to one
 here (Ipopt with MUMPS is single-threaded). The machine's load average is printed.
@@ -61,7 +68,7 @@ def _ipopt_time(prob, options) -> None:  # noqa: ANN001
 
 
 def run_case(case: str, ds: float, method: str, max_iter: int, recover: bool,
-             verbose: bool = False) -> dict:
+             verbose: bool = False, energy: float | None = None) -> dict:
     """Solve one benchmark case; return its row."""
     import hybridlap
     import ocp
@@ -86,6 +93,20 @@ def run_case(case: str, ds: float, method: str, max_iter: int, recover: bool,
         again = ocp.solve(veh, track, free=free, transcription=tm, width=True, ds=None,
                           options=options, recover=recover)
         rewall = time.perf_counter() - t0
+    erow: dict = {}
+    if energy is not None and res.success:
+        budget = energy * float(res.stats["battery_net_j"])
+        ocp.get_problem(veh, track.n, track.closed, tm, options, energy=True)  # build untimed
+        t0 = time.perf_counter()
+        eres = ocp.solve(veh, track, free=free, transcription=tm, width=True, ds=None,
+                         options=options, recover=recover, battery_budget=budget)
+        ewall = time.perf_counter() - t0
+        erow = {"energy_budget_j": budget, "energy_success": bool(eres.success),
+                "energy_status": eres.status, "energy_wall_s": ewall,
+                "energy_iterations": eres.stats.get("iterations"),
+                "energy_lap_time_s": eres.lap_time if eres.success else None,
+                "energy_net_j": eres.stats.get("battery_net_j"),
+                "energy_ratio": ewall / wall}
     st = res.stats
     ipopt = st.get("ipopt_time_s", math.nan)
     ipopt = float(ipopt) if ipopt is not None else math.nan
@@ -105,6 +126,7 @@ def run_case(case: str, ds: float, method: str, max_iter: int, recover: bool,
         "resolve_lap_time_s": again.lap_time if again and again.success else None,
         "ms_per_point": 1e3 * per_point / track.n,
         "ms_per_point_source": "ipopt" if math.isfinite(ipopt) else "solve_time_s",
+        **erow,
     }
 
 
@@ -130,6 +152,14 @@ def print_table(rows: list[dict]) -> None:
     print(f"TUM anchor: {TUM_IPOPT_S:.0f} s in Ipopt on {TUM_LENGTH_M / 1e3:.1f} km at "
           f"{TUM_STEP_M:g} m (stepsize_reg) = {TUM_LENGTH_M / TUM_STEP_M:.0f} points = "
           f"{TUM_MS_PER_POINT:.0f} ms per point (double-track model)")
+    for r in rows:
+        if "energy_wall_s" in r:
+            print(f"with budget {r['energy_budget_j'] / 1e3:.1f} kJ: {r['case']} "
+                  f"ds={r['ds_m']:g} {r['transcription']}: {r['energy_wall_s']:.2f} s wall, "
+                  f"{_fmt(r['energy_iterations'], 'd')} iterations, lap "
+                  f"{_fmt(r['energy_lap_time_s'], '.3f')} s, net "
+                  f"{_fmt(r['energy_net_j'] and r['energy_net_j'] / 1e3, '.1f')} kJ "
+                  f"({r['energy_status']}); {r['energy_ratio']:.2f} x the solve without")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -142,6 +172,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-iter", type=int, default=3000, help="Ipopt max_iter")
     p.add_argument("--recover", action="store_true", help="allow the documented recovery")
     p.add_argument("--verbose", action="store_true", help="Ipopt log")
+    p.add_argument("--energy", type=float, default=None, metavar="F",
+                   help="also solve each case with a battery budget of F x its net energy")
     p.add_argument("--json", default=None, metavar="FILE", help="write the rows as JSON")
     args = p.parse_args(argv)
     load = os.getloadavg()
@@ -151,7 +183,8 @@ def main(argv: list[str] | None = None) -> int:
     for case in args.cases:
         for ds in args.ds:
             for method in args.methods:
-                row = run_case(case, ds, method, args.max_iter, args.recover, args.verbose)
+                row = run_case(case, ds, method, args.max_iter, args.recover, args.verbose,
+                               args.energy)
                 rows.append(row)
                 print(f"  {case} ds={ds:g} {method}: {row['status']} in "
                       f"{row['wall_time_s']:.1f} s", flush=True)

@@ -8,11 +8,14 @@ Formulation (SI inside, scaled to order one):
 
 * **Power.** At each node the motor's electrical power is ``P_e = a p + b y`` with
   ``p = F_m v`` (W), ``a = (1/(eta_d eta_m) + eta_d eta_r) / 2``,
-  ``b = (1/(eta_d eta_m) - eta_d eta_r) / 2`` and an epigraph variable ``y >= |p|``:
-  exactly :func:`hybridlap.energy.motor_electrical_power` when ``y = |p|``, and smooth,
-  where the kink of ``max(p, 0)`` at ``p = 0`` would stall Ipopt. A larger ``y`` only
-  overstates the energy used, so wherever the budget binds the optimum takes
-  ``y = |p|``; a tiny weight on ``y`` keeps it there elsewhere. The terminal power
+  ``b = (1/(eta_d eta_m) - eta_d eta_r) / 2`` and ``y = sqrt(p^2 + eps^2)``
+  (:data:`EPS_P` = 10 W): :func:`hybridlap.energy.motor_electrical_power` with ``|p|``
+  smoothed, where the kink of ``max(p, 0)`` at ``p = 0`` would stall Ipopt. ``y >= |p|``,
+  so the optimiser's energy overstates the true one by at most ``b eps`` (about 2 W for
+  the bundled car, i.e. ~0.1 kJ per minute with the motor idle): the budget is met
+  conservatively, and the reported totals (:func:`hybridlap.energy.add_energy`, exact)
+  are at most the optimiser's own. (An epigraph variable ``y >= |p|`` instead took 2-3x
+  as many Ipopt iterations.) The terminal power
   ``P_t = P_e + P_aux`` stays within the battery's limits
   (:func:`hybridlap.energy.terminal_limits`), and the store delivers
   ``P_b = V I(P_t)`` (:func:`hybridlap.energy.battery_power`).
@@ -25,10 +28,15 @@ Formulation (SI inside, scaled to order one):
   (charge-sustaining), and ``m_f,end <= fuel_budget`` (kg); unlimited by default.
 * **No load-point shifting** (unless ``driveline.load_point_shifting``): the engine may
   not charge the battery through the motor while it drives. That is the complementarity
-  ``e * max(-p, 0) = 0``, relaxed to ``e (y - p) / 2 <= delta`` with ``delta`` a small
-  parameter (:data:`LPS_DELTA`, in units of 10 kW); the leak it allows is reported as
-  ``stats["lps_energy_j"]``. Without it the optimiser would charge the battery with the
-  engine wherever the engine runs at part load, and the budget would not bind at all.
+  ``e * max(-p, 0) = 0``, imposed on each interval's mean (the trapezoid's):
+  ``mean(e) mean(r) <= delta``, with ``r = (y - eps - p) / 2`` the smoothed
+  ``max(-p, 0)`` (0 at ``p = 0``) and ``delta`` a small parameter (:data:`LPS_DELTA`, in
+  units of 10 kW); the leak it allows is reported as ``stats["lps_energy_j"]``. Without
+  it the optimiser would charge the battery with the engine wherever the engine runs at
+  part load, and the budget would not bind at all. Imposed only at the nodes, it let the
+  optimiser shift load by odd-even chatter (engine at node k, regeneration at node k+1:
+  ~100 kJ per lap on ``paper_800m`` at a 0 kJ budget); the interval form costs a switch
+  from driving to regeneration one interval of coasting instead.
 """
 
 from __future__ import annotations
@@ -50,7 +58,7 @@ P_REF = 1.0e4  #: W, power scale
 F_REF = 0.01  #: kg, fuel-mass scale
 BIG = 1.0e20  #: an unlimited bound (Ipopt reads |bound| >= 1e19 as none)
 LPS_DELTA = 1.0e-5  #: relaxation of the no-load-point-shifting complementarity (-)
-Y_WEIGHT = 1.0e-6  #: weight of the epigraph variable in the objective (-)
+EPS_P = 10.0  #: W, smoothing of |F_m v| in the battery power
 
 
 class EnergyBlock:
@@ -75,7 +83,7 @@ class EnergyBlock:
         # engine force at the nodes from the model's own outputs (no second model)
         outs = prob.model.outputs.map(m)(x, u, ca.repmat(prob.p, 1, m), prob.P_kappa)
         fe = outs[0]
-        # ---- battery power (epigraph of |F_m v|)
+        # ---- battery power (|F_m v| smoothed)
         if veh.motor is not None:
             eta_d = veh.driveline.efficiency
             a1 = 1.0 / (eta_d * veh.motor.efficiency)
@@ -83,19 +91,13 @@ class EnergyBlock:
         else:
             a1 = a2 = 0.0
         p = fm * v
-        ys = opti.variable(1, m)
-        y = P_REF * ys
-        opti.subject_to(ca.vec((y - p) / P_REF) >= 0)
-        opti.subject_to(ca.vec((y + p) / P_REF) >= 0)
+        y = ca.sqrt(p * p + EPS_P * EPS_P)  # >= |p|: conservative
         aux = veh.battery.aux_power if veh.battery is not None else 0.0
         pt = 0.5 * (a1 + a2) * p + 0.5 * (a1 - a2) * y + aux
         p_dis, p_chg = en.terminal_limits(veh.battery)
         lo_t = -p_chg / P_REF if math.isfinite(p_chg) else -BIG
         hi_t = p_dis / P_REF if math.isfinite(p_dis) else BIG
         opti.subject_to(opti.bounded(lo_t, ca.vec(pt) / P_REF, hi_t))
-        y_max = 2.0 * max(abs(lo_t), abs(hi_t)) / max(min(a2, 1.0), 1e-3) \
-            if math.isfinite(max(p_dis, p_chg)) else BIG
-        opti.subject_to(ca.vec(ys) <= y_max)
         bat = veh.battery
         if bat is not None and bat.internal_resistance > 0:
             V, R = bat.voltage, bat.internal_resistance
@@ -129,13 +131,15 @@ class EnergyBlock:
         opti.subject_to(opti.bounded(self.P_elo, Es[-1], self.P_ehi))
         opti.subject_to(Fs[-1] <= self.P_fhi)
         if veh.motor is not None and not veh.driveline.load_point_shifting:
-            opti.subject_to(ca.vec(e * (y - p) / (2.0 * P_REF)) <= self.P_delta)
-        # ---- objective term: keep y on |p| where the budget does not bind
-        h = prob.P_h
-        hw = 0.5 * (h + ca.horzcat(h[:, -1], h[:, :-1])) if self.closed else \
-            ca.horzcat(0.5 * h[:, 0], 0.5 * (h[:, 1:] + h[:, :-1]), 0.5 * h[:, -1])
-        self.objective = Y_WEIGHT * ca.sum2(ys * hw) / ca.sum2(h)
-        self.ys, self.Es, self.Fs = ys, Es, Fs
+            # over each interval, not only at the nodes: the trapezoid averages the ends, so
+            # an engine at one node and regeneration at the next would shift load unseen
+            r = 0.5 * (y - EPS_P - p)  # smoothed max(-p, 0), W
+            e_i = 0.5 * (_this(e, self.closed) + _next(e, self.closed))
+            r_i = 0.5 * (_this(r, self.closed) + _next(r, self.closed))
+            opti.subject_to(ca.vec(e_i * r_i / P_REF) <= self.P_delta)
+        #: no term of its own in the objective (kept for OCPProblem's interface)
+        self.objective = 0
+        self.Es, self.Fs = Es, Fs
         self.p_expr, self.pb_expr = p, pb
         self.opti = opti
         self.budget: dict[str, Any] = {}
@@ -143,7 +147,7 @@ class EnergyBlock:
 
     # ------------------------------------------------------------------ budgets
     def set_budget(self, battery_budget: float | None = None, charge_sustaining: bool = False,
-                   fuel_budget: float | None = None, delta: float = LPS_DELTA) -> None:
+                   fuel_budget: float | None = None, delta: float | None = None) -> None:
         """Set the per-lap budgets (parameters only: no rebuild).
 
         Parameters
@@ -154,8 +158,9 @@ class EnergyBlock:
             Net battery energy exactly 0 (overrides ``battery_budget``).
         fuel_budget : float, optional
             Cap on the fuel mass (kg); ``None`` or ``inf``: unlimited.
-        delta : float
-            Relaxation of the no-load-point-shifting complementarity.
+        delta : float, optional
+            Relaxation of the no-load-point-shifting complementarity (default
+            :data:`LPS_DELTA`).
         """
         o = self.opti
         usable = en.usable_energy(self.vehicle.battery)
@@ -170,16 +175,14 @@ class EnergyBlock:
         o.set_value(self.P_elo, lo)
         f = math.inf if fuel_budget is None else float(fuel_budget)
         o.set_value(self.P_fhi, BIG if math.isinf(f) else f / F_REF)
-        o.set_value(self.P_delta, float(delta))
+        o.set_value(self.P_delta, float(LPS_DELTA if delta is None else delta))
         self.budget = {"battery_budget": battery_budget, "charge_sustaining": charge_sustaining,
                        "fuel_budget": fuel_budget}
 
     def set_guess(self, guess: LapResult, tr: Track, x_nodes: np.ndarray,
                   u_nodes: np.ndarray) -> None:
-        """Return the initial values of ``y``, ``E`` and ``m_f`` from the guess's channels."""
+        """Set the initial values of ``E`` and ``m_f`` from the guess's channels."""
         o = self.opti
-        p = u_nodes[1] * x_nodes[0]
-        o.set_initial(self.ys, np.abs(p).reshape(1, -1) / P_REF)
         ch, st = guess.channels, guess.stats
         s = tr.s
 
@@ -204,11 +207,18 @@ class EnergyBlock:
 def lps_energy(result: LapResult, closed: bool) -> float:
     """Energy the engine put into the battery through the motor while driving (J).
 
-    ``min(F_e, max(-F_m, 0)) v`` integrated over the lap: 0 without load-point
-    shifting (up to the relaxation's leak).
+    ``min(F_e, max(-F_m, 0)) v`` over each interval, with the engine and motor forces
+    taken at either end (so odd-even chatter counts), integrated over the lap's
+    intervals: 0 without load-point shifting (up to the relaxation's leak).
     """
     ch = result.channels
     if not result.success or "motor_force" not in ch:
         return math.nan
-    f = np.minimum(ch["engine_force"], np.maximum(-ch["motor_force"], 0.0)) * ch["v"]
-    return en.lap_integral(f, ch["t"], result.lap_time, closed)
+    fe, v = np.asarray(ch["engine_force"]), np.asarray(ch["v"])
+    fr = np.maximum(-np.asarray(ch["motor_force"]), 0.0)
+    dt = en.interval_times(ch["t"], result.lap_time, closed)
+    i0 = np.arange(v.size if closed else v.size - 1)
+    i1 = (i0 + 1) % v.size
+    fe_i = 0.5 * (fe[i0] + fe[i1])
+    fr_i = 0.5 * (fr[i0] + fr[i1])
+    return float(np.sum(np.minimum(fe_i, fr_i) * 0.5 * (v[i0] + v[i1]) * dt))

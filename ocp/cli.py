@@ -5,6 +5,11 @@
     hybridlap ocp --vehicle paper --track paper_800m --free final_drive,motor_ratio --json
     hybridlap ocp --vehicle paper --track skidpad --out results/skidpad
     python -m ocp.cli --vehicle paper --track paper_800m --transcription radau --degree 3
+    hybridlap ocp --vehicle paper --track paper_800m --battery-budget-kj 20 --json
+
+Energy budgets (:mod:`ocp.budget`): ``--battery-budget-kj X`` caps the lap's net battery
+energy (kJ, negative: the lap must charge the battery), ``--charge-sustaining`` holds it at
+0, ``--fuel-budget-g X`` caps the fuel (g). They are converted to SI (J, kg) here.
 
 ``--out DIR`` writes:
 
@@ -24,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -47,7 +53,11 @@ FREE_ALIASES = {"final_drive": "driveline.final_drive", "motor_ratio": "drivelin
 #: keys always present in the ``--json`` object
 JSON_KEYS = ("lap_time_s", "success", "status", "message", "iterations", "solve_time_s",
              "qss_lap_time_s", "final_drive", "motor_ratio", "top_speed_mps", "min_speed_mps",
-             "n_points", "transcription", "attempts")
+             "n_points", "transcription", "attempts", "battery_net_j", "battery_used_j",
+             "battery_regen_j", "fuel_mass_kg")
+
+#: energy totals copied into the ``--json`` object (None when the lap failed)
+ENERGY_KEYS = ("battery_net_j", "battery_used_j", "battery_regen_j", "fuel_mass_kg")
 
 #: columns of ``reference.csv``: (column, channel)
 REFERENCE_COLUMNS = (("s_m", "s"), ("t_s", "t"), ("x_m", "x"), ("y_m", "y"), ("v_mps", "v"),
@@ -71,6 +81,16 @@ def _degree(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
     if not 1 <= v <= 9:
         raise argparse.ArgumentTypeError(f"expected a degree from 1 to 9, got {v}")
+    return v
+
+
+def _finite(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
     return v
 
 
@@ -142,6 +162,13 @@ def build_parser() -> argparse.ArgumentParser:
                         "at its start line)")
     p.add_argument("--v0", type=_nonneg, default=None, metavar="M_S",
                    help="start speed (m/s) of a standing/open lap (default 0)")
+    p.add_argument("--battery-budget-kj", type=_finite, default=None, metavar="KJ",
+                   help="cap on the lap's net battery energy (kJ; negative: charge the "
+                        "battery by that much)")
+    p.add_argument("--charge-sustaining", action="store_true",
+                   help="net battery energy 0 over the lap (not with --battery-budget-kj)")
+    p.add_argument("--fuel-budget-g", type=_nonneg, default=None, metavar="G",
+                   help="cap on the lap's fuel (g, >= 0)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", default=None, metavar="DIR",
                    help="write channels.csv, reference.csv, summary.json and figures to DIR")
@@ -196,7 +223,9 @@ def ocp_summary(result: Any, transcription: str) -> dict[str, Any]:
         ``success``), ``iterations``, ``solve_time_s`` (s), ``qss_lap_time_s`` (s, QSS on
         the centreline at the same ratios), ``final_drive``, ``motor_ratio`` (-),
         ``top_speed_mps``, ``min_speed_mps`` (m/s), ``n_points``, ``transcription`` and
-        ``attempts`` (the solver's recovery log). Non-finite numbers are None.
+        ``attempts`` (the solver's recovery log), and the energy totals
+        ``battery_net_j``, ``battery_used_j``, ``battery_regen_j`` (J) and
+        ``fuel_mass_kg`` (kg). Non-finite numbers are None.
     """
     st = result.stats
     ok = bool(result.success)
@@ -217,6 +246,7 @@ def ocp_summary(result: Any, transcription: str) -> dict[str, Any]:
         "transcription": st.get("transcription", transcription),
         "attempts": list(st.get("attempts", [])),
     })
+    out.update({k: (st.get(k) if ok else None) for k in ENERGY_KEYS})
     return _jsonable(out)
 
 
@@ -315,6 +345,10 @@ def _print_text(s: dict[str, Any], track: Any, start: str, width: bool) -> None:
     print(f"solver        {num(s['iterations'], 'd')} iterations, "
           f"{num(s['solve_time_s'], '.2f', ' s')} (build {num(s.get('build_time_s'), '.2f')} s)"
           f", {len(s['attempts'])} attempt(s)")
+    if s.get("battery_net_j") is not None:
+        print(f"battery       net {s['battery_net_j'] / 1e3:.2f} kJ (used "
+              f"{s['battery_used_j'] / 1e3:.2f}, regenerated {s['battery_regen_j'] / 1e3:.2f})"
+              f", fuel {s['fuel_mass_kg'] * 1e3:.2f} g")
     print(f"status        {s['status']}: {s['message']}")
 
 
@@ -340,8 +374,15 @@ def run(args: argparse.Namespace) -> int:
     if start == "standing":
         track = open_lap(track)
     width = not args.zero_width
+    if args.charge_sustaining and args.battery_budget_kj is not None:
+        raise InputError("give either --battery-budget-kj or --charge-sustaining, not both",
+                         "--charge-sustaining")
+    battery = None if args.battery_budget_kj is None else args.battery_budget_kj * 1e3  # J
+    fuel = None if args.fuel_budget_g is None else args.fuel_budget_g * 1e-3  # kg
     result = solve(veh, track, free=free, transcription=method, width=width, n=None, ds=None,
-                   start=start, v0=args.v0, options=SolverOptions(verbose=args.verbose))
+                   start=start, v0=args.v0, options=SolverOptions(verbose=args.verbose),
+                   battery_budget=battery, charge_sustaining=args.charge_sustaining,
+                   fuel_budget=fuel)
     summary = ocp_summary(result, repr(method))
     summary.setdefault("start", start)
     summary.setdefault("free", ",".join(free))
@@ -400,5 +441,5 @@ if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())
 
 
-__all__ = ["FREE_ALIASES", "JSON_KEYS", "REFERENCE_COLUMNS", "build_parser", "main",
+__all__ = ["ENERGY_KEYS", "FREE_ALIASES", "JSON_KEYS", "REFERENCE_COLUMNS", "build_parser", "main",
            "ocp_summary", "open_lap", "parse_free", "reference_frame", "write_outputs"]

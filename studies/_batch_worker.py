@@ -13,9 +13,9 @@ Set-up (once per process, :func:`setup_worker`):
 - the worker dies with its parent: ``PR_SET_PDEATHSIG`` on Linux plus a watchdog
   thread that checks ``os.getppid()``.
 
-Each OCP worker keeps built :class:`ocp.OCPProblem` objects in a module-level cache keyed
-by (vehicle structure, mesh size, closed, transcription, solver options) and re-solves
-them with each task's track and ratios.
+Each OCP worker re-uses the problems :func:`ocp.solve` builds (its cache is keyed by the
+vehicle's structure, mesh size, lap type, transcription and options, not by the ratios),
+so a worker builds one problem per structure and re-solves it for each task.
 """
 
 from __future__ import annotations
@@ -40,7 +40,6 @@ DELAY_VAR = "HYBRIDLAP_BATCH_TASK_DELAY"
 
 _STATE: dict[str, Any] = {"ready": False, "notify": None, "ident": ""}
 _TRACKS: dict[tuple, Any] = {}
-_OCP_CACHE: dict[tuple, Any] = {}
 
 
 def pin_threads_env(env: dict[str, str] | None = None) -> dict[str, str | None]:
@@ -222,7 +221,7 @@ def run_chunk(chunk: dict[str, Any]) -> list[dict[str, Any]]:
                 row = _outputs(_solve_qss(vehicle, track, opts), vehicle)
             else:
                 res = _solve_ocp(vehicle, track, opts)
-                row = _outputs(res, vehicle, {"batch_ocp_problems": len(_OCP_CACHE)})
+                row = _outputs(res, vehicle, {"batch_ocp_problems": ocp_cache_size()})
         except Exception as exc:  # noqa: BLE001 - recorded as a failed task
             row = _error_outputs(exc)
         row.update(key=key, started_at=t0, finished_at=time.time(),
@@ -240,49 +239,6 @@ def _solve_qss(vehicle: Any, track: Any, opts: dict[str, Any]) -> Any:
 
 
 # ------------------------------------------------------------------------------ OCP
-#: ratios the cached OCP problems are built with. They only set the NLP's scaling (the
-#: ratios themselves are decision variables bounded per solve), and fixing them makes a
-#: result independent of which tasks a worker happened to solve before.
-BUILD_RATIOS = {"driveline.final_drive": 5.0, "driveline.motor_ratio": 4.0}
-
-
-def _structure_key(vehicle: Any) -> str:
-    """Return the vehicle without its two ratios (what an OCP structure depends on)."""
-    d = vehicle.to_dict()
-    dl = dict(d.get("driveline", {}))
-    dl.pop("final_drive", None)
-    dl.pop("motor_ratio", None)
-    d["driveline"] = dl
-    return json.dumps(d, sort_keys=True, default=str)
-
-
-def cached_problem(vehicle: Any, n_points: int, closed: bool, transcription: Any = "trapezoidal",
-                   options: Any = None) -> Any:
-    """Return this worker's OCP problem for the structure, building it on first use.
-
-    Same signature as ``ocp.solver.get_problem``, but keyed by the vehicle's structure
-    (everything but the final drive and motor reduction, which every solve sets), the
-    mesh size, the lap type, the transcription and the Ipopt options.
-    """
-    import ocp
-
-    tr = ocp.make_transcription(transcription)
-    opts = options or ocp.SolverOptions()
-    key = (_structure_key(vehicle), int(n_points), bool(closed), repr(tr), repr(opts))
-    prob = _OCP_CACHE.get(key)
-    if prob is None:
-        if len(_OCP_CACHE) >= 16:  # bound the memory of a long mixed job
-            _OCP_CACHE.pop(next(iter(_OCP_CACHE)))
-        veh = vehicle
-        try:
-            veh = vehicle.with_({k: v for k, v in BUILD_RATIOS.items()
-                                 if k != "driveline.motor_ratio" or vehicle.motor is not None})
-        except Exception:  # noqa: BLE001 - fall back to the task's own ratios
-            veh = vehicle
-        prob = _OCP_CACHE[key] = ocp.OCPProblem(veh, n_points, closed, tr, opts)
-    return prob
-
-
 def _ocp_kwargs(opts: dict[str, Any]) -> dict[str, Any]:
     import ocp
 
@@ -297,16 +253,14 @@ def _ocp_kwargs(opts: dict[str, Any]) -> dict[str, Any]:
 
 
 def _solve_ocp(vehicle: Any, track: Any, opts: dict[str, Any]) -> Any:
-    """Solve one OCP task with ``ocp.solve``, re-using this worker's built problems."""
+    """Solve one OCP task with ``ocp.solve`` (which re-uses this worker's built problems)."""
     import ocp
 
-    mod = getattr(ocp, "solver", None)
-    if mod is not None and getattr(mod, "get_problem", None) is not cached_problem \
-            and hasattr(mod, "get_problem") and hasattr(ocp, "OCPProblem"):
-        mod.get_problem = cached_problem  # build once per worker, re-solve per task
     return ocp.solve(vehicle, track, **_ocp_kwargs(opts))
 
 
 def ocp_cache_size() -> int:
-    """Return the number of OCP problems built in this worker."""
-    return len(_OCP_CACHE)
+    """Return the number of OCP problems built (and kept) in this worker."""
+    import ocp.solver
+
+    return len(ocp.solver._CACHE)

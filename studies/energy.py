@@ -65,7 +65,7 @@ DEFAULT_OCP_DS = 1.0  #: m, OCP mesh spacing (800 points on paper_800m)
 QUICK_OCP_DS = 2.0
 CSV_COLUMNS = ("method", "budget_kj", "success", "status", "lap_time_s", "battery_net_kj",
                "battery_used_kj", "battery_regen_kj", "fuel_g", "knob", "solve_time_s",
-               "iterations")
+               "iterations", "lps_kj")
 
 
 class _UsageError(Exception):
@@ -273,6 +273,10 @@ def run(veh: Vehicle, track: Track, budgets_j: Sequence[float] | None = None,
         raise InputError("the energy study needs a hybrid (an engine and a motor)",
                          veh.name, "vehicle")
     tick = progress or (lambda label: None)
+    ds = ocp_ds or (QUICK_OCP_DS if quick else DEFAULT_OCP_DS)
+    # every method drives the same points: the OCP's mesh (QSS's lap time depends on the
+    # mesh by a few hundredths of a second, which would blur the comparison)
+    track = track.resample(ds)
     default_gearing = {"final_drive": veh.driveline.final_drive,
                        "motor_ratio": veh.driveline.motor_ratio}
     default_net = qss.solve(veh, track).stats.get("battery_net_j", math.nan)
@@ -295,7 +299,6 @@ def run(veh: Vehicle, track: Track, budgets_j: Sequence[float] | None = None,
     finite = [b for b in budgets if math.isfinite(b)]
     if map_budget_j is None:
         map_budget_j = min(finite, key=lambda b: abs(b - U / 8)) if finite else math.inf
-    ds = ocp_ds or (QUICK_OCP_DS if quick else DEFAULT_OCP_DS)
     study = Study(car, track, source, default_gearing, ref, U, float(default_net), eo,
                   regen_supply, budgets, map_budget_j, ocp_width=width, ocp_ds=ds)
     study.timings["setup_s"] = time.perf_counter() - t0
@@ -316,19 +319,51 @@ def run(veh: Vehicle, track: Track, budgets_j: Sequence[float] | None = None,
         import ocp
 
         t2 = time.perf_counter()
-        study.ocp_free = ocp.solve(car, track, width=width, ds=ds)
+        study.ocp_free = ocp.solve(car, track, width=width, ds=None)
         tick("ocp without budget")
         for b in budgets:
-            guess = _best_rule(study, b)
-            res = ocp.solve(car, track, width=width, ds=ds, warm_start=guess,
-                            battery_budget=b)
-            study.rows.append(Row("ocp", b, res))
+            study.rows.append(Row("ocp", b, _ocp_lap(study, car, track, b, width)))
             tick(f"ocp {b / 1e3:g} kJ")
-        study.infeasible.append(Row("ocp", b_bad, ocp.solve(car, track, width=width, ds=ds,
-                                                            battery_budget=b_bad)))
+        # below the no-boost rule lap's regeneration: the OCP may still find a (slower) lap
+        # that brakes more; reported as it comes (no recovery: a failure costs minutes)
+        study.infeasible.append(Row("ocp", b_bad, ocp.solve(
+            car, track, width=width, ds=None, battery_budget=b_bad, recover=False)))
+        # a certain infeasibility: charge-sustaining without regeneration, with a load
+        aux = car.with_({"driveline.regen": False, "battery.aux_power": 500.0})
+        study.infeasible.append(Row("ocp", 0.0, ocp.solve(
+            aux, track, width=width, ds=None, charge_sustaining=True)))
         study.timings["ocp_s"] = time.perf_counter() - t2
     study.timings["total_s"] = time.perf_counter() - t0
     return study
+
+
+def _ocp_lap(study: Study, car: Vehicle, track: Track, b: float, width: bool) -> LapResult:
+    """Solve the OCP at budget ``b`` from the best rule's lap, then from other starts.
+
+    The energy NLP has local minima (where to boost is combinatorial). If the lap from the
+    best rule's start is slower than that rule, the OCP is solved again from the plain QSS
+    start and from the OCP lap without budget, and the fastest successful lap is kept;
+    ``stats["ocp_start"]`` says which start gave it and ``stats["ocp_starts"]`` lists all.
+    """
+    import ocp
+
+    kw = dict(width=width, ds=None, battery_budget=None if math.isinf(b) else b)
+    best = _best_rule(study, b)
+    res = ocp.solve(car, track, warm_start=best, **kw)
+    laps = [("best_rule", res)]
+    if best is not None and (not res.success or res.lap_time > best.lap_time):
+        for name, guess in (("qss", None), ("ocp_no_budget", study.ocp_free)):
+            if name == "ocp_no_budget" and (guess is None or not guess.success):
+                continue
+            laps.append((name, ocp.solve(car, track, warm_start=guess, **kw)))
+    ok = [(n, r) for n, r in laps if r.success]
+    name, out = min(ok, key=lambda x: x[1].lap_time) if ok else laps[0]
+    out.stats["ocp_start"] = name
+    out.stats["ocp_starts"] = "; ".join(
+        f"{n}: {r.lap_time:.3f} s" if r.success else f"{n}: {r.status}" for n, r in laps)
+    out.stats["solve_time_all_starts_s"] = float(sum(r.stats.get("solve_time_s", 0.0)
+                                                     for _, r in laps))
+    return out
 
 
 def _best_rule(study: Study, b: float) -> LapResult | None:
@@ -428,9 +463,9 @@ def plot_map(study: Study, out: Path) -> Path:
             ax.autoscale_view()
             st_ = r.result.stats
             ax.set_title(f"{LABELS[r.method]}\nlap {r.result.lap_time:.3f} s, net "
-                         f"{st_['battery_net_j'] / 1e3:.1f} kJ (used "
-                         f"{st_['battery_used_j'] / 1e3:.1f}, regen "
-                         f"{st_['battery_regen_j'] / 1e3:.1f})", fontsize=9)
+                         f"{st_['battery_net_j'] / 1e3:.1f} kJ\n(used "
+                         f"{st_['battery_used_j'] / 1e3:.1f}, regenerated "
+                         f"{st_['battery_regen_j'] / 1e3:.1f})", fontsize=8)
             ax.set_xlabel("x (m)")
             ax.set_ylabel("y (m)")
             ax.plot(x[0], y[0], "k>", ms=7)
@@ -487,8 +522,14 @@ def write_csv(study: Study, out: Path) -> Path:
                         in s else "",
                         f"{s['knob']:.6g}" if "knob" in s and res.success else "",
                         f"{s.get('solve_time_s', math.nan):.3f}",
-                        s.get("iterations", "")])
+                        s.get("iterations", ""),
+                        f"{s['lps_energy_j'] / 1e3:.4f}" if res.success and "lps_energy_j"
+                        in s else ""])
     return path
+
+
+def _bk(b: float) -> str:
+    return "the unlimited budget" if math.isinf(b) else f"{b / 1e3:g} kJ"
 
 
 def _f(v: float, spec: str = ".3f") -> str:
@@ -539,8 +580,8 @@ def write_report(study: Study, out: Path, paths: dict[str, Path]) -> Path:
     L.append(f"- Engine only (motor removed, QSS): **{study.engine_only.lap_time:.3f} s**, "
              f"fuel {study.engine_only.stats['fuel_mass_kg'] * 1e3:.1f} g per lap.")
     L.append(f"- Regeneration alone (no boost, regeneration on): "
-             f"{study.regen_supply_j / 1e3:.1f} kJ per lap: the most negative feasible "
-             "budget.")
+             f"{study.regen_supply_j / 1e3:.1f} kJ per lap: the most negative budget a "
+             "rule can meet (the OCP may brake more, see *Infeasible budgets*).")
     if study.ocp_free is not None:
         o = study.ocp_free
         L.append(f"- OCP without budget: {_f(o.lap_time)} s ({o.status}), "
@@ -592,8 +633,21 @@ def write_report(study: Study, out: Path, paths: dict[str, Path]) -> Path:
         slow = [(b, g) for b, g, _ in gains if g < -1e-3]
         if slow:
             L.append(f"- **The OCP was slower than a rule at {len(slow)} budget(s)**: "
-                     + ", ".join(f"{b / 1e3:g} kJ ({-g:.3f} s)" for b, g in slow)
+                     + ", ".join(f"{_bk(b)} ({-g:.3f} s)" for b, g in slow)
                      + ". See the OCP status column in `laps.csv`.")
+            o = study.ocp_free
+            gap0 = o.lap_time - study.reference.lap_time if o is not None and o.success \
+                else math.nan
+            for b, g in slow:
+                r = study.row("ocp", b)
+                if r is not None and math.isfinite(gap0) and \
+                        abs(r.result.lap_time - o.lap_time) < 1e-3 and -g <= gap0 + 1e-3:
+                    L.append(f"  - At {_bk(b)} the budget does not bind and the OCP lap is its "
+                             f"lap without any energy block ({o.lap_time:.3f} s, from all "
+                             f"starts): the {gap0:.3f} s is the gap between the two lap "
+                             "models on the same points (trapezoidal collocation against "
+                             "QSS's Heun step), not the split. It shrinks with the mesh "
+                             "(README, *Energy*).")
         else:
             L.append("- At every budget the OCP lap is no slower than any rule's "
                      "(to 1 ms).")
@@ -605,13 +659,36 @@ def write_report(study: Study, out: Path, paths: dict[str, Path]) -> Path:
     L.append("- Which rule is best says where a joule buys the most time: boosting at low "
              "speed (out of the slow corners) beats boosting at high speed, because the "
              "same energy raises a low speed by more, and the time saved per metre goes "
-             "with 1/v^2. The optimum also regenerates as hard as it can and spends the "
-             "energy where it gains the most.")
+             "with 1/v^2.")
+    mb = study.map_budget_j
+    o, best = study.row("ocp", mb), _best_rule(study, mb)
+    if o is not None and o.ok and best is not None:
+        L.append(f"- At {_bk(mb)} (the track-map figure) the optimum regenerates "
+                 f"{o.get('battery_regen_j') / 1e3:.1f} kJ and spends "
+                 f"{o.get('battery_used_j') / 1e3:.1f} kJ; the best rule "
+                 f"{best.stats['battery_regen_j'] / 1e3:.1f} and "
+                 f"{best.stats['battery_used_j'] / 1e3:.1f} kJ. The optimum need not "
+                 "regenerate the most: it trades braking energy against braking later.")
     L.append("")
     L.append("## Infeasible budgets\n")
+    L.append("The rules cannot net less than their no-boost lap regenerates. The OCP can "
+             "drive another lap (brake more, regenerate more) and so is reported as it "
+             "comes; budgets no lap can meet (below the usable window, or negative or "
+             "charge-sustaining without regeneration) are found before Ipopt runs "
+             "(`ocp.solver.budget_screen`), and Ipopt's own infeasibility status is "
+             "reported as `budget_infeasible`.\n")
     for r in study.infeasible:
-        L.append(f"- {LABELS[r.method]} at {r.budget_j / 1e3:.1f} kJ: success "
-                 f"{r.result.success}, status `{r.result.status}`: {r.result.message}")
+        res = r.result
+        what = "charge-sustaining" if res.stats.get("charge_sustaining") else \
+            f"{r.budget_j / 1e3:.1f} kJ"
+        lap = (f" ({res.lap_time:.3f} s, net {r.get('battery_net_j') / 1e3:.1f} kJ: used "
+               f"{r.get('battery_used_j') / 1e3:.1f}, regenerated "
+               f"{r.get('battery_regen_j') / 1e3:.1f}, load-point shifting "
+               f"{r.get('lps_energy_j') / 1e3:.3f} kJ)") if res.success else ""
+        extra = ", car without regeneration, 500 W auxiliary load" \
+            if res.stats.get("screened") and res.stats.get("charge_sustaining") else ""
+        L.append(f"- {LABELS[r.method]} at {what}{extra}: success {res.success}, status "
+                 f"`{res.status}`: {res.message}{lap}")
     L.append("")
     ocp_rows = [r for r in study.rows if r.method == "ocp"]
     if ocp_rows and study.ocp_free is not None:
@@ -619,7 +696,7 @@ def write_report(study: Study, out: Path, paths: dict[str, Path]) -> Path:
         t_free = study.ocp_free.stats.get("solve_time_s", math.nan)
         ts = [r.result.stats.get("solve_time_s", math.nan) for r in ocp_rows]
         L.append(f"- Without a budget: {_f(t_free, '.2f')} s. With a budget: "
-                 + ", ".join(f"{r.budget_j / 1e3:g} kJ: {_f(t, '.2f')} s "
+                 + ", ".join(f"{_bk(r.budget_j)}: {_f(t, '.2f')} s "
                              f"({r.result.stats.get('iterations', '?')} it.)"
                              for r, t in zip(ocp_rows, ts, strict=True)) + ".")
         fin = [t for t in ts if math.isfinite(t)]
@@ -629,6 +706,13 @@ def write_report(study: Study, out: Path, paths: dict[str, Path]) -> Path:
                      f"without (the goal: within 2 x). These times include the build of the "
                      "energy problem on its first use (shared by later budgets) and "
                      "depend on the machine's load.")
+        multi = [r for r in ocp_rows if ";" in str(r.result.stats.get("ocp_starts", ""))]
+        if multi:
+            L.append("- Budgets where the best rule's start led the OCP to a slower local "
+                     "minimum than the rule, and other starts were tried (the fastest is "
+                     "kept): " + "; ".join(
+                         f"{r.budget_j / 1e3:g} kJ ({r.result.stats['ocp_starts']}; kept "
+                         f"{r.result.stats['ocp_start']})" for r in multi) + ".")
         L.append("")
     L.append("## Files\n")
     for k, p in paths.items():
@@ -643,7 +727,12 @@ def write_report(study: Study, out: Path, paths: dict[str, Path]) -> Path:
              "threshold is bisected until the net meets the budget.")
     L.append("- OCP (`ocp.solve(battery_budget=...)`): a battery-energy state integrated "
              "with the same trapezoid in time as the reported totals; the budget is an "
-             "`opti.parameter`, so all budgets share one built problem.")
+             "`opti.parameter`, so all budgets share one built problem. No load-point "
+             "shifting is imposed over each interval (`ocp.budget`), so odd-even chatter "
+             "cannot shift load either (`lps_kj` in `laps.csv`: what leaks through the "
+             "relaxation). Warm start: the best rule's lap at the same budget; where that "
+             "ends slower than the rule, the plain QSS lap and the OCP lap without budget "
+             "are tried too and the fastest is kept.")
     path = out / REPORT
     path.write_text("\n".join(L) + "\n", encoding="utf-8")
     return path

@@ -533,10 +533,10 @@ ds = 2.0
     assert built == [1, 1]
     # the OCP with the track's width is not slower than QSS on the centreline
     assert (o["lap_time"].to_numpy() <= q["lap_time"].to_numpy() * (1 + 1e-3)).all()
-    # and equals a direct ocp.solve of the same inputs (scaling differs: tolerance)
+    # and equals a direct ocp.solve of the same inputs (the same built structure)
     import ocp
 
     t = next(t for t in load_job(job).tasks if t.solver == "ocp"
              and t.params["driveline.final_drive"] == 4.0)
     ref = ocp.solve(t.vehicle, hybridlap.load_track("skidpad"), ds=2.0)
-    assert o["lap_time"].iloc[1] == pytest.approx(ref.lap_time, rel=1e-5)
+    assert o["lap_time"].iloc[1] == pytest.approx(ref.lap_time, rel=1e-8)

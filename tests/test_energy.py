@@ -321,3 +321,123 @@ def _plain_lap_boost():
             g = f.py_func
             ns[k] = types.FunctionType(g.__code__, ns, g.__name__, g.__defaults__)
     return ns["lap_boost"]
+
+
+# ----------------------------------------------------------------------- OCP
+def test_ocp_budget_screen_and_bad_input(p800):
+    """Budgets no lap can meet are reported up front (no Ipopt run), bad ones rejected."""
+    import ocp
+    from ocp.solver import budget_screen
+
+    veh = _car()
+    off = _car(**{"driveline.regen": False})
+    aux = _car(**{"driveline.regen": False, "battery.aux_power": 500.0})
+    usable = en.usable_energy(veh.battery)
+    cases = [(off, dict(battery_budget=-1e3), "regeneration off"),
+             (aux, dict(charge_sustaining=True), "auxiliary load"),
+             (aux, dict(battery_budget=0.0), "auxiliary load"),
+             (veh, dict(battery_budget=-1.01 * usable), "usable window"),
+             (_without_motor(veh), dict(fuel_budget=0.0), "no motor")]
+    for car, kw, words in cases:
+        res = ocp.solve(car, p800, width=False, ds=4.0, **kw)
+        assert not res.success and res.status == "budget_infeasible", (kw, res.status)
+        assert math.isnan(res.lap_time) and words in res.message
+        assert res.stats["screened"] is True
+    # feasible edge cases pass the screen
+    assert budget_screen(off, 0.0, False, None) is None
+    assert budget_screen(veh, -0.5 * usable, False, None) is None
+    with pytest.raises(InputError, match="not both"):
+        ocp.solve(veh, p800, battery_budget=1e3, charge_sustaining=True)
+    with pytest.raises(InputError, match="fuel budget"):
+        ocp.solve(veh, p800, fuel_budget=-1e-3)
+    with pytest.raises(InputError, match="battery budget"):
+        ocp.solve(veh, p800, battery_budget=float("nan"))
+
+
+def _centreline(track: Track, ds: float, veh: hybridlap.Vehicle) -> Track:
+    half = 0.5 * veh.width
+    return track.resample(ds).with_width(half, half)
+
+
+def test_ocp_budget_lap_balance_and_strategies(p800):
+    """A binding budget: the balance closes, the budget holds, the OCP beats every rule."""
+    import ocp
+
+    veh = _car()
+    budget = 20e3
+    res = ocp.solve(veh, p800, width=False, ds=2.0, battery_budget=budget)
+    assert res.success, res.message
+    st_ = res.stats
+    net = _lap_integral(res.channels, res.lap_time, "battery_power", closed=True)
+    assert net == pytest.approx(st_["battery_net_j"], rel=1e-3)
+    assert st_["battery_used_j"] - st_["battery_regen_j"] == pytest.approx(
+        st_["battery_net_j"], rel=1e-9)
+    # the budget holds and binds; the optimiser's own energy is the conservative one
+    assert budget - 1e3 < st_["battery_net_j"] <= budget + 1.0
+    assert st_["ocp_battery_net_j"] >= st_["battery_net_j"] - 1.0
+    assert st_["lps_energy_j"] < 100.0  # no load-point shifting, not even by chatter
+    fuel = _lap_integral(res.channels, res.lap_time, "fuel_power", closed=True)
+    assert fuel / veh.engine.fuel_lhv == pytest.approx(st_["fuel_mass_kg"], rel=1e-3)
+    # no slower than any rule at the same budget on the same points
+    tr = _centreline(p800, 2.0, veh)
+    for s in st.STRATEGIES:
+        q = st.solve_budget(veh, tr, budget, strategy=s)
+        assert q.success and q.stats["battery_net_j"] <= budget
+        assert res.lap_time <= q.lap_time, (s, res.lap_time, q.lap_time)
+
+
+def test_ocp_unlimited_budget_is_the_lap_without_budget(p800):
+    import ocp
+
+    veh = _car()
+    free = ocp.solve(veh, p800, width=False, ds=4.0)
+    assert free.success
+    # the energy problem, started at the lap without budget, stays there
+    unl = ocp.solve(veh, p800, width=False, ds=4.0, battery_budget=math.inf,
+                    warm_start=free)
+    assert unl.success, unl.message
+    assert unl.lap_time == pytest.approx(free.lap_time, rel=1e-5)
+    # (the energy is not unique: where grip limits the car, any engine/motor split gives
+    # the same lap; the two problems break that tie differently)
+    assert unl.stats["battery_net_j"] > 0
+
+
+@pytest.mark.slow
+def test_ocp_unlimited_budget_from_the_qss_start(p800):
+    import ocp
+
+    veh = _car()
+    free = ocp.solve(veh, p800, width=False, ds=4.0)
+    unl = ocp.solve(veh, p800, width=False, ds=4.0, battery_budget=math.inf)
+    assert unl.success and unl.lap_time == pytest.approx(free.lap_time, rel=1e-5)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kw", [dict(battery_budget=0.0), dict(charge_sustaining=True),
+                                dict(battery_budget=60e3)])
+def test_ocp_more_budgets_beat_the_rules(p800, kw):
+    import ocp
+
+    veh = _car()
+    b = kw.get("battery_budget", 0.0)
+    res = ocp.solve(veh, p800, width=False, ds=2.0, **kw)
+    assert res.success, res.message
+    assert res.stats["battery_net_j"] <= b + 1.0
+    if kw.get("charge_sustaining"):
+        assert res.stats["battery_net_j"] == pytest.approx(0.0, abs=50.0)
+    tr = _centreline(p800, 2.0, veh)
+    for s in st.STRATEGIES:
+        q = st.solve_budget(veh, tr, b, strategy=s)
+        assert res.lap_time <= q.lap_time, (s, res.lap_time, q.lap_time)
+
+
+@pytest.mark.slow
+def test_ocp_fuel_budget_too_small_is_not_a_lap(p800):
+    """Not screened up front: Ipopt must fail, and the result carries no lap time."""
+    import ocp
+
+    veh = _car(**{"driveline.regen": False})
+    res = ocp.solve(veh, p800, width=False, ds=8.0, battery_budget=0.0, fuel_budget=1e-4,
+                    recover=False)
+    assert not res.success and math.isnan(res.lap_time)
+    assert "budget" in res.message

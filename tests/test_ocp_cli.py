@@ -215,3 +215,37 @@ def test_standing_start_on_a_closed_track(capsys):
     assert rc == 0, err
     assert d["lap_time_s"] > one_json(out)["lap_time_s"]  # slower than the flying lap
     assert d["lap_time_s"] <= d["qss_lap_time_s"]
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--fuel-budget-g", "-1"], ("--fuel-budget-g", ">= 0")),
+    (["--battery-budget-kj", "10", "--charge-sustaining"], ("not both",)),
+    (["--battery-budget-kj", "inf"], ("--battery-budget-kj", "finite")),
+    (["--battery-budget-kj", "x"], ("--battery-budget-kj",)),
+])
+def test_bad_energy_flags_exit_2(capsys, argv, words):
+    rc, out, err = run(capsys, "--vehicle", "paper", "--track", "skidpad", *argv)
+    assert_one_line_error(rc, err, *words)
+
+
+def test_energy_flags_reach_the_solver(capsys):
+    rc, out, err = run(capsys, "--vehicle", "paper", "--track", "skidpad", "--zero-width",
+                       "--battery-budget-kj", "0.5", "--fuel-budget-g", "100", "--json")
+    assert rc == 0, err
+    d = one_json(out)
+    assert d["battery_budget_j"] == pytest.approx(500.0)  # kJ -> J at the edge
+    assert d["fuel_budget_kg"] == pytest.approx(0.1)  # g -> kg
+    assert d["battery_net_j"] <= 500.0 + 1.0
+    assert d["battery_used_j"] - d["battery_regen_j"] == pytest.approx(d["battery_net_j"])
+    assert 0 < d["fuel_mass_kg"] <= 0.1
+
+
+def test_infeasible_budget_exits_1_without_a_lap(capsys):
+    rc, out, err = run(capsys, "--vehicle", "paper", "--track", "skidpad",
+                       "--set", "driveline.regen=false", "--set", "battery.aux_power=500",
+                       "--charge-sustaining", "--json")
+    assert rc == 1
+    d = one_json(out)
+    assert d["success"] is False and d["status"] == "budget_infeasible"
+    assert d["lap_time_s"] is None and d["battery_net_j"] is None
+    assert "ocp failed: budget_infeasible" in err
