@@ -104,7 +104,9 @@ def _check_budgets(vehicle: Vehicle, battery_budget: float | None, charge_sustai
                 or fuel_budget < 0:
             raise InputError(f"fuel budget must be a mass >= 0 (kg), got {fuel_budget!r}",
                              where="fuel_budget")
-    energy = battery_budget is not None or bool(charge_sustaining) or fuel_budget is not None
+    # unlimited budgets are no budget: the problem without the energy block
+    energy = (battery_budget is not None and not math.isinf(battery_budget)) \
+        or bool(charge_sustaining) or (fuel_budget is not None and not math.isinf(fuel_budget))
     if energy and vehicle.motor is not None and vehicle.battery is None:
         raise InputError("an energy budget needs the vehicle's [battery] section",
                          vehicle.name, "battery")
@@ -220,9 +222,10 @@ def solve(vehicle: Vehicle, track: Track, free: tuple[str, ...] | list[str] = ()
     fuel_budget : float, optional
         Cap on the lap's fuel (kg, >= 0).
 
-    Any budget builds the problem with the energy block (:mod:`ocp.budget`); the engine
-    may then not charge the battery through the motor unless
-    ``driveline.load_point_shifting`` is set.
+    Any finite budget builds the problem with the energy block (:mod:`ocp.budget`); the
+    engine may then not charge the battery through the motor unless
+    ``driveline.load_point_shifting`` is set. Unlimited (``inf``) budgets are no budget:
+    the lap is the one without the block.
 
     Returns
     -------
