@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -43,7 +42,9 @@ from hybridlap.cli import (
     _Parser,
     _positive,
     _UsageError,
+    finite_number,
     parse_sets,
+    whole_number,
 )
 from hybridlap.errors import InputError
 
@@ -64,34 +65,9 @@ REFERENCE_COLUMNS = (("s_m", "s"), ("t_s", "t"), ("x_m", "x"), ("y_m", "y"), ("v
                      ("n_m", "n"), ("psi_rad", "psi"))
 
 
-def _count(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if v < 10:
-        raise argparse.ArgumentTypeError(f"expected at least 10 mesh points, got {v}")
-    return v
-
-
-def _degree(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if not 1 <= v <= 9:
-        raise argparse.ArgumentTypeError(f"expected a degree from 1 to 9, got {v}")
-    return v
-
-
-def _finite(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
-    return v
+_count = whole_number(10, what="a number of mesh points")
+_degree = whole_number(1, 9, what="a degree")
+_finite = finite_number
 
 
 def parse_free(text: str | None) -> tuple[str, ...]:

@@ -47,6 +47,7 @@ import numpy as np
 import hybridlap
 import qss
 from hybridlap import InputError, LapResult, Track, Vehicle
+from hybridlap.cli import finite_number, positive_number
 from qss import strategies as st
 
 PROG = "python -m studies.energy"
@@ -78,21 +79,8 @@ class _Parser(argparse.ArgumentParser):
         raise _UsageError(message)
 
 
-def _number(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
-    return v
-
-
-def _positive(text: str) -> float:
-    v = _number(text)
-    if v <= 0:
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
-    return v
+_number = finite_number
+_positive = positive_number
 
 
 def _budgets(text: str) -> list[float]:

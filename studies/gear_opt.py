@@ -56,6 +56,7 @@ import hybridlap
 import qss
 from hybridlap import InputError, Track, Vehicle
 from hybridlap import physics as ph
+from hybridlap.cli import positive_number, whole_number
 from hybridlap.params import G
 
 PROG = "python -m studies.gear_opt"
@@ -204,24 +205,8 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
-    return v
-
-
-def _count(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
-    return v
+_positive = positive_number
+_count = whole_number(1)
 
 
 def load_circuit(name: str, ds: float | None = None) -> Track:

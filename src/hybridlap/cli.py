@@ -85,24 +85,50 @@ def parse_sets(items: Sequence[str] | None) -> dict[str, str]:
     return out
 
 
-def _positive(text: str) -> float:
+def finite_number(text: str) -> float:
+    """Argparse type: a finite float."""
     try:
         v = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(v) and v > 0):
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return v
+
+
+def positive_number(text: str) -> float:
+    """Argparse type: a finite float > 0."""
+    v = finite_number(text)
+    if v <= 0:
         raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
     return v
 
 
-def _nonneg(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(v) and v >= 0):
+def nonneg_number(text: str) -> float:
+    """Argparse type: a finite float >= 0."""
+    v = finite_number(text)
+    if v < 0:
         raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
     return v
+
+
+def whole_number(lo: int, hi: int | None = None,
+                 what: str = "a whole number") -> Callable[[str], int]:
+    """Return an argparse type for a whole number in ``[lo, hi]`` (``what`` names it)."""
+    def conv(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if v < lo or (hi is not None and v > hi):
+            rng = f"from {lo} to {hi}" if hi is not None else f">= {lo}"
+            raise argparse.ArgumentTypeError(f"expected {what} {rng}, got {v}")
+        return v
+    return conv
+
+
+_positive = positive_number
+_nonneg = nonneg_number
 
 
 def _jsonable(value: Any) -> Any:
