@@ -159,7 +159,9 @@ class OCPProblem:
         if veh.motor is not None and not veh.driveline.load_point_shifting:
             # where the split does not change the lap (e.g. held at a speed limit), prefer
             # the motor idle while the engine drives: no charging through the engine
-            reg = reg + 1e-4 * ca.sum2(dis.u_nodes[0, :] * (dis.u_nodes[1, :] / mg) ** 2) / self.n
+            # (1e-4 sat below Ipopt's tolerance: 107 kJ per lap still shifted at the bundled
+            # gearing; 1e-2 leaves 13 kJ and no visible change of the lap time)
+            reg = reg + 1e-2 * ca.sum2(dis.u_nodes[0, :] * (dis.u_nodes[1, :] / mg) ** 2) / self.n
         self.energy: EnergyBlock | None = None
         if energy:  # battery and fuel states, budgets as parameters (ocp.budget)
             self.energy = EnergyBlock(self)
