@@ -40,21 +40,11 @@ import numpy as np  # noqa: E402
 
 import hybridlap  # noqa: E402
 import qss  # noqa: E402
+from hybridlap.sysinfo import cpu_model  # noqa: E402
 from qss import kernel, solver  # noqa: E402
 
 GOAL_LAP_MS = 0.25
 GOAL_GRID_S = 0.15
-
-
-def _cpu() -> str:
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def _load() -> float:
@@ -150,7 +140,7 @@ def run(track_name: str = "paper_800m", ds: float = 0.5, batch: int = 100,
         "goal_lap_ms": GOAL_LAP_MS, "goal_grid_s": GOAL_GRID_S,
         "lap_goal_met": lap_s * 1e3 <= GOAL_LAP_MS, "grid_goal_met": grid_s <= GOAL_GRID_S,
         "numba": numba.__version__, "numpy": np.__version__,
-        "python": platform.python_version(), "cpu": _cpu(),
+        "python": platform.python_version(), "cpu": cpu_model(),
         "numba_num_threads": int(numba.config.NUMBA_NUM_THREADS),
         "cpu_count": os.cpu_count(), "load_average_1min": _load(),
     }

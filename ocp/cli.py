@@ -37,13 +37,13 @@ from typing import Any
 from hybridlap.cli import (
     PROG,
     _jsonable,
-    _nonneg,
     _one_line,
     _Parser,
-    _positive,
     _UsageError,
     finite_number,
+    nonneg_number,
     parse_sets,
+    positive_number,
     whole_number,
 )
 from hybridlap.errors import InputError
@@ -67,7 +67,6 @@ REFERENCE_COLUMNS = (("s_m", "s"), ("t_s", "t"), ("x_m", "x"), ("y_m", "y"), ("v
 
 _count = whole_number(10, what="a number of mesh points")
 _degree = whole_number(1, 9, what="a degree")
-_finite = finite_number
 
 
 def parse_free(text: str | None) -> tuple[str, ...]:
@@ -130,20 +129,20 @@ def build_parser() -> argparse.ArgumentParser:
     mesh = p.add_mutually_exclusive_group()
     mesh.add_argument("--n", type=_count, default=None, metavar="N",
                       help="mesh points (the track is resampled to N points)")
-    mesh.add_argument("--ds", type=_positive, default=None, metavar="M",
+    mesh.add_argument("--ds", type=positive_number, default=None, metavar="M",
                       help="mesh spacing (m, default 1)")
     p.add_argument("--start", choices=("flying", "standing"), default=None,
                    help="flying lap (periodic; default on closed tracks) or standing "
                         "start (default on open ones; a closed circuit is then cut open "
                         "at its start line)")
-    p.add_argument("--v0", type=_nonneg, default=None, metavar="M_S",
+    p.add_argument("--v0", type=nonneg_number, default=None, metavar="M_S",
                    help="start speed (m/s) of a standing/open lap (default 0)")
-    p.add_argument("--battery-budget-kj", type=_finite, default=None, metavar="KJ",
+    p.add_argument("--battery-budget-kj", type=finite_number, default=None, metavar="KJ",
                    help="cap on the lap's net battery energy (kJ; negative: charge the "
                         "battery by that much)")
     p.add_argument("--charge-sustaining", action="store_true",
                    help="net battery energy 0 over the lap (not with --battery-budget-kj)")
-    p.add_argument("--fuel-budget-g", type=_nonneg, default=None, metavar="G",
+    p.add_argument("--fuel-budget-g", type=nonneg_number, default=None, metavar="G",
                    help="cap on the lap's fuel (g, >= 0)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", default=None, metavar="DIR",

@@ -589,6 +589,32 @@ def _integral(y: np.ndarray, dt: np.ndarray, closed: bool) -> float:
     return float(np.sum(0.5 * (y0 + y1) * dt))
 
 
+def _worst_balances(sel: list, powers: Callable) -> tuple[float, str, float, str]:
+    """Worst relative battery and fuel balance over laps, with the lap of each.
+
+    ``powers(rec) -> (P_batt, P_fuel)`` (W per point, either None to skip it): the battery
+    error is ``|integral P_batt dt - battery_net_j| / (used + regen)``, the fuel error
+    ``|integral P_fuel dt - fuel_energy_j| / integral``.
+    """
+    wb, lb, wf, lf = 0.0, "-", 0.0, "-"
+    for r in sel:
+        st = r.result.stats
+        closed = vc.request_closed(r.request)
+        dt = _own_dt(r)
+        pb, pf = powers(r)
+        if pb is not None and r.request.vehicle.motor is not None:
+            scale = max(st.get("battery_used_j", 0.0) + st.get("battery_regen_j", 0.0), 1e-9)
+            e = abs(_integral(pb, dt, closed) - st["battery_net_j"]) / scale
+            if not math.isfinite(e) or e > wb:
+                wb, lb = e, r.request.label
+        if pf is not None and r.request.vehicle.engine is not None:
+            ef = _integral(pf, dt, closed)
+            e = abs(ef - st.get("fuel_energy_j", math.nan)) / max(ef, 1e-9)
+            if not math.isfinite(e) or e > wf:
+                wf, lf = e, r.request.label
+    return wb, lb, wf, lf
+
+
 def _chain_powers(rec: vc.LapRecord) -> tuple[np.ndarray, np.ndarray]:
     """Battery and fuel power (W) rebuilt from the force channels, written out here.
 
@@ -672,23 +698,8 @@ def check_energy(ctx: Context) -> list[Check]:
                 rows.append(skipped(cat, f"battery energy balance, {solver.upper()}", why))
                 rows.append(skipped(cat, f"fuel energy balance, {solver.upper()}", why))
                 continue
-            wb, lb, wf, lf = 0.0, "-", 0.0, "-"
-            for r in sel:
-                st, ch = r.result.stats, r.result.channels
-                closed = vc.request_closed(r.request)
-                dt = _own_dt(r)
-                if "battery_power" in ch and r.request.vehicle.motor is not None:
-                    eb = _integral(ch["battery_power"], dt, closed)
-                    scale = max(st.get("battery_used_j", 0.0) + st.get("battery_regen_j", 0.0),
-                                1e-9)
-                    e = abs(eb - st["battery_net_j"]) / scale
-                    if not math.isfinite(e) or e > wb:
-                        wb, lb = e, r.request.label
-                if "fuel_power" in ch and r.request.vehicle.engine is not None:
-                    ef = _integral(ch["fuel_power"], dt, closed)
-                    e = abs(ef - st.get("fuel_energy_j", math.nan)) / max(ef, 1e-9)
-                    if not math.isfinite(e) or e > wf:
-                        wf, lf = e, r.request.label
+            wb, lb, wf, lf = _worst_balances(sel, lambda r: (
+                r.result.channels.get("battery_power"), r.result.channels.get("fuel_power")))
             rows.append(check_le(cat, f"battery energy balance, {solver.upper()} ({len(sel)} "
                                  "laps): |integral of P_batt dt - battery_net_j| / "
                                  "(used + regen)", wb, TOL_ENERGY, "-", f"worst: {lb}"))
@@ -696,23 +707,7 @@ def check_energy(ctx: Context) -> list[Check]:
                                  "laps): |integral of P_fuel dt - fuel_energy_j| / fuel",
                                  wf, TOL_ENERGY, "-", f"worst: {lf}"))
             # the chain: the totals from the force channels through the efficiencies
-            cb, lcb, cf, lcf = 0.0, "-", 0.0, "-"
-            for r in sel:
-                st = r.result.stats
-                closed = vc.request_closed(r.request)
-                dt = _own_dt(r)
-                pb, pf = _chain_powers(r)
-                if r.request.vehicle.motor is not None:
-                    scale = max(st.get("battery_used_j", 0.0) + st.get("battery_regen_j", 0.0),
-                                1e-9)
-                    e = abs(_integral(pb, dt, closed) - st["battery_net_j"]) / scale
-                    if not math.isfinite(e) or e > cb:
-                        cb, lcb = e, r.request.label
-                if r.request.vehicle.engine is not None:
-                    ef = _integral(pf, dt, closed)
-                    e = abs(ef - st.get("fuel_energy_j", math.nan)) / max(ef, 1e-9)
-                    if not math.isfinite(e) or e > cf:
-                        cf, lcf = e, r.request.label
+            cb, lcb, cf, lcf = _worst_balances(sel, _chain_powers)
             rows.append(check_le(cat, f"battery energy from the motor force, {solver.upper()}: "
                                  "|integral of V I(F_m v / eta + P_aux) dt - battery_net_j| / "
                                  "(used + regen)", cb, TOL_ENERGY, "-", f"worst: {lcb}"))

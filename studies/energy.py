@@ -79,8 +79,6 @@ class _Parser(argparse.ArgumentParser):
         raise _UsageError(message)
 
 
-_number = finite_number
-_positive = positive_number
 
 
 def _budgets(text: str) -> list[float]:
@@ -114,16 +112,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"closed circuit (default: {DEFAULT_TRACK})")
     p.add_argument("--out", default=DEFAULT_OUT, metavar="DIR",
                    help=f"output folder (default: {DEFAULT_OUT})")
-    p.add_argument("--final-drive", type=_positive, default=None, metavar="X",
+    p.add_argument("--final-drive", type=positive_number, default=None, metavar="X",
                    help="final drive (default: the QSS-optimal gearing)")
-    p.add_argument("--motor-ratio", type=_positive, default=None, metavar="X",
+    p.add_argument("--motor-ratio", type=positive_number, default=None, metavar="X",
                    help="motor reduction (default: the QSS-optimal gearing)")
     p.add_argument("--budgets-kj", type=_budgets, default=None, metavar="B1,B2,...",
                    help="battery budgets per lap in kJ, 'inf' for unlimited (default: from "
                    "the car's unconstrained use)")
-    p.add_argument("--map-budget-kj", type=_number, default=None, metavar="B",
+    p.add_argument("--map-budget-kj", type=finite_number, default=None, metavar="B",
                    help="budget of the track-map figure (default: the one nearest U/8)")
-    p.add_argument("--ocp-ds", type=_positive, default=None, metavar="M",
+    p.add_argument("--ocp-ds", type=positive_number, default=None, metavar="M",
                    help=f"OCP mesh spacing in m (default {DEFAULT_OCP_DS}, quick "
                    f"{QUICK_OCP_DS})")
     p.add_argument("--width", action="store_true",

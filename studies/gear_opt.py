@@ -187,14 +187,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mr-range", type=parse_range, default=None, metavar="START:STOP:NUM",
                    help=f"motor reduction grid (-), default {DEFAULT_MR_RANGE} "
                         f"(--quick: {QUICK_MR_RANGE})")
-    p.add_argument("--ds", type=_positive, default=None, metavar="M",
+    p.add_argument("--ds", type=positive_number, default=None, metavar="M",
                    help="resample every circuit to this spacing (m); default: as loaded")
     p.add_argument("--quick", action="store_true",
                    help="coarse grid and fewer circuits; the OCP on the main circuit only, "
                         f"at {QUICK_OCP_DS:g} m (for CI)")
     p.add_argument("--no-ocp", action="store_true",
                    help="skip the OCP (joint optimum and racing line)")
-    p.add_argument("--ocp-ds", type=_positive, default=None, metavar="M",
+    p.add_argument("--ocp-ds", type=positive_number, default=None, metavar="M",
                    help=f"OCP mesh spacing (m) on every circuit; default: length / "
                         f"{OCP_TARGET_POINTS} clipped to {OCP_DS_LIMITS[0]:g}-"
                         f"{OCP_DS_LIMITS[1]:g} m (--quick: {QUICK_OCP_DS:g} m)")
@@ -205,7 +205,6 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-_positive = positive_number
 _count = whole_number(1)
 
 

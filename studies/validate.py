@@ -49,6 +49,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from hybridlap.sysinfo import cpu_model
+
 from ._validate_checks import CATEGORIES
 from ._validate_core import (
     FAIL,
@@ -232,24 +234,12 @@ def _loadavg() -> tuple[float, float, float] | None:
         return None
 
 
-def _cpu_model() -> str:
-    """Return the processor name (Linux: /proc/cpuinfo), else the platform's."""
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
 def machine_line(r: Run) -> str:
     """One line on the machine and its load during the run."""
     def la(x: tuple[float, float, float] | None) -> str:
         return "n/a" if x is None else " / ".join(f"{v:.2f}" for v in x)
 
-    return (f"Machine: {os.cpu_count()} logical cores ({_cpu_model()}), Python "
+    return (f"Machine: {os.cpu_count()} logical cores ({cpu_model()}), Python "
             f"{platform.python_version()}, {platform.system()}; load average (1 / 5 / 15 "
             f"min) {la(r.load_start)} at the start, {la(r.load_end)} at the end (other jobs "
             "shared the machine when the load exceeds the workers' count, which inflates the "

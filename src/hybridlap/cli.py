@@ -127,8 +127,6 @@ def whole_number(lo: int, hi: int | None = None,
     return conv
 
 
-_positive = positive_number
-_nonneg = nonneg_number
 
 
 def _jsonable(value: Any) -> Any:
@@ -534,9 +532,9 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--start", choices=("flying", "standing", "paper"), default=None,
                    help="flying lap (default on closed tracks), standing start (default "
                         "on open ones) or the paper's 1st-gear 3,500 rpm start")
-    q.add_argument("--v0", type=_nonneg, default=None, metavar="M_S",
+    q.add_argument("--v0", type=nonneg_number, default=None, metavar="M_S",
                    help="start speed (m/s) of an open lap")
-    q.add_argument("--ds", type=_positive, default=None, metavar="M",
+    q.add_argument("--ds", type=positive_number, default=None, metavar="M",
                    help="resample the track to this spacing (m)")
     q.add_argument("--json", action="store_true", help="print one JSON object")
     q.add_argument("--out", default=None, metavar="DIR",
@@ -549,9 +547,9 @@ def build_parser() -> argparse.ArgumentParser:
     tl.set_defaults(func=cmd_track_list)
     ti = tsub.add_parser("info", help="a track's figures and the effect of smoothing")
     ti.add_argument("track", metavar="TRACK", help="bundled circuit name or track file")
-    ti.add_argument("--ds", type=_positive, default=None, metavar="M",
+    ti.add_argument("--ds", type=positive_number, default=None, metavar="M",
                     help="spacing (m)")
-    ti.add_argument("--smoothing", type=_nonneg, default=None, metavar="M",
+    ti.add_argument("--smoothing", type=nonneg_number, default=None, metavar="M",
                     help="curvature smoothing (m, RMS lateral deviation of the spline) "
                          "for point-based formats; default: the loader's")
     ti.set_defaults(func=cmd_track_info)
