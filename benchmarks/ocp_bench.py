@@ -4,8 +4,8 @@
                                                         # trapezoidal and Radau-3
     python benchmarks/ocp_bench.py --ds 1 --cases free  # one mesh, the issue's case only
     python benchmarks/ocp_bench.py --json out.json      # also write the rows as JSON
-    python benchmarks/ocp_bench.py --ds 1 --methods trapezoidal --energy 0.5
-                                  # each case also with a battery budget (issue 5's check)
+    python benchmarks/ocp_bench.py --ds 1 --methods trapezoidal --energy-kj 115 \
+        --gearing 1.951 1         # each case also with a battery budget (issue 5's check)
 
 Cases, each with the track's width (racing line):
 
@@ -28,10 +28,13 @@ on the track resampled at ``stepsize_reg = 3.0 m`` (``params/racecar.ini``), so 
 more states and controls per point than ours (3 states, 4 controls), so the per-point
 figure compares problem sizes only roughly.
 
-``--energy F``: after each case's solve without a budget, the same case is solved with
-``battery_budget = F x`` that lap's net battery energy (so the budget binds), in the same
-run and from the same QSS start; the row gains ``energy_wall_s`` and the ratio to the
-no-budget wall time (issue 5's goal: within 2x).
+``--energy-kj B``: after each case's solve without a budget, the same case is solved with
+``battery_budget = B`` kJ, in the same run (the energy problem is built untimed; its
+wall time includes the solve without budget that ``ocp.solve`` runs first as its start);
+the row gains ``energy_wall_s`` and its ratio to the first no-budget call (issue 5's goal:
+within 2x). ``--gearing FD MR`` replaces the car's own ratios (the ``fixed`` case's
+gearing): at the bundled gearing the 77 V motor has no torque above 8.5 m/s, so a budget
+hardly binds there; 1.951/1 is the QSS-optimal gearing of ``studies.energy``.
 
 The goal of issue 4 is <= 5 s wall at 1 m on one core: BLAS threads are limited to one
 here (Ipopt with MUMPS is single-threaded). The machine's load average is printed.
@@ -68,12 +71,16 @@ def _ipopt_time(prob, options) -> None:  # noqa: ANN001
 
 
 def run_case(case: str, ds: float, method: str, max_iter: int, recover: bool,
-             verbose: bool = False, energy: float | None = None) -> dict:
+             verbose: bool = False, energy_kj: float | None = None,
+             gearing: tuple[float, float] | None = None) -> dict:
     """Solve one benchmark case; return its row."""
     import hybridlap
     import ocp
 
     veh = hybridlap.load_vehicle("paper")
+    if gearing is not None:
+        veh = veh.with_({"driveline.final_drive": gearing[0],
+                         "driveline.motor_ratio": gearing[1]})
     track = hybridlap.load_track("paper_800m").resample(ds)
     tm = ocp.Radau(3) if method == "radau3" else ocp.Trapezoidal()
     options = ocp.SolverOptions(max_iter=max_iter, verbose=verbose)
@@ -94,8 +101,8 @@ def run_case(case: str, ds: float, method: str, max_iter: int, recover: bool,
                           options=options, recover=recover)
         rewall = time.perf_counter() - t0
     erow: dict = {}
-    if energy is not None and res.success:
-        budget = energy * float(res.stats["battery_net_j"])
+    if energy_kj is not None and res.success:
+        budget = 1e3 * energy_kj
         ocp.get_problem(veh, track.n, track.closed, tm, options, energy=True)  # build untimed
         t0 = time.perf_counter()
         eres = ocp.solve(veh, track, free=free, transcription=tm, width=True, ds=None,
@@ -103,7 +110,7 @@ def run_case(case: str, ds: float, method: str, max_iter: int, recover: bool,
         ewall = time.perf_counter() - t0
         erow = {"energy_budget_j": budget, "energy_success": bool(eres.success),
                 "energy_status": eres.status, "energy_wall_s": ewall,
-                "energy_iterations": eres.stats.get("iterations"),
+                "energy_iterations": eres.stats.get("iterations_total"),
                 "energy_lap_time_s": eres.lap_time if eres.success else None,
                 "energy_net_j": eres.stats.get("battery_net_j"),
                 "energy_ratio": ewall / wall}
@@ -156,7 +163,8 @@ def print_table(rows: list[dict]) -> None:
         if "energy_wall_s" in r:
             print(f"with budget {r['energy_budget_j'] / 1e3:.1f} kJ: {r['case']} "
                   f"ds={r['ds_m']:g} {r['transcription']}: {r['energy_wall_s']:.2f} s wall, "
-                  f"{_fmt(r['energy_iterations'], 'd')} iterations, lap "
+                  f"{_fmt(r['energy_iterations'], 'd')} iterations in all (its start "
+                  f"included), lap "
                   f"{_fmt(r['energy_lap_time_s'], '.3f')} s, net "
                   f"{_fmt(r['energy_net_j'] and r['energy_net_j'] / 1e3, '.1f')} kJ "
                   f"({r['energy_status']}); {r['energy_ratio']:.2f} x the solve without")
@@ -172,8 +180,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-iter", type=int, default=3000, help="Ipopt max_iter")
     p.add_argument("--recover", action="store_true", help="allow the documented recovery")
     p.add_argument("--verbose", action="store_true", help="Ipopt log")
-    p.add_argument("--energy", type=float, default=None, metavar="F",
-                   help="also solve each case with a battery budget of F x its net energy")
+    p.add_argument("--energy-kj", type=float, default=None, metavar="B",
+                   help="also solve each case with a battery budget of B kJ per lap")
+    p.add_argument("--gearing", type=float, nargs=2, default=None, metavar=("FD", "MR"),
+                   help="final drive and motor reduction instead of the car's own")
     p.add_argument("--json", default=None, metavar="FILE", help="write the rows as JSON")
     args = p.parse_args(argv)
     load = os.getloadavg()
@@ -184,7 +194,7 @@ def main(argv: list[str] | None = None) -> int:
         for ds in args.ds:
             for method in args.methods:
                 row = run_case(case, ds, method, args.max_iter, args.recover, args.verbose,
-                               args.energy)
+                               args.energy_kj, args.gearing)
                 rows.append(row)
                 print(f"  {case} ds={ds:g} {method}: {row['status']} in "
                       f"{row['wall_time_s']:.1f} s", flush=True)

@@ -6,17 +6,18 @@ vectorised over the mesh nodes (one ``Function.map`` per quantity) and every bud
 
 Formulation (SI inside, scaled to order one):
 
-* **Power.** At each node the motor's electrical power is ``P_e = a p + b y`` with
-  ``p = F_m v`` (W), ``a = (1/(eta_d eta_m) + eta_d eta_r) / 2``,
-  ``b = (1/(eta_d eta_m) - eta_d eta_r) / 2`` and ``y = sqrt(p^2 + eps^2)``
-  (:data:`EPS_P` = 10 W): :func:`hybridlap.energy.motor_electrical_power` with ``|p|``
-  smoothed, where the kink of ``max(p, 0)`` at ``p = 0`` would stall Ipopt. ``y >= |p|``,
-  so the optimiser's energy overstates the true one by at most ``b eps`` (about 2 W for
-  the bundled car, i.e. ~0.1 kJ per minute with the motor idle): the budget is met
-  conservatively, and the reported totals (:func:`hybridlap.energy.add_energy`, exact)
-  are at most the optimiser's own. (An epigraph variable ``y >= |p|`` instead took 2-3x
-  as many Ipopt iterations.) The terminal power
-  ``P_t = P_e + P_aux`` stays within the battery's limits
+* **Power.** The motor's wheel power ``p = F_m v`` (W) is split as ``p = p_d - p_r`` with
+  the regenerated part ``p_r = r m g v`` from a variable ``r >= 0`` (per ``m g``) and
+  ``p_d = p + p_r >= 0``; the electrical power is then linear in the two,
+  ``P_e = p_d / (eta_d eta_m) - eta_d eta_r p_r``
+  (:func:`hybridlap.energy.motor_electrical_power` without its kink at ``p = 0``). Any
+  ``r`` above ``max(-F_m, 0) / m g`` only overstates the energy, so the budget is met
+  conservatively, and a binding budget (or the tiny cost on ``r`` in the objective) puts
+  it at ``max(-F_m, 0)``: the reported totals (:func:`hybridlap.energy.add_energy`,
+  exact) are at most the optimiser's own. (Smoothing ``|p|`` as ``sqrt(p^2 + eps^2)``
+  instead, as before, took 1,796 Ipopt iterations against 202 at a 115 kJ budget on
+  ``paper_800m`` with width: the optimum sits on the kink at many nodes.) The terminal
+  power ``P_t = P_e + P_aux`` stays within the battery's limits
   (:func:`hybridlap.energy.terminal_limits`), and the store delivers
   ``P_b = V I(P_t)`` (:func:`hybridlap.energy.battery_power`).
 * **States.** Net battery energy ``E`` and fuel mass ``m_f`` since the start, on the
@@ -29,8 +30,7 @@ Formulation (SI inside, scaled to order one):
 * **No load-point shifting** (unless ``driveline.load_point_shifting``): the engine may
   not charge the battery through the motor while it drives. That is the complementarity
   ``e * max(-p, 0) = 0``, imposed on each interval's mean (the trapezoid's):
-  ``mean(e) mean(r) <= delta``, with ``r = (y - eps - p) / 2`` the smoothed
-  ``max(-p, 0)`` (0 at ``p = 0``) and ``delta`` a small parameter (:data:`LPS_DELTA`, in
+  ``mean(e) mean(p_r) <= delta``, with ``delta`` a small parameter (:data:`LPS_DELTA`, in
   units of 10 kW); the leak it allows is reported as ``stats["lps_energy_j"]``. Without
   it the optimiser would charge the battery with the engine wherever the engine runs at
   part load, and the budget would not bind at all. Imposed only at the nodes, it let the
@@ -48,6 +48,7 @@ import casadi as ca
 import numpy as np
 
 from hybridlap import energy as en
+from hybridlap.params import G
 from hybridlap.result import LapResult
 from hybridlap.track import Track
 
@@ -58,7 +59,6 @@ P_REF = 1.0e4  #: W, power scale
 F_REF = 0.01  #: kg, fuel-mass scale
 BIG = 1.0e20  #: an unlimited bound (Ipopt reads |bound| >= 1e19 as none)
 LPS_DELTA = 1.0e-5  #: relaxation of the no-load-point-shifting complementarity (-)
-EPS_P = 10.0  #: W, smoothing of |F_m v| in the battery power
 
 
 class EnergyBlock:
@@ -80,20 +80,27 @@ class EnergyBlock:
         m, n = prob.m, prob.n
         x, u = dis.x_nodes, dis.u_nodes
         v, fm, e = x[0, :], u[1, :], u[0, :]
-        # engine force at the nodes from the model's own outputs (no second model)
-        outs = prob.model.outputs.map(m)(x, u, ca.repmat(prob.p, 1, m), prob.P_kappa)
-        fe = outs[0]
-        # ---- battery power (|F_m v| smoothed)
+        # engine force at the nodes from the model (no second model); the transcription's
+        # own evaluation where it has one (a second B-spline call node tripled the Hessian)
+        if dis.fe_nodes is not None:
+            fe = dis.fe_nodes
+        else:
+            fe = prob.model.outputs.map(m)(x, u, ca.repmat(prob.p, 1, m), prob.P_kappa)[0]
+        # ---- battery power: wheel power split into driving and regenerated parts
         if veh.motor is not None:
             eta_d = veh.driveline.efficiency
             a1 = 1.0 / (eta_d * veh.motor.efficiency)
             a2 = eta_d * en.regen_efficiency(veh)
         else:
             a1 = a2 = 0.0
+        mg = prob.model.force_scale
+        rs = opti.variable(1, m)  # regenerated force per m g, >= max(-F_m, 0) / m g
+        opti.subject_to(ca.vec(rs) >= 0)
+        opti.subject_to(ca.vec(fm / mg + rs) >= 0)
         p = fm * v
-        y = ca.sqrt(p * p + EPS_P * EPS_P)  # >= |p|: conservative
+        p_r = rs * mg * v
         aux = veh.battery.aux_power if veh.battery is not None else 0.0
-        pt = 0.5 * (a1 + a2) * p + 0.5 * (a1 - a2) * y + aux
+        pt = a1 * (p + p_r) - a2 * p_r + aux
         p_dis, p_chg = en.terminal_limits(veh.battery)
         lo_t = -p_chg / P_REF if math.isfinite(p_chg) else -BIG
         hi_t = p_dis / P_REF if math.isfinite(p_dis) else BIG
@@ -106,7 +113,17 @@ class EnergyBlock:
             pb = V * 2.0 * pt / (V + ca.sqrt(ca.fmax(V * V - 4.0 * R * pt, 1e-4 * V * V)))
         else:
             pb = pt
-        # ---- fuel flow (kg/s)
+        # ---- states on the intervals (the transcription's own dt)
+        dE = 0.5 * (_this(pb, self.closed) + _next(pb, self.closed)) * dis.dt
+        Es = opti.variable(1, n + 1)
+        step = P_REF / float(prob.sx[0])  # J per metre at 10 kW and the reference speed
+        opti.subject_to(Es[0] == 0)
+        opti.subject_to(ca.vec((E_REF * (Es[1:] - Es[:-1]) - dE) / step) == 0)
+        self.P_elo = opti.parameter()
+        self.P_ehi = opti.parameter()
+        self.P_delta = opti.parameter()
+        opti.subject_to(opti.bounded(self.P_elo, Es[-1], self.P_ehi))
+        # ---- fuel flow (kg/s) and mass
         if veh.engine is not None:
             ff = fe * v / (veh.driveline.efficiency * veh.engine.thermal_efficiency
                            * veh.engine.fuel_lhv)
@@ -114,31 +131,23 @@ class EnergyBlock:
         else:
             ff = 0 * v
             lhv = 43e6
-        # ---- states on the intervals (the transcription's own dt)
-        dE = 0.5 * (_this(pb, self.closed) + _next(pb, self.closed)) * dis.dt
         dF = 0.5 * (_this(ff, self.closed) + _next(ff, self.closed)) * dis.dt
-        Es = opti.variable(1, n + 1)
         Fs = opti.variable(1, n + 1)
-        step = P_REF / float(prob.sx[0])  # J per metre at 10 kW and the reference speed
-        opti.subject_to(Es[0] == 0)
         opti.subject_to(Fs[0] == 0)
-        opti.subject_to(ca.vec((E_REF * (Es[1:] - Es[:-1]) - dE) / step) == 0)
         opti.subject_to(ca.vec((F_REF * (Fs[1:] - Fs[:-1]) - dF) / (step / lhv)) == 0)
-        self.P_elo = opti.parameter()
-        self.P_ehi = opti.parameter()
         self.P_fhi = opti.parameter()
-        self.P_delta = opti.parameter()
-        opti.subject_to(opti.bounded(self.P_elo, Es[-1], self.P_ehi))
         opti.subject_to(Fs[-1] <= self.P_fhi)
         if veh.motor is not None and not veh.driveline.load_point_shifting:
             # over each interval, not only at the nodes: the trapezoid averages the ends, so
             # an engine at one node and regeneration at the next would shift load unseen
-            r = 0.5 * (y - EPS_P - p)  # smoothed max(-p, 0), W
+            r = p_r
             e_i = 0.5 * (_this(e, self.closed) + _next(e, self.closed))
             r_i = 0.5 * (_this(r, self.closed) + _next(r, self.closed))
             opti.subject_to(ca.vec(e_i * r_i / P_REF) <= self.P_delta)
-        #: no term of its own in the objective (kept for OCPProblem's interface)
-        self.objective = 0
+        #: a tiny cost on the regeneration variable, so that it is ``max(-F_m, 0)`` where
+        #: no budget binds (below Ipopt's tolerance in the lap time)
+        self.objective = 1e-4 * ca.sum2(rs) / n
+        self.rs = rs
         self.Es, self.Fs = Es, Fs
         self.p_expr, self.pb_expr = p, pb
         self.opti = opti
@@ -192,6 +201,8 @@ class EnergyBlock:
             val = np.interp(s, ch["s"], ch[name])
             return np.append(val, st[total]) if self.closed else val
 
+        o.set_initial(self.rs, np.maximum(-u_nodes[1], 0.0).reshape(1, -1)
+                      / (self.vehicle.mass * G))
         E = cum("battery_energy", "battery_net_j")
         Fm = cum("fuel_mass", "fuel_mass_kg")
         n1 = self.Es.shape[1]

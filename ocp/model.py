@@ -40,9 +40,10 @@ class LapModel:
     Attributes
     ----------
     ode : casadi.Function
-        ``(x, u, p, kappa) -> (dx/ds, dphi/ds, sdot, g)`` where ``phi = (v^2/2, n, xi)``,
-        ``sdot = ds/dt`` (m/s) and ``g`` are the path constraints (``<= 0``, scaled to
-        order one), see :data:`PATH_NAMES`.
+        ``(x, u, p, kappa) -> (dx/ds, dphi/ds, sdot, g, F_e)`` where
+        ``phi = (v^2/2, n, xi)``, ``sdot = ds/dt`` (m/s), ``g`` are the path constraints
+        (``<= 0``, scaled to order one, see :data:`PATH_NAMES`) and ``F_e`` is the engine
+        force (N), for the energy block where the ODE is evaluated at the nodes.
     outputs : casadi.Function
         ``(x, u, p, kappa) -> (F_e, F_x, F_y, ellipse, ax)`` for reporting.
     """
@@ -98,8 +99,8 @@ def build_model(veh: Vehicle) -> LapModel:
         g_regen = -fm / mg
         g_speed = 0 * v
     g = ca.vertcat(ellipse - 1, g_drive, g_regen, g_speed)
-    ode = ca.Function("lap_ode", [x, u, p, kappa], [dx, dphi, sdot, g],
-                      ["x", "u", "p", "kappa"], ["dx", "dphi", "sdot", "g"])
+    ode = ca.Function("lap_ode", [x, u, p, kappa], [dx, dphi, sdot, g, fe],
+                      ["x", "u", "p", "kappa"], ["dx", "dphi", "sdot", "g", "fe"])
     outputs = ca.Function("lap_out", [x, u, p, kappa], [fe, fx, fy, ellipse, ax],
                           ["x", "u", "p", "kappa"], ["fe", "fx", "fy", "ellipse", "ax"])
     return LapModel(veh, ode, outputs, mg)

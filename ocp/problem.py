@@ -156,11 +156,12 @@ class OCPProblem:
         reg = w * (ca.sumsqr(du[0, :]) + ca.sumsqr(du[1, :] / mg) + ca.sumsqr(du[2, :] / mg)
                    + ca.sumsqr(du[3, :] / 0.05)) / self.n + 1e-4 * ca.sum2(
             dis.u_nodes[2, :] / mg) / self.n
-        if veh.motor is not None and not veh.driveline.load_point_shifting:
+        if veh.motor is not None and not veh.driveline.load_point_shifting and not energy:
             # where the split does not change the lap (e.g. held at a speed limit), prefer
             # the motor idle while the engine drives: no charging through the engine
             # (1e-4 sat below Ipopt's tolerance: 107 kJ per lap still shifted at the bundled
-            # gearing; 1e-2 leaves 13 kJ and no visible change of the lap time)
+            # gearing; 1e-2 leaves 13 kJ and no visible change of the lap time). The
+            # energy block forbids it outright, and there this term only cost iterations.
             reg = reg + 1e-2 * ca.sum2(dis.u_nodes[0, :] * (dis.u_nodes[1, :] / mg) ** 2) / self.n
         self.energy: EnergyBlock | None = None
         if energy:  # battery and fuel states, budgets as parameters (ocp.budget)

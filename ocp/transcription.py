@@ -36,6 +36,7 @@ class Discretised:
     dt: Any  # (1, N) time per interval (s)
     variables: list[tuple[Any, str]] = field(default_factory=list)  # (var, kind)
     set_guess: Any = None  # callable(opti, x_nodes (3,M), u_nodes (4,M)) in scaled units
+    fe_nodes: Any = None  # (1, M) engine force at the nodes, if the ODE is evaluated there
 
 
 class Transcription:
@@ -52,7 +53,7 @@ class Transcription:
         opti : casadi.Opti
             The problem under construction.
         ode : casadi.Function
-            The model ODE ``(x, u, p, kappa) -> (dx, dphi, sdot, g)``.
+            The model ODE ``(x, u, p, kappa) -> (dx, dphi, sdot, g, F_e)``.
         n_intervals : int
             Number of mesh intervals ``N``.
         closed : bool
@@ -105,7 +106,7 @@ class Trapezoidal(Transcription):
         x = ca.diag(sx) @ xs
         u = ca.diag(su) @ us
         f = ode.map(m)
-        _, dphi, sdot, g = f(x, u, ca.repmat(p, 1, m), kappa)
+        _, dphi, sdot, g, fe = f(x, u, ca.repmat(p, 1, m), kappa)
         phi = ca.vertcat(0.5 * x[0, :] ** 2, x[1, :], x[2, :])
         d = _next(phi, closed) - _this(phi, closed) - 0.5 * ca.repmat(h, 3, 1) * (
             _this(dphi, closed) + _next(dphi, closed))
@@ -118,7 +119,7 @@ class Trapezoidal(Transcription):
             o.set_initial(us, ug / su[:, None])
 
         return Discretised(x, u, x, u, g, kappa, wl, wr, dt,
-                           [(xs, "x"), (us, "u")], set_guess)
+                           [(xs, "x"), (us, "u")], set_guess, fe)
 
 
 class Radau(Transcription):
@@ -175,7 +176,7 @@ class Radau(Transcription):
                for j in range(d)]
         f = ode.map(n * d)
         xall, uall, kall = ca.horzcat(*xc), ca.horzcat(*uc), ca.horzcat(*kc)
-        dx, _, sdot, g = f(xall, uall, ca.repmat(p, 1, n * d), kall)
+        dx, _, sdot, g, _ = f(xall, uall, ca.repmat(p, 1, n * d), kall)
         x0 = _this(x, closed)
         scale = ca.DM(1.0 / sx)
         for j in range(1, d + 1):

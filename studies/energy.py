@@ -324,24 +324,24 @@ def run(veh: Vehicle, track: Track, budgets_j: Sequence[float] | None = None,
 
 
 def _ocp_lap(study: Study, car: Vehicle, track: Track, b: float, width: bool) -> LapResult:
-    """Solve the OCP at budget ``b`` from the best rule's lap, then from other starts.
+    """Solve the OCP at budget ``b`` from two starts and keep the faster lap.
 
-    The energy NLP has local minima (where to boost is combinatorial). If the lap from the
-    best rule's start is slower than that rule, the OCP is solved again from the plain QSS
-    start and from the OCP lap without budget, and the fastest successful lap is kept;
-    ``stats["ocp_start"]`` says which start gave it and ``stats["ocp_starts"]`` lists all.
+    The energy NLP has local minima (where to boost is combinatorial): the OCP is solved
+    from the best rule's lap and from the OCP lap without budget (which found the faster
+    lap at 115 kJ: 47.847 against 47.894 s), and, if both are slower than that rule, from
+    the plain QSS start; ``stats["ocp_start"]`` says which start gave the lap kept and
+    ``stats["ocp_starts"]`` lists all.
     """
     import ocp
 
     kw = dict(width=width, ds=None, battery_budget=None if math.isinf(b) else b)
     best = _best_rule(study, b)
-    res = ocp.solve(car, track, warm_start=best, **kw)
-    laps = [("best_rule", res)]
-    if best is not None and (not res.success or res.lap_time > best.lap_time):
-        for name, guess in (("qss", None), ("ocp_no_budget", study.ocp_free)):
-            if name == "ocp_no_budget" and (guess is None or not guess.success):
-                continue
-            laps.append((name, ocp.solve(car, track, warm_start=guess, **kw)))
+    laps = [("best_rule", ocp.solve(car, track, warm_start=best, **kw))]
+    if math.isfinite(b) and study.ocp_free is not None and study.ocp_free.success:
+        laps.append(("ocp_no_budget", ocp.solve(car, track, warm_start=study.ocp_free, **kw)))
+    if best is not None and not any(r.success and r.lap_time <= best.lap_time
+                                    for _, r in laps):
+        laps.append(("qss", ocp.solve(car, track, warm_start=qss.solve(car, track), **kw)))
     ok = [(n, r) for n, r in laps if r.success]
     name, out = min(ok, key=lambda x: x[1].lap_time) if ok else laps[0]
     out.stats["ocp_start"] = name
