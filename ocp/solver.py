@@ -117,7 +117,8 @@ def _check_budgets(vehicle: Vehicle, battery_budget: float | None, charge_sustai
 
 
 def budget_screen(vehicle: Vehicle, battery_budget: float | None, charge_sustaining: bool,
-                  fuel_budget: float | None) -> str | None:
+                  fuel_budget: float | None, length: float | None = None,
+                  ratios: tuple[float, float] | None = None, v0: float = 0.0) -> str | None:
     """Return why no lap can meet the budgets, where that is certain up front (else None).
 
     Certain bounds only (anything else is left to Ipopt):
@@ -128,7 +129,10 @@ def budget_screen(vehicle: Vehicle, battery_budget: float | None, charge_sustain
       battery, so the net is at least the auxiliary load times the lap time: a negative
       budget is infeasible, and so is a zero (or charge-sustaining) one with an
       auxiliary load;
-    * a car without a motor needs fuel: a zero fuel budget is infeasible.
+    * a car without a motor needs fuel: a zero fuel budget is infeasible;
+    * without load-point shifting only braking charges the battery, and a lap of the
+      given ``length`` can brake back at most :func:`hybridlap.energy.regen_bound`: a
+      budget below minus that is infeasible.
 
     Parameters
     ----------
@@ -140,6 +144,13 @@ def budget_screen(vehicle: Vehicle, battery_budget: float | None, charge_sustain
         Net battery energy 0.
     fuel_budget : float or None
         Cap on the lap's fuel (kg).
+    length : float, optional
+        Lap length (m), for the regeneration bound (skipped without it).
+    ratios : (float, float), optional
+        Fixed final drive and motor reduction; ``None``: free (the bound then holds for
+        any ratio).
+    v0 : float
+        Start speed of an open lap (m/s).
     """
     b = 0.0 if charge_sustaining else battery_budget
     what = "a charge-sustaining lap" if charge_sustaining else (
@@ -156,6 +167,15 @@ def budget_screen(vehicle: Vehicle, battery_budget: float | None, charge_sustain
             return (f"{what} is infeasible: with {why} nothing charges the battery, so the "
                     f"lap's net energy is at least the auxiliary load ({aux:g} W) times the "
                     "lap time" + (" (> 0)" if aux > 0 else " (>= 0)"))
+        if regen and length is not None and b < 0:
+            fd, mr = ratios if ratios is not None else (None, None)
+            most = en.regen_bound(vehicle, length, fd, mr, v0)
+            if b < -most:
+                return (f"{what} is infeasible: without load-point shifting only braking "
+                        f"charges the battery, and braking on this {length:.0f} m lap can "
+                        f"put at most {most / 1e3:.1f} kJ into it "
+                        "(hybridlap.energy.regen_bound: the largest engine and regeneration "
+                        "forces, drag ignored)")
     if fuel_budget is not None and fuel_budget <= 0 and vehicle.motor is None \
             and vehicle.engine is not None:
         return "a zero fuel budget is infeasible: the car has no motor to drive without fuel"
@@ -287,7 +307,10 @@ def solve(vehicle: Vehicle, track: Track, free: tuple[str, ...] | list[str] = ()
                      vehicle, track)
     qstart = "flying" if track.closed else "standing"
     if energy:
-        why = budget_screen(vehicle, battery_budget, charge_sustaining, fuel_budget)
+        fixed = None if free else (vehicle.driveline.final_drive,
+                                   vehicle.driveline.motor_ratio)
+        why = budget_screen(vehicle, battery_budget, charge_sustaining, fuel_budget,
+                            track.length, fixed, 0.0 if v0 is None else float(v0))
         if why is not None:
             return _fail(INFEASIBLE, why, vehicle, track, **_budget_stats(budgets),
                          screened=True)

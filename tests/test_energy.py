@@ -323,6 +323,29 @@ def _plain_lap_boost():
     return ns["lap_boost"]
 
 
+def test_regen_bound_cases_and_scaling(p800):
+    """The certain bound on what braking can put into the battery per lap."""
+    veh = _car()
+    assert en.regen_bound(_car(**{"driveline.regen": False}), 800.0) == 0.0
+    assert en.regen_bound(_without_motor(veh), 800.0) == 0.0
+    assert en.regen_bound(_car(**{"driveline.load_point_shifting": True}), 800.0) == math.inf
+    fd, mr = GEARING.values()
+    b = en.regen_bound(veh, 800.0, fd, mr)
+    assert 0 < b < math.inf
+    assert en.regen_bound(veh, 1600.0, fd, mr) == pytest.approx(2 * b, rel=1e-12)
+    # an open lap may also brake its start speed's kinetic energy
+    eta = veh.driveline.efficiency * en.regen_efficiency(veh)
+    assert en.regen_bound(veh, 800.0, fd, mr, v0=10.0) - b == pytest.approx(
+        eta * 0.5 * veh.mass * 100.0, rel=1e-9)
+    # free ratios (the tyre's limit) bound every fixed gearing
+    assert en.regen_bound(veh, 800.0) >= b
+    # and it does bound a real lap's regeneration: the rules' no-boost lap
+    q = st.solve_budget(veh, p800, -1e9, strategy="zone_share")
+    assert q.status == "budget_infeasible"
+    lap = qss.solve(veh, p800)
+    assert lap.stats["battery_regen_j"] < b
+
+
 # ----------------------------------------------------------------------- OCP
 def test_ocp_budget_screen_and_bad_input(p800):
     """Budgets no lap can meet are reported up front (no Ipopt run), bad ones rejected."""
@@ -337,6 +360,8 @@ def test_ocp_budget_screen_and_bad_input(p800):
              (aux, dict(charge_sustaining=True), "auxiliary load"),
              (aux, dict(battery_budget=0.0), "auxiliary load"),
              (veh, dict(battery_budget=-1.01 * usable), "usable window"),
+             (veh, dict(battery_budget=-1.01 * en.regen_bound(veh, p800.length, 2.0, 1.0)),
+              "regen_bound"),
              (_without_motor(veh), dict(fuel_budget=0.0), "no motor")]
     for car, kw, words in cases:
         res = ocp.solve(car, p800, width=False, ds=4.0, **kw)
@@ -346,6 +371,10 @@ def test_ocp_budget_screen_and_bad_input(p800):
     # feasible edge cases pass the screen
     assert budget_screen(off, 0.0, False, None) is None
     assert budget_screen(veh, -0.5 * usable, False, None) is None
+    most = en.regen_bound(veh, p800.length, 2.0, 1.0)
+    assert budget_screen(veh, -0.99 * most, False, None, p800.length, (2.0, 1.0)) is None
+    assert "regen_bound" in budget_screen(veh, -1.01 * most, False, None, p800.length,
+                                          (2.0, 1.0))
     with pytest.raises(InputError, match="not both"):
         ocp.solve(veh, p800, battery_budget=1e3, charge_sustaining=True)
     with pytest.raises(InputError, match="fuel budget"):
@@ -435,8 +464,8 @@ def test_ocp_more_budgets_beat_the_rules(p800, kw):
     assert res.success, res.message
     assert res.stats["battery_net_j"] <= b + 1.0
     if kw.get("charge_sustaining"):
-        # the optimiser holds its own (conservative, smoothed) energy at 0: the true net
-        # is at most that, by ~2 W over the lap
+        # the optimiser holds its own (conservative) energy at 0: the true net is at
+        # most that
         assert res.stats["battery_net_j"] == pytest.approx(0.0, abs=200.0)
     tr = _centreline(p800, 2.0, veh)
     for s in st.STRATEGIES:

@@ -175,6 +175,62 @@ def usable_energy(bat: Battery | None) -> float:
     return bat.capacity * (bat.soc_max - bat.soc_min)
 
 
+def regen_bound(veh: Vehicle, length: float, fd: float | None = None, mr: float | None = None,
+                v0: float = 0.0) -> float:
+    """Upper bound on the energy (J) one lap can put into the battery by regeneration.
+
+    Without load-point shifting only braking charges the battery, and only the kinetic
+    energy the drive gave the car can be braked: over a lap of length ``L`` the engine
+    drives on a part ``L_e`` and the motor regenerates on a part ``L_r`` (never both),
+    ``L_e + L_r <= L``, so the braked work is at most ``min(F_e L_e, F_r L_r) <= L F_e
+    F_r / (F_e + F_r)``, with ``F_e`` and ``F_r`` the largest engine and regeneration
+    forces (each capped by the tyre, ``mu_x F_z``) at any speed the car can reach. Motor
+    boost cannot help: braking it back returns less than it cost. Drag, rolling, the
+    friction brakes and the battery's internal loss only lower the true figure, as does
+    the need to corner, so the bound is certain but loose.
+
+    Parameters
+    ----------
+    veh : Vehicle
+        The car.
+    length : float
+        Lap length (m).
+    fd, mr : float, optional
+        Final drive and motor reduction; ``None`` for either: any ratio (the forces are
+        then the tyre's limit).
+    v0 : float
+        Start speed of an open lap (m/s): its kinetic energy may be braked as well.
+
+    Returns
+    -------
+    float
+        J, >= 0; 0 without a motor or with regeneration off, ``inf`` with load-point
+        shifting allowed or where no top speed bounds the car.
+    """
+    if veh.motor is None or not veh.driveline.regen:
+        return 0.0
+    if veh.driveline.load_point_shifting:
+        return math.inf
+    # the fastest the car can go: where even the tyre's limit no longer beats resistance
+    v = np.linspace(0.0, 150.0, 15001)
+    tyre = veh.tyre.mu_x * ph.normal_load(v, veh)
+    over = np.nonzero(tyre <= ph.resistance(v, veh))[0]
+    if over.size == 0:
+        return math.inf
+    vmax = max(float(v[over[0]]), float(v0))
+    v = v[v <= vmax]
+    tyre = tyre[: v.size]
+    if fd is None or mr is None:
+        f_e = f_r = float(np.max(tyre))
+    else:
+        f_e = float(np.max(np.minimum(ph.engine_force_max(v, fd, veh), tyre)))
+        f_r = float(np.max(np.minimum(ph.regen_force_max(v, fd, mr, veh), tyre)))
+    if f_e + f_r <= 0:
+        return 0.0
+    eta = veh.driveline.efficiency * regen_efficiency(veh)
+    return eta * (length * f_e * f_r / (f_e + f_r) + 0.5 * veh.mass * v0**2)
+
+
 def fuel_power(f_engine: Any, v: Any, veh: Vehicle) -> Any:
     """Fuel power (W) for engine wheel force ``f_engine`` (N) at ``v`` (m/s)."""
     return ph.engine_fuel_power(f_engine, v, veh)
