@@ -47,6 +47,7 @@ import numpy as np
 import hybridlap
 import qss
 from hybridlap import InputError, LapResult, Track, Vehicle
+from hybridlap import energy as en
 from hybridlap.cli import finite_number, positive_number
 from qss import strategies as st
 
@@ -178,6 +179,12 @@ class Study:
     ocp_width: bool = False
     ocp_ds: float = DEFAULT_OCP_DS
     timings: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def regen_bound_j(self) -> float:
+        """:func:`hybridlap.energy.regen_bound` at the study's gearing (J)."""
+        d = self.vehicle.driveline
+        return en.regen_bound(self.vehicle, self.track.length, d.final_drive, d.motor_ratio)
 
     def row(self, method: str, budget_j: float) -> Row | None:
         """Return the row of a method at a budget."""
@@ -658,11 +665,17 @@ def write_report(study: Study, out: Path, paths: dict[str, Path]) -> Path:
     L.append("")
     L.append("## Infeasible budgets\n")
     L.append("The rules cannot net less than their no-boost lap regenerates. The OCP can "
-             "drive another lap (brake more, regenerate more) and so is reported as it "
-             "comes; budgets no lap can meet (below the usable window, or negative or "
-             "charge-sustaining without regeneration) are found before Ipopt runs "
-             "(`ocp.solver.budget_screen`), and Ipopt's own infeasibility status is "
-             "reported as `budget_infeasible`.\n")
+             "drive another lap (brake more, regenerate more): for it, *what regeneration "
+             "alone can supply* is the most that braking can recover on any lap, and a "
+             "lap that meets a budget above that is a real lap, reported as one. Budgets "
+             "no lap can meet are found before Ipopt runs where that is certain "
+             "(`ocp.solver.budget_screen`: below the usable window; negative or "
+             "charge-sustaining without regeneration; below minus "
+             "`hybridlap.energy.regen_bound`, the most braking can put into the battery "
+             f"on this lap, here {study.regen_bound_j / 1e3:.0f} kJ, a loose bound), and "
+             "Ipopt's own infeasibility status is reported as `budget_infeasible`; any "
+             "other Ipopt failure with a budget is a failure that says the budget may be "
+             "infeasible, never a lap time.\n")
     for r in study.infeasible:
         res = r.result
         what = "charge-sustaining" if res.stats.get("charge_sustaining") else \
@@ -694,9 +707,8 @@ def write_report(study: Study, out: Path, paths: dict[str, Path]) -> Path:
                      "depend on the machine's load.")
         multi = [r for r in ocp_rows if ";" in str(r.result.stats.get("ocp_starts", ""))]
         if multi:
-            L.append("- Budgets where the best rule's start led the OCP to a slower local "
-                     "minimum than the rule, and other starts were tried (the fastest is "
-                     "kept): " + "; ".join(
+            L.append("- Laps from each start (the energy NLP has local minima; the fastest "
+                     "is kept): " + "; ".join(
                          f"{r.budget_j / 1e3:g} kJ ({r.result.stats['ocp_starts']}; kept "
                          f"{r.result.stats['ocp_start']})" for r in multi) + ".")
         L.append("")
@@ -716,9 +728,9 @@ def write_report(study: Study, out: Path, paths: dict[str, Path]) -> Path:
              "`opti.parameter`, so all budgets share one built problem. No load-point "
              "shifting is imposed over each interval (`ocp.budget`), so odd-even chatter "
              "cannot shift load either (`lps_kj` in `laps.csv`: what leaks through the "
-             "relaxation). Warm start: the best rule's lap at the same budget; where that "
-             "ends slower than the rule, the plain QSS lap and the OCP lap without budget "
-             "are tried too and the fastest is kept.")
+             "relaxation). Starts: the best rule's lap at the same budget and the OCP "
+             "lap without budget, both solved, the faster kept; if both end slower than "
+             "the rule, the plain QSS lap too.")
     path = out / REPORT
     path.write_text("\n".join(L) + "\n", encoding="utf-8")
     return path

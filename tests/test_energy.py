@@ -483,3 +483,68 @@ def test_ocp_fuel_budget_too_small_is_not_a_lap(p800):
                     recover=False)
     assert not res.success and math.isnan(res.lap_time)
     assert "budget" in res.message
+
+
+# ----------------------------------------------------------------------- the study
+def _study_rows(out) -> list[dict]:
+    import csv
+
+    with open(out / "laps.csv", newline="", encoding="utf-8") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _check_rules(rows: list[dict]) -> None:
+    finite = [r for r in rows if r["method"] != "ocp" and r["budget_kj"] != "inf"
+              and float(r["budget_kj"]) >= 0]
+    assert finite
+    for r in finite:  # every rule meets its budget, to 1 J
+        assert r["success"] == "True", r
+        assert float(r["battery_net_kj"]) <= float(r["budget_kj"]) + 1e-3, r
+    bad = [r for r in rows if r["method"] != "ocp" and r["budget_kj"] != "inf"
+           and float(r["budget_kj"]) < 0]
+    assert bad and all(r["status"] == "budget_infeasible" and r["lap_time_s"] == ""
+                       for r in bad)
+
+
+def test_energy_study_rules_only_writes_everything(tmp_path):
+    from studies import energy as study
+
+    out = tmp_path / "e"
+    assert study.main(["--quick", "--no-ocp", "--quiet", "--out", str(out)]) == 0
+    for name in ("lap_time_vs_budget.png", "energy_map.png", "speed_energy_vs_distance.png",
+                 "laps.csv", "report.md"):
+        assert (out / name).stat().st_size > 0, name
+    rows = _study_rows(out)
+    _check_rules(rows)
+    unl = {r["lap_time_s"] for r in rows if r["budget_kj"] == "inf"}
+    assert len(unl) == 1  # every rule's unlimited lap is the lap without budget
+    assert "regen_bound" in (out / "report.md").read_text(encoding="utf-8")
+
+
+def test_energy_study_bad_arguments(capsys, tmp_path):
+    from studies import energy as study
+
+    assert study.main(["--budgets-kj", "10,abc", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("python -m studies.energy: error:") and "\n" not in err
+    assert study.main(["--track", "no_such_track", "--out", str(tmp_path)]) == 2
+
+
+@pytest.mark.slow
+def test_energy_study_ocp_beats_every_rule(tmp_path):
+    """The study's claim: at every binding budget the OCP is no slower than any rule."""
+    from studies import energy as study
+
+    out = tmp_path / "e"
+    assert study.main(["--quick", "--quiet", "--out", str(out)]) == 0
+    rows = _study_rows(out)
+    _check_rules(rows)
+    budgets = sorted({float(r["budget_kj"]) for r in rows
+                      if r["budget_kj"] != "inf" and float(r["budget_kj"]) >= 0})
+    for b in budgets:
+        at = [r for r in rows if r["budget_kj"] != "inf" and float(r["budget_kj"]) == b]
+        o = [r for r in at if r["method"] == "ocp" and r["success"] == "True"]
+        assert o, f"no OCP lap at {b} kJ"
+        assert float(o[0]["battery_net_kj"]) <= b + 1e-3
+        rules = [float(r["lap_time_s"]) for r in at if r["method"] != "ocp"]
+        assert float(o[0]["lap_time_s"]) <= min(rules), (b, o[0]["lap_time_s"], rules)
