@@ -41,6 +41,10 @@ class SolverOptions:
     can climb to 1 and drift to a crawling lap that never converges (seen at final drive
     3.5, motor reduction 3 on ``paper_800m``). ``expand`` turns the NLP into SX
     (the engine B-spline stays one call node): about 4x faster Ipopt iterations.
+    ``mumps_pivot_order`` is MUMPS's fill-reducing ordering: 0 (AMD) against MUMPS's
+    automatic choice (7) took 1.7 s instead of 2.7 s for the same 33 iterations on
+    ``paper_800m`` at 1 m, and 21 s instead of 25 s for a budgeted solve (the KKT
+    matrix is banded; METIS, PORD and QAMD were no faster than the automatic choice).
     """
 
     max_iter: int = 3000
@@ -50,6 +54,7 @@ class SolverOptions:
     mu_max: float = 1e-3
     expand: bool = True
     smoothing: float = 1e-6
+    mumps_pivot_order: int = 0
     verbose: bool = False
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -61,6 +66,7 @@ class SolverOptions:
             "ipopt.acceptable_tol": self.acceptable_tol,
             "ipopt.mu_strategy": self.mu_strategy,
             "ipopt.mu_max": self.mu_max,
+            "ipopt.mumps_pivot_order": int(self.mumps_pivot_order),
             "ipopt.print_level": 5 if self.verbose else 0,
             "ipopt.sb": "yes",
             "print_time": bool(self.verbose),
