@@ -131,8 +131,10 @@ def budget_screen(vehicle: Vehicle, battery_budget: float | None, charge_sustain
       auxiliary load;
     * a car without a motor needs fuel: a zero fuel budget is infeasible;
     * without load-point shifting only braking charges the battery, and a lap of the
-      given ``length`` can brake back at most :func:`hybridlap.energy.regen_bound`: a
-      budget below minus that is infeasible.
+      given ``length`` can brake back at most :func:`hybridlap.energy.regen_bound`, while
+      the auxiliary load draws for at least ``length / speed_bound``: a budget below
+      the difference is infeasible (so is a charge-sustaining lap whose regeneration
+      cannot cover the load).
 
     Parameters
     ----------
@@ -167,15 +169,21 @@ def budget_screen(vehicle: Vehicle, battery_budget: float | None, charge_sustain
             return (f"{what} is infeasible: with {why} nothing charges the battery, so the "
                     f"lap's net energy is at least the auxiliary load ({aux:g} W) times the "
                     "lap time" + (" (> 0)" if aux > 0 else " (>= 0)"))
-        if regen and length is not None and b < 0:
+        if regen and length is not None and (b < 0 or aux > 0):
             fd, mr = ratios if ratios is not None else (None, None)
             most = en.regen_bound(vehicle, length, fd, mr, v0)
-            if b < -most:
+            # the auxiliary load runs for at least the lap at the car's speed bound
+            vmax = en.speed_bound(vehicle)
+            least = aux * length / vmax if aux > 0 and math.isfinite(vmax) else 0.0
+            if b < least - most:
                 return (f"{what} is infeasible: without load-point shifting only braking "
                         f"charges the battery, and braking on this {length:.0f} m lap can "
                         f"put at most {most / 1e3:.1f} kJ into it "
                         "(hybridlap.energy.regen_bound: the largest engine and regeneration "
-                        "forces, drag ignored)")
+                        "forces, drag ignored)"
+                        + (f", while the auxiliary load ({aux:g} W) takes at least "
+                           f"{least / 1e3:.1f} kJ in the shortest possible lap"
+                           if least > 0 else ""))
     if fuel_budget is not None and fuel_budget <= 0 and vehicle.motor is None \
             and vehicle.engine is not None:
         return "a zero fuel budget is infeasible: the car has no motor to drive without fuel"

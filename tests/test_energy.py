@@ -362,6 +362,9 @@ def test_ocp_budget_screen_and_bad_input(p800):
              (veh, dict(battery_budget=-1.01 * usable), "usable window"),
              (veh, dict(battery_budget=-1.01 * en.regen_bound(veh, p800.length, 2.0, 1.0)),
               "regen_bound"),
+             # regeneration on, but an auxiliary load no braking can cover
+             (_car(**{"battery.aux_power": 2e5}), dict(charge_sustaining=True),
+              "auxiliary load"),
              (_without_motor(veh), dict(fuel_budget=0.0), "no motor")]
     for car, kw, words in cases:
         res = ocp.solve(car, p800, width=False, ds=4.0, **kw)
@@ -435,6 +438,19 @@ def test_ocp_unlimited_budget_is_the_lap_without_budget(p800):
     # (the energy is not unique: where grip limits the car, any engine/motor split gives
     # the same lap; the two problems break that tie differently)
     assert e.stats["battery_net_j"] > 0
+
+
+def test_ocp_zero_budget_without_regen_is_the_engine_only_lap(p800):
+    """Nothing can charge the battery, so a 0 kJ budget leaves the motor unused."""
+    import ocp
+
+    veh = _car(**{"driveline.regen": False})
+    res = ocp.solve(veh, p800, width=False, ds=4.0, battery_budget=0.0)
+    eo = ocp.solve(_without_motor(veh), p800, width=False, ds=4.0)
+    assert res.success and eo.success, (res.message, eo.message)
+    assert res.lap_time == pytest.approx(eo.lap_time, rel=1e-4)
+    assert res.stats["battery_used_j"] < 1.0 and res.stats["battery_regen_j"] < 1.0  # J
+    assert res.stats["fuel_mass_kg"] == pytest.approx(eo.stats["fuel_mass_kg"], rel=1e-3)
 
 
 @pytest.mark.slow

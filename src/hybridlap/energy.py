@@ -175,6 +175,17 @@ def usable_energy(bat: Battery | None) -> float:
     return bat.capacity * (bat.soc_max - bat.soc_min)
 
 
+def speed_bound(veh: Vehicle) -> float:
+    """Speed (m/s) no gearing can take the car beyond (``inf`` if there is none).
+
+    Where even the tyre's longitudinal limit ``mu_x F_z`` no longer exceeds drag and
+    rolling resistance (never, e.g., with downforce growing faster than drag).
+    """
+    v = np.linspace(0.0, 150.0, 15001)
+    over = np.nonzero(veh.tyre.mu_x * ph.normal_load(v, veh) <= ph.resistance(v, veh))[0]
+    return float(v[over[0]]) if over.size else math.inf
+
+
 def regen_bound(veh: Vehicle, length: float, fd: float | None = None, mr: float | None = None,
                 v0: float = 0.0) -> float:
     """Upper bound on the energy (J) one lap can put into the battery by regeneration.
@@ -211,15 +222,11 @@ def regen_bound(veh: Vehicle, length: float, fd: float | None = None, mr: float 
         return 0.0
     if veh.driveline.load_point_shifting:
         return math.inf
-    # the fastest the car can go: where even the tyre's limit no longer beats resistance
-    v = np.linspace(0.0, 150.0, 15001)
-    tyre = veh.tyre.mu_x * ph.normal_load(v, veh)
-    over = np.nonzero(tyre <= ph.resistance(v, veh))[0]
-    if over.size == 0:
+    vmax = max(speed_bound(veh), float(v0))
+    if not math.isfinite(vmax):
         return math.inf
-    vmax = max(float(v[over[0]]), float(v0))
-    v = v[v <= vmax]
-    tyre = tyre[: v.size]
+    v = np.linspace(0.0, vmax, 15001)
+    tyre = veh.tyre.mu_x * ph.normal_load(v, veh)
     if fd is None or mr is None:
         f_e = f_r = float(np.max(tyre))
     else:
