@@ -41,10 +41,12 @@ class SolverOptions:
     can climb to 1 and drift to a crawling lap that never converges (seen at final drive
     3.5, motor reduction 3 on ``paper_800m``). ``expand`` turns the NLP into SX
     (the engine B-spline stays one call node): about 4x faster Ipopt iterations.
-    ``mumps_pivot_order`` is MUMPS's fill-reducing ordering: 0 (AMD) against MUMPS's
-    automatic choice (7) took 1.7 s instead of 2.7 s for the same 33 iterations on
-    ``paper_800m`` at 1 m, and 21 s instead of 25 s for a budgeted solve (the KKT
-    matrix is banded; METIS, PORD and QAMD were no faster than the automatic choice).
+    ``mumps_pivot_order`` is MUMPS's fill-reducing ordering, left at its automatic
+    choice (7). AMD (0) made each iteration faster (1.7 s instead of 2.7 s for the same 33
+    iterations on ``paper_800m`` at 1 m; 21 s instead of 25 s for a budgeted solve) but
+    ended more solves at Ipopt's acceptable level instead of its tolerance (in
+    ``studies.gear_opt``, 4 of its OCP solves against 2, one of them a joint optimum 4e-6
+    slower than a lap it must not exceed), so it is an option, not the default.
     """
 
     max_iter: int = 3000
@@ -54,7 +56,7 @@ class SolverOptions:
     mu_max: float = 1e-3
     expand: bool = True
     smoothing: float = 1e-6
-    mumps_pivot_order: int = 0
+    mumps_pivot_order: int = 7
     verbose: bool = False
     extra: dict[str, Any] = field(default_factory=dict)
 
