@@ -48,7 +48,6 @@ import casadi as ca
 import numpy as np
 
 from hybridlap import energy as en
-from hybridlap.params import G
 from hybridlap.result import LapResult
 from hybridlap.track import Track
 
@@ -93,7 +92,7 @@ class EnergyBlock:
             a2 = eta_d * en.regen_efficiency(veh)
         else:
             a1 = a2 = 0.0
-        mg = prob.model.force_scale
+        mg = self.mg = prob.model.force_scale
         rs = opti.variable(1, m)  # regenerated force per m g, >= max(-F_m, 0) / m g
         opti.subject_to(ca.vec(rs) >= 0)
         opti.subject_to(ca.vec(fm / mg + rs) >= 0)
@@ -140,9 +139,8 @@ class EnergyBlock:
         if veh.motor is not None and not veh.driveline.load_point_shifting:
             # over each interval, not only at the nodes: the trapezoid averages the ends, so
             # an engine at one node and regeneration at the next would shift load unseen
-            r = p_r
             e_i = 0.5 * (_this(e, self.closed) + _next(e, self.closed))
-            r_i = 0.5 * (_this(r, self.closed) + _next(r, self.closed))
+            r_i = 0.5 * (_this(p_r, self.closed) + _next(p_r, self.closed))
             opti.subject_to(ca.vec(e_i * r_i / P_REF) <= self.P_delta)
         #: a tiny cost on the regeneration variable, so that it is ``max(-F_m, 0)`` where
         #: no budget binds (below Ipopt's tolerance in the lap time)
@@ -201,8 +199,7 @@ class EnergyBlock:
             val = np.interp(s, ch["s"], ch[name])
             return np.append(val, st[total]) if self.closed else val
 
-        o.set_initial(self.rs, np.maximum(-u_nodes[1], 0.0).reshape(1, -1)
-                      / (self.vehicle.mass * G))
+        o.set_initial(self.rs, np.maximum(-u_nodes[1], 0.0).reshape(1, -1) / self.mg)
         E = cum("battery_energy", "battery_net_j")
         Fm = cum("fuel_mass", "fuel_mass_kg")
         n1 = self.Es.shape[1]
