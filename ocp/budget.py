@@ -29,14 +29,20 @@ Formulation (SI inside, scaled to order one):
   (charge-sustaining), and ``m_f,end <= fuel_budget`` (kg); unlimited by default.
 * **No load-point shifting** (unless ``driveline.load_point_shifting``): the engine may
   not charge the battery through the motor while it drives. That is the complementarity
-  ``e * max(-p, 0) = 0``, imposed on each interval's mean (the trapezoid's):
-  ``mean(e) mean(p_r) <= delta``, with ``delta`` a small parameter (:data:`LPS_DELTA`, in
-  units of 10 kW); the leak it allows is reported as ``stats["lps_energy_j"]``. Without
-  it the optimiser would charge the battery with the engine wherever the engine runs at
-  part load, and the budget would not bind at all. Imposed only at the nodes, it let the
-  optimiser shift load by odd-even chatter (engine at node k, regeneration at node k+1:
-  ~100 kJ per lap on ``paper_800m`` at a 0 kJ budget); the interval form costs a switch
-  from driving to regeneration one interval of coasting instead.
+  ``e * max(-p, 0) = 0`` on each interval's mean (the trapezoid's: imposed only at the
+  nodes, the optimiser shifted load by odd-even chatter, engine at node k and
+  regeneration at node k+1, ~100 kJ per lap on ``paper_800m`` at a 0 kJ budget). It is
+  an exact penalty in the objective, ``rho * mean_k(mean(e) mean(p_r)) / P_REF`` (both
+  factors >= 0), not a constraint: the relaxed constraint ``mean(e) mean(p_r) <= delta``
+  used before has no interior where both vanish, and Ipopt crawled there at a barrier of
+  1e-10 (at 115, 0 and 230 kJ on ``paper_800m`` with width, FD 1.951 / MR 1, 1 m, from the
+  lap without budget, with the energy problem's Ipopt options: 792 iterations in all
+  against 287 with the penalty, whose laps were 11 and 28 ms faster at 115 and 0 kJ and
+  1.3 ms slower at 230 kJ). A finite ``rho`` is exact only if it exceeds the
+  complementarity's multiplier, so :meth:`OCPProblem.solve
+  <ocp.problem.OCPProblem.solve>` checks the leak (:func:`lps_energy`) against
+  :data:`LPS_TOL_J` and re-solves with ``rho`` ten times larger (up to :data:`RHO_MAX`)
+  until it is met; a leak still above it is a failed solve, never a lap time.
 """
 
 from __future__ import annotations
@@ -57,7 +63,9 @@ E_REF = 1.0e5  #: J, battery-energy scale
 P_REF = 1.0e4  #: W, power scale
 F_REF = 0.01  #: kg, fuel-mass scale
 BIG = 1.0e20  #: an unlimited bound (Ipopt reads |bound| >= 1e19 as none)
-LPS_DELTA = 1.0e-5  #: relaxation of the no-load-point-shifting complementarity (-)
+RHO_0 = 10.0  #: first weight of the no-load-point-shifting penalty (-, objective units)
+RHO_MAX = 1.0e4  #: largest weight tried before the leak is declared a failure
+LPS_TOL_J = 1.0  #: load-point shifting per lap above which the penalty is raised (J)
 
 
 class EnergyBlock:
@@ -120,7 +128,6 @@ class EnergyBlock:
         opti.subject_to(ca.vec((E_REF * (Es[1:] - Es[:-1]) - dE) / step) == 0)
         self.P_elo = opti.parameter()
         self.P_ehi = opti.parameter()
-        self.P_delta = opti.parameter()
         opti.subject_to(opti.bounded(self.P_elo, Es[-1], self.P_ehi))
         # ---- fuel flow (kg/s) and mass
         if veh.engine is not None:
@@ -141,10 +148,14 @@ class EnergyBlock:
             # an engine at one node and regeneration at the next would shift load unseen
             e_i = 0.5 * (_this(e, self.closed) + _next(e, self.closed))
             r_i = 0.5 * (_this(p_r, self.closed) + _next(p_r, self.closed))
-            opti.subject_to(ca.vec(e_i * r_i / P_REF) <= self.P_delta)
+            self.P_rho = opti.parameter()
+            lps = self.P_rho * ca.sum2(e_i * r_i / P_REF) / n
+        else:
+            self.P_rho = None
+            lps = 0.0
         #: a tiny cost on the regeneration variable, so that it is ``max(-F_m, 0)`` where
-        #: no budget binds (below Ipopt's tolerance in the lap time)
-        self.objective = 1e-4 * ca.sum2(rs) / n
+        #: no budget binds (below Ipopt's tolerance in the lap time), and the penalty
+        self.objective = 1e-4 * ca.sum2(rs) / n + lps
         self.rs = rs
         self.Es, self.Fs = Es, Fs
         self.p_expr, self.pb_expr = p, pb
@@ -154,7 +165,7 @@ class EnergyBlock:
 
     # ------------------------------------------------------------------ budgets
     def set_budget(self, battery_budget: float | None = None, charge_sustaining: bool = False,
-                   fuel_budget: float | None = None, delta: float | None = None) -> None:
+                   fuel_budget: float | None = None, rho: float = RHO_0) -> None:
         """Set the per-lap budgets (parameters only: no rebuild).
 
         Parameters
@@ -165,9 +176,8 @@ class EnergyBlock:
             Net battery energy exactly 0 (overrides ``battery_budget``).
         fuel_budget : float, optional
             Cap on the fuel mass (kg); ``None`` or ``inf``: unlimited.
-        delta : float, optional
-            Relaxation of the no-load-point-shifting complementarity (default
-            :data:`LPS_DELTA`).
+        rho : float
+            Weight of the no-load-point-shifting penalty (default :data:`RHO_0`).
         """
         o = self.opti
         usable = en.usable_energy(self.vehicle.battery)
@@ -182,7 +192,9 @@ class EnergyBlock:
         o.set_value(self.P_elo, lo)
         f = math.inf if fuel_budget is None else float(fuel_budget)
         o.set_value(self.P_fhi, BIG if math.isinf(f) else f / F_REF)
-        o.set_value(self.P_delta, float(LPS_DELTA if delta is None else delta))
+        if self.P_rho is not None:
+            o.set_value(self.P_rho, float(rho))
+        self.rho = float(rho) if self.P_rho is not None else math.nan
         self.budget = {"battery_budget": battery_budget, "charge_sustaining": charge_sustaining,
                        "fuel_budget": fuel_budget}
 

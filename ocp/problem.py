@@ -22,7 +22,7 @@ from hybridlap.params import G, Vehicle
 from hybridlap.result import LapResult
 from hybridlap.track import Track
 
-from .budget import EnergyBlock, lps_energy
+from .budget import LPS_TOL_J, RHO_0, RHO_MAX, EnergyBlock, lps_energy
 from .model import build_model
 from .transcription import Transcription, make_transcription
 
@@ -41,12 +41,18 @@ class SolverOptions:
     can climb to 1 and drift to a crawling lap that never converges (seen at final drive
     3.5, motor reduction 3 on ``paper_800m``). ``expand`` turns the NLP into SX
     (the engine B-spline stays one call node): about 4x faster Ipopt iterations.
-    ``mumps_pivot_order`` is MUMPS's fill-reducing ordering, left at its automatic
-    choice (7). AMD (0) made each iteration faster (1.7 s instead of 2.7 s for the same 33
-    iterations on ``paper_800m`` at 1 m; 21 s instead of 25 s for a budgeted solve) but
-    ended more solves at Ipopt's acceptable level instead of its tolerance (in
-    ``studies.gear_opt``, 4 of its OCP solves against 2, one of them a joint optimum 4e-6
-    slower than a lap it must not exceed), so it is an option, not the default.
+    ``mumps_pivot_order`` is MUMPS's fill-reducing ordering and ``mu_globalization``
+    Ipopt's ``adaptive_mu_globalization``; ``None`` picks per problem:
+
+    * without the energy block, MUMPS's automatic choice (7) and Ipopt's default. AMD (0)
+      made each iteration faster (1.7 s instead of 2.7 s for the same 33 iterations on
+      ``paper_800m`` at 1 m) but ended more solves at Ipopt's acceptable level (in
+      ``studies.gear_opt``, 4 of its OCP solves against 2, one of them a joint optimum
+      4e-6 slower than a lap it must not exceed);
+    * with it (:mod:`ocp.budget`), AMD and ``"never-monotone-mode"``: over six budgets on
+      ``paper_800m`` with width (FD 1.951 / MR 1, 1 m, from the lap without budget) 663
+      Ipopt iterations and 78 s, against 1,041 iterations for five of them with the
+      defaults, where the switch to monotone mode crawled at a barrier of 1e-10.
     """
 
     max_iter: int = 3000
@@ -56,24 +62,36 @@ class SolverOptions:
     mu_max: float = 1e-3
     expand: bool = True
     smoothing: float = 1e-6
-    mumps_pivot_order: int = 7
+    mumps_pivot_order: int | None = None
+    mu_globalization: str | None = None
     verbose: bool = False
     extra: dict[str, Any] = field(default_factory=dict)
 
-    def casadi(self) -> dict[str, Any]:
-        """Return the options dict for ``opti.solver("ipopt", ...)``."""
+    def casadi(self, energy: bool = False) -> dict[str, Any]:
+        """Return the options dict for ``opti.solver("ipopt", ...)``.
+
+        ``energy``: for the problem with the energy block (the defaults above).
+        """
+        order = self.mumps_pivot_order
+        if order is None:
+            order = 0 if energy else 7
+        glob = self.mu_globalization
+        if glob is None and energy:
+            glob = "never-monotone-mode"
         opts = {
             "ipopt.max_iter": self.max_iter,
             "ipopt.tol": self.tol,
             "ipopt.acceptable_tol": self.acceptable_tol,
             "ipopt.mu_strategy": self.mu_strategy,
             "ipopt.mu_max": self.mu_max,
-            "ipopt.mumps_pivot_order": int(self.mumps_pivot_order),
+            "ipopt.mumps_pivot_order": int(order),
             "ipopt.print_level": 5 if self.verbose else 0,
             "ipopt.sb": "yes",
             "print_time": bool(self.verbose),
             "expand": bool(self.expand),
         }
+        if glob is not None:
+            opts["ipopt.adaptive_mu_globalization"] = glob
         opts.update({k if "." in k else f"ipopt.{k}": v for k, v in self.extra.items()})
         return opts
 
@@ -177,14 +195,14 @@ class OCPProblem:
             reg = reg + self.energy.objective
         self.reg = reg
         opti.minimize(T / self.P_tref + reg)
-        opti.solver("ipopt", self.options.casadi())
+        opti.solver("ipopt", self.options.casadi(energy))
         self.build_time = time.perf_counter() - t0
 
     # ------------------------------------------------------------------ solving
     def set_solver_options(self, options: SolverOptions) -> None:
         """Replace the Ipopt options (rebuilds the solver, not the problem)."""
         self.options = options
-        self.opti.solver("ipopt", options.casadi())
+        self.opti.solver("ipopt", options.casadi(self.energy is not None))
 
     def _set_track(self, track: Track) -> Track:
         tr = track if track.n == self.m else _resample_to(track, self.m)
@@ -249,9 +267,44 @@ class OCPProblem:
         pg = np.clip(pg, lo, hi)
         self.dis.set_guess(o, xg, ug)
         o.set_initial(self.p_var, pg / self.p_scale)
-        if self.energy is not None:
-            self.energy.set_budget(battery_budget, charge_sustaining, fuel_budget)
-            self.energy.set_guess(guess, tr, xg, ug)
+        if self.energy is None:
+            return self._solve_once(tr, t0)
+        blk = self.energy
+        rho = RHO_0
+        iters = 0
+        while True:
+            blk.set_budget(battery_budget, charge_sustaining, fuel_budget, rho)
+            blk.set_guess(guess, tr, xg, ug)
+            res = self._solve_once(tr, t0)
+            iters += max(int(res.stats["iterations"]), 0)
+            leak = res.stats.get("lps_energy_j", math.nan)
+            if blk.P_rho is None or not res.success or not leak > LPS_TOL_J:
+                break
+            if rho >= RHO_MAX:
+                res.success = False
+                res.status = "lps_leak"
+                res.message = (f"the engine still charges the battery through the motor "
+                               f"({leak:.1f} J per lap, tolerance {LPS_TOL_J:g} J) at the "
+                               f"largest penalty weight ({RHO_MAX:g}); the lap time is not "
+                               "valid")
+                res.stats["lps_spurious_lap_time_s"] = res.lap_time
+                res.lap_time = math.nan
+                break
+            # the penalty was not exact at this weight: ten times more, from this lap
+            rho *= 10.0
+            guess = res
+            xg, ug, pg = _guess_arrays(veh, tr, guess)
+            self.dis.set_guess(o, xg, ug)
+            o.set_initial(self.p_var, np.clip(pg, lo, hi) / self.p_scale)
+        res.stats["lps_rho"] = rho if blk.P_rho is not None else math.nan
+        res.stats["iterations"] = iters
+        res.stats["solve_time_s"] = time.perf_counter() - t0
+        return res
+
+    def _solve_once(self, tr: Track, t0: float) -> LapResult:
+        """One Ipopt call from the values set; the result with its stats."""
+        veh = self.vehicle
+        o = self.opti
         try:
             sol = o.solve()
             stats = sol.stats()

@@ -326,8 +326,8 @@ def solve(vehicle: Vehicle, track: Track, free: tuple[str, ...] | list[str] = ()
     start_label = "qss_start" if warm_start is None else "given_start"
     if energy and warm_start is None:
         # the lap without a budget first (its racing line and gearing): from there the
-        # budgeted solve took 202 Ipopt iterations at 115 kJ on paper_800m with width,
-        # against 1,796 from the QSS start, and found the faster of the two laps
+        # budgeted solve took 103 Ipopt iterations at 115 kJ on paper_800m with width,
+        # against 466 from the QSS start, and found the faster lap (38.963 against 39.012 s)
         base = solve(vehicle, track, free, transcription, width=True, ds=None, bounds=bounds,
                      start=start, v0=v0, options=options, recover=recover)
         attempts.extend({**a, "strategy": f"no_budget:{a['strategy']}"}

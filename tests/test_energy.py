@@ -12,6 +12,7 @@ import qss
 from hybridlap import InputError, LapResult, Track
 from hybridlap import energy as en
 from hybridlap import physics as ph
+from ocp.budget import LPS_TOL_J
 from qss import strategies as st
 
 #: the study's gearing: the motor is useful on paper_800m (near the QSS optimum)
@@ -407,7 +408,7 @@ def test_ocp_budget_lap_balance_and_strategies(p800):
     # the budget holds and binds; the optimiser's own energy is the conservative one
     assert budget - 1e3 < st_["battery_net_j"] <= budget + 1.0
     assert st_["ocp_battery_net_j"] >= st_["battery_net_j"] - 1.0
-    assert st_["lps_energy_j"] < 100.0  # no load-point shifting, not even by chatter
+    assert st_["lps_energy_j"] <= LPS_TOL_J  # no load-point shifting, not even by chatter
     fuel = _lap_integral(res.channels, res.lap_time, "fuel_power", closed=True)
     assert fuel / veh.engine.fuel_lhv == pytest.approx(st_["fuel_mass_kg"], rel=1e-3)
     # no slower than any rule at the same budget on the same points
@@ -416,6 +417,33 @@ def test_ocp_budget_lap_balance_and_strategies(p800):
         q = st.solve_budget(veh, tr, budget, strategy=s)
         assert q.success and q.stats["battery_net_j"] <= budget
         assert res.lap_time <= q.lap_time, (s, res.lap_time, q.lap_time)
+
+
+def test_ocp_lps_penalty_is_raised_until_exact(p800, monkeypatch):
+    """A penalty weight too small to be exact leaks load-point shifting: the solve raises
+    it tenfold until the leak is within tolerance, or fails if it may not."""
+    import ocp
+    import ocp.problem as op
+    from ocp.solver import get_problem
+
+    veh = _car()
+    base = ocp.solve(veh, p800, width=False, ds=4.0)
+    assert base.success
+    tr = _centreline(p800, 4.0, veh)
+    prob = get_problem(veh, tr.n, True, energy=True)
+    monkeypatch.setattr(op, "RHO_0", 1e-2)
+    monkeypatch.setattr(op, "RHO_MAX", 1e-2)
+    weak = prob.solve(tr, 2.0, 1.0, base, battery_budget=20e3)
+    assert not weak.success and weak.status == "lps_leak", weak.status
+    assert math.isnan(weak.lap_time) and "charges the battery" in weak.message
+    assert weak.stats["lps_energy_j"] > LPS_TOL_J
+    monkeypatch.setattr(op, "RHO_MAX", 1e4)
+    res = prob.solve(tr, 2.0, 1.0, base, battery_budget=20e3)
+    assert res.success, res.message
+    assert res.stats["lps_rho"] > 1e-2 and res.stats["lps_energy_j"] <= LPS_TOL_J
+    assert res.stats["battery_net_j"] <= 20e3 + 1.0
+    # the leak bought lap time: the exact lap is slower than the leaking one
+    assert res.lap_time > weak.stats["lps_spurious_lap_time_s"]
 
 
 def test_ocp_unlimited_budget_is_the_lap_without_budget(p800):
@@ -434,7 +462,11 @@ def test_ocp_unlimited_budget_is_the_lap_without_budget(p800):
     prob = get_problem(veh, tr.n, True, energy=True)
     e = prob.solve(tr, 2.0, 1.0, free, battery_budget=math.inf)
     assert e.success, e.message
-    assert e.lap_time == pytest.approx(free.lap_time, rel=1e-5)
+    # the block forbids load-point shifting exactly, also the engine/regeneration overlap
+    # by which the lap without it places a switch inside an interval (24 kJ by
+    # ocp.budget.lps_energy here): never faster, and 2.5e-5 slower (1.2 ms) measured
+    assert free.lap_time * (1 - 1e-9) <= e.lap_time <= free.lap_time * (1 + 5e-5)
+    assert e.stats["lps_energy_j"] <= LPS_TOL_J
     # (the energy is not unique: where grip limits the car, any engine/motor split gives
     # the same lap; the two problems break that tie differently)
     assert e.stats["battery_net_j"] > 0
