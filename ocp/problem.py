@@ -41,6 +41,14 @@ class SolverOptions:
     can climb to 1 and drift to a crawling lap that never converges (seen at final drive
     3.5, motor reduction 3 on ``paper_800m``). ``expand`` turns the NLP into SX
     (the engine B-spline stays one call node): about 4x faster Ipopt iterations.
+    ``simple_bounds`` hands bounds on single variables (throttle, brake force, track
+    edges, heading, ratios) to Ipopt as variable bounds (CasADi's
+    ``detect_simple_bounds``) instead of general constraints with slacks. It is an
+    option, not the default: on ``paper_800m`` at 1 m (FD 1.951 / MR 1, from QSS) it took
+    87 Ipopt iterations in 5.8 s against 115 in 10.9 s, the same lap; but over the
+    reliability benchmark's 16 cases it saved only 10 % of the CPU time, one joint solve
+    (``paul_ricard_logged``, paper car) ended 49 ms slower, and with the energy block
+    Ipopt moved the warm start off its bounds (laps up to 31 ms slower at the same time).
     ``mumps_pivot_order`` is MUMPS's fill-reducing ordering and ``mu_globalization``
     Ipopt's ``adaptive_mu_globalization``; ``None`` picks per problem:
 
@@ -64,6 +72,7 @@ class SolverOptions:
     smoothing: float = 1e-6
     mumps_pivot_order: int | None = None
     mu_globalization: str | None = None
+    simple_bounds: bool = False
     verbose: bool = False
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -89,6 +98,7 @@ class SolverOptions:
             "ipopt.sb": "yes",
             "print_time": bool(self.verbose),
             "expand": bool(self.expand),
+            "detect_simple_bounds": bool(self.simple_bounds),
         }
         if glob is not None:
             opts["ipopt.adaptive_mu_globalization"] = glob

@@ -727,10 +727,11 @@ def write_report(study: Study, out: Path, paths: dict[str, Path]) -> Path:
     L.append("- OCP (`ocp.solve(battery_budget=...)`): a battery-energy state integrated "
              "with the same trapezoid in time as the reported totals; the budget is an "
              "`opti.parameter`, so all budgets share one built problem. No load-point "
-             "shifting is imposed over each interval (`ocp.budget`), so odd-even chatter "
-             "cannot shift load either (`lps_kj` in `laps.csv`: what leaks through the "
-             "relaxation). Starts: the best rule's lap at the same budget and the OCP "
-             "lap without budget, both solved, the faster kept; if both end slower than "
+             "shifting is imposed over each interval (`ocp.budget`: an exact penalty, "
+             "raised until the leak is under 1 J per lap), so odd-even chatter cannot "
+             "shift load either (`lps_kj` in `laps.csv`: the leak). Starts: the best "
+             "rule's lap at the same budget and the OCP lap without budget, both solved, "
+             "the faster kept; if both end slower than "
              "the rule, the plain QSS lap too.")
     path = out / REPORT
     path.write_text("\n".join(L) + "\n", encoding="utf-8")

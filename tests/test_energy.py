@@ -462,10 +462,12 @@ def test_ocp_unlimited_budget_is_the_lap_without_budget(p800):
     prob = get_problem(veh, tr.n, True, energy=True)
     e = prob.solve(tr, 2.0, 1.0, free, battery_budget=math.inf)
     assert e.success, e.message
-    # the block forbids load-point shifting exactly, also the engine/regeneration overlap
-    # by which the lap without it places a switch inside an interval (24 kJ by
-    # ocp.budget.lps_energy here): never faster, and 2.5e-5 slower (1.2 ms) measured
-    assert free.lap_time * (1 - 1e-9) <= e.lap_time <= free.lap_time * (1 + 5e-5)
+    # not to the last digit: the two NLPs regularise differently (the block forbids load-
+    # point shifting exactly, and with it the engine/regeneration overlap by which the lap
+    # without it splits a switch; 24 kJ by ocp.budget.lps_energy here), and the energy NLP
+    # has local minima (measured: 1.2 ms slower, or 15 us faster, from slightly different
+    # starts)
+    assert e.lap_time == pytest.approx(free.lap_time, rel=5e-5)
     assert e.stats["lps_energy_j"] <= LPS_TOL_J
     # (the energy is not unique: where grip limits the car, any engine/motor split gives
     # the same lap; the two problems break that tie differently)

@@ -303,6 +303,23 @@ def _check_inside(r: hybridlap.LapResult, tr: Track) -> None:
     np.testing.assert_allclose(lateral, r["n"], atol=1e-6)
 
 
+def test_simple_bounds_option_gives_the_same_lap():
+    """``SolverOptions(simple_bounds=True)``: bounds passed to Ipopt as variable bounds,
+    the same optimum (and ratio gradient) as with general constraints."""
+    veh, tr = _veh(), _oval()
+    g = _qss("oval", 2.0)
+    fd, mr = veh.driveline.final_drive, veh.driveline.motor_ratio
+    opts = ocp.SolverOptions(simple_bounds=True)
+    assert opts.casadi()["detect_simple_bounds"] is True
+    assert ocp.SolverOptions().casadi()["detect_simple_bounds"] is False
+    a = _ok(ocp.OCPProblem(veh, tr.n, tr.closed, "trapezoidal").solve(tr, fd, mr, g))
+    b = _ok(ocp.OCPProblem(veh, tr.n, tr.closed, "trapezoidal", opts).solve(tr, fd, mr, g))
+    assert b.lap_time == pytest.approx(a.lap_time, rel=1e-6)
+    np.testing.assert_allclose(b.stats["ratio_gradient"], a.stats["ratio_gradient"],
+                               rtol=1e-3, atol=1e-6)
+    _check_inside(b, tr)
+
+
 def test_ocp_result_has_the_racing_line_channels():
     r = _ok(_ocp("paper_800m", 2.0))
     m = len(r["s"])
