@@ -32,9 +32,11 @@ figure compares problem sizes only roughly.
 ``battery_budget = B`` kJ, in the same run (the energy problem is built untimed; its
 wall time includes the solve without budget that ``ocp.solve`` runs first as its start);
 the row gains ``energy_wall_s`` and its ratio to the first no-budget call (issue 5's goal:
-within 2x). ``--gearing FD MR`` replaces the car's own ratios (the ``fixed`` case's
-gearing): at the bundled gearing the 77 V motor has no torque above 8.5 m/s, so a budget
-hardly binds there; 1.951/1 is the QSS-optimal gearing of ``studies.energy``.
+within 2x), and the same ratio of the process's CPU times (``energy_cpu_ratio``: less
+sensitive to other jobs on the machine than the wall times). ``--gearing FD MR``
+replaces the car's own ratios (the ``fixed`` case's gearing): at the bundled gearing the
+77 V motor has no torque above 8.5 m/s, so a budget hardly binds there; 1.951/1 is the
+QSS-optimal gearing of ``studies.energy``.
 
 The goal of issue 4 is <= 5 s wall at 1 m on one core: BLAS threads are limited to one
 here (Ipopt with MUMPS is single-threaded). The machine's load average is printed.
@@ -89,10 +91,10 @@ def run_case(case: str, ds: float, method: str, max_iter: int, recover: bool,
     build_wall = time.perf_counter() - t0
     _ipopt_time(prob, options)
     free = BOTH if case == "free" else ()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = ocp.solve(veh, track, free=free, transcription=tm, width=True, ds=None,
                     options=options, recover=recover)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     # the same problem solved again: CasADi's one-time set-up is done (a sweep's inner solve)
     again, rewall = None, math.nan
     if res.success:
@@ -104,16 +106,17 @@ def run_case(case: str, ds: float, method: str, max_iter: int, recover: bool,
     if energy_kj is not None and res.success:
         budget = 1e3 * energy_kj
         ocp.get_problem(veh, track.n, track.closed, tm, options, energy=True)  # build untimed
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         eres = ocp.solve(veh, track, free=free, transcription=tm, width=True, ds=None,
                          options=options, recover=recover, battery_budget=budget)
-        ewall = time.perf_counter() - t0
+        ewall, ecpu = time.perf_counter() - t0, time.process_time() - c0
         erow = {"energy_budget_j": budget, "energy_success": bool(eres.success),
                 "energy_status": eres.status, "energy_wall_s": ewall,
                 "energy_iterations": eres.stats.get("iterations_total"),
                 "energy_lap_time_s": eres.lap_time if eres.success else None,
                 "energy_net_j": eres.stats.get("battery_net_j"),
-                "energy_ratio": ewall / wall}
+                "energy_ratio": ewall / wall, "energy_cpu_s": ecpu, "first_cpu_s": cpu,
+                "energy_cpu_ratio": ecpu / cpu}
     st = res.stats
     ipopt = st.get("ipopt_time_s", math.nan)
     ipopt = float(ipopt) if ipopt is not None else math.nan
@@ -167,7 +170,9 @@ def print_table(rows: list[dict]) -> None:
                   f"included), lap "
                   f"{_fmt(r['energy_lap_time_s'], '.3f')} s, net "
                   f"{_fmt(r['energy_net_j'] and r['energy_net_j'] / 1e3, '.1f')} kJ "
-                  f"({r['energy_status']}); {r['energy_ratio']:.2f} x the solve without")
+                  f"({r['energy_status']}); {r['energy_ratio']:.2f} x the solve without "
+                  f"(CPU {r['energy_cpu_s']:.2f} against {r['first_cpu_s']:.2f} s: "
+                  f"{r['energy_cpu_ratio']:.2f} x)")
 
 
 def main(argv: list[str] | None = None) -> int:
