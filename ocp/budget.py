@@ -229,7 +229,7 @@ def lps_energy(result: LapResult, closed: bool) -> float:
 
     ``min(F_e, max(-F_m, 0)) v`` over each interval, with the engine and motor forces
     taken at either end (so odd-even chatter counts), integrated over the lap's
-    intervals: 0 without load-point shifting (up to the relaxation's leak).
+    intervals: 0 without load-point shifting (up to the penalty's leak, at most :data:`LPS_TOL_J`).
     """
     ch = result.channels
     if not result.success or "motor_force" not in ch:
