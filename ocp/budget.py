@@ -194,7 +194,6 @@ class EnergyBlock:
         o.set_value(self.P_fhi, BIG if math.isinf(f) else f / F_REF)
         if self.P_rho is not None:
             o.set_value(self.P_rho, float(rho))
-        self.rho = float(rho) if self.P_rho is not None else math.nan
         self.budget = {"battery_budget": battery_budget, "charge_sustaining": charge_sustaining,
                        "fuel_budget": fuel_budget}
 

@@ -272,11 +272,14 @@ class OCPProblem:
         o.set_value(self.P_phi, hi)
         o.set_value(self.P_v0, float(v0))
         o.set_value(self.P_tref, float(tr.length / self.sx[0]))
-        # guess
-        xg, ug, pg = _guess_arrays(veh, tr, guess)
-        pg = np.clip(pg, lo, hi)
-        self.dis.set_guess(o, xg, ug)
-        o.set_initial(self.p_var, pg / self.p_scale)
+
+        def start_from(lap: LapResult) -> tuple[np.ndarray, np.ndarray]:
+            xg, ug, pg = _guess_arrays(veh, tr, lap)
+            self.dis.set_guess(o, xg, ug)
+            o.set_initial(self.p_var, np.clip(pg, lo, hi) / self.p_scale)
+            return xg, ug
+
+        xg, ug = start_from(guess)
         if self.energy is None:
             return self._solve_once(tr, t0)
         blk = self.energy
@@ -303,9 +306,7 @@ class OCPProblem:
             # the penalty was not exact at this weight: ten times more, from this lap
             rho *= 10.0
             guess = res
-            xg, ug, pg = _guess_arrays(veh, tr, guess)
-            self.dis.set_guess(o, xg, ug)
-            o.set_initial(self.p_var, np.clip(pg, lo, hi) / self.p_scale)
+            xg, ug = start_from(guess)
         res.stats["lps_rho"] = rho if blk.P_rho is not None else math.nan
         res.stats["iterations"] = iters
         res.stats["solve_time_s"] = time.perf_counter() - t0

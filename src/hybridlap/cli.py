@@ -127,8 +127,6 @@ def whole_number(lo: int, hi: int | None = None,
     return conv
 
 
-
-
 def _jsonable(value: Any) -> Any:
     """Return ``value`` with numpy scalars made plain and non-finite floats as None."""
     if isinstance(value, dict):
