@@ -59,8 +59,8 @@ ds = 1.0
 
 def run_job(job: Path, workers: int, tmp: Path, tag: str) -> tuple[float, int, dict]:
     """Run a job end to end; return (wall time s, tasks, journal means in s)."""
-    from studies import batch
-    from studies._batch_journal import Journal, journal_path
+    from hybridlap.engine import runner as batch
+    from hybridlap.engine.journal import Journal, journal_path
 
     out = tmp / f"out_{tag}_{workers}"
     shutil.rmtree(out, ignore_errors=True)
@@ -91,8 +91,9 @@ def _cpu() -> float:
 
 def bare_qss(job: Path, sample: int) -> tuple[float, float]:
     """Mean qss.solve wall and CPU time (s) over a sample of the job's tasks, here."""
-    import qss
-    from studies._batch_job import load_job
+    from hybridlap.engine.job import load_job
+
+    from hybridlap import qss
 
     tasks = load_job(job).tasks
     step = max(1, len(tasks) // sample)
@@ -112,8 +113,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="200 QSS laps, OCP on the skidpad")
     p.add_argument("--circuit", default="paper_800m", help="QSS circuit (bundled name)")
-    p.add_argument("--ocp-job", default=str(ROOT / "studies" / "jobs" / "ocp_20.toml"),
-                   help="the OCP job (default studies/jobs/ocp_20.toml)")
+    p.add_argument("--ocp-job", default=str(ROOT / "engine" / "jobs" / "ocp_20.toml"),
+                   help="the OCP job (default engine/jobs/ocp_20.toml)")
     p.add_argument("--skip-ocp", action="store_true")
     p.add_argument("--skip-qss", action="store_true")
     p.add_argument("--json", default=None, help="write the figures to this file")

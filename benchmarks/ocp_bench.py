@@ -77,7 +77,7 @@ def run_case(case: str, ds: float, method: str, max_iter: int, recover: bool,
              gearing: tuple[float, float] | None = None) -> dict:
     """Solve one benchmark case; return its row."""
     import hybridlap
-    import ocp
+    from hybridlap import ocp
 
     veh = hybridlap.load_vehicle("paper")
     if gearing is not None:

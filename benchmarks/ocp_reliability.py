@@ -85,7 +85,7 @@ def _record_ipopt_time(vehicle: Any, track: Any, options: Any) -> float:
     recovery attempt that changes the options rebuilds the solver without it, so the
     Ipopt time of a recovered solve may be missing (NaN).
     """
-    import ocp
+    from hybridlap import ocp
 
     prob = ocp.get_problem(vehicle, track.n, track.closed, "trapezoidal", options)
     prob.opti.solver("ipopt", {**options.casadi(prob.energy is not None), "record_time": True})
@@ -114,7 +114,7 @@ def run_case(circuit: str, car: str, ds: float | None = None, max_points: int = 
              recover: bool = True, verbose: bool = False) -> dict[str, Any]:
     """Solve one (circuit, car) case as ``ocp.solve`` is called by a user; return its row."""
     import hybridlap
-    import ocp
+    from hybridlap import ocp
 
     veh = hybridlap.load_vehicle(car)
     raw = hybridlap.load_track(circuit)

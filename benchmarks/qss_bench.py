@@ -37,11 +37,11 @@ import time  # noqa: E402
 
 import numba  # noqa: E402
 import numpy as np  # noqa: E402
+from hybridlap.qss import kernel, solver  # noqa: E402
 
 import hybridlap  # noqa: E402
-import qss  # noqa: E402
+from hybridlap import qss  # noqa: E402
 from hybridlap.sysinfo import cpu_model  # noqa: E402
-from qss import kernel, solver  # noqa: E402
 
 GOAL_LAP_MS = 0.25
 GOAL_GRID_S = 0.15

@@ -4,9 +4,18 @@ The model (:mod:`ocp.model`) is built from :mod:`hybridlap.physics`; the transcr
 (:mod:`ocp.transcription`) and the solver options are separate objects.
 """
 
-from .problem import RATIO_PATHS, OCPProblem, SolverOptions
-from .solver import DEFAULT_BOUNDS, get_problem, solve
-from .transcription import METHODS, Radau, Trapezoidal, make_transcription
+if __name__ != "hybridlap.ocp":  # pragma: no cover - ``import ocp`` from a checkout
+    import importlib as _importlib
+    import sys as _sys
+    import warnings as _warnings
 
-__all__ = ["DEFAULT_BOUNDS", "METHODS", "OCPProblem", "RATIO_PATHS", "Radau", "SolverOptions",
-           "Trapezoidal", "get_problem", "make_transcription", "solve"]
+    _warnings.warn("'import ocp' is deprecated (removed in 0.3); use "
+                   "'from hybridlap import ocp'", DeprecationWarning, stacklevel=2)
+    _sys.modules[__name__] = _importlib.import_module("hybridlap.ocp")
+else:
+    from .problem import RATIO_PATHS, OCPProblem, SolverOptions
+    from .solver import DEFAULT_BOUNDS, get_problem, solve
+    from .transcription import METHODS, Radau, Trapezoidal, make_transcription
+
+    __all__ = ["DEFAULT_BOUNDS", "METHODS", "OCPProblem", "RATIO_PATHS", "Radau", "SolverOptions",
+               "Trapezoidal", "get_problem", "make_transcription", "solve"]

@@ -25,8 +25,8 @@ from typing import Any
 
 import numpy as np
 
-import qss
 from hybridlap import energy as en
+from hybridlap import qss
 from hybridlap.errors import InputError
 from hybridlap.params import Vehicle
 from hybridlap.result import LapResult

@@ -9,20 +9,29 @@
 * :mod:`servo.simulate`: the closed-loop lap with ``scipy.integrate.solve_ivp``.
 """
 
-from .allocation import SPLITS, Allocation, allocate, axle_capacity
-from .lqi import (
-                  Controllability,
-                  DesignPoint,
-                  GainSchedule,
-                  Weights,
-                  augment,
-                  controllability,
-                  design_point,
-)
-from .reference import Reference, check_reference, reference_from_result
-from .simulate import SERVO_CHANNELS, ClosedLoop, ServoOptions, ServoResult, simulate
+if __name__ != "hybridlap.servo":  # pragma: no cover - ``import servo`` from a checkout
+    import importlib as _importlib
+    import sys as _sys
+    import warnings as _warnings
 
-__all__ = ["SERVO_CHANNELS", "SPLITS", "Allocation", "ClosedLoop", "Controllability",
-           "DesignPoint", "GainSchedule", "Reference", "ServoOptions", "ServoResult",
-           "Weights", "allocate", "augment", "axle_capacity", "check_reference",
-           "controllability", "design_point", "reference_from_result", "simulate"]
+    _warnings.warn("'import servo' is deprecated (removed in 0.3); use "
+                   "'from hybridlap import servo'", DeprecationWarning, stacklevel=2)
+    _sys.modules[__name__] = _importlib.import_module("hybridlap.servo")
+else:
+    from .allocation import SPLITS, Allocation, allocate, axle_capacity
+    from .lqi import (
+                      Controllability,
+                      DesignPoint,
+                      GainSchedule,
+                      Weights,
+                      augment,
+                      controllability,
+                      design_point,
+    )
+    from .reference import Reference, check_reference, reference_from_result
+    from .simulate import SERVO_CHANNELS, ClosedLoop, ServoOptions, ServoResult, simulate
+
+    __all__ = ["SERVO_CHANNELS", "SPLITS", "Allocation", "ClosedLoop", "Controllability",
+               "DesignPoint", "GainSchedule", "Reference", "ServoOptions", "ServoResult",
+               "Weights", "allocate", "augment", "axle_capacity", "check_reference",
+               "controllability", "design_point", "reference_from_result", "simulate"]

@@ -1052,7 +1052,7 @@ def check_plausibility(ctx: Context) -> list[Check]:
 def _reference_frame(res: LapResult) -> Any:
     """Return the exported reference trajectory (``ocp.cli.reference_frame``) of a lap."""
     try:
-        from ocp.cli import reference_frame
+        from hybridlap.result import reference_frame
     except ImportError:  # pragma: no cover - the export is part of the OCP issue
         import pandas as pd
 

@@ -26,9 +26,7 @@ from typing import Any
 import numpy as np
 
 import hybridlap
-import ocp
-import qss
-from hybridlap import LapResult, Track, Vehicle
+from hybridlap import LapResult, Track, Vehicle, ocp, qss
 from hybridlap import physics as ph
 from hybridlap.params import G
 

@@ -43,13 +43,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from hybridlap.qss import strategies as st
 
 import hybridlap
-import qss
-from hybridlap import InputError, LapResult, Track, Vehicle
+from hybridlap import InputError, LapResult, Track, Vehicle, qss
 from hybridlap import energy as en
-from hybridlap.cli import finite_number, positive_number
-from qss import strategies as st
+from hybridlap.options import finite_number, positive_number
 
 PROG = "python -m studies.energy"
 DEFAULT_OUT = "results/energy"
@@ -309,7 +308,7 @@ def run(veh: Vehicle, track: Track, budgets_j: Sequence[float] | None = None,
         study.infeasible.append(Row(s, b_bad, st.solve_budget(car, track, b_bad, strategy=s)))
     # ---- OCP
     if with_ocp:
-        import ocp
+        from hybridlap import ocp
 
         t2 = time.perf_counter()
         study.ocp_free = ocp.solve(car, track, width=width, ds=None)
@@ -339,7 +338,7 @@ def _ocp_lap(study: Study, car: Vehicle, track: Track, b: float, width: bool) ->
     the plain QSS start; ``stats["ocp_start"]`` says which start gave the lap kept and
     ``stats["ocp_starts"]`` lists all.
     """
-    import ocp
+    from hybridlap import ocp
 
     kw = dict(width=width, ds=None, battery_budget=None if math.isinf(b) else b)
     best = _best_rule(study, b)

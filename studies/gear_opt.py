@@ -53,10 +53,9 @@ from typing import Any
 import numpy as np
 
 import hybridlap
-import qss
-from hybridlap import InputError, Track, Vehicle
+from hybridlap import InputError, Track, Vehicle, qss
 from hybridlap import physics as ph
-from hybridlap.cli import positive_number, whole_number
+from hybridlap.options import positive_number, whole_number
 from hybridlap.params import G
 
 PROG = "python -m studies.gear_opt"
@@ -585,7 +584,7 @@ def ocp_spacing(track: Track, override: float | None = None, quick: bool = False
 
 
 def _ocp_options() -> Any:
-    import ocp
+    from hybridlap import ocp
 
     return ocp.SolverOptions(max_iter=OCP_MAX_ITER, extra={"max_wall_time": OCP_MAX_WALL_S})
 
@@ -595,7 +594,7 @@ def _ocp_solve(veh: Vehicle, track: Track, mode: str, ds: float, fd: float, mr: 
                bounds: dict[str, tuple[float, float]] | None = None,
                width: bool = True) -> hybridlap.LapResult:
     """One capped Ipopt solve, no recovery (the study's own sequence is the recovery)."""
-    import ocp
+    from hybridlap import ocp
 
     return ocp.solve(geared(veh, fd, mr), track, free=free, bounds=bounds, width=width,
                      ds=ds, warm_start=warm, start=mode, options=_ocp_options(),
@@ -871,8 +870,8 @@ class OCPRunner:
             self.pool = ProcessPoolExecutor(self.jobs,
                                             mp_context=multiprocessing.get_context("spawn"))
         # by the module's import name, so that workers find it under `python -m` too
-        mod = sys.modules.get("studies.gear_opt") or __import__(
-            "studies.gear_opt", fromlist=["_"])
+        mod = sys.modules.get("hybridlap.studies.gear_opt") or __import__(
+            "hybridlap.studies.gear_opt", fromlist=["_"])
         return self.pool.submit(getattr(mod, fn.__name__), *args)
 
     def collect(self) -> list[OCPCase]:
@@ -1559,10 +1558,9 @@ def fig_racing_line(path: Path, veh: Vehicle, oc: OCPCase) -> None:
     optimum's ratios), and the lateral offset ``n`` within the usable width (the track
     edges minus half the car's width).
     """
+    from hybridlap.ocp.plots import track_edges
     from matplotlib.collections import LineCollection
     from matplotlib.colors import Normalize
-
-    from ocp.plots import track_edges
 
     pl = _plots()
     track, res = oc.track, oc.line

@@ -80,13 +80,13 @@ def reference_lap(veh: Vehicle, track: Track, kind: str, quick: bool = False) ->
     one this car can follow.
     """
     if kind == "qss":
-        import qss
+        from hybridlap import qss
 
         return qss.solve(veh, track)
     if kind != "ocp":
         raise InputError(f"unknown reference {kind!r}; expected one of {REFERENCES}",
                          where="--reference")
-    import ocp
+    from hybridlap import ocp
 
     return ocp.solve(veh, track, free=(), ds=2.0 if quick else 1.0)
 
@@ -102,8 +102,8 @@ def run(veh: Vehicle, track: Track, reference: LapResult, quick: bool = False
         :class:`servo.simulate.ClosedLoop`), ``reference`` (:class:`servo.Reference`),
         ``no_integral`` (ServoResult or None), ``options`` and ``design_time_s``.
     """
-    from servo.reference import reference_from_result
-    from servo.simulate import ClosedLoop, ServoOptions
+    from hybridlap.servo.reference import reference_from_result
+    from hybridlap.servo.simulate import ClosedLoop, ServoOptions
 
     ref = reference_from_result(reference, veh, track)
     opt = ServoOptions(n_gains=4 if quick else 6)
@@ -127,7 +127,7 @@ def _edges(track: Track, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def plot_tracking(out: Path, res: Any, ref: Any, track: Track, veh: Vehicle) -> Path:
     """Plot reference and achieved speed, lateral offset, yaw and yaw error along ``s``."""
-    from studies._plotting import figure, style_axes
+    from hybridlap.studies._plotting import figure, style_axes
 
     ch = res.channels
     s = ch["s"]
@@ -157,7 +157,7 @@ def plot_tracking(out: Path, res: Any, ref: Any, track: Track, veh: Vehicle) -> 
 
 def plot_inputs(out: Path, res: Any) -> Path:
     """Plot the input traces ``T_e``, ``T_m``, ``F_b`` and ``delta_f`` along ``s``."""
-    from studies._plotting import figure, style_axes
+    from hybridlap.studies._plotting import figure, style_axes
 
     ch = res.channels
     s = ch["s"]
@@ -179,7 +179,7 @@ def plot_inputs(out: Path, res: Any) -> Path:
 
 def plot_friction(out: Path, res: Any) -> Path:
     """Plot the friction-ellipse use of the front and rear axles along ``s``."""
-    from studies._plotting import figure, style_axes
+    from hybridlap.studies._plotting import figure, style_axes
 
     ch = res.channels
     path = out / "friction.png"
@@ -193,7 +193,7 @@ def plot_friction(out: Path, res: Any) -> Path:
 
 def plot_path(out: Path, res: Any, ref: Any, track: Track) -> Path:
     """Plot the reference line and the line driven, on the track (x, y)."""
-    from studies._plotting import figure, style_axes
+    from hybridlap.studies._plotting import figure, style_axes
 
     hd = track.heading
     nx, ny = -np.sin(hd), np.cos(hd)
@@ -353,7 +353,7 @@ def write_report(out: Path, veh: Vehicle, track: Track, reference: LapResult, da
 
 def write_csv(out: Path, res: Any) -> Path:
     """Write the time histories to ``lap.csv`` (SI units in the header)."""
-    from servo.simulate import SERVO_CHANNELS
+    from hybridlap.servo.simulate import SERVO_CHANNELS
 
     keys = [k for k in SERVO_CHANNELS if k in res.channels]
     path = out / "lap.csv"

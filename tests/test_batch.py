@@ -13,16 +13,16 @@ import time
 from pathlib import Path
 
 import pytest
+from hybridlap.engine import runner as batch
+from hybridlap.engine import worker as worker
+from hybridlap.engine.job import load_job, track_digest
+from hybridlap.engine.journal import Journal, journal_path
 
 import hybridlap
 from hybridlap import InputError
-from studies import _batch_worker as worker
-from studies import batch
-from studies._batch_job import load_job, track_digest
-from studies._batch_journal import Journal, journal_path
 
 ROOT = Path(__file__).resolve().parent.parent
-JOBS = ROOT / "studies" / "jobs"
+JOBS = ROOT / "engine" / "jobs"
 
 # a small QSS job: 8 final drives x 3 motor reductions on the skidpad (24 laps)
 SMALL = """
@@ -223,7 +223,7 @@ def test_run_records_every_task_and_rerun_skips(small_run, capsys):
     assert sorted(df["key"]) == sorted(t.key for t in tasks)
     assert (df["status"] == "ok").all() and (df["attempts"] == 1).all()
     # every lap equals a direct qss.solve of the same resolved inputs
-    import qss
+    from hybridlap import qss
 
     track = hybridlap.load_track("skidpad")
     for t in tasks[::7]:
@@ -314,7 +314,7 @@ CRASH_KEY_ENV = "HYBRIDLAP_TEST_CRASH_KEY"
 
 
 def crashing_run_chunk(payload):
-    from studies import _batch_worker as w
+    from hybridlap.engine import worker as w
 
     w.setup_worker()
     crash = payload.pop("crash_key")
@@ -416,7 +416,7 @@ def test_resume_after_kill9_equals_uninterrupted_run(small_run, tmp_path):
     out = tmp_path / "killed"
     ref = table(ref_out)
     assert len(ref) == 24
-    cmd = [sys.executable, "-m", "studies.batch", str(job), "--out", str(out),
+    cmd = [sys.executable, "-m", "hybridlap.cli", "batch", str(job), "--out", str(out),
            "--workers", "2", "--no-progress"]
     proc = subprocess.Popen(cmd, env=subprocess_env(0.15), stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, cwd=tmp_path)
@@ -461,7 +461,7 @@ def test_resume_after_kill9_equals_uninterrupted_run(small_run, tmp_path):
 def test_ctrl_c_stops_cleanly_and_keeps_results(small_run, tmp_path):
     job, ref_out = small_run
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "studies.batch", str(job), "--out", str(out),
+    cmd = [sys.executable, "-m", "hybridlap.cli", "batch", str(job), "--out", str(out),
            "--workers", "2", "--no-progress"]
     # a session of its own: Ctrl-C in a terminal signals the whole process group
     proc = subprocess.Popen(cmd, env=subprocess_env(0.15), stdout=subprocess.PIPE,
@@ -534,7 +534,7 @@ ds = 2.0
     # the OCP with the track's width is not slower than QSS on the centreline
     assert (o["lap_time"].to_numpy() <= q["lap_time"].to_numpy() * (1 + 1e-3)).all()
     # and equals a direct ocp.solve of the same inputs (the same built structure)
-    import ocp
+    from hybridlap import ocp
 
     t = next(t for t in load_job(job).tasks if t.solver == "ocp"
              and t.params["driveline.final_drive"] == 4.0)

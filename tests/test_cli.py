@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from hybridlap.cli import app as cli
 
-import qss
-from hybridlap import cli, load_track, load_vehicle
+from hybridlap import load_track, load_vehicle, qss
 
 JSON_KEYS = {"solver", "success", "lap_time_s", "n_points", "top_speed_mps", "min_speed_mps",
              "final_drive", "motor_ratio"}
@@ -337,7 +337,10 @@ def test_track_info_curvature_table_has_no_smoothing(capsys, tmp_path, circle_tr
 
 
 # --------------------------------------------------------------------- forwarding
-@pytest.mark.parametrize("command, module", [("ocp", "ocp.cli"), ("batch", "studies.batch")])
+FORWARDS = [("ocp", "hybridlap.cli.ocp"), ("batch", "hybridlap.engine.runner")]
+
+
+@pytest.mark.parametrize("command, module", FORWARDS)
 def test_forwarding_passes_flags_through(monkeypatch, command, module):
     seen = {}
 
@@ -351,7 +354,7 @@ def test_forwarding_passes_flags_through(monkeypatch, command, module):
     assert seen["argv"] == argv
 
 
-@pytest.mark.parametrize("command, module", [("ocp", "ocp.cli"), ("batch", "studies.batch")])
+@pytest.mark.parametrize("command, module", FORWARDS)
 def test_forwarding_missing_module_exits_2(monkeypatch, capsys, command, module):
     monkeypatch.setitem(sys.modules, module, None)  # makes the import fail
     rc, _, err = run(capsys, command, "--help")

@@ -6,14 +6,13 @@ import math
 
 import numpy as np
 import pytest
+from hybridlap.ocp.budget import LPS_TOL_J
+from hybridlap.qss import strategies as st
 
 import hybridlap
-import qss
-from hybridlap import InputError, LapResult, Track
+from hybridlap import InputError, LapResult, Track, qss
 from hybridlap import energy as en
 from hybridlap import physics as ph
-from ocp.budget import LPS_TOL_J
-from qss import strategies as st
 
 #: the study's gearing: the motor is useful on paper_800m (near the QSS optimum)
 GEARING = {"driveline.final_drive": 2.0, "driveline.motor_ratio": 1.0}
@@ -309,9 +308,8 @@ def _plain_lap_boost():
     """``lap_boost`` with every numba helper replaced by its plain-Python version."""
     import types
 
+    from hybridlap.qss import kernel
     from numba.core.registry import CPUDispatcher
-
-    from qss import kernel
 
     ns = dict(vars(st))
     plain_kernel = types.SimpleNamespace(**{k: getattr(kernel.plain_python(), k)
@@ -350,8 +348,9 @@ def test_regen_bound_cases_and_scaling(p800):
 # ----------------------------------------------------------------------- OCP
 def test_ocp_budget_screen_and_bad_input(p800):
     """Budgets no lap can meet are reported up front (no Ipopt run), bad ones rejected."""
-    import ocp
-    from ocp.solver import budget_screen
+    from hybridlap.ocp.solver import budget_screen
+
+    from hybridlap import ocp
 
     veh = _car()
     off = _car(**{"driveline.regen": False})
@@ -394,7 +393,7 @@ def _centreline(track: Track, ds: float, veh: hybridlap.Vehicle) -> Track:
 
 def test_ocp_budget_lap_balance_and_strategies(p800):
     """A binding budget: the balance closes, the budget holds, the OCP beats every rule."""
-    import ocp
+    from hybridlap import ocp
 
     veh = _car()
     budget = 20e3
@@ -422,9 +421,10 @@ def test_ocp_budget_lap_balance_and_strategies(p800):
 def test_ocp_lps_penalty_is_raised_until_exact(p800, monkeypatch):
     """A penalty weight too small to be exact leaks load-point shifting: the solve raises
     it tenfold until the leak is within tolerance, or fails if it may not."""
-    import ocp
+    from hybridlap.ocp.solver import get_problem
+
     import ocp.problem as op
-    from ocp.solver import get_problem
+    from hybridlap import ocp
 
     veh = _car()
     base = ocp.solve(veh, p800, width=False, ds=4.0)
@@ -447,8 +447,9 @@ def test_ocp_lps_penalty_is_raised_until_exact(p800, monkeypatch):
 
 
 def test_ocp_unlimited_budget_is_the_lap_without_budget(p800):
-    import ocp
-    from ocp.solver import get_problem
+    from hybridlap.ocp.solver import get_problem
+
+    from hybridlap import ocp
 
     veh = _car()
     free = ocp.solve(veh, p800, width=False, ds=4.0)
@@ -476,7 +477,7 @@ def test_ocp_unlimited_budget_is_the_lap_without_budget(p800):
 
 def test_ocp_zero_budget_without_regen_is_the_engine_only_lap(p800):
     """Nothing can charge the battery, so a 0 kJ budget leaves the motor unused."""
-    import ocp
+    from hybridlap import ocp
 
     veh = _car(**{"driveline.regen": False})
     res = ocp.solve(veh, p800, width=False, ds=4.0, battery_budget=0.0)
@@ -492,7 +493,7 @@ def test_ocp_zero_budget_without_regen_is_the_engine_only_lap(p800):
 def test_ocp_energy_block_unlimited_from_the_qss_start(p800):
     """From a cold (QSS) start the energy NLP may stop in a slightly slower local minimum
     (14 ms of 46.8 s at 4 m, measured); never faster than the lap without it."""
-    from ocp.solver import get_problem
+    from hybridlap.ocp.solver import get_problem
 
     veh = _car()
     tr = _centreline(p800, 4.0, veh)
@@ -507,7 +508,7 @@ def test_ocp_energy_block_unlimited_from_the_qss_start(p800):
 @pytest.mark.parametrize("kw", [dict(battery_budget=0.0), dict(charge_sustaining=True),
                                 dict(battery_budget=60e3)])
 def test_ocp_more_budgets_beat_the_rules(p800, kw):
-    import ocp
+    from hybridlap import ocp
 
     veh = _car()
     b = kw.get("battery_budget", 0.0)
@@ -527,7 +528,7 @@ def test_ocp_more_budgets_beat_the_rules(p800, kw):
 @pytest.mark.slow
 def test_ocp_fuel_budget_too_small_is_not_a_lap(p800):
     """Not screened up front: Ipopt must fail, and the result carries no lap time."""
-    import ocp
+    from hybridlap import ocp
 
     veh = _car(**{"driveline.regen": False})
     res = ocp.solve(veh, p800, width=False, ds=8.0, battery_budget=0.0, fuel_budget=1e-4,
@@ -558,7 +559,7 @@ def _check_rules(rows: list[dict]) -> None:
 
 
 def test_energy_study_rules_only_writes_everything(tmp_path):
-    from studies import energy as study
+    from hybridlap.studies import energy as study
 
     out = tmp_path / "e"
     assert study.main(["--quick", "--no-ocp", "--quiet", "--out", str(out)]) == 0
@@ -573,7 +574,7 @@ def test_energy_study_rules_only_writes_everything(tmp_path):
 
 
 def test_energy_study_bad_arguments(capsys, tmp_path):
-    from studies import energy as study
+    from hybridlap.studies import energy as study
 
     assert study.main(["--budgets-kj", "10,abc", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
@@ -584,7 +585,7 @@ def test_energy_study_bad_arguments(capsys, tmp_path):
 @pytest.mark.slow
 def test_energy_study_ocp_beats_every_rule(tmp_path):
     """The study's claim: at every binding budget the OCP is no slower than any rule."""
-    from studies import energy as study
+    from hybridlap.studies import energy as study
 
     out = tmp_path / "e"
     assert study.main(["--quick", "--quiet", "--out", str(out)]) == 0

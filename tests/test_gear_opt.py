@@ -16,11 +16,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hybridlap.studies import gear_opt as go
 
 import hybridlap
-import qss
 from hybridlap import physics as ph
-from studies import gear_opt as go
+from hybridlap import qss
 
 
 def _read(path: Path) -> list[dict[str, str]]:

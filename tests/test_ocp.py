@@ -29,9 +29,7 @@ import pytest
 from conftest import oval
 
 import hybridlap
-import ocp
-import qss
-from hybridlap import Track
+from hybridlap import Track, ocp, qss
 
 AGREE = 3e-3  #: zero-width OCP vs QSS at 1 m (issue 4)
 ALONG_PATH = 5e-3  #: QSS along the OCP path vs the OCP (issue 4)

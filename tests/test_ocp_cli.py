@@ -10,9 +10,8 @@ import sys
 import numpy as np
 import pandas as pd
 import pytest
-
-from hybridlap import cli
-from ocp import cli as ocp_cli
+from hybridlap.cli import app as cli
+from hybridlap.cli import ocp as ocp_cli
 
 KEYS = {"lap_time_s", "success", "status", "message", "iterations", "solve_time_s",
         "qss_lap_time_s", "final_drive", "motor_ratio", "top_speed_mps", "min_speed_mps",
@@ -179,11 +178,11 @@ def test_text_output_reports_the_lap(capsys):
 
 
 def test_python_m_ocp_cli_runs():
-    r = subprocess.run([sys.executable, "-m", "ocp.cli", "--help"], capture_output=True,
-                       text=True, timeout=300)
+    r = subprocess.run([sys.executable, "-m", "hybridlap.cli", "ocp", "--help"],
+                       capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert "--transcription" in r.stdout and "--zero-width" in r.stdout
-    r = subprocess.run([sys.executable, "-m", "ocp.cli", "--vehicle", "paper"],
+    r = subprocess.run([sys.executable, "-m", "hybridlap.cli", "ocp", "--vehicle", "paper"],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 2
     assert r.stderr.startswith("hybridlap: error: ")

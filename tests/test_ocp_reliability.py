@@ -28,7 +28,7 @@ def _bench():  # noqa: ANN202 - the benchmark module, loaded from its file
 
 def _check_row(row: dict) -> None:
     """A converged row: a lap time, the ratios within bounds, never slower than QSS."""
-    import ocp
+    from hybridlap import ocp
 
     assert row["success"], f"{row['circuit']} / {row['car']}: {row['status']}"
     assert row["ok"] and row["check"] == "ok", (row["circuit"], row["car"], row["check"])

@@ -10,8 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import qss
-from hybridlap import InputError, Vehicle, bundled_vehicles, load_vehicle, vehicle_from_dict
+from hybridlap import InputError, Vehicle, bundled_vehicles, load_vehicle, qss, vehicle_from_dict
 from hybridlap.params import RPM
 
 PAPER_TOML = bundled_vehicles()["paper"].read_text(encoding="utf-8")

@@ -6,15 +6,14 @@ import math
 
 import numpy as np
 import pytest
+from hybridlap.qss import kernel, solver
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
 import hybridlap
-import qss
-from hybridlap import InputError, LapResult, Track
+from hybridlap import InputError, LapResult, Track, qss
 from hybridlap import physics as ph
 from hybridlap.params import RPM, G
-from qss import kernel, solver
 
 
 def _paper(**ov) -> hybridlap.Vehicle:

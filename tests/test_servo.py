@@ -6,12 +6,7 @@ import math
 
 import numpy as np
 import pytest
-
-import hybridlap
-from hybridlap import InputError, LapResult
-from hybridlap import physics as ph
-from hybridlap.chassis import SingleTrack
-from servo import (
+from hybridlap.servo import (
     ClosedLoop,
     ServoOptions,
     allocate,
@@ -23,7 +18,12 @@ from servo import (
     reference_from_result,
     simulate,
 )
-from servo.lqi import DESIGN_STATES, GainSchedule, Weights, virtual_input_map
+from hybridlap.servo.lqi import DESIGN_STATES, GainSchedule, Weights, virtual_input_map
+
+import hybridlap
+from hybridlap import InputError, LapResult
+from hybridlap import physics as ph
+from hybridlap.chassis import SingleTrack
 
 SPEEDS = (2.0, 5.0, 8.0, 9.4, 10.2, 10.6)  # m/s: low speed and paper_800m's range
 
@@ -45,14 +45,14 @@ def p800():
 
 @pytest.fixture(scope="module")
 def qss_lap(veh, p800) -> LapResult:
-    import qss
+    from hybridlap import qss
 
     return qss.solve(veh, p800)
 
 
 @pytest.fixture(scope="module")
 def ocp_lap(veh, p800) -> LapResult:
-    import ocp
+    from hybridlap import ocp
 
     lap = ocp.solve(veh, p800, free=())
     assert lap.success, lap.message
@@ -358,7 +358,7 @@ def test_servo_does_not_import_ocp_casadi_or_matplotlib():
 
 
 def test_study_writes_report_and_figures(tmp_path, capsys):
-    from studies import servo as study
+    from hybridlap.studies import servo as study
 
     out = tmp_path / "servo"
     assert study.main(["--reference", "qss", "--quick", "--quiet", "--out", str(out)]) == 0
@@ -380,7 +380,7 @@ def test_study_writes_report_and_figures(tmp_path, capsys):
     (["--vehicle", "no_such_car"], "no_such_car"),
 ])
 def test_study_bad_arguments_exit_2(argv, match, capsys, tmp_path):
-    from studies import servo as study
+    from hybridlap.studies import servo as study
 
     assert study.main([*argv, "--out", str(tmp_path)]) == 2
     assert match in capsys.readouterr().err

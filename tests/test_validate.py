@@ -9,14 +9,13 @@ from collections import OrderedDict
 
 import numpy as np
 import pytest
+from hybridlap.studies import _validate_checks as vchecks
+from hybridlap.studies import _validate_core as vc
+from hybridlap.studies import validate
 
 import hybridlap
-import ocp.solver
-import qss
+from hybridlap import ocp, qss
 from hybridlap import physics as ph
-from studies import _validate_checks as vchecks
-from studies import _validate_core as vc
-from studies import validate
 
 
 def _rows(out):

@@ -134,3 +134,28 @@ class LapResult:
         out.update({k: v for k, v in self.stats.items() if isinstance(v, int | float | str
                                                                        | bool)})
         return out
+
+
+#: the servo reference file's columns: (file column with unit, channel)
+REFERENCE_COLUMNS = (("s_m", "s"), ("t_s", "t"), ("x_m", "x"), ("y_m", "y"), ("v_mps", "v"),
+                     ("n_m", "n"), ("psi_rad", "psi"))
+
+
+def reference_frame(result: Any) -> Any:
+    """Return the servo's reference trajectory of a lap as a DataFrame.
+
+    Parameters
+    ----------
+    result : LapResult
+        A successful OCP lap (channels ``s, t, x, y, v, n, psi``).
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns ``s_m`` (m, centreline distance), ``t_s`` (s), ``x_m``, ``y_m`` (m, the
+        racing line), ``v_mps`` (m/s), ``n_m`` (m, lateral offset, left positive) and
+        ``psi_rad`` (rad, path heading).
+    """
+    import pandas as pd
+
+    return pd.DataFrame({col: result.channels[ch] for col, ch in REFERENCE_COLUMNS})

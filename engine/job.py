@@ -463,7 +463,7 @@ _OCP_NOT_OPTIONS = ("vehicle", "track", "warm_start", "guess", "progress", "prob
 
 def _ocp_signature() -> inspect.Signature | None:
     try:
-        import ocp
+        from hybridlap import ocp
 
         return inspect.signature(ocp.solve)
     except Exception:  # noqa: BLE001 - the ocp package is optional at validation time
@@ -502,7 +502,7 @@ def _solver_option_names() -> tuple[str, ...] | None:
     try:
         import dataclasses
 
-        import ocp
+        from hybridlap import ocp
 
         return tuple(f.name for f in dataclasses.fields(ocp.SolverOptions))
     except Exception:  # noqa: BLE001

@@ -30,120 +30,27 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from .errors import InputError
+from hybridlap.errors import InputError
+from hybridlap.options import (
+    Parser as _Parser,
+)
+from hybridlap.options import (
+    UsageError as _UsageError,
+)
+from hybridlap.options import (
+    jsonable,
+    nonneg_number,
+    parse_sets,
+    positive_number,
+)
 
 PROG = "hybridlap"
 
 #: subcommands handed to another module's ``main(argv)``: name -> (module, help)
 FORWARDED: dict[str, tuple[str, str]] = {
-    "ocp": ("ocp.cli", "minimum-time optimal control lap (see 'hybridlap ocp --help')"),
-    "batch": ("studies.batch", "run a batch of jobs (see 'hybridlap batch --help')"),
+    "ocp": ("hybridlap.cli.ocp", "minimum-time optimal control lap (see 'hybridlap ocp --help')"),
+    "batch": ("hybridlap.engine.runner", "run a batch of jobs (see 'hybridlap batch --help')"),
 }
-
-
-class _UsageError(Exception):
-    """An argparse error, re-raised so that :func:`main` prints one line."""
-
-
-class _Parser(argparse.ArgumentParser):
-    """ArgumentParser that raises instead of printing usage and exiting."""
-
-    def error(self, message: str) -> None:  # type: ignore[override]
-        """Raise :class:`_UsageError` with argparse's message."""
-        raise _UsageError(f"{message} (see '{self.prog} --help')")
-
-
-# ---------------------------------------------------------------------------------
-# helpers
-# ---------------------------------------------------------------------------------
-def parse_sets(items: Sequence[str] | None) -> dict[str, str]:
-    """Parse repeated ``--set key=value`` options into an override dict.
-
-    Parameters
-    ----------
-    items : sequence of str
-        Each ``"dotted.path=value"``; the value is parsed by the vehicle loader.
-
-    Returns
-    -------
-    dict
-        ``{"dotted.path": "value"}`` in the order given (a later key wins).
-
-    Raises
-    ------
-    InputError
-        If an item has no ``=`` or an empty key.
-    """
-    out: dict[str, str] = {}
-    for item in items or ():
-        key, sep, value = item.partition("=")
-        key = key.strip()
-        if not sep or not key or not value.strip():
-            raise InputError(f"expected key=value (e.g. driveline.final_drive=12), "
-                             f"got {item!r}", "--set")
-        out[key] = value.strip()
-    return out
-
-
-def finite_number(text: str) -> float:
-    """Argparse type: a finite float."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
-    return v
-
-
-def positive_number(text: str) -> float:
-    """Argparse type: a finite float > 0."""
-    v = finite_number(text)
-    if v <= 0:
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
-    return v
-
-
-def nonneg_number(text: str) -> float:
-    """Argparse type: a finite float >= 0."""
-    v = finite_number(text)
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
-    return v
-
-
-def whole_number(lo: int, hi: int | None = None,
-                 what: str = "a whole number") -> Callable[[str], int]:
-    """Return an argparse type for a whole number in ``[lo, hi]`` (``what`` names it)."""
-    def conv(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-        if v < lo or (hi is not None and v > hi):
-            rng = f"from {lo} to {hi}" if hi is not None else f">= {lo}"
-            raise argparse.ArgumentTypeError(f"expected {what} {rng}, got {v}")
-        return v
-    return conv
-
-
-def _jsonable(value: Any) -> Any:
-    """Return ``value`` with numpy scalars made plain and non-finite floats as None."""
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    if hasattr(value, "item") and callable(value.item):  # numpy scalar
-        value = value.item()
-    if isinstance(value, bool) or value is None or isinstance(value, str):
-        return value
-    if isinstance(value, int):
-        return int(value)
-    try:
-        f = float(value)
-    except (TypeError, ValueError):
-        return str(value)
-    return f if math.isfinite(f) else None
 
 
 def _default_start(track: Any) -> str:
@@ -151,7 +58,7 @@ def _default_start(track: Any) -> str:
 
 
 def _load_track(name: str, ds: float | None = None, smoothing: float | None = None) -> Any:
-    from . import load_track
+    from hybridlap import load_track
 
     return load_track(name, ds=ds, smoothing=smoothing)
 
@@ -184,7 +91,7 @@ def qss_summary(result: Any) -> dict[str, Any]:
     out["min_speed_mps"] = float(result.min_speed) if ok else None
     for k in ("final_drive", "motor_ratio"):
         out[k] = float(result.params[k]) if k in result.params else None
-    return _jsonable(out)
+    return jsonable(out)
 
 
 def _speed_plot(result: Any, path: Path, title: str) -> None:
@@ -212,7 +119,7 @@ def _speed_plot(result: Any, path: Path, title: str) -> None:
 
 
 def _write_out(result: Any, summary: dict[str, Any], out: Path, title: str) -> list[Path]:
-    from .result import CHANNELS
+    from hybridlap.result import CHANNELS
 
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -235,9 +142,7 @@ def _write_out(result: Any, summary: dict[str, Any], out: Path, title: str) -> l
 
 def cmd_qss(args: argparse.Namespace) -> int:
     """Run one QSS lap and print (or write) the result."""
-    import qss
-
-    from . import load_vehicle
+    from hybridlap import load_vehicle, qss
 
     veh = load_vehicle(args.vehicle, overrides=parse_sets(args.set))
     track = _load_track(args.track, ds=args.ds)
@@ -283,7 +188,7 @@ def _print_qss(s: dict[str, Any], track: Any, start: str) -> None:
 # ---------------------------------------------------------------------------------
 def cmd_track_list(args: argparse.Namespace) -> int:
     """List the bundled circuits with their length and whether they are closed."""
-    from . import bundled_tracks
+    from hybridlap import bundled_tracks
 
     names = bundled_tracks()
     if not names:
@@ -302,9 +207,7 @@ def cmd_track_list(args: argparse.Namespace) -> int:
 
 
 def _lap_time(track: Any) -> tuple[float, str]:
-    import qss
-
-    from . import load_vehicle
+    from hybridlap import load_vehicle, qss
 
     res = qss.solve(load_vehicle("paper"), track, start=_default_start(track))
     return (res.lap_time if res.success else math.nan), res.status
@@ -429,7 +332,7 @@ def vehicle_toml(veh: Any) -> str:
     The text loads back with :func:`hybridlap.load_vehicle` to the same vehicle; each
     key's comment gives its unit and meaning from the field metadata.
     """
-    from .params import Vehicle
+    from hybridlap.params import Vehicle
 
     data = veh.to_dict()
 
@@ -462,7 +365,7 @@ def vehicle_toml(veh: Any) -> str:
 
 def cmd_vehicle_list(args: argparse.Namespace) -> int:
     """List the bundled vehicles with mass and power sources."""
-    from . import bundled_vehicles, load_vehicle
+    from hybridlap import bundled_vehicles, load_vehicle
 
     names = bundled_vehicles()
     width = max((len(n) for n in names), default=4)
@@ -480,7 +383,7 @@ def cmd_vehicle_list(args: argparse.Namespace) -> int:
 
 def cmd_vehicle_show(args: argparse.Namespace) -> int:
     """Print a vehicle's resolved parameters (TOML with units)."""
-    from . import load_vehicle
+    from hybridlap import load_vehicle
 
     veh = load_vehicle(args.vehicle, overrides=parse_sets(args.set))
     sys.stdout.write(vehicle_toml(veh))
@@ -512,7 +415,7 @@ def _forward(command: str, argv: list[str]) -> int:
 # ---------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     """Build the ``hybridlap`` argument parser."""
-    from . import __version__
+    from hybridlap import __version__
 
     p = _Parser(prog=PROG, description="Minimum-lap-time toolkit for small hybrid race cars.")
     p.add_argument("--version", action="version", version=f"{PROG} {__version__}")

@@ -233,14 +233,14 @@ def run_chunk(chunk: dict[str, Any]) -> list[dict[str, Any]]:
 
 
 def _solve_qss(vehicle: Any, track: Any, opts: dict[str, Any]) -> Any:
-    import qss
+    from hybridlap import qss
 
     return qss.solve(vehicle, track, start=opts["start"], v0=opts.get("v0"))
 
 
 # ------------------------------------------------------------------------------ OCP
 def _ocp_kwargs(opts: dict[str, Any]) -> dict[str, Any]:
-    import ocp
+    from hybridlap import ocp
 
     kw = dict(opts)
     if isinstance(kw.get("options"), dict):
@@ -254,13 +254,13 @@ def _ocp_kwargs(opts: dict[str, Any]) -> dict[str, Any]:
 
 def _solve_ocp(vehicle: Any, track: Any, opts: dict[str, Any]) -> Any:
     """Solve one OCP task with ``ocp.solve`` (which re-uses this worker's built problems)."""
-    import ocp
+    from hybridlap import ocp
 
     return ocp.solve(vehicle, track, **_ocp_kwargs(opts))
 
 
 def ocp_cache_size() -> int:
     """Return the number of OCP problems built (and kept) in this worker."""
-    import ocp.solver
+    from hybridlap.ocp import solver as ocp_solver
 
-    return len(ocp.solver._CACHE)
+    return len(ocp_solver._CACHE)

@@ -1,0 +1,7 @@
+"""``python -m hybridlap.cli`` runs the command line."""
+
+import sys
+
+from .app import main
+
+sys.exit(main())

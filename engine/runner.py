@@ -1,0 +1,682 @@
+"""Resumable batch jobs: many QSS laps and OCP solves, on this machine or on Dask.
+
+Usage::
+
+    hybridlap batch JOB.toml [--workers N] [--dask ADDRESS|local] [--resume]
+                            [--out DIR] [--export parquet|csv] [--retry-failed]
+    hybridlap batch status JOURNAL_OR_DIR [--json]
+
+(also ``hybridlap batch ...``). The job file is described in :mod:`studies._batch_job`;
+examples are in ``engine/jobs/``.
+
+- **Journal.** Results go to ``DIR/journal.sqlite`` (SQLite, WAL), one transaction per
+  finished task, keyed by a SHA-256 of the task's fully resolved inputs and the
+  hybridlap version. A re-run with ``--resume`` skips every key already there, so a run
+  killed at any moment (even ``kill -9``) resumes with nothing lost or duplicated.
+- **Execution.** By default a ``ProcessPoolExecutor`` (spawn, BLAS/OpenMP threads pinned
+  to 1, Ipopt quiet) of ``--workers`` processes; QSS laps are sent in chunks that share a
+  vehicle and circuit, OCP solves one by one, each worker re-solving its built OCP
+  problems. ``--dask ADDRESS`` runs the same tasks on a Dask cluster through
+  ``Client.get_executor()``; ``--dask local`` starts a ``LocalCluster``.
+- **Failures.** A task that raises, or whose solver reports failure, is recorded as
+  ``failed`` with its message. A task that crashed a worker is retried once, alone, in a
+  fresh worker, then recorded as ``crashed``. Ctrl-C (or SIGTERM) stops submitting, keeps
+  every finished result and waits for the running tasks; a second Ctrl-C stops them now.
+  Workers exit when the parent dies.
+
+Exit status: 0 when every task of the job is in the journal, 130 when interrupted,
+2 for bad input (job file, options).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import multiprocessing as mp
+import os
+import signal
+import sys
+import threading
+import time
+from collections import deque
+from collections.abc import Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import hybridlap
+from hybridlap import InputError
+
+from .job import Job, Task, load_job
+from .journal import Journal, journal_path
+from .worker import pin_threads_env, run_chunk, setup_worker
+
+PROG = "hybridlap batch"
+EXPORTS = ("parquet", "csv")
+
+
+# ------------------------------------------------------------------------------ chunks
+@dataclass
+class Chunk:
+    """Tasks sent to a worker in one submission (same solver, vehicle, circuit, options)."""
+
+    tasks: list[Task]
+
+    def payload(self) -> dict[str, Any]:
+        """Return the picklable work for :func:`studies._batch_worker.run_chunk`."""
+        t0 = self.tasks[0]
+        return {"solver": t0.solver, "options": t0.options, "track": t0.circuit.track,
+                "digest": t0.circuit.digest,
+                "items": [(t.key, t.vehicle) for t in self.tasks]}
+
+
+def make_chunks(tasks: Sequence[Task], size: int) -> list[Chunk]:
+    """Group consecutive tasks that share a group into chunks (QSS: ``size``, OCP: 1)."""
+    out: list[Chunk] = []
+    cur: list[Task] = []
+    for t in tasks:
+        lim = size if t.solver == "qss" else 1
+        if cur and (cur[0].group != t.group or len(cur) >= lim):
+            out.append(Chunk(cur))
+            cur = []
+        cur.append(t)
+    if cur:
+        out.append(Chunk(cur))
+    return out
+
+
+def chunk_size(n_qss: int, capacity: int, job_chunk: int) -> int:
+    """Laps per QSS chunk: the job's ``chunk``, smaller for small jobs so all workers work."""
+    return max(1, min(job_chunk, math.ceil(n_qss / (4 * max(1, capacity)))))
+
+
+# ------------------------------------------------------------------------------ backends
+class PoolBackend:
+    """A spawn ``ProcessPoolExecutor`` whose workers report each task they start."""
+
+    name = "process-pool"
+
+    def __init__(self, workers: int):
+        self.workers = workers
+        self.capacity = workers
+        self.ctx = mp.get_context("spawn")
+        self._new()
+
+    def _new(self) -> None:
+        self.notify = self.ctx.SimpleQueue()  # new per pool: a crash may hold its lock
+        self.pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=self.ctx,
+                                        initializer=setup_worker,
+                                        initargs=(os.getpid(), self.notify))
+
+    def describe(self) -> str:
+        """Text for the journal's run log."""
+        return f"process-pool({self.workers})"
+
+    def submit(self, payload: dict[str, Any]) -> Future:
+        """Submit a chunk."""
+        return self.pool.submit(run_chunk, payload)
+
+    def drain(self) -> list[tuple[int, str]]:
+        """Return the ``(pid, key)`` start notices received so far."""
+        out = []
+        try:
+            while not self.notify.empty():
+                out.append(self.notify.get())
+        except (OSError, EOFError):  # pragma: no cover
+            pass
+        return out
+
+    def restart(self) -> None:
+        """Replace a broken pool by a fresh one."""
+        self.drain()
+        self.pool.shutdown(wait=True, cancel_futures=True)
+        self._new()
+
+    def kill(self) -> None:
+        """Stop the workers now (a second Ctrl-C)."""
+        procs = dict(getattr(self.pool, "_processes", None) or {})
+        self.pool.shutdown(wait=False, cancel_futures=True)
+        for p in procs.values():
+            try:
+                p.kill()
+            except (OSError, AttributeError):  # pragma: no cover
+                pass
+        for p in procs.values():
+            p.join(timeout=5)
+
+    def close(self) -> None:
+        """Shut down, waiting for the workers to exit."""
+        self.pool.shutdown(wait=True, cancel_futures=True)
+
+
+class DaskBackend:
+    """A Dask ``Client.get_executor()``: a scheduler address or a new LocalCluster."""
+
+    name = "dask"
+
+    def __init__(self, address: str, workers: int):
+        try:
+            from distributed import Client, LocalCluster
+        except ImportError:
+            raise InputError("--dask needs the dask extra: pip install 'hybridlap[dask]' "
+                             "(dask[distributed])", where="--dask") from None
+        import logging
+
+        self.address = address
+        self.cluster = None
+        if address == "local":
+            self.cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
+                                        processes=True, dashboard_address=None,
+                                        silence_logs=logging.ERROR)
+            self.client = Client(self.cluster)
+        else:
+            try:
+                self.client = Client(address, timeout=30)
+            except OSError as exc:
+                raise InputError(f"cannot reach the Dask scheduler: {exc}", address,
+                                 "--dask") from None
+        self.executor = self.client.get_executor(pure=False)
+        nthreads = self.client.nthreads()
+        self.capacity = max(1, sum(nthreads.values()) if nthreads else workers)
+
+    def describe(self) -> str:
+        """Text for the journal's run log."""
+        return f"dask({self.address}, {self.capacity} threads)"
+
+    def submit(self, payload: dict[str, Any]) -> Future:
+        """Submit a chunk."""
+        return self.executor.submit(run_chunk, payload)
+
+    def drain(self) -> list[tuple[int, str]]:
+        """Dask reports no start notices (it reschedules lost tasks itself)."""
+        return []
+
+    def restart(self) -> None:
+        """Nothing to do: Dask replaces lost workers."""
+
+    def kill(self) -> None:
+        """Cancel everything and close."""
+        self.close()
+
+    def close(self) -> None:
+        """Close the executor, client and any LocalCluster."""
+        try:
+            self.executor.shutdown(wait=False)
+        except Exception:  # noqa: BLE001  # pragma: no cover
+            pass
+        self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+
+
+# ------------------------------------------------------------------------------ runner
+@dataclass
+class RunStats:
+    """What a run did."""
+
+    total: int = 0
+    skipped: int = 0
+    ok: int = 0
+    failed: int = 0
+    crashed: int = 0
+    interrupted: bool = False
+    wall_time: float = 0.0
+    counts: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def done(self) -> int:
+        """Tasks finished in this run."""
+        return self.ok + self.failed + self.crashed
+
+
+class Runner:
+    """Run a job's pending tasks on a backend and record them in the journal.
+
+    Parameters
+    ----------
+    job : Job
+        The validated job.
+    journal : Journal
+        Where results go.
+    backend_factory : callable
+        ``backend_factory(workers)`` returns a backend (used again, with 1 worker, to
+        retry the tasks that crashed a worker).
+    workers : int
+        Worker processes.
+    progress : bool
+        Show a progress bar on stderr.
+    """
+
+    def __init__(self, job: Job, journal: Journal, backend_factory: Any, workers: int,
+                 progress: bool = True):
+        self.job = job
+        self.journal = journal
+        self.factory = backend_factory
+        self.workers = workers
+        self.progress = progress
+        self.stop_level = 0
+        self.crashes: dict[str, int] = {}
+        self.stats = RunStats()
+        self.bar: Any = None
+        self._pool_chunk = 1
+
+    # --------------------------------------------------------------- signals
+    def _on_signal(self, signum: int, frame: Any) -> None:  # noqa: ARG002
+        self.stop_level += 1
+        msg = ("stopping: no new tasks; waiting for the running ones (Ctrl-C again to stop "
+               "them now)" if self.stop_level == 1 else "stopping now")
+        self._say(f"{PROG}: {msg}")
+
+    def _say(self, text: str) -> None:
+        if self.bar is not None:
+            self.bar.write(text, file=sys.stderr)
+        else:
+            print(text, file=sys.stderr, flush=True)
+
+    # --------------------------------------------------------------- recording
+    def _record(self, task: Task, row: dict[str, Any]) -> None:
+        full = dict(row)
+        ver = full.pop("version", hybridlap.__version__)
+        if ver != hybridlap.__version__:  # a cluster worker with other code: not valid
+            full.update(status="failed", success=False, lap_time=None,
+                        solver_status="version_mismatch",
+                        message=f"the worker runs hybridlap {ver}, this client "
+                        f"{hybridlap.__version__}; install the same version on the workers "
+                        "and rerun with --resume --retry-failed")
+        full.update(key=task.key, job=self.job.name, solver=task.solver,
+                    vehicle=task.vehicle_label, circuit=task.circuit.label,
+                    params=json.dumps(task.params, sort_keys=True), inputs=task.inputs_json,
+                    attempts=1 + self.crashes.get(task.key, 0))
+        self.journal.record(full)
+        st = full["status"]
+        if st == "ok":
+            self.stats.ok += 1
+        elif st == "crashed":
+            self.stats.crashed += 1
+        else:
+            self.stats.failed += 1
+        if self.bar is not None:
+            left = self.stats.total - self.stats.skipped - self.stats.done
+            self.bar.set_postfix_str(f"ok={self.stats.ok} failed="
+                                     f"{self.stats.failed + self.stats.crashed} left={left}",
+                                     refresh=False)
+            self.bar.update(1)
+
+    def _record_chunk(self, chunk: Chunk, rows: list[dict[str, Any]]) -> None:
+        by_key = {t.key: t for t in chunk.tasks}
+        for row in rows:
+            self._record(by_key[row["key"]], row)
+
+    def _record_crash(self, task: Task, msg: str) -> None:
+        now = time.time()
+        self._record(task, {"status": "crashed", "success": False, "lap_time": None,
+                            "solver_status": "crashed", "message": msg,
+                            "started_at": now, "finished_at": now})
+
+    # --------------------------------------------------------------- running
+    def run(self, tasks: list[Task]) -> RunStats:
+        """Run ``tasks`` (those not yet in the journal) to completion or interruption."""
+        self.stats.total = len(self.job.tasks)
+        self.stats.skipped = self.stats.total - len(tasks)
+        t0 = time.perf_counter()
+        old_handlers = {}
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                old_handlers[sig] = signal.signal(sig, self._on_signal)
+        old_env = pin_threads_env()
+        backend = None
+        try:
+            if tasks:
+                if self.progress:
+                    from tqdm import tqdm
+
+                    self.bar = tqdm(total=self.stats.total, initial=self.stats.skipped,
+                                    unit="task", file=sys.stderr, dynamic_ncols=True,
+                                    mininterval=0.5, smoothing=0.1)
+                backend = self.factory(self.workers)
+                n_qss = sum(t.solver == "qss" for t in tasks)
+                size = chunk_size(n_qss, backend.capacity, self.job.chunk)
+                self._execute(backend, deque(make_chunks(tasks, size)), size)
+        finally:
+            if backend is not None:
+                if self.stop_level >= 2:
+                    backend.kill()
+                else:
+                    backend.close()
+            if self.bar is not None:
+                self.bar.close()
+                self.bar = None
+            for k, v in old_env.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+            for sig, h in old_handlers.items():
+                signal.signal(sig, h)
+        self.stats.interrupted = self.stop_level > 0 and \
+            self.stats.done < self.stats.total - self.stats.skipped
+        self.stats.wall_time = time.perf_counter() - t0
+        return self.stats
+
+    def _execute(self, backend: Any, queue: deque[Chunk], size: int) -> None:
+        inflight: dict[Future, Chunk] = {}
+        last_started: dict[int, str] = {}
+        limit = 2 * backend.capacity
+        while True:
+            if self.stop_level >= 2:
+                return
+            if self.stop_level == 1:
+                for f in inflight:
+                    f.cancel()
+            while queue and not self.stop_level and len(inflight) < limit:
+                ch = queue.popleft()
+                try:
+                    inflight[backend.submit(ch.payload())] = ch
+                except BrokenProcessPool:  # broke since the last wait: its futures will tell
+                    queue.appendleft(ch)
+                    if not inflight:  # a worker died idle: nothing to blame
+                        backend.restart()
+                        continue
+                    break
+            if not inflight:
+                return
+            done, _ = wait(list(inflight), timeout=0.2, return_when=FIRST_COMPLETED)
+            for pid, key in backend.drain():
+                last_started[pid] = key
+            broken: list[Chunk] = []
+            for fut in done:
+                ch = inflight.pop(fut)
+                if fut.cancelled():
+                    continue
+                exc = fut.exception()
+                if exc is None:
+                    self._record_chunk(ch, fut.result())
+                elif isinstance(exc, BrokenProcessPool):
+                    broken.append(ch)
+                else:
+                    self._chunk_error(ch, exc, queue)
+            if broken:
+                # every other running chunk of the broken pool fails too: collect them
+                if inflight:
+                    wait(list(inflight))
+                for fut, ch in list(inflight.items()):
+                    exc = None if fut.cancelled() else fut.exception()
+                    if exc is None and not fut.cancelled():
+                        self._record_chunk(ch, fut.result())
+                    elif not fut.cancelled():
+                        broken.append(ch)
+                inflight.clear()
+                for pid, key in backend.drain():
+                    last_started[pid] = key
+                self._after_break(backend, broken, last_started, queue, size)
+                last_started.clear()
+
+    def _after_break(self, backend: Any, broken: list[Chunk], last_started: dict[int, str],
+                     queue: deque[Chunk], size: int) -> None:
+        """Handle a dead worker: retry its running tasks alone, requeue the rest."""
+        keys = {t.key for ch in broken for t in ch.tasks}
+        suspects = {k for k in last_started.values() if k in keys}
+        if not suspects:  # no start notice (died on start-up?): every broken task
+            suspects = keys
+        retry, again = [], []
+        for ch in broken:
+            for t in ch.tasks:
+                (retry if t.key in suspects else again).append(t)
+        n_left = len(again)
+        self._say(f"{PROG}: a worker crashed; retrying {len(retry)} task(s) alone in a fresh "
+                  f"worker, {n_left} requeued")
+        backend.restart()
+        for ch in reversed(make_chunks(again, size)):
+            queue.appendleft(ch)
+        if self.stop_level:
+            return
+        iso = self.factory(1)
+        try:
+            for t in retry:
+                if self.stop_level:
+                    break
+                self.crashes[t.key] = self.crashes.get(t.key, 0) + 1
+                try:
+                    fut = iso.submit(Chunk([t]).payload())
+                except BrokenProcessPool:  # pragma: no cover - a worker died idle
+                    iso.restart()
+                    fut = iso.submit(Chunk([t]).payload())
+                while True:
+                    done, _ = wait([fut], timeout=0.2)
+                    if done or self.stop_level >= 2:
+                        break
+                if not done:
+                    break
+                exc = fut.exception()
+                if exc is None:
+                    self._record_chunk(Chunk([t]), fut.result())
+                else:
+                    self._record_crash(t, f"the task crashed its worker twice "
+                                       f"({type(exc).__name__}: {exc})")
+                    iso.restart()
+        finally:
+            if self.stop_level >= 2:
+                iso.kill()
+            else:
+                iso.close()
+
+    def _chunk_error(self, ch: Chunk, exc: BaseException, queue: deque[Chunk]) -> None:
+        """Handle a chunk that failed outside the solver (Dask KilledWorker, pickling)."""
+        if len(ch.tasks) > 1:  # split it to find the task at fault
+            for c in reversed(make_chunks(ch.tasks, 1)):
+                queue.appendleft(c)
+            return
+        t = ch.tasks[0]
+        if self.crashes.get(t.key, 0) >= 1:  # its retry failed too
+            self._record_crash(t, f"the task failed twice outside the solver "
+                               f"({type(exc).__name__}: {exc})")
+        else:
+            self.crashes[t.key] = 1
+            queue.appendleft(ch)
+
+
+# ------------------------------------------------------------------------------ commands
+def _backend_factory(dask: str | None) -> Any:
+    if dask is None:
+        return PoolBackend
+    first = {"used": False}
+
+    def make(workers: int) -> Any:
+        if not first["used"]:
+            first["used"] = True
+            return DaskBackend(dask, workers)
+        return PoolBackend(workers)  # crash retries run in a local single worker
+
+    return make
+
+
+def export_table(journal: Journal, job: Job | None, out_dir: Path, fmt: str) -> Path:
+    """Write the results table (the job's tasks, or all) as Parquet or CSV; return its path."""
+    keys = {t.key for t in job.tasks} if job is not None else None
+    df = journal.frame(keys)
+    path = out_dir / f"results.{fmt}"
+    if fmt == "parquet":
+        try:
+            import pyarrow  # noqa: F401
+        except ImportError:
+            raise InputError("Parquet export needs pyarrow: pip install 'hybridlap[parquet]'",
+                             where="--export") from None
+        df.to_parquet(path, index=False)
+    else:
+        df.to_csv(path, index=False)
+    return path
+
+
+def _run_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog=PROG, usage=f"{PROG} JOB.toml [options]\n       {PROG} status JOURNAL [--json]",
+        description="Run a batch job (a TOML job file) into a resumable SQLite journal; "
+        "'status JOURNAL' summarizes a journal.",
+        epilog="Example jobs: engine/jobs/. Exit status: 0 when every task is in the "
+        "journal (failed tasks included), 130 when interrupted, 2 for bad input.")
+    p.add_argument("job", help="the job file (TOML); see engine/jobs/")
+    p.add_argument("--workers", type=int, default=None,
+                   help="worker processes (default: the CPUs available)")
+    p.add_argument("--dask", metavar="ADDRESS|local", default=None,
+                   help="run on a Dask cluster at ADDRESS (tcp://host:8786), or 'local' "
+                   "for a new LocalCluster of --workers processes")
+    p.add_argument("--resume", action="store_true",
+                   help="continue an existing journal in --out, skipping finished tasks")
+    p.add_argument("--retry-failed", action="store_true",
+                   help="with --resume, run failed and crashed tasks again")
+    p.add_argument("--out", default=None,
+                   help="output directory (default: batch_out/<job name>)")
+    p.add_argument("--export", choices=EXPORTS, default=None,
+                   help="also write DIR/results.parquet or .csv (pandas)")
+    p.add_argument("--chunk", type=int, default=None,
+                   help="QSS laps per submission (default: the job's chunk, 50)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--check", action="store_true",
+                   help="validate the job and print its task count, run nothing")
+    return p
+
+
+def _status_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=f"{PROG} status",
+                                description="Summarize a batch journal: totals per "
+                                "status and the best lap per circuit.")
+    p.add_argument("journal", help="the journal (DIR/journal.sqlite) or its directory")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    return p
+
+
+def _default_workers() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover
+        return max(1, os.cpu_count() or 1)
+
+
+def run_command(args: argparse.Namespace) -> int:
+    """Run a job (the run form of the command); return the exit status."""
+    job = load_job(args.job)
+    if args.chunk is not None:
+        if args.chunk < 1:
+            raise InputError(f"expected a number of laps >= 1, got {args.chunk}",
+                             where="--chunk")
+        job.chunk = args.chunk
+    workers = _default_workers() if args.workers is None else args.workers
+    if workers < 1:
+        raise InputError(f"expected a number of processes >= 1, got {workers}",
+                         where="--workers")
+    if args.retry_failed and not args.resume:
+        raise InputError("--retry-failed needs --resume", where="--retry-failed")
+    out = Path(args.out) if args.out else Path("batch_out") / job.name
+    if args.check:
+        n_qss = sum(t.solver == "qss" for t in job.tasks)
+        print(f"{job.path}: job {job.name!r}: {len(job.tasks)} tasks ({n_qss} QSS, "
+              f"{len(job.tasks) - n_qss} OCP) on {len(job.circuits)} circuit(s), "
+              f"{len(job.vehicles)} vehicle(s)")
+        return 0
+    jpath = journal_path(out)
+    if jpath.exists() and not args.resume:
+        jr = Journal(jpath, readonly=True)
+        n = jr.count()
+        jr.close()
+        if n:
+            raise InputError(f"a journal with {n} results exists here; pass --resume to "
+                             "continue it (finished tasks are skipped) or choose another "
+                             "--out", str(jpath), "--out")
+    journal = Journal(jpath)
+    try:
+        skip = journal.finished_keys(("ok",) if args.retry_failed else None)
+        pending = [t for t in job.tasks if t.key not in skip]
+        runner = Runner(job, journal, _backend_factory(args.dask), workers,
+                        progress=not args.no_progress)
+        run_id = journal.start_run(job.name, str(job.path), job.text_sha,
+                                   hybridlap.__version__,
+                                   "dask" if args.dask else f"process-pool({workers})",
+                                   len(job.tasks), len(job.tasks) - len(pending))
+        state = "interrupted"
+        try:
+            st = runner.run(pending)
+            state = "interrupted" if st.interrupted else "complete"
+        finally:
+            journal.end_run(run_id, runner.stats.done, state)
+        rate = st.done / st.wall_time if st.wall_time > 0 else 0.0
+        print(f"{job.name}: {st.total} tasks: {st.skipped} already in the journal, "
+              f"{st.done} run ({st.ok} ok, {st.failed} failed, {st.crashed} crashed) in "
+              f"{st.wall_time:.1f} s ({rate:.1f} tasks/s); journal: {jpath}")
+        if args.export:
+            path = export_table(journal, job, out, args.export)
+            print(f"table: {path}")
+        if st.interrupted:
+            left = st.total - st.skipped - st.done
+            print(f"interrupted: {left} task(s) left; continue with --resume",
+                  file=sys.stderr)
+            return 130
+        return 0
+    finally:
+        journal.close()
+
+
+def _fmt(v: Any, spec: str) -> str:
+    return "-" if v is None else format(v, spec)
+
+
+def status_command(args: argparse.Namespace) -> int:
+    """Print a journal's summary (the ``status`` form); return the exit status."""
+    p = Path(args.journal)
+    if p.is_dir():
+        p = journal_path(p)
+    jr = Journal(p, readonly=True)
+    try:
+        s = jr.summary()
+    finally:
+        jr.close()
+    if args.json:
+        print(json.dumps(s, indent=2, default=str))
+        return 0
+    st = s["by_status"]
+    counts = "  ".join(f"{k} {v}" for k, v in st.items())
+    print(f"journal: {s['journal']}")
+    print(f"tasks: {s['total']}  {counts}")
+    for r in s["by_job"]:
+        print(f"  job {r['job']} / {r['solver']}: {r['status']} {r['n']}")
+    if s["runs"]:
+        last = s["runs"][-1]
+        print(f"runs: {len(s['runs'])} (last: {last['state']}, {last['done']} task(s), "
+              f"{last['executor']}); worker time {s['worker_time_s']:.1f} s")
+    if s["best"]:
+        print("best lap per circuit:")
+        print(f"  {'circuit':<24} {'solver':<6} {'lap (s)':>9} {'final dr.':>9} "
+              f"{'motor r.':>8}  vehicle  [ok laps]")
+        for b in s["best"]:
+            print(f"  {b['circuit']:<24} {b['solver']:<6} {_fmt(b['lap_time'], '9.3f')} "
+                  f"{_fmt(b['final_drive'], '9.3f')} {_fmt(b['motor_ratio'], '8.3f')}  "
+                  f"{b['vehicle']}  [{b['ok']}]")
+    else:
+        print("best lap per circuit: none (no successful lap yet)")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run a batch job, or ``status JOURNAL``; return the exit status.
+
+    Parameters
+    ----------
+    argv : sequence of str, optional
+        Arguments (default ``sys.argv[1:]``).
+    """
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        if argv and argv[0] == "status":
+            return status_command(_status_parser().parse_args(argv[1:]))
+        return run_command(_run_parser().parse_args(argv))
+    except InputError as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    except SystemExit as exc:  # argparse: --help or a usage error
+        return exc.code if isinstance(exc.code, int) else 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

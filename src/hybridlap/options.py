@@ -1,0 +1,120 @@
+"""Argparse building blocks shared by every hybridlap command and study.
+
+Layer: model. Nothing here imports a solver, so the studies (which sit below the command
+line) and the command line use the same parser class, number types and option groups.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from .errors import InputError
+
+
+class UsageError(Exception):
+    """An argparse error, re-raised so that :func:`main` prints one line."""
+
+
+class Parser(argparse.ArgumentParser):
+    """ArgumentParser that raises instead of printing usage and exiting."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        """Raise :class:`_UsageError` with argparse's message."""
+        raise UsageError(f"{message} (see '{self.prog} --help')")
+
+
+def parse_sets(items: Sequence[str] | None) -> dict[str, str]:
+    """Parse repeated ``--set key=value`` options into an override dict.
+
+    Parameters
+    ----------
+    items : sequence of str
+        Each ``"dotted.path=value"``; the value is parsed by the vehicle loader.
+
+    Returns
+    -------
+    dict
+        ``{"dotted.path": "value"}`` in the order given (a later key wins).
+
+    Raises
+    ------
+    InputError
+        If an item has no ``=`` or an empty key.
+    """
+    out: dict[str, str] = {}
+    for item in items or ():
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or not key or not value.strip():
+            raise InputError(f"expected key=value (e.g. driveline.final_drive=12), "
+                             f"got {item!r}", "--set")
+        out[key] = value.strip()
+    return out
+
+
+def finite_number(text: str) -> float:
+    """Argparse type: a finite float."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return v
+
+
+def positive_number(text: str) -> float:
+    """Argparse type: a finite float > 0."""
+    v = finite_number(text)
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
+    return v
+
+
+def nonneg_number(text: str) -> float:
+    """Argparse type: a finite float >= 0."""
+    v = finite_number(text)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
+    return v
+
+
+def whole_number(lo: int, hi: int | None = None,
+                 what: str = "a whole number") -> Callable[[str], int]:
+    """Return an argparse type for a whole number in ``[lo, hi]`` (``what`` names it)."""
+    def conv(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if v < lo or (hi is not None and v > hi):
+            rng = f"from {lo} to {hi}" if hi is not None else f">= {lo}"
+            raise argparse.ArgumentTypeError(f"expected {what} {rng}, got {v}")
+        return v
+    return conv
+
+
+def jsonable(value: Any) -> Any:
+    """Return ``value`` with numpy scalars made plain and non-finite floats as None."""
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [jsonable(v) for v in value]
+    if hasattr(value, "item") and callable(value.item):  # numpy scalar
+        value = value.item()
+    if isinstance(value, bool) or value is None or isinstance(value, str):
+        return value
+    if isinstance(value, int):
+        return int(value)
+    try:
+        f = float(value)
+    except (TypeError, ValueError):
+        return str(value)
+    return f if math.isfinite(f) else None
+
+
+_UsageError = UsageError
+_Parser = Parser
