@@ -9,8 +9,12 @@ Subcommands
     of curvature smoothing on the minimum radius and on the QSS lap time).
 ``vehicle``
     ``vehicle list`` and ``vehicle show NAME|PATH [--set k=v]``.
-``ocp``, ``batch``
-    Forwarded to ``ocp.cli.main(argv)`` and ``studies.batch.main(argv)``.
+``ocp``
+    The minimum-time optimal-control lap (:mod:`hybridlap.cli.ocp`).
+``batch``
+    A batch job by file or bundled name (:mod:`hybridlap.engine.runner`).
+``gear-opt``, ``validate``, ``energy``, ``servo``
+    The studies (``main(argv)`` of :mod:`hybridlap.studies`' packages).
 
 Bad input (a vehicle or track file, an option) prints one line
 ``hybridlap: error: <message>`` to stderr and exits with status 2; a lap the solver
@@ -43,14 +47,28 @@ from hybridlap.options import (
     parse_sets,
     positive_number,
 )
+from hybridlap.provenance import write_run_json
 
 PROG = "hybridlap"
 
 #: subcommands handed to another module's ``main(argv)``: name -> (module, help)
 FORWARDED: dict[str, tuple[str, str]] = {
     "ocp": ("hybridlap.cli.ocp", "minimum-time optimal control lap (see 'hybridlap ocp --help')"),
-    "batch": ("hybridlap.engine.runner", "run a batch of jobs (see 'hybridlap batch --help')"),
+    "batch": ("hybridlap.engine.runner",
+              "run a batch job, by file or bundled name (see 'hybridlap batch --help')"),
+    "gear-opt": ("hybridlap.studies.gear_opt.app", "the paper's gear-ratio study"),
+    "validate": ("hybridlap.studies.validate.app", "the validation report"),
+    "energy": ("hybridlap.studies.energy.app", "lap time against an energy budget"),
+    "servo": ("hybridlap.studies.servo.app", "the paper's servo in closed loop"),
 }
+
+
+def _track_record(track: Any) -> dict[str, Any]:
+    """Return what ``run.json`` keeps of a track: name, source, length, points, format."""
+    meta = {k: v for k, v in getattr(track, "meta", {}).items()
+            if isinstance(v, str | int | float | bool)}
+    return {"name": track.name, "length_m": float(track.length), "points": int(track.n),
+            "closed": bool(track.closed), "meta": meta}
 
 
 def _default_start(track: Any) -> str:
@@ -154,6 +172,8 @@ def cmd_qss(args: argparse.Namespace) -> int:
         title = f"{veh.name} on {track.name}: " + (
             f"{result.lap_time:.3f} s" if result.success else "failed")
         written = _write_out(result, summary, Path(args.out), title)
+        written.append(write_run_json(args.out, "hybridlap qss", args, {"vehicle": veh},
+                                      {"track": _track_record(track)}))
     else:
         written = []
     if args.json:
@@ -408,6 +428,7 @@ def _forward(command: str, argv: list[str]) -> int:
                          f"({module} has no main(argv))")
     rc = entry(argv)
     return 0 if rc is None else int(rc)
+
 
 
 # ---------------------------------------------------------------------------------

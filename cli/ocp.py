@@ -45,9 +45,10 @@ from hybridlap.options import (
     positive_number,
     whole_number,
 )
+from hybridlap.provenance import write_run_json
 from hybridlap.result import REFERENCE_COLUMNS, reference_frame
 
-from .app import PROG, _one_line
+from .app import PROG, _one_line, _track_record
 
 #: short names accepted by ``--free``
 FREE_ALIASES = {"final_drive": "driveline.final_drive", "motor_ratio": "driveline.motor_ratio"}
@@ -347,6 +348,8 @@ def run(args: argparse.Namespace) -> int:
                             "driveline.motor_ratio": result.params["motor_ratio"]})
             qres = qss.solve(at, track, start=start, v0=args.v0 or None)
         written = write_outputs(result, qres, track, summary, Path(args.out))
+        written.append(write_run_json(args.out, "hybridlap ocp", args, {"vehicle": veh},
+                                      {"track": _track_record(track)}))
     if args.json:
         print(json.dumps(summary, allow_nan=False))
     else:

@@ -16,14 +16,14 @@ CIRCUITS = Path(next(iter(bundled_tracks().values()))).parent
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 REQUIRED = {"paper_800m", "skidpad", "acceleration_75m", "fsds_competition_1", "norisring",
             "brands_hatch", "paul_ricard_logged", "toijala_lonlat"}
-#: bundled copy -> (source under shared/data, licence file next to the copy)
+#: bundled copy -> (source under shared/data, its licence file under circuits/)
 COPIES = {
     "fsds_competition_1.csv": ("tracks/formula_student/fsds_competition_1.csv",
-                               "LICENSE_formula_student"),
-    "norisring.csv": ("tracks/tumftm/Norisring.csv", "LICENSE_tumftm"),
-    "brands_hatch.csv": ("tracks/tumftm/BrandsHatch.csv", "LICENSE_tumftm"),
-    "paul_ricard_logged.csv": ("laps/paul_ricard_logged.csv", "LICENSE_paul_ricard"),
-    "toijala_lonlat.txt": ("laps/toijala_lonlat.txt", "LICENSE_toijala"),
+                               "LICENSES/formula_student.txt"),
+    "norisring.csv": ("tracks/tumftm/Norisring.csv", "LICENSES/tumftm.txt"),
+    "brands_hatch.csv": ("tracks/tumftm/BrandsHatch.csv", "LICENSES/tumftm.txt"),
+    "paul_ricard_logged.csv": ("laps/paul_ricard_logged.csv", "LICENSES/paul_ricard.txt"),
+    "toijala_lonlat.txt": ("laps/toijala_lonlat.txt", "LICENSES/toijala.txt"),
 }
 
 

@@ -306,7 +306,7 @@ def test_ocp_runner_in_process_on_the_skidpad(paper):
 
 def test_ocp_failed_solves_are_reported_as_failed(paper, monkeypatch):
     """A solve that stops at the iteration cap has no lap time in the tables or report."""
-    monkeypatch.setattr(go, "OCP_MAX_ITER", 1)
+    monkeypatch.setattr(go.study, "OCP_MAX_ITER", 1)
     fds, mrs = np.array([1.0, 2.0, 4.0]), np.array([2.0, 4.0])
     case = _skidpad_case(paper, fds, mrs)
     runner = go.OCPRunner(paper, "skidpad", jobs=1, ds=2.0)

@@ -1,4 +1,7 @@
-"""The import graph: qss never imports ocp; hybridlap stays light at import time."""
+"""Import-time weight: qss never loads the OCP or CasADi; hybridlap and the CLI stay light.
+
+The static layer check over every import statement is in ``test_layers.py``.
+"""
 
 from __future__ import annotations
 
@@ -20,13 +23,13 @@ def _absent(module: str, heavy: tuple[str, ...]) -> str:
 
 
 def test_qss_does_not_import_ocp():
-    r = _run(_absent("qss", ("ocp", "casadi")))
+    r = _run(_absent("hybridlap.qss", ("hybridlap.ocp", "casadi")))
     assert r.returncode == 0, r.stderr
 
 
 @pytest.mark.parametrize("module", ["hybridlap", "hybridlap.physics", "hybridlap.cli"])
 def test_hybridlap_does_not_import_casadi_or_matplotlib(module):
-    r = _run(_absent(module, ("casadi", "matplotlib", "ocp")))
+    r = _run(_absent(module, ("casadi", "matplotlib", "hybridlap.ocp", "hybridlap.qss")))
     assert r.returncode == 0, r.stderr
 
 

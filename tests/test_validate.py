@@ -9,8 +9,8 @@ from collections import OrderedDict
 
 import numpy as np
 import pytest
-from hybridlap.studies import _validate_checks as vchecks
-from hybridlap.studies import _validate_core as vc
+from hybridlap.studies.validate import checks as vchecks
+from hybridlap.studies.validate import core as vc
 from hybridlap.studies import validate
 
 import hybridlap

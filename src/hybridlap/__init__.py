@@ -10,7 +10,7 @@ from .params import Vehicle, bundled_vehicles, load_vehicle, vehicle_from_dict
 from .result import CHANNELS, LapResult
 from .track import Track
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 __all__ = [
     "CHANNELS",

@@ -49,10 +49,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from hybridlap.provenance import write_run_json
 from hybridlap.sysinfo import cpu_model
 
-from ._validate_checks import CATEGORIES
-from ._validate_core import (
+from .checks import CATEGORIES
+from .core import (
     FAIL,
     FULL,
     INFO,
@@ -165,7 +166,7 @@ def run(categories: Sequence[str], settings: Settings, out: Path, jobs: int = 1,
     Parameters
     ----------
     categories : sequence of str
-        Category names (keys of :data:`studies._validate_checks.CATEGORIES`).
+        Category names (keys of :data:`hybridlap.studies.validate.checks.CATEGORIES`).
     settings : Settings
         :data:`FULL` or :data:`QUICK` (or a custom one).
     out : Path
@@ -410,6 +411,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         write_checks_csv(r.checks, out / CHECKS)
         write_report(r, out, argv)
+        write_run_json(out, PROG, args)
     except OSError as exc:
         print(f"{PROG}: error: cannot write to {out}: {exc.strerror or exc}", file=sys.stderr)
         return 2

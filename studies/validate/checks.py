@@ -24,10 +24,10 @@ from hybridlap import LapResult, Track, Vehicle
 from hybridlap import physics as ph
 from hybridlap.params import G
 
-from . import _validate_core as vc
-from ._plotting import figure as _figure
-from ._plotting import style_axes
-from ._validate_core import (
+from .._plotting import figure as _figure
+from .._plotting import style_axes
+from . import core as vc
+from .core import (
     Check,
     Context,
     LapRequest,

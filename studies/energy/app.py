@@ -49,6 +49,7 @@ import hybridlap
 from hybridlap import InputError, LapResult, Track, Vehicle, qss
 from hybridlap import energy as en
 from hybridlap.options import finite_number, positive_number
+from hybridlap.provenance import write_run_json
 
 PROG = "python -m studies.energy"
 DEFAULT_OUT = "results/energy"
@@ -376,7 +377,7 @@ def _x(study: Study, b: float) -> float:
 
 def plot_curve(study: Study, out: Path) -> Path:
     """Lap time vs budget, each method; and the optimum's gain over the best rule."""
-    from ._plotting import figure, style_axes
+    from .._plotting import figure, style_axes
 
     path = out / FIGURES["curve"]
     with figure(path, 2, 1, figsize=(7.5, 7.0), sharex=True,
@@ -430,7 +431,7 @@ def plot_map(study: Study, out: Path) -> Path:
     from matplotlib.collections import LineCollection
     from matplotlib.colors import TwoSlopeNorm
 
-    from ._plotting import figure
+    from .._plotting import figure
 
     path = out / FIGURES["map"]
     b = study.map_budget_j
@@ -474,7 +475,7 @@ def plot_map(study: Study, out: Path) -> Path:
 
 def plot_speed(study: Study, out: Path) -> Path:
     """Speed, battery power and battery energy along the lap at the map budget."""
-    from ._plotting import figure, style_axes
+    from .._plotting import figure, style_axes
 
     path = out / FIGURES["speed"]
     b = study.map_budget_j
@@ -784,6 +785,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         bar.close()
     try:
         paths = write_all(study, Path(args.out))
+        paths["run"] = write_run_json(args.out, PROG, args, {"vehicle": veh})
     except OSError as exc:
         print(f"{PROG}: error: cannot write to {args.out}: {exc.strerror or exc}",
               file=sys.stderr)

@@ -35,6 +35,7 @@ import numpy as np
 
 import hybridlap
 from hybridlap import InputError, LapResult, Track, Vehicle
+from hybridlap.provenance import write_run_json
 
 PROG = "python -m studies.servo"
 DEFAULT_OUT = "results/servo"
@@ -127,7 +128,7 @@ def _edges(track: Track, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def plot_tracking(out: Path, res: Any, ref: Any, track: Track, veh: Vehicle) -> Path:
     """Plot reference and achieved speed, lateral offset, yaw and yaw error along ``s``."""
-    from hybridlap.studies._plotting import figure, style_axes
+    from .._plotting import figure, style_axes
 
     ch = res.channels
     s = ch["s"]
@@ -157,7 +158,7 @@ def plot_tracking(out: Path, res: Any, ref: Any, track: Track, veh: Vehicle) -> 
 
 def plot_inputs(out: Path, res: Any) -> Path:
     """Plot the input traces ``T_e``, ``T_m``, ``F_b`` and ``delta_f`` along ``s``."""
-    from hybridlap.studies._plotting import figure, style_axes
+    from .._plotting import figure, style_axes
 
     ch = res.channels
     s = ch["s"]
@@ -179,7 +180,7 @@ def plot_inputs(out: Path, res: Any) -> Path:
 
 def plot_friction(out: Path, res: Any) -> Path:
     """Plot the friction-ellipse use of the front and rear axles along ``s``."""
-    from hybridlap.studies._plotting import figure, style_axes
+    from .._plotting import figure, style_axes
 
     ch = res.channels
     path = out / "friction.png"
@@ -193,7 +194,7 @@ def plot_friction(out: Path, res: Any) -> Path:
 
 def plot_path(out: Path, res: Any, ref: Any, track: Track) -> Path:
     """Plot the reference line and the line driven, on the track (x, y)."""
-    from hybridlap.studies._plotting import figure, style_axes
+    from .._plotting import figure, style_axes
 
     hd = track.heading
     nx, ny = -np.sin(hd), np.cos(hd)
@@ -396,6 +397,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     res = data["result"]
     wall["design"] = data["design_time_s"]
     out.mkdir(parents=True, exist_ok=True)
+    write_run_json(out, PROG, args, {"vehicle": veh}, {"track": track.name})
     figs = [plot_tracking(out, res, data["reference"], track, veh), plot_inputs(out, res),
             plot_friction(out, res), plot_path(out, res, data["reference"], track)]
     report = write_report(out, veh, track, reference, data, figs, wall, argv)

@@ -1,0 +1,54 @@
+"""run.json: every results folder records its arguments, vehicle, version, commit and machine."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+import pytest
+
+import hybridlap
+from hybridlap import load_vehicle
+from hybridlap.cli import app as cli
+from hybridlap.provenance import git_commit, run_record
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_qss_out_writes_run_json(tmp_path, capsys):
+    out = tmp_path / "lap"
+    rc = cli.main(["qss", "--vehicle", "paper", "--track", "skidpad",
+                   "--set", "driveline.final_drive=2", "--out", str(out)])
+    capsys.readouterr()
+    assert rc == 0
+    rec = json.loads((out / "run.json").read_text())
+    assert rec["command"] == "hybridlap qss"
+    assert rec["arguments"]["track"] == "skidpad"
+    assert rec["arguments"]["set"] == ["driveline.final_drive=2"]
+    car = load_vehicle("paper", overrides={"driveline.final_drive": "2"})
+    assert rec["vehicles"]["vehicle"] == json.loads(json.dumps(car.to_dict()))
+    assert rec["vehicles"]["vehicle"]["driveline"]["final_drive"] == 2.0
+    assert rec["hybridlap_version"] == hybridlap.__version__
+    assert rec["extra"]["track"]["name"] == "skidpad"
+    assert rec["machine"]["cores"] >= 1 and rec["date"].endswith("+00:00")
+    assert set(rec["packages"]) >= {"numpy", "casadi"}
+
+
+def test_git_commit_is_the_checkout_head():
+    head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True,
+                          text=True)
+    if head.returncode != 0:
+        pytest.skip("not a git checkout")
+    assert git_commit()["commit"] == head.stdout.strip()
+
+
+def test_git_commit_outside_a_checkout_is_none(tmp_path):
+    assert git_commit(tmp_path) is None
+
+
+def test_record_is_plain_json():
+    import numpy as np
+    rec = run_record("x", {"a": np.float64(1.5), "b": [np.nan], "p": Path("/tmp")})
+    assert rec["arguments"] == {"a": 1.5, "b": [None], "p": "/tmp"}
+    json.dumps(rec, allow_nan=False)
