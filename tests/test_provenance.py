@@ -7,10 +7,10 @@ import subprocess
 from pathlib import Path
 
 import pytest
+from hybridlap.cli import app as cli
 
 import hybridlap
 from hybridlap import load_vehicle
-from hybridlap.cli import app as cli
 from hybridlap.provenance import git_commit, run_record
 
 ROOT = Path(__file__).resolve().parents[1]

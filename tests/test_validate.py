@@ -9,9 +9,9 @@ from collections import OrderedDict
 
 import numpy as np
 import pytest
+from hybridlap.studies import validate
 from hybridlap.studies.validate import checks as vchecks
 from hybridlap.studies.validate import core as vc
-from hybridlap.studies import validate
 
 import hybridlap
 from hybridlap import ocp, qss
