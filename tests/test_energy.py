@@ -423,7 +423,7 @@ def test_ocp_lps_penalty_is_raised_until_exact(p800, monkeypatch):
     it tenfold until the leak is within tolerance, or fails if it may not."""
     from hybridlap.ocp.solver import get_problem
 
-    import ocp.problem as op
+    from hybridlap.ocp import problem as op
     from hybridlap import ocp
 
     veh = _car()

@@ -139,3 +139,17 @@ def test_relative_and_subpackage_imports_resolve(tmp_path, source, target):
         assert target in {t for _, t in _imports(probe)}
     finally:
         probe.unlink()
+
+
+def test_tests_and_benchmarks_use_the_namespace():
+    """No test or benchmark imports a deprecated top-level name (it would load a copy)."""
+    bad = []
+    for folder in (ROOT / "tests", ROOT / "benchmarks"):
+        for path in folder.rglob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text(), str(path))):
+                names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                         [node.module or ""] if isinstance(node, ast.ImportFrom)
+                         and not node.level else [])
+                bad += [f"{path.relative_to(ROOT)}:{node.lineno} {n}" for n in names
+                        if n.split(".")[0] in OLD_NAMES]
+    assert bad == []
