@@ -426,7 +426,10 @@ def _forward(command: str, argv: list[str]) -> int:
     if entry is None:
         raise InputError(f"the '{command}' command is not available "
                          f"({module} has no main(argv))")
-    rc = entry(argv)
+    try:
+        rc = entry(argv)
+    except SystemExit as exc:  # a study's argparse --help / --version
+        rc = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
     return 0 if rc is None else int(rc)
 
 

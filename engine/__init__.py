@@ -6,7 +6,8 @@ the command line. Every parallel run in hybridlap goes through :class:`Runner`.
 
 from .job import Job, Task, load_job
 from .journal import Journal, journal_path
+from .pool import CallPool
 from .runner import DaskBackend, PoolBackend, Runner, RunStats
 
-__all__ = ["DaskBackend", "Job", "Journal", "PoolBackend", "RunStats", "Runner", "Task",
+__all__ = ["CallPool", "DaskBackend", "Job", "Journal", "PoolBackend", "RunStats", "Runner", "Task",
            "journal_path", "load_job"]

@@ -199,7 +199,8 @@ def load_job(path: str | Path, resolve: bool = True) -> Job:
     Parameters
     ----------
     path : str or Path
-        The job's TOML file.
+        The job's TOML file, or the name of a bundled job (``paper_gear_grid``; see
+        :func:`hybridlap.engine.jobs.bundled_jobs`).
     resolve : bool
         Also build every task (vehicle after overrides and grid values, key, inputs).
         This validates every grid value against every vehicle.
@@ -214,9 +215,12 @@ def load_job(path: str | Path, resolve: bool = True) -> Job:
         Naming the job file, the line where known, and the bad key, with what was
         expected.
     """
-    p = Path(path)
+    from .jobs import bundled_jobs, resolve_job
+
+    p = Path(resolve_job(str(path)))
     if not p.is_file():
-        raise InputError("no such job file", str(p))
+        names = ", ".join(bundled_jobs()) or "none"
+        raise InputError(f"no such job file (bundled jobs: {names})", str(p))
     text = p.read_text(encoding="utf-8")
     try:
         data = tomllib.loads(text)

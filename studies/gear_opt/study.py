@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -489,7 +488,7 @@ class OCPRunner:
     two jobs (the joint solve and the fixed-ratio solve with width, :func:`ocp_joint_job`;
     the zero-width solve, :func:`ocp_zero_job`). :meth:`start` hands them, longest first
     (by mesh points), to ``jobs`` worker processes (spawned) that run while the figures
-    are drawn; with ``jobs=1`` they run in this process at :meth:`collect`.
+    are drawn; with ``jobs=1`` they run in this process (:class:`hybridlap.engine.CallPool`).
 
     Parameters
     ----------
@@ -553,18 +552,11 @@ class OCPRunner:
         self.queue = []
 
     def _submit(self, fn: Callable[..., dict[str, Any]], *args: Any) -> Any:
-        if self.jobs <= 1:
-            return (fn, args)  # run at collect()
         if self.pool is None:
-            import multiprocessing
-            from concurrent.futures import ProcessPoolExecutor
+            from hybridlap.engine import CallPool
 
-            self.pool = ProcessPoolExecutor(self.jobs,
-                                            mp_context=multiprocessing.get_context("spawn"))
-        # by the module's import name, so that workers find it under `python -m` too
-        mod = sys.modules.get("hybridlap.studies.gear_opt") or __import__(
-            "hybridlap.studies.gear_opt", fromlist=["_"])
-        return self.pool.submit(getattr(mod, fn.__name__), *args)
+            self.pool = CallPool(self.jobs)
+        return self.pool.submit(fn, *args)
 
     def collect(self) -> list[OCPCase]:
         """Wait for every job; return the OCP cases (a job that raised counts as failed)."""
@@ -572,7 +564,7 @@ class OCPRunner:
         for oc, jobs in self.pending:
             for key, job in sorted(jobs.items()):
                 try:
-                    out = job[0](*job[1]) if isinstance(job, tuple) else job.result()
+                    out = job.result()
                 except Exception as exc:  # noqa: BLE001 - reported, never a lap time
                     msg = f"{type(exc).__name__}: {exc}".splitlines()[0]
                     oc.error = "; ".join(filter(None, [oc.error, f"{key} job: {msg}"]))
@@ -597,7 +589,7 @@ class OCPRunner:
     def close(self) -> None:
         """Shut the worker processes down (cancelling what has not started)."""
         if self.pool is not None:
-            self.pool.shutdown(wait=True, cancel_futures=True)
+            self.pool.close(cancel=True)
             self.pool = None
 
 
