@@ -35,13 +35,14 @@ from pathlib import Path
 from typing import Any
 
 from hybridlap.errors import InputError
-from hybridlap.options import (
-    Parser as _Parser,
-)
+from hybridlap.options import Parser as _Parser
 from hybridlap.options import (
     UsageError as _UsageError,
 )
 from hybridlap.options import (
+    add_car_options,
+    add_output_options,
+    add_track_options,
     jsonable,
     nonneg_number,
     parse_sets,
@@ -447,23 +448,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     q = sub.add_parser("qss", help="one quasi-steady-state lap",
                        description="Simulate one lap by the quasi-steady-state method.")
-    q.add_argument("--vehicle", required=True, metavar="NAME|PATH",
-                   help="bundled vehicle name (see 'vehicle list') or TOML file")
-    q.add_argument("--track", required=True, metavar="NAME|PATH",
-                   help="bundled circuit name (see 'track list') or track file")
-    q.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a vehicle parameter by dotted path, in file units "
-                        "(e.g. driveline.final_drive=12); repeatable")
+    add_car_options(q)
+    add_track_options(q)
     q.add_argument("--start", choices=("flying", "standing", "paper"), default=None,
                    help="flying lap (default on closed tracks), standing start (default "
                         "on open ones) or the paper's 1st-gear 3,500 rpm start")
     q.add_argument("--v0", type=nonneg_number, default=None, metavar="M_S",
                    help="start speed (m/s) of an open lap")
-    q.add_argument("--ds", type=positive_number, default=None, metavar="M",
-                   help="resample the track to this spacing (m)")
-    q.add_argument("--json", action="store_true", help="print one JSON object")
-    q.add_argument("--out", default=None, metavar="DIR",
-                   help="write channels.csv, speed.png and summary.json to DIR")
+    add_output_options(q, out_help="write channels.csv, speed.png, summary.json and "
+                                   "run.json to DIR")
     q.set_defaults(func=cmd_qss)
 
     t = sub.add_parser("track", help="bundled circuits and track figures")

@@ -38,6 +38,8 @@ from hybridlap.errors import InputError
 from hybridlap.options import Parser as _Parser
 from hybridlap.options import UsageError as _UsageError
 from hybridlap.options import (
+    add_car_options,
+    add_output_options,
     finite_number,
     jsonable,
     nonneg_number,
@@ -109,13 +111,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog=f"{PROG} ocp",
                 description="Minimum-lap-time optimal control (CasADi, Ipopt) of one lap, "
                             "with the racing line and optionally the gear ratios.")
-    p.add_argument("--vehicle", required=True, metavar="NAME|PATH",
-                   help="bundled vehicle name (see 'hybridlap vehicle list') or TOML file")
+    add_car_options(p)
     p.add_argument("--track", required=True, metavar="NAME|PATH",
                    help="bundled circuit name (see 'hybridlap track list') or track file")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a vehicle parameter by dotted path, in file units "
-                        "(e.g. driveline.final_drive=12, width=1.6); repeatable")
     p.add_argument("--free", default=None, metavar="K1,K2",
                    help="optimise these ratios with the lap: final_drive, motor_ratio "
                         "(or driveline.final_drive, driveline.motor_ratio)")
@@ -143,9 +141,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="net battery energy 0 over the lap (not with --battery-budget-kj)")
     p.add_argument("--fuel-budget-g", type=nonneg_number, default=None, metavar="G",
                    help="cap on the lap's fuel (g, >= 0)")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--out", default=None, metavar="DIR",
-                   help="write channels.csv, reference.csv, summary.json and figures to DIR")
+    add_output_options(p, out_help="write channels.csv, reference.csv, summary.json, "
+                                   "run.json and figures to DIR")
     p.add_argument("--verbose", action="store_true", help="show Ipopt's iteration log")
     return p
 

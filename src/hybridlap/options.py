@@ -118,3 +118,58 @@ def jsonable(value: Any) -> Any:
 
 _UsageError = UsageError
 _Parser = Parser
+
+
+# ------------------------------------------------------------------ shared option groups
+def add_car_options(p: argparse.ArgumentParser, *, required: bool = True,
+                    default: str | None = None) -> None:
+    """Add ``--vehicle`` and ``--set`` (the car and its overrides) to ``p``.
+
+    Parameters
+    ----------
+    p : argparse.ArgumentParser
+        The parser (or argument group) to extend.
+    required : bool
+        Whether ``--vehicle`` must be given.
+    default : str, optional
+        The vehicle when ``--vehicle`` is not given (``required=False``).
+    """
+    p.add_argument("--vehicle", required=required, default=default, metavar="NAME|PATH",
+                   help="bundled vehicle name (see 'hybridlap vehicle list') or TOML file"
+                        + (f" (default {default})" if default else ""))
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a vehicle parameter by dotted path, in file units "
+                        "(e.g. driveline.final_drive=12, engine.rev_limit_rpm=10500); "
+                        "repeatable")
+
+
+def add_track_options(p: argparse.ArgumentParser, *, required: bool = True,
+                      ds_help: str = "resample the track to this spacing (m)") -> None:
+    """Add ``--track`` and ``--ds`` (the circuit and its sampling) to ``p``.
+
+    Parameters
+    ----------
+    p : argparse.ArgumentParser
+        The parser (or argument group) to extend.
+    required : bool
+        Whether ``--track`` must be given.
+    ds_help : str
+        Help text of ``--ds``.
+    """
+    p.add_argument("--track", required=required, metavar="NAME|PATH",
+                   help="bundled circuit name (see 'hybridlap track list') or track file")
+    p.add_argument("--ds", type=positive_number, default=None, metavar="M", help=ds_help)
+
+
+def add_output_options(p: argparse.ArgumentParser, *, out_help: str) -> None:
+    """Add ``--json`` and ``--out`` (what a one-lap command prints and writes) to ``p``.
+
+    Parameters
+    ----------
+    p : argparse.ArgumentParser
+        The parser (or argument group) to extend.
+    out_help : str
+        Help text of ``--out`` (what is written there).
+    """
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--out", default=None, metavar="DIR", help=out_help)

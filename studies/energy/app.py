@@ -48,6 +48,8 @@ from hybridlap.qss import strategies as st
 import hybridlap
 from hybridlap import InputError, LapResult, Track, Vehicle, qss
 from hybridlap import energy as en
+from hybridlap.options import Parser as _Parser
+from hybridlap.options import UsageError as _UsageError
 from hybridlap.options import finite_number, positive_number
 from hybridlap.provenance import write_run_json
 
@@ -68,18 +70,6 @@ QUICK_OCP_DS = 2.0
 CSV_COLUMNS = ("method", "budget_kj", "success", "status", "lap_time_s", "battery_net_kj",
                "battery_used_kj", "battery_regen_kj", "fuel_g", "knob", "solve_time_s",
                "iterations", "lps_kj")
-
-
-class _UsageError(Exception):
-    pass
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # type: ignore[override]
-        """Raise :class:`_UsageError` with argparse's message."""
-        raise _UsageError(message)
-
-
 
 
 def _budgets(text: str) -> list[float]:

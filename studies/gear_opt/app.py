@@ -13,6 +13,8 @@ import numpy as np
 
 import hybridlap
 from hybridlap import InputError
+from hybridlap.options import Parser as _Parser
+from hybridlap.options import UsageError as _UsageError
 from hybridlap.options import positive_number
 from hybridlap.provenance import write_run_json
 
@@ -64,18 +66,6 @@ from .tables import (
     racing_rows,
     trajectory_rows,
 )
-
-
-class _UsageError(Exception):
-    """A bad argument; :func:`main` prints it on one line and returns 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    """ArgumentParser that raises instead of printing the usage and exiting."""
-
-    def error(self, message: str) -> None:  # type: ignore[override]
-        """Raise :class:`_UsageError` with argparse's message."""
-        raise _UsageError(message)
 
 
 def parse_range(text: str) -> np.ndarray:

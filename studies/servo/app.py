@@ -35,23 +35,13 @@ import numpy as np
 
 import hybridlap
 from hybridlap import InputError, LapResult, Track, Vehicle
+from hybridlap.options import Parser as _Parser
+from hybridlap.options import UsageError as _UsageError
 from hybridlap.provenance import write_run_json
 
 PROG = "python -m studies.servo"
 DEFAULT_OUT = "results/servo"
 REFERENCES = ("ocp", "qss")
-
-
-class _UsageError(Exception):
-    """A bad argument; :func:`main` prints it on one line and returns 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    """ArgumentParser that raises instead of printing the usage and exiting."""
-
-    def error(self, message: str) -> None:  # type: ignore[override]
-        """Raise :class:`_UsageError` with argparse's message."""
-        raise _UsageError(message)
 
 
 def build_parser() -> argparse.ArgumentParser:

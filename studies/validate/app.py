@@ -49,6 +49,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from hybridlap.options import Parser as _Parser
+from hybridlap.options import UsageError as _UsageError
 from hybridlap.provenance import write_run_json
 from hybridlap.sysinfo import cpu_model
 
@@ -71,18 +73,6 @@ DEFAULT_OUT = "results/validate"
 CSV_COLUMNS = ("category", "name", "measured", "tolerance", "unit", "status", "detail")
 REPORT = "report.md"
 CHECKS = "checks.csv"
-
-
-class _UsageError(Exception):
-    """A bad argument; :func:`main` prints it on one line and returns 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    """ArgumentParser that raises instead of printing the usage and exiting."""
-
-    def error(self, message: str) -> None:  # type: ignore[override]
-        """Raise :class:`_UsageError` with argparse's message."""
-        raise _UsageError(message)
 
 
 def parse_only(values: Sequence[str] | None) -> list[str]:
