@@ -137,7 +137,8 @@ def _speed_plot(result: Any, path: Path, title: str) -> None:
         plt.close(fig)
 
 
-def _write_out(result: Any, summary: dict[str, Any], out: Path, title: str) -> list[Path]:
+def _write_out(result: Any, summary: dict[str, Any], out: Path, title: str,
+               track: Any = None) -> list[Path]:
     from hybridlap.result import CHANNELS
 
     try:
@@ -149,6 +150,10 @@ def _write_out(result: Any, summary: dict[str, Any], out: Path, title: str) -> l
             _speed_plot(result, paths[1], title)
         else:
             paths.pop(1)
+        if track is not None and result.success and "x" in result.channels:
+            from hybridlap.plots import track_map
+
+            paths.insert(-1, track_map(result, track, out / "track_map.png"))
         units = {c: CHANNELS.get(c, ("", ""))[0] for c in frame.columns}
         body = dict(summary, channel_units=units)
         paths[-1].write_text(json.dumps(body, indent=2, allow_nan=False) + "\n",
@@ -172,7 +177,7 @@ def cmd_qss(args: argparse.Namespace) -> int:
     if args.out is not None:
         title = f"{veh.name} on {track.name}: " + (
             f"{result.lap_time:.3f} s" if result.success else "failed")
-        written = _write_out(result, summary, Path(args.out), title)
+        written = _write_out(result, summary, Path(args.out), title, track)
         written.append(write_run_json(args.out, "hybridlap qss", args, {"vehicle": veh},
                                       {"track": _track_record(track)}))
     else:
@@ -321,6 +326,32 @@ def cmd_track_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_track_plot(args: argparse.Namespace) -> int:
+    """Draw a track coloured by the QSS speed of a car (default the bundled ``paper``)."""
+    from hybridlap import load_vehicle, qss
+    from hybridlap.plots import track_map
+
+    track = _load_track(args.track, ds=args.ds)
+    veh = load_vehicle(args.vehicle, overrides=parse_sets(args.set))
+    start = _default_start(track)
+    result = qss.solve(veh, track, start=start)
+    if not result.success:
+        print(f"{PROG}: the lap failed ({result.status}: {result.message}); no map drawn",
+              file=sys.stderr)
+        return 1
+    out = Path(args.out if args.out is not None else f"{track.name}_track_map.png")
+    try:
+        if out.parent != Path(""):
+            out.parent.mkdir(parents=True, exist_ok=True)
+        track_map(result, track, out)
+    except OSError as exc:
+        raise InputError(f"cannot write the map: {exc.strerror or exc}", str(out),
+                         "--out") from None
+    print(f"{out}: {track.name} coloured by the speed of {veh.name} ({start} lap "
+          f"{result.lap_time:.3f} s)")
+    return 0
+
+
 # ---------------------------------------------------------------------------------
 # vehicle
 # ---------------------------------------------------------------------------------
@@ -463,6 +494,14 @@ def build_parser() -> argparse.ArgumentParser:
     tsub = t.add_subparsers(dest="track_command", metavar="ACTION", required=True)
     tl = tsub.add_parser("list", help="list the bundled circuits")
     tl.set_defaults(func=cmd_track_list)
+    tp = tsub.add_parser("plot", help="the track coloured by a car's QSS speed (PNG)")
+    tp.add_argument("track", metavar="TRACK", help="bundled circuit name or track file")
+    add_car_options(tp, required=False, default="paper")
+    tp.add_argument("--ds", type=positive_number, default=None, metavar="M",
+                    help="resample the track to this spacing (m)")
+    tp.add_argument("--out", default=None, metavar="FILE",
+                    help="the image file (default TRACK_track_map.png here)")
+    tp.set_defaults(func=cmd_track_plot)
     ti = tsub.add_parser("info", help="a track's figures and the effect of smoothing")
     ti.add_argument("track", metavar="TRACK", help="bundled circuit name or track file")
     ti.add_argument("--ds", type=positive_number, default=None, metavar="M",

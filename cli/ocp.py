@@ -250,6 +250,7 @@ def write_outputs(result: Any, qss_result: Any, track: Any, summary: dict[str, A
     """
     from hybridlap.ocp import plots
 
+    from hybridlap.plots import track_map
     from hybridlap.result import CHANNELS
 
     written: list[Path] = []
@@ -263,7 +264,7 @@ def write_outputs(result: Any, qss_result: Any, track: Any, summary: dict[str, A
             written.append(out / "channels.csv")
             reference_frame(result).to_csv(out / "reference.csv", index=False)
             written.append(out / "reference.csv")
-            written.append(plots.track_map(result, track, out / "track_map.png"))
+            written.append(track_map(result, track, out / "track_map.png"))
             written.append(plots.speed_trace(result, qss_result, out / "speed.png"))
             written.append(plots.torque_split(result, out / "torque_split.png"))
         body = dict(summary, channel_units=units)

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from hybridlap.qss.optimize import RatioOptimum as Optimum
 
 import hybridlap
 from hybridlap import Track, Vehicle, qss
@@ -40,6 +41,7 @@ def fig_speed_traces(path: Path, veh: Vehicle, track: Track, pairs: Sequence[tup
     """
     pl = _plots()
     out = []
+    traces: list[tuple[np.ndarray, np.ndarray, Any, str, float]] = []
     with pl.figure(path, 1, 2, figsize=(12, 4.6),
                    gridspec_kw={"width_ratios": [1.6, 1]}) as (fig, (ax, ax2)):
         for fd, mr in pairs:
@@ -55,11 +57,36 @@ def fig_speed_traces(path: Path, veh: Vehicle, track: Track, pairs: Sequence[tup
             a = (np.minimum(ph.drive_force_max(v, fd, mr, veh),
                             veh.tyre.mu_x * ph.normal_load(v, veh))
                  - ph.resistance(v, veh)) / veh.mass
-            ax2.plot(v, a, color=line.get_color(), lw=1.6, label=label(fd, mr))
+            traces.append((v, a, line.get_color(), label(fd, mr), vtop))
         vmax = max([r.top_speed for r in out if r.success] + [1.0])
         vv = np.linspace(0.0, vmax, 100)
+        # the tyre limit underneath, thin; the traces over it, thicker, each ending in a
+        # dot at its top speed, so that a traction-limited launch stays visible on it
         ax2.plot(vv, (veh.tyre.mu_x * ph.normal_load(vv, veh) - ph.resistance(vv, veh))
-                 / veh.mass, "k:", lw=1.0, label=r"tyre limit $\mu_x g - R/m$")
+                 / veh.mass, color="0.55", lw=4.0, alpha=0.5, zorder=1,
+                 label=r"tyre limit $\mu_x g - R/m$")
+        styles = ("-", "--", "-.", ":")
+        for k, (v, a, color, lab, vtop) in enumerate(traces):
+            ax2.plot(v, a, styles[k % len(styles)], color=color, lw=2.0, zorder=3,
+                     label=f"{lab} (top {vtop:.1f} m/s)")
+            ax2.plot(v[-1:], a[-1:], "o", color=color, ms=6, zorder=4)
+        slow = [tr for tr in traces if tr[4] < 0.25 * vmax]
+        if slow:  # the short traces again, magnified
+            vz = 1.15 * max(tr[4] for tr in slow)
+            ins = ax2.inset_axes((0.52, 0.40, 0.45, 0.35))
+            ins.plot(vv[vv <= vz], ((veh.tyre.mu_x * ph.normal_load(vv, veh)
+                                     - ph.resistance(vv, veh)) / veh.mass)[vv <= vz],
+                     color="0.55", lw=4.0, alpha=0.5, zorder=1)
+            for k, (v, a, color, _, vtop) in enumerate(traces):
+                keep = v <= vz
+                ins.plot(v[keep], a[keep], styles[k % len(styles)], color=color, lw=1.8,
+                         zorder=3)
+                if vtop <= vz:
+                    ins.plot(v[-1:], a[-1:], "o", color=color, ms=5, zorder=4)
+            ins.set_xlim(0.0, vz)
+            ins.set_title(f"0-{vz:.1f} m/s", fontsize=7)
+            ins.tick_params(labelsize=6)
+            ins.grid(alpha=0.3)
         pl.style_axes(ax, "distance s (m)", "speed v (m/s)", title)
         pl.style_axes(ax2, "speed v (m/s)", "full-throttle acceleration (m/s^2)",
                       "acceleration on a straight")
@@ -68,6 +95,32 @@ def fig_speed_traces(path: Path, veh: Vehicle, track: Track, pairs: Sequence[tup
 
 def _fd_curve(veh: Vehicle, track: Track, fds: np.ndarray, mr: float, mode: str) -> np.ndarray:
     return qss.sweep(veh, track, fds, [mr], start=mode)[:, 0]
+
+
+def _mode_of(label: str) -> str:
+    """Return ", <mode> start" of a curve label, or ``""``."""
+    parts = [p.strip() for p in label.split(",")]
+    return next((f", {p}" for p in parts if p.endswith("start")), "")
+
+
+def _legend_in_view(ax: Any, **kw: Any) -> None:
+    """Draw the legend of the lines that have a point inside the axes' view only."""
+    (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
+    handles, labels = [], []
+    for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+        xd = np.atleast_1d(np.asarray(getattr(h, "get_xdata", lambda: [])(), dtype=float))
+        yd = np.atleast_1d(np.asarray(getattr(h, "get_ydata", lambda: [])(), dtype=float))
+        if xd.size == 2 and np.all(xd == xd[0]):  # axvline: x only
+            inside = x0 <= xd[0] <= x1
+        elif xd.size and yd.size == xd.size:
+            inside = bool(np.any((xd >= x0) & (xd <= x1) & (yd >= y0) & (yd <= y1)))
+        else:
+            inside = True
+        if inside:
+            handles.append(h)
+            labels.append(lab)
+    if handles:
+        ax.legend(handles, labels, **kw)
 
 
 def fig_lap_time_vs(path: Path, study: Study, axis: str
@@ -118,6 +171,7 @@ def fig_lap_time_vs(path: Path, study: Study, axis: str
                           veh, m, other, "-" if m == "paper" else "--"))
         xlabel = "motor reduction ratio (-)"
     with pl.figure(path, 1, 2, figsize=(11.5, 4.6)) as (fig, axes):
+        minima = []
         for key, lab, car, mode, other, style in lines:
             if axis == "fd":
                 t = qss.sweep(car, track, x, [other], start=mode)[:, 0]
@@ -125,74 +179,147 @@ def fig_lap_time_vs(path: Path, study: Study, axis: str
                 t = qss.sweep(car, track, [other], x, start=mode)[0, :]
             curves[key] = t
             for ax in axes:
-                ax.plot(x, t, style, lw=1.3, label=lab)
+                ln, = ax.plot(x, t, style, lw=1.3, label=lab)
+            if np.any(np.isfinite(t)):  # each curve's own minimum, in its colour
+                k = int(np.nanargmin(t))
+                minima.append((float(x[k]), float(t[k]), ln.get_color(), lab))
         xo = opt.final_drive if axis == "fd" else opt.motor_ratio
         px = PAPER_OPTIMUM[0] if axis == "fd" else PAPER_OPTIMUM[1]
         for ax in axes:
-            ax.plot(xo, opt.lap_time, "k*", ms=10,
+            for xm, tm, color, _ in minima:
+                ax.plot(xm, tm, "o", mfc="none", mec=color, ms=9, mew=1.6, zorder=4)
+            ax.plot(xo, opt.lap_time, "k*", ms=10, zorder=5,
                     label=f"hybrid's refined optimum, paper start ({opt.lap_time:.2f} s)")
-            ax.axvline(px, color="grey", lw=0.8, ls=":", label=f"paper's optimum ({px:g})")
+        axes[0].axvline(px, color="grey", lw=0.8, ls=":", label=f"paper's optimum ({px:g})")
         if len(x) > 1:
             axes[0].set_yscale("log")
         pl.style_axes(axes[0], xlabel, "lap time (s)",
-                      f"{track.name}: whole range (log scale)")
-        # zoom: where some curve is within 50 % of the best lap
+                      f"{track.name}: whole range (log scale); o: each curve's minimum")
+        # zoom: where some curve is within 50 % of the best lap, the range's edge included
         stack = np.vstack(list(curves.values()))
         if np.any(np.isfinite(stack)):
             tmin = float(np.nanmin(stack))
             near = np.any(stack <= 1.5 * tmin, axis=0)
             xs = x[near]
             pad = 0.05 * max(float(xs.max() - xs.min()), 0.1)
-            axes[1].set_xlim(float(xs.min()) - pad, float(xs.max()) + pad)
+            x0, x1 = float(xs.min()) - pad, float(xs.max()) + pad
+            axes[1].set_xlim(x0, x1)
             axes[1].set_ylim(tmin * 0.98, tmin * 1.5)
+            if x0 <= px <= x1:
+                axes[1].axvline(px, color="grey", lw=0.8, ls=":",
+                                label=f"paper's optimum ({px:g})")
+            else:
+                axes[1].annotate(f"paper's optimum ({px:g}) off this view",
+                                 xy=(0.99, 0.03), xycoords="axes fraction", ha="right",
+                                 fontsize=7, color="grey")
         pl.style_axes(axes[1], xlabel, "lap time (s)", "zoom on the optimum")
         for ax in axes:
-            ax.legend(fontsize=7)
+            _legend_in_view(ax, fontsize=7)
+        axes[1].text(0.01, 0.97, "\n".join(f"min {lab.split(',')[0]}{_mode_of(lab)}: "
+                                           f"{xm:.3g} -> {tm:.2f} s"
+                                           for xm, tm, _, lab in minima),
+                     transform=axes[1].transAxes, va="top", fontsize=6.5,
+                     bbox={"fc": "white", "alpha": 0.8, "lw": 0})
         fig.suptitle("Figure 16: lap time vs final drive" if axis == "fd"
                      else "Figure 17: lap time vs motor reduction", fontsize=11)
     return x, curves
 
 
-def fig_map(path: Path, study: Study) -> None:
-    """Lap-time maps over (final drive, motor reduction) on the main circuit, each mode."""
-    from matplotlib.colors import LogNorm
+#: the lap-time map's colour scale: time over the best lap (%), clipped here
+MAP_CLIP_PCT = 25.0
+#: its contour levels (% over the best lap)
+MAP_LEVELS_PCT = (1.0, 2.0, 5.0, 10.0, 20.0)
 
+
+def fig_map(path: Path, study: Study) -> None:
+    """Lap-time maps over (final drive, motor reduction) on the main circuit, each mode.
+
+    Each mode gets two panels on a linear scale of the time over the mode's best lap (%,
+    clipped at :data:`MAP_CLIP_PCT`): the paper's whole ranges, with the paper's optimum,
+    and a zoom on the region within the clip, with the extended search below the paper's
+    ranges drawn over it. Every optimum is marked in both (the grid's best point, the
+    refined optimum, the extended search's optimum, the paper's), each with its own
+    marker so that none hides another.
+    """
     pl = _plots()
     track = study.main
     modes = modes_for(track)
-    with pl.figure(path, 1, len(modes), figsize=(6.2 * len(modes), 4.8)) as (fig, axes):
-        axes = np.atleast_1d(axes)
-        for ax, mode in zip(axes, modes, strict=True):
+    with pl.figure(path, len(modes), 2, figsize=(12.4, 4.6 * len(modes))) as (fig, axes):
+        axes = np.atleast_2d(axes)
+        for row, mode in zip(axes, modes, strict=True):
             c = study.case(track, mode)
-            g = c.grid
-            fds, mrs = study.final_drives, study.motor_ratios[:g.shape[1]]
-            if fds.size > 1 and mrs.size > 1 and np.any(np.isfinite(g)):
-                vmin, vmax = np.nanmin(g), np.nanmax(g)
-                im = ax.pcolormesh(fds, mrs, g.T, shading="nearest", cmap="viridis_r",
-                                   norm=LogNorm(vmin=vmin, vmax=max(vmax, vmin * 1.001)))
-                fig.colorbar(im, ax=ax, label="lap time (s)")
-                levels = vmin * np.array([1.02, 1.05, 1.1, 1.25, 1.5, 2, 3, 5, 10])
-                levels = levels[levels < vmax]
-                if levels.size:
-                    cs = ax.contour(fds, mrs, g.T, levels=levels, colors="w",
-                                    linewidths=0.6)
-                    ax.clabel(cs, fmt=lambda v: f"{v:.0f} s" if v >= 100 else f"{v:.1f} s",
-                              fontsize=6)
-            else:
-                ax.text(0.5, 0.5, "map needs two free ratios", transform=ax.transAxes,
-                        ha="center")
             o = c.optimum
-            if o.success:
-                ax.plot(o.grid_final_drive, o.grid_motor_ratio, "wx", ms=9, mew=2,
-                        label=f"best grid point ({o.grid_lap_time:.2f} s)")
-                ax.plot(o.final_drive, o.motor_ratio, "r*", ms=13,
-                        label=f"refined FD {o.final_drive:.3f}, MR {o.motor_ratio:.3f} "
-                              f"({o.lap_time:.2f} s)")
-            ax.plot(*PAPER_OPTIMUM, "o", mfc="none", mec="orange", ms=11, mew=2,
-                    label="paper's optimum (FD 12, MR 2)")
-            pl.style_axes(ax, "final drive ratio (-)", "motor reduction ratio (-)",
-                          f"{track.name}, {mode} start")
-            ax.legend(fontsize=7, loc="upper right")
+            layers = [(study.final_drives, study.motor_ratios[:c.grid.shape[1]], c.grid)]
+            if c.extended_axes is not None and c.extended_grid is not None:
+                layers.append((*c.extended_axes, c.extended_grid))
+            finite = [np.nanmin(g) for _, _, g in layers if np.any(np.isfinite(g))]
+            finite += [x.lap_time for x in (o, c.extended)
+                       if x is not None and x.success and math.isfinite(x.lap_time)]
+            best = min(finite) if finite else math.nan
+            for k, ax in enumerate(row):
+                zoom = k == 1
+                im = None
+                for fds, mrs, g in (layers if zoom else layers[:1]):
+                    if fds.size < 2 or mrs.size < 2 or not np.isfinite(best):
+                        continue
+                    pct = 100.0 * (g / best - 1.0)
+                    im = ax.pcolormesh(fds, mrs, np.minimum(pct, MAP_CLIP_PCT).T,
+                                       shading="nearest", cmap="viridis_r", vmin=0.0,
+                                       vmax=MAP_CLIP_PCT)
+                    cs = ax.contour(fds, mrs, pct.T, levels=list(MAP_LEVELS_PCT),
+                                    colors="w", linewidths=0.7)
+                    ax.clabel(cs, fmt=lambda v: f"+{v:g} %", fontsize=7, inline=True,
+                              inline_spacing=2)
+                if im is None:
+                    ax.text(0.5, 0.5, "map needs two free ratios", transform=ax.transAxes,
+                            ha="center")
+                else:
+                    fig.colorbar(im, ax=ax, extend="max",
+                                 label=f"lap time over the best {best:.2f} s (%)")
+                if zoom and im is not None:
+                    _zoom_to_near(ax, layers, best)
+                _mark_optima(ax, o, c.extended)
+                pl.style_axes(ax, "final drive ratio (-)", "motor reduction ratio (-)",
+                              f"{track.name}, {mode} start" + (
+                                  ": zoom, with the search below the paper's ranges" if zoom
+                                  else ": the paper's ranges"), legend=False)
+                _legend_in_view(ax, fontsize=7, loc="upper right")
+
+
+def _zoom_to_near(ax: Any, layers: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray]],
+                  best: float) -> None:
+    """Limit ``ax`` to the cells within :data:`MAP_CLIP_PCT` of ``best``, padded."""
+    xs, ys = [], []
+    for fds, mrs, g in layers:
+        i, j = np.nonzero(np.isfinite(g) & (g <= best * (1 + MAP_CLIP_PCT / 100)))
+        xs += list(fds[i])
+        ys += list(mrs[j])
+    if xs:
+        (x0, x1), (y0, y1) = (min(xs), max(xs)), (min(ys), max(ys))
+        # at least one cell of the paper's grid around the region, so that a region of
+        # one cell still shows its neighbours
+        fds, mrs = layers[0][0], layers[0][1]
+        cx = float(np.min(np.diff(fds))) if fds.size > 1 else 0.2
+        cy = float(np.min(np.diff(mrs))) if mrs.size > 1 else 0.2
+        ax.set_xlim(x0 - max(cx, 0.08 * (x1 - x0)), x1 + max(cx, 0.08 * (x1 - x0)))
+        ax.set_ylim(max(y0 - max(cy, 0.08 * (y1 - y0)), 0.0),
+                    y1 + max(cy, 0.08 * (y1 - y0)))
+
+
+def _mark_optima(ax: Any, o: Optimum, ext: Optimum | None) -> None:
+    """Mark the grid point, the refined optimum, the extended one and the paper's."""
+    if o.success:
+        ax.plot(o.grid_final_drive, o.grid_motor_ratio, "s", mfc="none", mec="w", ms=14,
+                mew=2, zorder=5, label=f"best grid point ({o.grid_lap_time:.2f} s)")
+        ax.plot(o.final_drive, o.motor_ratio, "*", color="red", mec="k", ms=12, zorder=6,
+                label=f"refined: FD {o.final_drive:.3f}, MR {o.motor_ratio:.3f} "
+                      f"({o.lap_time:.2f} s)")
+    if ext is not None and ext.success:
+        ax.plot(ext.final_drive, ext.motor_ratio, "D", color="orange", mec="k", ms=8,
+                zorder=6, label=f"below the paper's ranges: FD {ext.final_drive:.3f}, "
+                                f"MR {ext.motor_ratio:.3f} ({ext.lap_time:.2f} s)")
+    ax.plot(*PAPER_OPTIMUM, "o", mfc="none", mec="magenta", ms=11, mew=2, zorder=5,
+            label=f"paper's optimum (FD {PAPER_OPTIMUM[0]:g}, MR {PAPER_OPTIMUM[1]:g})")
 
 
 def fig_circuits(path: Path, study: Study) -> None:
@@ -244,8 +371,10 @@ def fig_traction(path: Path, veh: Vehicle, gearings: Sequence[tuple[float, float
         axes = np.atleast_1d(axes)
         for ax, (fd, mr, what) in zip(axes, gearings, strict=True):
             lim = gearing_limits(veh, fd, mr)
-            vmax = 1.15 * max([x for x in (lim["v_rev6"], lim["v_motor_cap"], lim["v_top"])
-                               if math.isfinite(x)] + [1.0])
+            # the axis ends just past the car's own top speed, not at a limit beyond it
+            vmax = 1.1 * (lim["v_top"] if math.isfinite(lim["v_top"]) and lim["v_top"] > 0
+                          else max([x for x in (lim["v_rev6"], lim["v_motor_cap"])
+                                    if math.isfinite(x)] + [1.0]))
             v = np.linspace(0.0, vmax, 800)
             if veh.engine is not None and veh.gearbox is not None:
                 gb, r, eta = veh.gearbox, veh.tyre.radius, veh.driveline.efficiency
@@ -359,9 +488,10 @@ def fig_racing_line(path: Path, veh: Vehicle, oc: OCPCase) -> None:
     optimum's ratios), and the lateral offset ``n`` within the usable width (the track
     edges minus half the car's width).
     """
-    from hybridlap.ocp.plots import track_edges
     from matplotlib.collections import LineCollection
     from matplotlib.colors import Normalize
+
+    from hybridlap.plots import track_edges
 
     pl = _plots()
     track, res = oc.track, oc.line
