@@ -9,6 +9,8 @@ if __name__ != "hybridlap.qss":  # pragma: no cover - ``import qss`` from a chec
                    "'from hybridlap import qss'", DeprecationWarning, stacklevel=2)
     _sys.modules[__name__] = _importlib.import_module("hybridlap.qss")
 else:
+    from .optimize import RatioOptimum, optimize_ratios
     from .solver import START_MODES, ggv, qss_top_speed, solve, sweep
 
-    __all__ = ["START_MODES", "ggv", "qss_top_speed", "solve", "sweep"]
+    __all__ = ["START_MODES", "RatioOptimum", "ggv", "optimize_ratios", "qss_top_speed",
+               "solve", "sweep"]

@@ -296,14 +296,14 @@ def _zoom_to_near(ax: Any, layers: Sequence[tuple[np.ndarray, np.ndarray, np.nda
         ys += list(mrs[j])
     if xs:
         (x0, x1), (y0, y1) = (min(xs), max(xs)), (min(ys), max(ys))
-        # at least one cell of the paper's grid around the region, so that a region of
-        # one cell still shows its neighbours
+        # half a cell of the paper's grid around the region at least, so that a region of
+        # one cell still shows its neighbours; ratios are > 0
         fds, mrs = layers[0][0], layers[0][1]
         cx = float(np.min(np.diff(fds))) if fds.size > 1 else 0.2
         cy = float(np.min(np.diff(mrs))) if mrs.size > 1 else 0.2
-        ax.set_xlim(x0 - max(cx, 0.08 * (x1 - x0)), x1 + max(cx, 0.08 * (x1 - x0)))
-        ax.set_ylim(max(y0 - max(cy, 0.08 * (y1 - y0)), 0.0),
-                    y1 + max(cy, 0.08 * (y1 - y0)))
+        px, py = max(0.5 * cx, 0.08 * (x1 - x0)), max(0.5 * cy, 0.08 * (y1 - y0))
+        ax.set_xlim(max(x0 - px, 0.0), x1 + px)
+        ax.set_ylim(max(y0 - py, 0.0), y1 + py)
 
 
 def _mark_optima(ax: Any, o: Optimum, ext: Optimum | None) -> None:
