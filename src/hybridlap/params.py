@@ -17,7 +17,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from .errors import InputError
+from .errors import InputError, read_input
 
 RPM = 2.0 * math.pi / 60.0  #: rad/s per rpm
 WH = 3600.0  #: J per Wh
@@ -372,6 +372,78 @@ def _find_line(text: str | None, section: str | None, key: str) -> str | None:
     return None
 
 
+#: Physical sanity ranges (SI, inclusive), checked on load on top of each field's own
+#: bounds: a value outside is a typo or a unit slip, refused with the file, line, key,
+#: range and unit. Keys are dotted field paths; lists are checked element by element.
+#: Documented in docs/reliability.md.
+SANITY_RANGES: dict[str, tuple[float, float]] = {
+    "mass": (10.0, 50_000.0),  # kg
+    "width": (0.0, 10.0),  # m
+    "aero.cd_a": (0.0, 50.0),  # m^2
+    "aero.cl_a": (0.0, 100.0),  # m^2
+    "aero.air_density": (0.01, 10.0),  # kg/m^3
+    "tyre.radius": (0.05, 2.0),  # m
+    "tyre.mu_x": (0.01, 5.0),  # -
+    "tyre.mu_y": (0.01, 5.0),  # -
+    "tyre.rolling_resistance": (0.0, 1.0),  # -
+    "engine.speed": (0.0, 50_000.0 * RPM),  # rad/s
+    "engine.torque": (0.0, 1.0e5),  # N*m
+    "engine.idle_speed": (1.0 * RPM, 50_000.0 * RPM),  # rad/s
+    "engine.rev_limit": (1.0 * RPM, 50_000.0 * RPM),  # rad/s
+    "engine.fuel_lhv": (1.0e6, 2.0e8),  # J/kg
+    "gearbox.primary": (0.01, 100.0),  # -
+    "gearbox.ratios": (0.01, 100.0),  # -
+    "motor.peak_torque": (0.0, 1.0e5),  # N*m
+    "motor.peak_power": (0.0, 1.0e8),  # W
+    "motor.no_load_speed": (1.0 * RPM, 100_000.0 * RPM),  # rad/s
+    "motor.max_speed": (1.0 * RPM, 100_000.0 * RPM),  # rad/s
+    "motor.rated_voltage": (1.0, 1.0e5),  # V
+    "motor.voltage": (1.0, 1.0e5),  # V
+    "motor.table_speed": (0.0, 100_000.0 * RPM),  # rad/s
+    "motor.table_torque": (0.0, 1.0e5),  # N*m
+    "battery.capacity": (0.0, 1.0e10),  # J
+    "battery.voltage": (1.0, 1.0e5),  # V
+    "battery.internal_resistance": (0.0, 100.0),  # ohm
+}
+#: m/s, largest road speed at the rev limit in top gear per unit final drive
+#: (``rev_limit * tyre radius / (primary * top ratio)``): the engine force table has one
+#: point per 5 mm/s up to it, so this bounds its size (400,000 points).
+MAX_ENGINE_SHAFT_SPEED = 2000.0
+
+
+def _check_sane(value: Any, f: dataclasses.Field, ctx: _Ctx, section: str | None) -> None:
+    """Raise if a loaded value lies outside its ``SANITY_RANGES`` entry."""
+    path = f.name if section is None else f"{section}.{f.name}"
+    rng = SANITY_RANGES.get(path)
+    if rng is None or value is None:
+        return
+    lo, hi = rng
+    values = value if isinstance(value, tuple) else (value,)
+    bad = [v for v in values if not lo <= v <= hi]
+    if not bad:
+        return
+    md = f.metadata
+    scale, key = md["scale"], _key(f)
+    unit = md["unit"] if scale == 1.0 else key.rsplit("_", 1)[-1]
+    got = bad[0] / scale
+    raise ctx.error(f"expected a number within [{lo / scale:.6g}, {hi / scale:.6g}] ({unit}), "
+                    f"the physical sanity range, got {got!r}", section, key)
+
+
+def _check_derived(veh: Vehicle, ctx: _Ctx) -> None:
+    """Raise for combinations of values that no car has and the tables cannot hold."""
+    e, gb = veh.engine, veh.gearbox
+    if e is None or gb is None:
+        return
+    u_max = e.rev_limit * veh.tyre.radius / (gb.primary * gb.ratios[-1])
+    if u_max > MAX_ENGINE_SHAFT_SPEED:
+        raise ctx.error(
+            f"rev_limit_rpm {e.rev_limit / RPM:g}, tyre radius {veh.tyre.radius:g} m, primary "
+            f"{gb.primary:g} and top gear {gb.ratios[-1]:g} give {u_max:.4g} m/s at the rev "
+            f"limit per unit final drive; expected at most {MAX_ENGINE_SHAFT_SPEED:g} m/s "
+            "(check the units of these keys)", "gearbox", "ratios")
+
+
 def _convert(value: Any, f: dataclasses.Field, ctx: _Ctx, section: str | None) -> Any:
     md = f.metadata
     kind, scale, key = md["kind"], md["scale"], _key(f)
@@ -450,6 +522,7 @@ def _build(cls: type, data: dict[str, Any], ctx: _Ctx, section: str | None) -> A
                                 f"{f.metadata['unit']})", section, key)
             continue
         kwargs[f.name] = _convert(value, f, ctx, section)
+        _check_sane(kwargs[f.name], f, ctx, section)
     try:
         return cls(**kwargs)
     except ValueError as exc:
@@ -469,7 +542,10 @@ def vehicle_from_dict(data: dict[str, Any], source: str = "<dict>",
     InputError
         Naming the source, the line or field, and what was expected.
     """
-    return _build(Vehicle, data, _Ctx(source, text), None)
+    ctx = _Ctx(source, text)
+    veh = _build(Vehicle, data, ctx, None)
+    _check_derived(veh, ctx)
+    return veh
 
 
 def _to_dict(obj: Any) -> dict[str, Any]:
@@ -571,7 +647,7 @@ def load_vehicle(name_or_path: str | Path, overrides: dict[str, Any] | None = No
     elif not p.exists():
         raise InputError(f"no such vehicle file or bundled name; bundled: "
                          f"{', '.join(bundled)}", str(name_or_path))
-    text = p.read_text(encoding="utf-8")
+    text = read_input(p, "vehicle TOML file")
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
