@@ -61,8 +61,17 @@ from typing import Any
 
 import numpy as np
 
-from .errors import InputError
-from .track import DEFAULT_SMOOTHING, Track, _segments_intersect
+from .errors import InputError, read_input
+from .track import (
+    CLOSURE_GAP_MAX,
+    DEFAULT_SMOOTHING,
+    MAX_CURVATURE,
+    MAX_POINTS,
+    MIN_LENGTH,
+    Track,
+    _segments_intersect,
+    check_mesh,
+)
 
 CIRCUIT_DIR = Path(__file__).resolve().parent.parent.parent / "circuits"
 TRACK_SUFFIXES = (".csv", ".txt", ".gpx")
@@ -80,6 +89,8 @@ GPS_MIN_STEP = 0.1  #: m, GPS points closer than this to the previous kept point
 SEGMENT_STEP = 0.5  #: m, largest sampling step of a segment list (every boundary is a point)
 LOGGED_STEP = 1.0  #: m, default spacing of an OpenLAP logged lap (OpenLAP's mesh size)
 LOGGED_FILTER_S = 0.1  #: s, moving-average filter of logged speed and yaw rate (OpenLAP's)
+MAX_GPS_SPAN_DEG = 1.0  #: deg, widest latitude or longitude span of a GPS trace
+HEADING_CLOSURE_TOL_DEG = 5.0  #: deg, net heading of a closed curvature lap: +-360 within it
 WGS84_A = 6378137.0  #: m, WGS-84 semi-major axis
 WGS84_F = 1.0 / 298.257223563  #: WGS-84 flattening
 
@@ -90,6 +101,7 @@ _META_KEYS = ("name", "closed", "w_left_m", "w_right_m", "length_m")
 _META_RE = re.compile(r"^\s*#\s*([A-Za-z_][A-Za-z0-9_ ]*?)\s*:\s*(.*?)\s*$")
 _TRUE = ("true", "yes", "1", "closed", "on")
 _FALSE = ("false", "no", "0", "open", "off")
+_TUM_COLUMNS = ("x_m", "y_m", "w_tr_right_m", "w_tr_left_m")
 _OPENLAP_INFO = ("format", "name", "country", "city", "type", "config", "direction",
                  "mirror", "export frequency")
 
@@ -173,6 +185,7 @@ def load_track(name_or_path: str | Path, ds: float | None = None,
     else:
         track = loader(f, ds=ds)
     track.meta["format"] = kind
+    _check_track(f, track, kind)
     return track
 
 
@@ -199,30 +212,35 @@ def detect_format(f: _File | str | Path) -> str:
     if f.path.suffix.lower() == ".gpx" or f.text.lstrip().startswith("<"):
         return "gpx"
     first: tuple[int, str] | None = None
+    comment: tuple[int, str] | None = None  # the last comment that is not '# key: value'
     for i, (lineno, raw) in enumerate(f.lines[:60]):
         line = raw.strip()
         if not line:
             continue
         if line.startswith("#"):
             cells = _norm_cells(line.lstrip("#").split(","))
-            if "x_m" in cells or "y_m" in cells:
+            if any(c in _TUM_COLUMNS for c in cells):  # a header naming any TUM column
                 return "tum"
+            if not _META_RE.match(raw) and first is None:
+                comment = (lineno, line)
             continue
         cells = _norm_cells(_split_csv(line))
         if first is None:
             first = (lineno, raw)
             if cells[0] == "format":
                 return "logged"
-            if "x_m" in cells and "y_m" in cells:
+            if any(c in _TUM_COLUMNS for c in cells):
                 return "tum"
-            if "x" in cells and "y" in cells:
+            if "x" in cells or "y" in cells or "right_width" in cells or "left_width" in cells:
                 return "fs"
-            if "s_m" in cells and "kappa_1pm" in cells:
+            if "s_m" in cells or "kappa_1pm" in cells:
                 return "curvature"
             if _lonlat_header(_split_gps(line)) is not None:
                 return "gps"
             if _numeric_lonlat(_split_gps(line)):
                 return "gps"
+            if _all_numeric(_split_gps(line)):
+                raise _not_gps_error(f, lineno, comment, "the first row is not")
         if cells[0] == "distance" and i + 1 < len(f.lines):
             return "logged"
         if "type" in cells and any(c.startswith("section length") or c == "length"
@@ -278,12 +296,7 @@ class _File:
     def __init__(self, path: Path, label: str):
         self.path = path
         self.label = label
-        try:
-            self.text = path.read_text(encoding="utf-8-sig")
-        except UnicodeDecodeError:
-            raise InputError("not a UTF-8 text file; expected a track file", label) from None
-        except OSError as exc:
-            raise InputError(f"cannot read the file: {exc.strerror}", label) from None
+        self.text = read_input(path, "track file", label=label)
         self.lines = [(i + 1, ln) for i, ln in enumerate(self.text.splitlines())]
         self.meta: dict[str, tuple[int, str]] = {}
         for lineno, raw in self.lines:
@@ -343,6 +356,8 @@ def _resolve(name_or_path: str | Path) -> tuple[Path, str]:
         return p, text
     if text in bundled:
         return bundled[text], text
+    if p.exists() or p.is_symlink():  # a directory, device, pipe: read_input says which
+        read_input(p, "track file", label=text)
     raise InputError(f"no such track file or bundled circuit; bundled: "
                      f"{', '.join(bundled)}", text)
 
@@ -397,6 +412,9 @@ def _rows(f: _File, lines: list[tuple[int, str]], cols: dict[str, int], ncols: i
           units: dict[str, str], names: dict[str, str],
           split: Any = _split_csv) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """Parse numeric columns of data lines; returns arrays and the line numbers."""
+    if len(lines) > MAX_POINTS:
+        raise f.err(f"{len(lines):,} data rows; expected at most {MAX_POINTS:,} points",
+                    field="data rows")
     out: dict[str, list[float]] = {k: [] for k in cols}
     linenos: list[int] = []
     for lineno, raw in lines:
@@ -423,28 +441,62 @@ def _need_points(f: _File, n: int, what: str = "points") -> None:
 
 
 def _closure_tol(spacing: float, length: float) -> float:
-    """Largest end-to-start gap (m) still taken as a closed loop (as Track.from_xy)."""
-    return max(5.0 * spacing, 0.02 * length)
+    """Largest end-to-start gap (m) still taken as a closed loop (as Track.from_xy).
+
+    5 median spacings or 2 % of the length, and never more than ``CLOSURE_GAP_MAX``.
+    """
+    return min(max(5.0 * spacing, 0.02 * length), CLOSURE_GAP_MAX)
+
+
+def _check_track(f: _File, track: Track, kind: str) -> None:
+    """Physical sanity of a loaded track: finite, long enough, no corner under 1 m."""
+    for name in ("s", "kappa", "w_left", "w_right", "x", "y"):
+        a = getattr(track, name)
+        if not np.all(np.isfinite(a)):
+            i = int(np.nonzero(~np.isfinite(a))[0][0])
+            raise f.err(f"the loaded track has a non-finite {name} at point {i + 1}; "
+                        "expected finite geometry", field="geometry")
+    if not track.length >= MIN_LENGTH:
+        raise f.err(f"the track is {track.length:.3g} m long; expected at least "
+                    f"{MIN_LENGTH:g} m", field="length")
+    k = np.abs(track.kappa)
+    i = int(np.argmax(k))
+    if k[i] > MAX_CURVATURE:
+        hint = (" (raise the smoothing, or check the units: metres)"
+                if kind in POINT_FORMATS else " (check the units: metres)")
+        raise f.err(f"the curvature reaches {track.kappa[i]:.4g} 1/m (radius {1 / k[i]:.3g} m) "
+                    f"at s = {track.s[i]:.1f} m; expected |curvature| <= {MAX_CURVATURE:g} "
+                    f"1/m (radius >= {1 / MAX_CURVATURE:g} m){hint}", field="curvature")
 
 
 # ---------------------------------------------------------------------- point formats
 def _from_points(f: _File, x: np.ndarray, y: np.ndarray, wr: np.ndarray, wl: np.ndarray,
                  linenos: np.ndarray, *, closed: bool | None, smoothing: float,
-                 ds: float | None, min_step: float = 1e-9, trim: bool = False) -> Track:
-    """Validate points with file lines named, decide open/closed, fit the spline."""
+                 ds: float | None, min_step: float = 1e-9, trim: bool = False,
+                 may_cross: bool = False) -> Track:
+    """Validate points with file lines named, decide open/closed, fit the spline.
+
+    ``may_cross``: the format allows a closed trace to cross itself (GPS traces of
+    tracks with a bridge); otherwise a crossing closed loop is an error.
+    """
     _need_points(f, len(x))
     # drop points (nearly) repeating the previous kept one
-    keep = [0]
-    for i in range(1, len(x)):
-        j = keep[-1]
-        if math.hypot(x[i] - x[j], y[i] - y[j]) > min_step:
-            keep.append(i)
-    idx = np.asarray(keep)
+    if np.all(np.hypot(np.diff(x), np.diff(y)) > min_step):
+        idx = np.arange(len(x))
+    else:
+        keep = [0]
+        for i in range(1, len(x)):
+            j = keep[-1]
+            if math.hypot(x[i] - x[j], y[i] - y[j]) > min_step:
+                keep.append(i)
+        idx = np.asarray(keep)
     x, y, wr, wl, linenos = x[idx], y[idx], wr[idx], wl[idx], linenos[idx]
     _need_points(f, len(x), "distinct points")
     step = np.hypot(np.diff(x), np.diff(y))
     spacing = float(np.median(step))
     total = float(step.sum())
+    if ds is not None:  # before smoothing and fitting: a mesh too fine is refused first
+        check_mesh(total, float(ds), f.label)
     if trim and closed is not False:
         x, y, wr, wl, linenos = _trim_overlap(x, y, wr, wl, linenos, spacing)
         _need_points(f, len(x), "distinct points")
@@ -457,7 +509,8 @@ def _from_points(f: _File, x: np.ndarray, y: np.ndarray, wr: np.ndarray, wl: np.
     elif closed and gap > tol:
         raise f.err(f"declared closed, but the last point (line {linenos[-1]}) is {gap:.1f} m "
                     f"from the first (line {linenos[0]}); expected at most {tol:.1f} m "
-                    "(5 median spacings or 2 % of the length), or declare it open "
+                    f"(5 median spacings or 2 % of the length, at most {CLOSURE_GAP_MAX:g} "
+                    "m), or declare it open "
                     "('# closed: false')", field="closed")
     if closed and gap < 1e-3 * spacing:  # the first point repeated at the end
         x, y, wr, wl, linenos = x[:-1], y[:-1], wr[:-1], wl[:-1], linenos[:-1]
@@ -466,7 +519,7 @@ def _from_points(f: _File, x: np.ndarray, y: np.ndarray, wr: np.ndarray, wl: np.
         x, y, shift = smooth_xy(x, y, closed, smoothing, source=f.label)
     else:
         shift = 0.0
-    if closed:
+    if closed and not may_cross:
         hit = _segments_intersect(x, y, True)
         if hit is not None:
             n = len(x)
@@ -479,7 +532,7 @@ def _from_points(f: _File, x: np.ndarray, y: np.ndarray, wr: np.ndarray, wl: np.
         raise f.err(f"spacing {ds:g} m is not smaller than the track ({total:.1f} m)",
                     field="ds")
     track = Track.from_xy(x, y, wr, wl, closed=closed, name=f.name(), source=f.label,
-                          smoothing=0.0, ds=ds)
+                          smoothing=0.0, ds=ds, check_crossing=False)
     track.meta.update({"smoothing_m": smoothing, "smoothing_max_shift_m": shift})
     return track
 
@@ -574,9 +627,26 @@ def _trim_overlap(x: np.ndarray, y: np.ndarray, wr: np.ndarray, wl: np.ndarray,
     if late.size == 0:
         return x, y, wr, wl, linenos
     d = np.hypot(x[late] - x[0], y[late] - y[0])
+    # a return to the start counts only heading the way the trace started (a figure of
+    # eight passes its start crosswise half way, and is kept whole)
+    k0 = min(3, len(x) - 1)  # directions over 3 steps: GPS noise turns single steps
+    h0 = np.array([x[k0] - x[0], y[k0] - y[0]])
+    nxt = np.minimum(late + k0, len(x) - 1)
+    hx, hy = x[nxt] - x[late], y[nxt] - y[late]
+    along = (hx * h0[0] + hy * h0[1]) > 0.7 * np.hypot(hx, hy) * math.hypot(*h0)
+    d = np.where(along | (late == len(x) - 1), d, np.inf)
     j = int(late[int(np.argmin(d))])
     dj = float(np.min(d))
     if j == len(x) - 1 or dj > 2.0 * spacing:
+        return x, y, wr, wl, linenos
+    # and the part past the return must retrace the start
+    from scipy.spatial import cKDTree
+
+    tail_len = cum[-1] - cum[j]
+    head = np.nonzero(cum <= tail_len + 2.0 * spacing)[0]
+    dist, _ = cKDTree(np.column_stack([x[head], y[head]])).query(
+        np.column_stack([x[j:], y[j:]]))
+    if float(np.max(dist)) > 3.0 * spacing:
         return x, y, wr, wl, linenos
     end = j if dj < 0.5 * spacing else j + 1  # drop a point that repeats the start
     return x[:end], y[:end], wr[:end], wl[:end], linenos[:end]
@@ -646,6 +716,42 @@ def _lonlat_header(cells: list[str]) -> tuple[int, int] | None:
     return None
 
 
+def _all_numeric(cells: list[str]) -> bool:
+    if len(cells) < 2:
+        return False
+    try:
+        [float(c) for c in cells]
+    except ValueError:
+        return False
+    return True
+
+
+def _not_gps_error(f: _File, lineno: int | None, comment: tuple[int, str] | None,
+                   what: str) -> InputError:
+    """Return the error for numbers that are not a GPS trace, saying what they look like."""
+    gps = (f"{what} longitude latitude in degrees (|lon| <= 180, |lat| <= 90, spanning "
+           f"under {MAX_GPS_SPAN_DEG:g} deg)")
+    if comment is not None:
+        return f.err(f"{gps}; with the comment {comment[1][:40]!r} above the numbers it "
+                     "looks like a TUM centreline whose header names no known column: "
+                     "expected '# x_m,y_m,w_tr_right_m,w_tr_left_m' (m)", comment[0])
+    return f.err(f"{gps}; numbers without a header look like x, y in metres: expected the "
+                 "FS header 'x,y,right_width,left_width' or the TUM header "
+                 "'# x_m,y_m,w_tr_right_m,w_tr_left_m' (m) above them", lineno)
+
+
+def _comment_before(f: _File, lineno: int) -> tuple[int, str] | None:
+    """Return the last comment line before line ``lineno`` that is not "# key: value"."""
+    out = None
+    for n, raw in f.lines:
+        if n >= lineno:
+            break
+        line = raw.strip()
+        if line.startswith("#") and not _META_RE.match(raw):
+            out = (n, line)
+    return out
+
+
 def _numeric_lonlat(cells: list[str]) -> bool:
     if len(cells) < 2:
         return False
@@ -668,6 +774,11 @@ def _project(f: _File, lon: np.ndarray, lat: np.ndarray,
     lat0 = float(np.mean(lat))
     lon0 = float(np.degrees(np.angle(np.mean(np.exp(1j * np.radians(lon))))))
     dlon = (lon - lon0 + 180.0) % 360.0 - 180.0
+    span = max(float(np.ptp(lat)), float(np.ptp(dlon)))
+    if span > MAX_GPS_SPAN_DEG:
+        first = int(linenos[0])
+        comment = None if f.path.suffix.lower() == ".gpx" else _comment_before(f, first)
+        raise _not_gps_error(f, first, comment, f"the points span {span:.3g} deg; expected")
     phi = math.radians(lat0)
     e2 = WGS84_F * (2.0 - WGS84_F)
     w = math.sqrt(1.0 - e2 * math.sin(phi) ** 2)
@@ -686,7 +797,9 @@ def _load_gps(f: _File, ds: float | None, smoothing: float) -> Track:
     if cols is not None:
         lines = lines[1:]
     else:
-        cols = (0, 1)
+        comment = _comment_before(f, lines[0][0])  # a header may be a comment: '# lat,lon'
+        cols = _lonlat_header(_split_gps(comment[1].lstrip("#"))) if comment else None
+        cols = (0, 1) if cols is None else cols
     icol = {"lon": cols[0], "lat": cols[1]}
     d, ln = _rows(f, lines, icol, max(cols) + 1, {"lon": "deg", "lat": "deg"},
                   {"lon": "longitude", "lat": "latitude"}, split=_split_gps)
@@ -700,7 +813,8 @@ def _gps_track(f: _File, x: np.ndarray, y: np.ndarray, ln: np.ndarray,
     wl = np.full(len(x), f.meta_float("w_left_m", "m") or 0.0)
     wr = np.full(len(x), f.meta_float("w_right_m", "m") or 0.0)
     track = _from_points(f, x, y, wr, wl, ln, closed=f.meta_bool("closed"),
-                         smoothing=smoothing, ds=ds, min_step=GPS_MIN_STEP, trim=True)
+                         smoothing=smoothing, ds=ds, min_step=GPS_MIN_STEP, trim=True,
+                         may_cross=True)
     track.meta.update(origin)
     track.meta["projection"] = "equirectangular, WGS-84 radii at the mean latitude"
     return track
@@ -757,15 +871,15 @@ def _check_closure(f: _File, track: Track, closed_declared: bool | None, what: s
     tol = _closure_tol(spacing, track.length)
     turns = round(heading_net / (2.0 * math.pi))
     herr = math.degrees(abs(heading_net - 2.0 * math.pi * turns))
-    loop = gap <= tol and abs(turns) == 1
+    loop = gap <= tol and abs(turns) == 1 and herr <= HEADING_CLOSURE_TOL_DEG
     if closed_declared is None:
         return loop
     if closed_declared and not loop:
         raise f.err(f"declared closed, but the {what} end {gap:.2f} m from the start with a "
                     f"net heading of {math.degrees(heading_net):.1f} deg; expected a loop "
-                    f"(gap at most {tol:.1f} m, net heading +-360 deg, here off by "
-                    f"{herr:.1f} deg), or declare it open ('# closed: false')",
-                    field="closed")
+                    f"(gap at most {tol:.1f} m, net heading +-360 deg within "
+                    f"{HEADING_CLOSURE_TOL_DEG:g} deg, here off by {herr:.1f} deg), or "
+                    "declare it open ('# closed: false')", field="closed")
     return closed_declared
 
 
@@ -778,12 +892,10 @@ def _check_simple(f: _File, track: Track, s_rows: np.ndarray | None = None,
     """
     if not track.closed:
         return
-    step = max(1, track.n // 1500)
-    x, y = track.x[::step], track.y[::step]
-    hit = _segments_intersect(x, y, True)
+    hit = _segments_intersect(track.x, track.y, True)
     if hit is None:
         return
-    s1, s2 = track.s[hit[0] * step], track.s[hit[1] * step]
+    s1, s2 = track.s[hit[0]], track.s[hit[1]]
     where = ""
     if s_rows is not None and line_rows is not None and len(s_rows):
         i1, i2 = (int(np.clip(np.searchsorted(s_rows, v, side="right") - 1, 0,
@@ -853,6 +965,9 @@ def _load_segments(f: _File, ds: float | None) -> Track:
             if radius <= 0:
                 raise f.err(f"Corner Radius is {radius:g} for a {t} corner; expected a "
                             "radius > 0 m", lineno)
+            if radius < 1.0 / MAX_CURVATURE:
+                raise f.err(f"Corner Radius is {radius:g} m for a {t} corner; expected a "
+                            f"radius >= {1.0 / MAX_CURVATURE:g} m", lineno)
         if length == 0:  # OpenLAP drops zero-length segments
             continue
         kinds.append(sign)
@@ -879,10 +994,17 @@ def _load_segments(f: _File, ds: float | None) -> Track:
         ln_, v = info["config"]
         closed = _parse_bool(f, v, ln_, "Config")
     total = float(lengths_a.sum())
+    if not total >= MIN_LENGTH:
+        raise f.err(f"the segments add up to {total:.3g} m; expected a track of at least "
+                    f"{MIN_LENGTH:g} m", field="data rows")
     step = SEGMENT_STEP if ds is None else float(ds)
     if step >= total:
         raise f.err(f"spacing {step:g} m is not smaller than the track ({total:.1f} m)",
                     field="ds")
+    check_mesh(total, step, f.label)
+    if len(kinds) > MAX_POINTS:
+        raise f.err(f"{len(kinds):,} segments; expected at most {MAX_POINTS:,}",
+                    field="data rows")
     wl = f.meta_float("w_left_m", "m") or 0.0
     wr = f.meta_float("w_right_m", "m") or 0.0
     geo = _sample_segments(kappa_seg, lengths_a, step, closed=True)
@@ -890,16 +1012,16 @@ def _load_segments(f: _File, ds: float | None) -> Track:
     gap = math.hypot(geo["x_end"], geo["y_end"])
     turns = round(heading / (2.0 * math.pi))
     tol = _closure_tol(step, total)
-    loop = gap <= tol and abs(turns) == 1
+    herr = math.degrees(abs(heading - 2.0 * math.pi * turns))
+    loop = gap <= tol and abs(turns) == 1 and herr <= HEADING_CLOSURE_TOL_DEG
     if closed is None:
         closed = loop
     elif closed and not loop:
-        herr = math.degrees(abs(heading - 2.0 * math.pi * turns))
         raise f.err(f"declared closed, but the segments end {gap:.2f} m from the start with "
                     f"a net heading of {math.degrees(heading):.1f} deg; expected a loop (gap "
-                    f"at most {tol:.1f} m, net heading +-360 deg, here off by {herr:.1f} "
-                    "deg), or declare it open ('# closed: false' or 'Config,Open')",
-                    field="closed")
+                    f"at most {tol:.1f} m, net heading +-360 deg within "
+                    f"{HEADING_CLOSURE_TOL_DEG:g} deg, here off by {herr:.1f} deg), or "
+                    "declare it open ('# closed: false' or 'Config,Open')", field="closed")
     if not closed:
         geo = _sample_segments(kappa_seg, lengths_a, step, closed=False)
     name = f.name() if "name" in f.meta or "name" not in info else info["name"][1]
@@ -970,6 +1092,11 @@ def _load_curvature(f: _File, ds: float | None) -> Track:
     d, ln = _rows(f, f.data_lines(i + 1), cols, max(cols.values()) + 1, units, names)
     _need_points(f, len(ln))
     s, k = d["s"], d["k"]
+    tight = np.nonzero(np.abs(k) > MAX_CURVATURE)[0]
+    if tight.size:
+        j = int(tight[0])
+        raise f.err(f"kappa_1pm is {k[j]:g}; expected |curvature| <= {MAX_CURVATURE:g} 1/m "
+                    f"(radius >= {1.0 / MAX_CURVATURE:g} m)", int(ln[j]))
     bad = np.nonzero(np.diff(s) <= 0)[0]
     if bad.size:
         j = int(bad[0]) + 1
@@ -1109,6 +1236,13 @@ def _load_logged(f: _File, ds: float | None) -> Track:
     if h >= length:
         raise f.err(f"spacing {h:g} m is not smaller than the track ({length:.1f} m)",
                     field="ds")
+    check_mesh(length, h, f.label)
+    tight = np.nonzero(np.abs(kappa) > MAX_CURVATURE)[0]
+    if tight.size:
+        j = int(tight[0])
+        raise f.err(f"Yaw Velocity / Speed gives a curvature of {kappa[j]:.4g} 1/m; expected "
+                    f"|curvature| <= {MAX_CURVATURE:g} 1/m (radius >= "
+                    f"{1.0 / MAX_CURVATURE:g} m)", int(ln[j]))
     closed = bool(closed_decl)
     m = max(3, int(round(length / h)))
     if closed:  # the last row is the finish line, which is the start

@@ -26,33 +26,121 @@ from .errors import InputError
 DEFAULT_SMOOTHING = 0.10  #: m, RMS distance the smoother may move the points
 
 
+MAX_POINTS = 1_000_000  #: most points a track may have, read or after resampling
+MIN_DS = 0.01  #: m, finest mesh spacing accepted
+MIN_LENGTH = 1.0  #: m, shortest track accepted on load
+MAX_CURVATURE = 1.0  #: 1/m, largest |curvature| accepted on load (radius >= 1 m)
+CLOSURE_GAP_MAX = 50.0  #: m, largest end-to-start gap of a closed lap, whatever its size
+
+
+def check_mesh(length: float, ds: float, source: str = "", what: str = "ds") -> int:
+    """Return the number of points of a ``ds`` mesh on a track, or raise if it is too fine.
+
+    Checked before any array is built, so an absurd spacing is a clean error, not a
+    MemoryError or a hang.
+
+    Parameters
+    ----------
+    length : float
+        Track length (m).
+    ds : float
+        Spacing asked for (m).
+    source : str
+        File named in errors.
+    what : str
+        The option named in errors.
+
+    Returns
+    -------
+    int
+        About ``length / ds`` points.
+
+    Raises
+    ------
+    InputError
+        If ``ds < MIN_DS`` or the mesh would need more than ``MAX_POINTS`` points.
+    """
+    need = length / ds if ds > 0 else math.inf
+    if ds < MIN_DS or need > MAX_POINTS:
+        lo = max(MIN_DS, length / MAX_POINTS)
+        raise InputError(f"spacing {ds:g} m on this {length:.4g} m track would need "
+                         f"{need:.4g} points; expected a spacing >= {lo:.3g} m (at least "
+                         f"{MIN_DS:g} m and at most {MAX_POINTS:,} points)", source, what)
+    return int(round(need))
+
+
 def _segments_intersect(x: np.ndarray, y: np.ndarray, closed: bool) -> tuple[int, int] | None:
-    """Return the first pair of non-adjacent crossing polyline segments, or None."""
+    """Return the first pair ``(i, j)``, ``i < j``, of non-adjacent crossing segments, or None.
+
+    Segment ``i`` runs from point ``i`` to ``i + 1`` (to point 0 for the last of a closed
+    polyline). Touching or collinear segments do not count. A uniform grid, with
+    segments cut into pieces no longer than a cell, finds the candidate pairs: about
+    O(n log n) for a track-like polyline (the sort), instead of testing all n^2 pairs.
+    """
     px, py = (np.append(x, x[0]), np.append(y, y[0])) if closed else (x, y)
-    ax, ay, bx, by = px[:-1], py[:-1], px[1:], py[1:]
-    m = len(ax)
-    if m < 4:
+    px, py = np.asarray(px, dtype=float), np.asarray(py, dtype=float)
+    m = len(px) - 1
+    if m < 4 or not (np.all(np.isfinite(px)) and np.all(np.isfinite(py))):
         return None
-    step = 512
-    for i0 in range(0, m, step):
-        i = np.arange(i0, min(i0 + step, m))[:, None]
-        j = np.arange(m)[None, :]
+    ax, ay, bx, by = px[:-1], py[:-1], px[1:], py[1:]
+    dx, dy = bx - ax, by - ay
+    seg = np.hypot(dx, dy)
+    total = float(seg.sum())
+    if not total > 0:
+        return None
+    cell = max(float(np.median(seg)), total / (4.0 * m))  # at most ~5 m pieces in all
+    k = np.maximum(1, np.ceil(seg / cell)).astype(np.int64)
+    par = np.repeat(np.arange(m), k)
+    j = np.arange(par.size) - np.repeat(np.cumsum(k) - k, k)
+    t0, t1 = j / k[par], (j + 1) / k[par]
+    qx0, qx1 = ax[par] + t0 * dx[par], ax[par] + t1 * dx[par]
+    qy0, qy1 = ay[par] + t0 * dy[par], ay[par] + t1 * dy[par]
+    x0, y0 = float(px.min()), float(py.min())
+    ix0 = np.floor((np.minimum(qx0, qx1) - x0) / cell).astype(np.int64)
+    ix1 = np.floor((np.maximum(qx0, qx1) - x0) / cell).astype(np.int64)
+    iy0 = np.floor((np.minimum(qy0, qy1) - y0) / cell).astype(np.int64)
+    iy1 = np.floor((np.maximum(qy0, qy1) - y0) / cell).astype(np.int64)
+    ncol = int(ix1.max()) + 2
+    keys, owners = [], []
+    for ox in (0, 1):  # a piece spans at most 2 x 2 cells
+        for oy in (0, 1):
+            sel = (ix0 + ox <= ix1) & (iy0 + oy <= iy1)
+            keys.append((iy0[sel] + oy) * ncol + ix0[sel] + ox)
+            owners.append(par[sel])
+    key = np.concatenate(keys)
+    own = np.concatenate(owners)
+    order = np.argsort(key, kind="stable")
+    key, own = key[order], own[order]
+    # pairs of entries sharing a cell: compare each entry with the ones `off` places on
+    found: list[np.ndarray] = []
+    idx = np.arange(key.size - 1)
+    off = 1
+    while idx.size:
+        idx = idx[key[idx] == key[idx + off]]
+        a, b = own[idx], own[idx + off]
+        keep = a != b
+        found.append(np.minimum(a, b)[keep] * m + np.maximum(a, b)[keep])
+        off += 1
+        idx = idx[idx + off < key.size]
+    if not found:
+        return None
+    code = np.unique(np.concatenate(found))
+    i, jj = code // m, code % m
+    gap = jj - i
+    far = gap > 1
+    if closed:
+        far &= gap < m - 1
+    i, jj = i[far], jj[far]
 
-        def orient(p, q, rx, ry):  # noqa: ANN001
-            return (bx[p] - ax[p]) * (ry - ay[p]) - (by[p] - ay[p]) * (rx - ax[p])
+    def orient(p: np.ndarray, rx: np.ndarray, ry: np.ndarray) -> np.ndarray:
+        return dx[p] * (ry - ay[p]) - dy[p] * (rx - ax[p])
 
-        d1 = orient(i, None, ax[j], ay[j])
-        d2 = orient(i, None, bx[j], by[j])
-        d3 = (bx[j] - ax[j]) * (ay[i] - ay[j]) - (by[j] - ay[j]) * (ax[i] - ax[j])
-        d4 = (bx[j] - ax[j]) * (by[i] - ay[j]) - (by[j] - ay[j]) * (bx[i] - ax[j])
-        cross = (d1 * d2 < 0) & (d3 * d4 < 0)
-        adjacent = np.abs(i - j) <= 1
-        if closed:
-            adjacent |= np.abs(i - j) >= m - 1
-        hit = np.argwhere(cross & ~adjacent & (j > i))
-        if hit.size:
-            return int(hit[0, 0] + i0), int(hit[0, 1])
-    return None
+    cross = ((orient(i, ax[jj], ay[jj]) * orient(i, bx[jj], by[jj]) < 0)
+             & (orient(jj, ax[i], ay[i]) * orient(jj, bx[i], by[i]) < 0))
+    if not np.any(cross):
+        return None
+    first = int(np.argmax(cross))  # codes are sorted: the first in (i, j) order
+    return int(i[first]), int(jj[first])
 
 
 @dataclass(frozen=True, eq=False)
@@ -134,7 +222,8 @@ class Track:
     @classmethod
     def from_xy(cls, x: np.ndarray, y: np.ndarray, w_right: Any = 0.0, w_left: Any = 0.0, *,
                 closed: bool, name: str = "track", source: str = "",
-                smoothing: float = DEFAULT_SMOOTHING, ds: float | None = None) -> Track:
+                smoothing: float = DEFAULT_SMOOTHING, ds: float | None = None,
+                check_crossing: bool = True) -> Track:
         """Build a track from centreline points, smoothed, with curvature from a spline.
 
         Parameters
@@ -148,8 +237,17 @@ class Track:
         smoothing : float
             RMS distance (m) the points may move under the smoother; 0 keeps them.
         ds : float, optional
-            Output spacing (m); default: the mean input spacing, at most 1 m... the
-            input spacing is kept when it is finer.
+            Output spacing (m); default: the median input spacing, at most 1 m and at
+            least ``MIN_DS``.
+        check_crossing : bool
+            Refuse a closed centreline that crosses itself (a caller that has checked
+            already, naming file lines, passes False).
+
+        Raises
+        ------
+        InputError
+            Too few or non-finite points, a crossing closed loop, or a mesh finer than
+            ``MIN_DS`` or of more than ``MAX_POINTS`` points.
         """
         from scipy.interpolate import splev, splprep
 
@@ -158,6 +256,8 @@ class Track:
         n = len(x)
         if n < 3:
             raise InputError(f"a track needs at least 3 points, got {n}", source)
+        if n > MAX_POINTS:
+            raise InputError(f"{n:,} points; expected at most {MAX_POINTS:,}", source)
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
             bad = int(np.nonzero(~(np.isfinite(x) & np.isfinite(y)))[0][0])
             raise InputError(f"non-finite coordinate at point {bad + 1}", source)
@@ -177,7 +277,7 @@ class Track:
             if gap < 1e-6 * max(spacing, 1.0):
                 x, y, wr, wl = x[:-1], y[:-1], wr[:-1], wl[:-1]
                 gap = float(math.hypot(x[-1] - x[0], y[-1] - y[0]))
-            if gap > max(5.0 * spacing, 0.02 * float(step.sum())):
+            if gap > min(max(5.0 * spacing, 0.02 * float(step.sum())), CLOSURE_GAP_MAX):
                 raise InputError(
                     f"declared closed, but the last point is {gap:.1f} m from the first "
                     f"(median spacing {spacing:.2f} m); expected a loop, or declare it open",
@@ -185,7 +285,7 @@ class Track:
         if len(x) < 3:
             raise InputError("a track needs at least 3 distinct points", source)
         # an open path may cross itself (skidpad figure-of-eight); a closed lap may not
-        hit = _segments_intersect(x, y, closed) if closed else None
+        hit = _segments_intersect(x, y, closed) if closed and check_crossing else None
         if hit is not None:
             raise InputError(f"the centreline crosses itself (segments {hit[0] + 1} and "
                              f"{hit[1] + 1}); expected a simple curve", source)
@@ -196,6 +296,10 @@ class Track:
             x, y, shift = smooth_xy(x, y, closed, smoothing, source=source)
         xs, ys = (np.append(x, x[0]), np.append(y, y[0])) if closed else (x, y)
         chord = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(xs), np.diff(ys)))])
+        h = ds if ds is not None else max(min(spacing, 1.0), MIN_DS)
+        if not h > 0:
+            raise InputError(f"spacing must be > 0 m, got {h!r}", source)
+        check_mesh(float(chord[-1]), h, source)  # before the dense sampling below
         u = chord / chord[-1]
         npts = len(xs)
         k = 3 if npts > 3 else 2
@@ -205,14 +309,11 @@ class Track:
         except Exception as exc:  # scipy raises bare ValueError/TypeError on bad geometry
             raise InputError(f"cannot fit a centreline spline: {exc}", source) from None
         # arc length of the spline by dense sampling
-        ud = np.linspace(0.0, 1.0, max(20 * npts, 2000) + 1)
+        ud = np.linspace(0.0, 1.0, min(max(20 * npts, 2000), 4 * MAX_POINTS) + 1)
         dx, dy = splev(ud, tck, der=1)
         speed = np.hypot(dx, dy)
         sd = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * np.diff(ud))])
         length = float(sd[-1])
-        h = ds if ds is not None else min(spacing, 1.0)
-        if not h > 0:
-            raise InputError(f"spacing must be > 0 m, got {h!r}", source)
         if h >= length:
             raise InputError(f"spacing {h:g} m is not smaller than the track ({length:.1f} m)",
                              source)
@@ -266,7 +367,8 @@ class Track:
         Raises
         ------
         InputError
-            If ``ds`` is not positive or not smaller than the track.
+            If ``ds`` is not positive, not smaller than the track, finer than ``MIN_DS``
+            or would give more than ``MAX_POINTS`` points.
         """
         if not (isinstance(ds, int | float) and math.isfinite(ds) and ds > 0):
             raise InputError(f"spacing must be a number > 0 m, got {ds!r}", self.source or
@@ -274,6 +376,7 @@ class Track:
         if ds >= self.length:
             raise InputError(f"spacing {ds:g} m is not smaller than the track "
                              f"({self.length:.1f} m)", self.source or self.name, "ds")
+        check_mesh(self.length, float(ds), self.source or self.name)
         if self.closed:
             m = max(3, int(round(self.length / ds)))
             s_new = np.linspace(0.0, self.length, m, endpoint=False)
