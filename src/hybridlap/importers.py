@@ -415,7 +415,10 @@ def _rows(f: _File, lines: list[tuple[int, str]], cols: dict[str, int], ncols: i
     if len(lines) > MAX_POINTS:
         raise f.err(f"{len(lines):,} data rows; expected at most {MAX_POINTS:,} points",
                     field="data rows")
-    out: dict[str, list[float]] = {k: [] for k in cols}
+    fast = _rows_fast(lines, cols, ncols, split)
+    if fast is not None:
+        return fast
+    out: dict[str, list[float]] = {k: [] for k in cols}  # slow path: names the bad line
     linenos: list[int] = []
     for lineno, raw in lines:
         cells = split(raw)
@@ -426,6 +429,38 @@ def _rows(f: _File, lines: list[tuple[int, str]], cols: dict[str, int], ncols: i
             out[k].append(f.number(cells[i], lineno, names[k], units[k]))
         linenos.append(lineno)
     return {k: np.asarray(v, dtype=float) for k, v in out.items()}, np.asarray(linenos)
+
+
+def _rows_fast(lines: list[tuple[int, str]], cols: dict[str, int], ncols: int,
+               split: Any) -> tuple[dict[str, np.ndarray], np.ndarray] | None:
+    """Parse all rows at once when they are regular and finite, else return None."""
+    if not lines:
+        return None
+    texts = [raw for _, raw in lines]
+    if split is _split_csv:
+        widths = {t.count(",") for t in texts}
+        if len(widths) != 1:
+            return None
+        width = widths.pop() + 1
+        flat: Any = ",".join(texts).split(",")
+    else:
+        rows = [split(t) for t in texts]
+        widths = {len(r) for r in rows}
+        if len(widths) != 1:
+            return None
+        width = widths.pop()
+        flat = [c for r in rows for c in r]
+    if width < ncols:
+        return None
+    table = np.array(flat, dtype=object).reshape(len(texts), width)
+    try:
+        values = table[:, list(cols.values())].astype(float)
+    except (ValueError, TypeError):
+        return None
+    if not np.all(np.isfinite(values)):
+        return None
+    linenos = np.fromiter((n for n, _ in lines), dtype=np.int64, count=len(lines))
+    return {k: values[:, j] for j, k in enumerate(cols)}, linenos
 
 
 def _check_widths_lines(f: _File, w: np.ndarray, linenos: np.ndarray, column: str) -> None:
@@ -667,7 +702,7 @@ def _header_index(f: _File, test: Any) -> tuple[int, int, list[str]]:
 def _load_tum(f: _File, ds: float | None, smoothing: float) -> Track:
     expected = "'# x_m,y_m,w_tr_right_m,w_tr_left_m'"
     i, lineno, cells = _header_index(
-        f, lambda c, line: "x_m" in c or "y_m" in c or not line.startswith("#"))
+        f, lambda c, line: any(k in c for k in _TUM_COLUMNS) or not line.startswith("#"))
     cells = _split_csv(f.lines[i][1].strip().lstrip("#"))
     want = {"x": ("x_m",), "y": ("y_m",), "wr": ("w_tr_right_m",), "wl": ("w_tr_left_m",)}
     cols = _columns(f, lineno, cells, want, ("x", "y"), expected)

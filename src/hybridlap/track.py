@@ -64,8 +64,9 @@ def check_mesh(length: float, ds: float, source: str = "", what: str = "ds") -> 
     if ds < MIN_DS or need > MAX_POINTS:
         lo = max(MIN_DS, length / MAX_POINTS)
         raise InputError(f"spacing {ds:g} m on this {length:.4g} m track would need "
-                         f"{need:.4g} points; expected a spacing >= {lo:.3g} m (at least "
-                         f"{MIN_DS:g} m and at most {MAX_POINTS:,} points)", source, what)
+                         f"{need:.4g} points; expected a spacing of at least {lo:.3g} m "
+                         f"(never under {MIN_DS:g} m, and at most {MAX_POINTS:,} points)",
+                         source, what)
     return int(round(need))
 
 
@@ -309,7 +310,7 @@ class Track:
         except Exception as exc:  # scipy raises bare ValueError/TypeError on bad geometry
             raise InputError(f"cannot fit a centreline spline: {exc}", source) from None
         # arc length of the spline by dense sampling
-        ud = np.linspace(0.0, 1.0, min(max(20 * npts, 2000), 4 * MAX_POINTS) + 1)
+        ud = np.linspace(0.0, 1.0, max(min(20 * npts, 400_000), 4 * npts, 2000) + 1)
         dx, dy = splev(ud, tck, der=1)
         speed = np.hypot(dx, dy)
         sd = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * np.diff(ud))])
