@@ -529,3 +529,251 @@ def test_non_increasing_s_and_distance(tmp_path: Path) -> None:
     lg2 = write_logged(tmp_path / "lg2.csv", np.arange(6.0), [36, 36, 0, 36, 36, 36],
                        np.zeros(6), config="Open")
     expect_error(lg2, "lg2.csv", "line 16", "Speed is 0", "expected > 0")
+
+
+# ----------------------------------------------------------------- reliability (issue 17)
+
+
+def _brute_crossing(x, y, closed: bool):
+    """All-pairs reference for the first crossing pair (i < j), strict crossings only."""
+    px, py = (np.append(x, x[0]), np.append(y, y[0])) if closed else (np.asarray(x),
+                                                                      np.asarray(y))
+    m = len(px) - 1
+
+    def o(ax, ay, bx, by, rx, ry):
+        return (bx - ax) * (ry - ay) - (by - ay) * (rx - ax)
+
+    for i in range(m):
+        for j in range(i + 2, m):
+            if closed and j - i >= m - 1:
+                continue
+            a = (px[i], py[i], px[i + 1], py[i + 1])
+            b = (px[j], py[j], px[j + 1], py[j + 1])
+            if (o(*a, b[0], b[1]) * o(*a, b[2], b[3]) < 0
+                    and o(*b, a[0], a[1]) * o(*b, a[2], a[3]) < 0):
+                return i, j
+    return None
+
+
+def test_crossing_check_matches_all_pairs() -> None:
+    from hybridlap.track import _segments_intersect
+
+    rng = np.random.default_rng(17)
+    found = {True: 0, False: 0}
+    for case in range(240):
+        n = int(rng.integers(4, 30))
+        kind = case % 3
+        if kind == 0:  # random walks: many crossings
+            x, y = rng.normal(size=n), rng.normal(size=n)
+        elif kind == 1:  # star-shaped simple loops, some with a long segment
+            th = np.sort(rng.uniform(0.0, 2.0 * math.pi, n))
+            r = 1.0 + 0.5 * rng.uniform(size=n)
+            x, y = r * np.cos(th), r * np.sin(th)
+        else:  # spacing over three decades: pieces of very different lengths
+            x = np.cumsum(rng.exponential(size=n) ** 3)
+            y = rng.normal(size=n) * x.max() * 0.05
+        for closed in (True, False):
+            got = _segments_intersect(x, y, closed)
+            assert got == _brute_crossing(x, y, closed), (case, closed)
+            found[got is not None] += 1
+    assert found[True] > 50 and found[False] > 50  # both outcomes were exercised
+
+
+def test_crossing_check_is_fast_and_runs_once(tmp_path: Path, monkeypatch) -> None:
+    import time
+
+    import hybridlap.importers as imp
+    import hybridlap.track as trk
+
+    # 200,000 points of a simple loop, and the same loop with one crossing put in
+    n = 200_000
+    th = np.linspace(0.0, 2.0 * math.pi, n, endpoint=False)
+    x, y = 900.0 * np.cos(th) + 80.0 * np.cos(7 * th), 500.0 * np.sin(th)
+    t0 = time.perf_counter()
+    assert trk._segments_intersect(x, y, True) is None
+    y2 = y.copy()
+    y2[n // 4], y2[3 * n // 4] = y[3 * n // 4], y[n // 4]  # two spikes that cross
+    assert trk._segments_intersect(x, y2, True) is not None
+    assert time.perf_counter() - t0 < 20.0  # ~1 s unloaded; the all-pairs check took hours
+    calls = []
+
+    def counted(*a, **k):
+        calls.append(len(a[0]))
+        return real(*a, **k)
+
+    real = trk._segments_intersect
+    monkeypatch.setattr(trk, "_segments_intersect", counted)
+    monkeypatch.setattr(imp, "_segments_intersect", counted)
+    for fmt, path in (("tum", write_tum(tmp_path / "c.csv", *circle_xy(60))),
+                      ("segments", write_segments(tmp_path / "s.csv", [f"Left,{LAP},{R}"]))):
+        calls.clear()
+        assert load_track(path).meta["format"] == fmt
+        assert len(calls) == 1, (fmt, calls)
+
+
+def test_big_point_track_loads(tmp_path: Path) -> None:
+    import time
+
+    n = 100_000  # 25 km at 0.25 m
+    th = np.linspace(0.0, 2.0 * math.pi, n, endpoint=False)
+    r = 4000.0 * (1.0 + 0.15 * np.sin(5 * th))
+    p = write_fs(tmp_path / "big.csv", r * np.cos(th), 0.7 * r * np.sin(th))
+    t0 = time.perf_counter()
+    tr = load_track(p, smoothing=0.0)
+    assert time.perf_counter() - t0 < 60.0  # ~2 s unloaded
+    assert tr.closed and tr.n > 0.9 * n
+    assert tr.meta["input_points"] == n
+
+
+def test_tum_header_typo_is_not_read_as_gps(tmp_path: Path) -> None:
+    th = np.linspace(0.0, 2.0 * math.pi, 80, endpoint=False)
+    x, y = 60.0 * np.cos(th), 40.0 * np.sin(th)  # within +-180, +-90: GPS-like numbers
+    p = write_tum(tmp_path / "typo.csv", x, y)
+    p.write_text(p.read_text().replace("# x_m,y_m,w_tr_right_m,w_tr_left_m", "# xx,yy,ww,zz"))
+    err = expect_error(p, "typo.csv", "line 1", "TUM", "'# x_m,y_m,w_tr_right_m,w_tr_left_m'",
+                       "span")
+    assert "gps" not in str(err).lower().split("expected")[0]
+    # a typo in one column only: the header still names TUM columns, so it is TUM
+    p.write_text(p.read_text().replace("# xx,yy,ww,zz", "# xx,y_m,w_tr_right_m,w_tr_left_m"))
+    expect_error(p, "typo.csv", "line 1", "missing column(s) x_m")
+
+
+def test_fs_file_without_header_is_not_read_as_gps(tmp_path: Path) -> None:
+    th = np.linspace(0.0, 2.0 * math.pi, 80, endpoint=False)
+    for scale, fmt_line in ((60.0, "line 1"), (400.0, "line 1")):  # GPS-like and not
+        p = write_fs(tmp_path / "nohead.csv", scale * np.cos(th), 0.5 * scale * np.sin(th))
+        p.write_text("\n".join(p.read_text().splitlines()[1:]) + "\n")
+        expect_error(p, "nohead.csv", fmt_line, "'x,y,right_width,left_width'",
+                     "without a header")
+    # forced as GPS, the same numbers are refused too
+    expect_error(p, "nohead.csv", fmt="gps")
+
+
+def test_gps_needs_a_plausible_extent(tmp_path: Path) -> None:
+    lon = np.array([10.0, 10.5, 11.2, 10.4])
+    lat = np.array([50.0, 50.2, 50.1, 49.9])  # 1.2 deg of longitude: 86 km, not a track
+    expect_error(write_lonlat(tmp_path / "wide.txt", lon, lat), "wide.txt", "span 1.2 deg",
+                 "under 1 deg")
+    expect_error(write_gpx(tmp_path / "wide.gpx", lon, lat), "wide.gpx", "span 1.2 deg")
+
+
+def test_gps_commented_lat_lon_header(tmp_path: Path) -> None:
+    lon, lat = enu_to_lonlat(*circle_xy(42))
+    p = tmp_path / "latlon.txt"
+    p.write_text("# lat,lon\n" + "\n".join(f"{b:.10f},{a:.10f}" for a, b in zip(lon, lat,
+                                                                                  strict=True)))
+    tr = load_track(p, smoothing=0.0)
+    assert tr.length == pytest.approx(LAP, rel=5e-3)  # read lon-first it is an ellipse
+
+
+@pytest.mark.parametrize("writer", ["gps", "gpx"])
+def test_gps_figure_eight_is_kept_whole(tmp_path: Path, writer: str) -> None:
+    # a figure of eight that starts at its crossing: it passes the start again half way
+    th = np.linspace(0.0, 2.0 * math.pi, 120, endpoint=False)
+    e, n = 20.0 * np.sin(th), 10.0 * np.sin(2.0 * th)
+    full = float(np.sum(np.hypot(np.diff(np.append(e, e[0])), np.diff(np.append(n, n[0])))))
+    lon, lat = enu_to_lonlat(e, n)
+    path = (write_lonlat(tmp_path / "eight.txt", lon, lat) if writer == "gps"
+            else write_gpx(tmp_path / "eight.gpx", lon, lat))
+    tr = load_track(path, smoothing=0.0)
+    assert tr.closed  # a GPS trace may cross itself (a bridge)
+    assert tr.length == pytest.approx(full, rel=0.01)
+    # the same eight as a TUM centreline is still refused: that format cannot cross
+    expect_error(write_tum(tmp_path / "eight.csv", e, n), "crosses itself")
+
+
+def test_segment_heading_closure(tmp_path: Path) -> None:
+    # one left corner turning 417 deg ends 19 m from the start: declared closed, refused
+    rows = [f"Left,{2 * math.pi * R * 417 / 360:.6f},{R}"]
+    expect_error(write_segments(tmp_path / "h417.csv", rows), "h417.csv", "closed",
+                 "net heading of 417.0 deg", "within 5 deg", "off by 57.0 deg")
+    # a gap inside the tolerance is not enough: a long lap whose heading is 8 deg off
+    # (a 1000 m straight, a 180 deg corner, a 1000 m straight, a 188 deg corner)
+    r = 30.0
+    rows = ["Straight,1000,0", f"Left,{math.pi * r:.6f},{r}", "Straight,1000,0",
+            f"Left,{math.pi * r * 188 / 180:.6f},{r}"]
+    err = expect_error(write_segments(tmp_path / "h368.csv", rows), "h368.csv",
+                       "net heading of 368.0 deg", "off by 8.0 deg")
+    assert err.where == "closed"
+    assert not load_track(write_segments(tmp_path / "h368o.csv", rows, head="")).closed
+    k = tmp_path / "k368.csv"  # the same for a curvature table
+    kap = np.full(400, 2.0 * math.pi * 368 / 360 / 400.0)
+    k.write_text("# closed: true\n# length_m: 400\ns_m,kappa_1pm\n" + "\n".join(
+        f"{s:.3f},{v:.9f}" for s, v in zip(np.arange(400.0), kap, strict=True)) + "\n")
+    expect_error(k, "k368.csv", "net heading of 368.0 deg")
+
+
+def test_closure_gap_has_an_absolute_limit(tmp_path: Path) -> None:
+    # a 10 km circle, points 31 m apart, the last 3 missing: a 126 m gap, under 2 % of the
+    # length and 5 spacings, but a car cannot jump 126 m
+    x, y = circle_xy(320, 1600.0)
+    x, y = x[:-3], y[:-3]
+    expect_error(write_tum(tmp_path / "gap.csv", x, y), "gap.csv", "declared closed",
+                 "at most 50 m")
+    assert not load_track(write_fs(tmp_path / "gap_fs.csv", x, y), smoothing=0.0).closed
+
+
+def test_mesh_limits_before_work(tmp_path: Path, circle_files: dict[str, Path]) -> None:
+    from hybridlap.track import MAX_POINTS, MIN_DS
+
+    err = expect_error("skidpad", "skidpad", "spacing 1e-09 m", "5.733e+10 points",
+                       f"{MAX_POINTS:,} points", ds=1e-9)
+    assert err.where == "ds"
+    expect_error("skidpad", "5.733e+05 points", f"never under {MIN_DS:g} m", ds=1e-4)
+    for fmt, path in circle_files.items():
+        err = expect_error(path, path.name, "would need", ds=1e-5)
+        assert err.where == "ds", fmt
+    tr = load_track("paper_800m")
+    with pytest.raises(InputError, match="would need 8e\\+06 points"):
+        tr.resample(1e-4)
+    assert tr.resample(0.5).n == 1600
+
+
+def test_too_many_rows(tmp_path: Path, monkeypatch) -> None:
+    import hybridlap.importers as imp
+
+    monkeypatch.setattr(imp, "MAX_POINTS", 20)
+    expect_error(write_tum(tmp_path / "many.csv", *circle_xy(26)), "many.csv", "data rows",
+                 "26 data rows; expected at most 20 points")
+
+
+def test_curvature_and_length_limits(tmp_path: Path) -> None:
+    from hybridlap.track import MAX_CURVATURE
+
+    s = write_segments(tmp_path / "tight.csv", ["Straight,10,0", "Left,1,0.5", "Straight,10,0"],
+                       head="# closed: false\n")
+    expect_error(s, "tight.csv", "line 4", "Corner Radius is 0.5 m", "expected a radius >= 1 m")
+    k = tmp_path / "k.csv"
+    k.write_text("s_m,kappa_1pm\n0,0\n1,1e6\n2,0\n3,0\n")
+    expect_error(k, "k.csv", "line 3", "kappa_1pm is 1e+06", "radius >= 1 m")
+    d = np.arange(0.0, 30.0, 0.5)  # 10 m/s and 20 rad/s: a 0.5 m radius
+    lg = write_logged(tmp_path / "lg.csv", d, np.full(d.size, 36.0),
+                      np.full(d.size, math.degrees(20.0)), config="Open")
+    expect_error(lg, "lg.csv", "curvature of 2 1/m", "radius >= 1 m")
+    # a 0.5 m circle drawn in metres (a unit slip): the spline curvature is 2 1/m
+    expect_error(write_fs(tmp_path / "small.csv", *circle_xy(40, 0.5)), "small.csv",
+                 "the curvature reaches 2.0", "expected |curvature| <= 1 1/m", smoothing=0.0)
+    short = write_segments(tmp_path / "short.csv", ["Straight,9e-12,0"], head="# closed: false\n")
+    expect_error(short, "short.csv", "9e-12 m", "at least 1 m")
+    k.write_text("s_m,kappa_1pm\n0,0\n0.2,0\n0.4,0\n")
+    expect_error(k, "k.csv", "0.4 m long", "at least 1 m")
+    for name in hybridlap.bundled_tracks():
+        assert np.max(np.abs(load_track(name).kappa)) <= MAX_CURVATURE
+
+
+@pytest.mark.parametrize("content, needle", [
+    (None, "is a directory"),
+    ("x,y\n0,0\n1,0\n1,1\n".encode("utf-16"), "UTF-16"),
+    (b"x,y\n0,0\n1,\x00\x01\x02\n", "binary"),
+    ("x,y\n0,0\n1,0\n1,1\n# caf\xe9\n".encode("latin-1"), "line 5: byte 0xe9"),
+    (b"", "is empty"),
+    (b"  \n\n", "is empty"),
+])
+def test_unreadable_track_files(tmp_path: Path, content, needle: str) -> None:
+    p = tmp_path / "t.csv"
+    if content is None:
+        p.mkdir()
+    else:
+        p.write_bytes(content)
+    expect_error(p, "t.csv", needle)
+    expect_error(str(p), "t.csv", needle)
