@@ -66,6 +66,17 @@ BAD_FILES = [
      r"^efficiency = 1\.5", "[driveline] efficiency", r"expected a number <= 1"),
     ("bad_shift_rule", ('shift = "rpm"', 'shift = "auto"'), r"^shift =", "[gearbox] shift",
      r"expected 'best' or 'rpm'"),
+    # physical sanity ranges (issue 17): a value no car has is refused on load
+    ("tiny_mass", ("mass = 369.7 ", "mass = 1e-30 "), r"^mass = 1e-30", "mass",
+     r"expected a number within \[10, 50000\] \(kg\), the physical sanity range, got 1e-30"),
+    ("huge_tyre_radius", ("radius = 0.128", "radius = 1e6"), r"^radius = 1e6", "[tyre] radius",
+     r"within \[0\.05, 2\] \(m\).*got 1000000\.0"),
+    ("rev_limit_out_of_range", ("rev_limit_rpm = 10000 ", "rev_limit_rpm = 1e7 "),
+     r"^rev_limit_rpm", "[engine] rev_limit_rpm", r"within \[1, 50000\] \(rpm\)"),
+    ("torque_out_of_range", ("torque_nm = [15.0,", "torque_nm = [15e9,"), r"^torque_nm",
+     "[engine] torque_nm", r"within \[0, 100000\] \(N\*m\).*got 15000000000\.0"),
+    ("engine_table_too_big", ("primary = 3.12", "primary = 0.01"), r"^ratios",
+     "[gearbox] ratios", r"1\.708e\+04 m/s at the rev limit.*at most 2000 m/s"),
 ]
 
 
@@ -269,3 +280,65 @@ def test_ev_rejects_gearbox_keys_via_set(tmp_path):
     path = _write(tmp_path, _ev_text(), "ev.toml")
     with pytest.raises(InputError, match="gearbox"):
         load_vehicle(path, {"gearbox.primary": 3})
+
+
+# --------------------------------------------------------------------- sanity and reading
+def test_sanity_ranges_name_real_fields_and_hold_the_bundled_cars():
+    from hybridlap import params
+
+    for path, (lo, hi) in params.SANITY_RANGES.items():
+        *heads, last = path.split(".")
+        cls = Vehicle
+        for h in heads:
+            cls = next(f for f in dataclasses.fields(cls) if f.name == h).metadata["section"]
+        f = next(f for f in dataclasses.fields(cls) if f.name == last)
+        assert f.metadata["kind"] in ("float", "floats", "optfloat"), path
+        assert lo < hi, path
+    for name in bundled_vehicles():
+        load_vehicle(name)  # inside every range
+
+
+def test_sanity_ranges_apply_to_set_and_with():
+    with pytest.raises(InputError, match=r"\[tyre\] radius: expected a number within"):
+        load_vehicle("paper", {"tyre.radius": "1e6"})  # was a 63.7 GiB MemoryError
+    with pytest.raises(InputError, match=r"mass: expected a number within \[10, 50000\]"):
+        load_vehicle("paper").with_({"mass": 1e-30})
+    at_edge = load_vehicle("paper").with_({"mass": 10.0, "tyre.radius": 2.0})
+    assert at_edge.mass == 10.0 and at_edge.tyre.radius == 2.0
+
+
+def test_engine_table_size_is_bounded():
+    from hybridlap import params, physics
+
+    paper = load_vehicle("paper")
+    e, gb, r = paper.engine, paper.gearbox, paper.tyre.radius
+    edge = e.rev_limit * r / (params.MAX_ENGINE_SHAFT_SPEED * gb.ratios[-1])  # primary
+    with pytest.raises(InputError, match=r"\[gearbox\] ratios: .* at most 2000 m/s"):
+        paper.with_({"gearbox.primary": 0.99 * edge})
+    tab = physics.engine_tables(paper.with_({"gearbox.primary": 1.01 * edge}))
+    assert 0.9 * params.MAX_ENGINE_SHAFT_SPEED < tab.u_max <= params.MAX_ENGINE_SHAFT_SPEED
+    assert len(tab.gear) <= params.MAX_ENGINE_SHAFT_SPEED / 0.005 + 2
+
+
+def _fifo(p: Path) -> None:
+    import os
+
+    os.mkfifo(p)
+
+
+@pytest.mark.parametrize("make, needle", [
+    (lambda p: p.mkdir(), "is a directory"),
+    (lambda p: p.write_bytes(PAPER_TOML.encode("utf-16")), "is UTF-16"),
+    (lambda p: p.write_bytes(PAPER_TOML.encode("utf-16-le")), "line 1: is binary"),
+    (lambda p: p.write_bytes(b"name = 'x'\n\x00\x01\x02"), "line 2: is binary"),
+    (lambda p: p.write_bytes(PAPER_TOML.replace("paper", "p\xe4per").encode("latin-1")),
+     "byte 0xe4"),
+    (lambda p: p.write_bytes(b""), "is empty"),
+    (_fifo, "not a regular file"),
+], ids=["directory", "utf16", "utf16-no-bom", "binary", "latin1", "empty", "fifo"])
+def test_unreadable_vehicle_file_is_one_clean_error(tmp_path, make, needle):
+    p = tmp_path / "car.toml"
+    make(p)
+    err = _error(p)
+    assert err.source == str(p) and needle in str(err), str(err)
+    assert "vehicle TOML file" in str(err)

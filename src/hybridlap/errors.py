@@ -90,8 +90,8 @@ def read_input(path: str | os.PathLike[str], what: str = "text file", *,
         raise InputError(f"is not a regular file (a device, pipe or socket); expected a "
                          f"{what}", label)
     if st.st_size > max_bytes:
-        raise InputError(f"is {st.st_size / 2**20:.1f} MiB; expected a {what} of at most "
-                         f"{max_bytes / 2**20:.0f} MiB", label)
+        raise InputError(f"is {_size(st.st_size)}; expected a {what} of at most "
+                         f"{_size(max_bytes)}", label)
     try:
         with open(p, "rb") as fh:
             data = fh.read(max_bytes + 1)
@@ -99,8 +99,7 @@ def read_input(path: str | os.PathLike[str], what: str = "text file", *,
         raise InputError(f"cannot read the file ({exc.strerror or exc}); expected a {what}",
                          label) from None
     if len(data) > max_bytes:  # grew while reading
-        raise InputError(f"is larger than {max_bytes / 2**20:.0f} MiB; expected a {what}",
-                         label)
+        raise InputError(f"is larger than {_size(max_bytes)}; expected a {what}", label)
     if not data.strip():
         raise InputError(f"is empty; expected a {what}", label)
     for bom, name in _BOMS:
@@ -120,6 +119,10 @@ def read_input(path: str | os.PathLike[str], what: str = "text file", *,
                          f"expected a {what} in UTF-8 (save it as UTF-8)", label,
                          f"line {line}") from None
     return text
+
+
+def _size(n: int) -> str:
+    return f"{n / 2**20:.1f} MiB" if n >= 2**20 else f"{n:,} bytes"
 
 
 def _line_col(data: bytes, offset: int) -> tuple[int, int]:
