@@ -65,7 +65,9 @@ from .errors import InputError, read_input
 from .track import (
     CLOSURE_GAP_MAX,
     DEFAULT_SMOOTHING,
+    MAX_COORD,
     MAX_CURVATURE,
+    MAX_LENGTH,
     MAX_POINTS,
     MIN_LENGTH,
     Track,
@@ -89,6 +91,7 @@ GPS_MIN_STEP = 0.1  #: m, GPS points closer than this to the previous kept point
 SEGMENT_STEP = 0.5  #: m, largest sampling step of a segment list (every boundary is a point)
 LOGGED_STEP = 1.0  #: m, default spacing of an OpenLAP logged lap (OpenLAP's mesh size)
 LOGGED_FILTER_S = 0.1  #: s, moving-average filter of logged speed and yaw rate (OpenLAP's)
+LOGGED_MAX_FREQ = 10_000.0  #: Hz, highest Export Frequency of a logged lap
 MAX_GPS_SPAN_DEG = 1.0  #: deg, widest latitude or longitude span of a GPS trace
 HEADING_CLOSURE_TOL_DEG = 5.0  #: deg, net heading of a closed curvature lap: +-360 within it
 WGS84_A = 6378137.0  #: m, WGS-84 semi-major axis
@@ -494,6 +497,9 @@ def _check_track(f: _File, track: Track, kind: str) -> None:
     if not track.length >= MIN_LENGTH:
         raise f.err(f"the track is {track.length:.3g} m long; expected at least "
                     f"{MIN_LENGTH:g} m", field="length")
+    if not track.length <= MAX_LENGTH:
+        raise f.err(f"the track is {track.length / 1000:.4g} km long; expected at most "
+                    f"{MAX_LENGTH / 1000:g} km (check the units: metres)", field="length")
     k = np.abs(track.kappa)
     i = int(np.argmax(k))
     if k[i] > MAX_CURVATURE:
@@ -515,6 +521,11 @@ def _from_points(f: _File, x: np.ndarray, y: np.ndarray, wr: np.ndarray, wl: np.
     tracks with a bridge); otherwise a crossing closed loop is an error.
     """
     _need_points(f, len(x))
+    far = np.nonzero(np.maximum(np.abs(x), np.abs(y)) > MAX_COORD)[0]
+    if far.size:
+        i = int(far[0])
+        raise f.err(f"the point ({x[i]:.4g}, {y[i]:.4g}) m is over {MAX_COORD:g} m from the "
+                    "origin; expected a track's coordinates in metres", int(linenos[i]))
     # drop points (nearly) repeating the previous kept one
     if np.all(np.hypot(np.diff(x), np.diff(y)) > min_step):
         idx = np.arange(len(x))
@@ -1237,9 +1248,10 @@ def _load_logged(f: _File, ds: float | None) -> Track:
     if "export frequency" in info:
         fl, fc = info["export frequency"]
         freq = f.number(fc[0] if fc else "", fl, "Export Frequency", "Hz")
-        if freq <= 0:
-            raise f.err(f"Export Frequency is {freq:g}; expected > 0 Hz", fl)
-    win = max(1, round((freq or 0.0) * LOGGED_FILTER_S))
+        if not 0 < freq <= LOGGED_MAX_FREQ:
+            raise f.err(f"Export Frequency is {freq:g}; expected > 0 and at most "
+                        f"{LOGGED_MAX_FREQ:g} Hz", fl)
+    win = min(max(1, round((freq or 0.0) * LOGGED_FILTER_S)), len(dist))
     closed_decl: bool | None = None
     if "config" in info:
         cl, cc = info["config"]

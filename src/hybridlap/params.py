@@ -411,6 +411,14 @@ SANITY_RANGES: dict[str, tuple[float, float]] = {
 MAX_ENGINE_SHAFT_SPEED = 2000.0
 
 
+def _float(value: int | float) -> float:
+    """Return ``float(value)``, or inf for an integer too large for a float (TOML 9e400)."""
+    try:
+        return float(value)
+    except OverflowError:
+        return math.inf if value > 0 else -math.inf
+
+
 def _check_sane(value: Any, f: dataclasses.Field, ctx: _Ctx, section: str | None) -> None:
     """Raise if a loaded value lies outside its ``SANITY_RANGES`` entry."""
     path = f.name if section is None else f"{section}.{f.name}"
@@ -464,7 +472,7 @@ def _convert(value: Any, f: dataclasses.Field, ctx: _Ctx, section: str | None) -
         if not isinstance(value, list | tuple) or not all(
                 isinstance(v, int | float) and not isinstance(v, bool) for v in value):
             raise fail(f"a list of numbers ({unit})")
-        out = tuple(float(v) * scale for v in value)
+        out = tuple(_float(v) * scale for v in value)
         if not all(math.isfinite(v) for v in out):
             raise fail(f"finite numbers ({unit})")
         return out
@@ -472,7 +480,7 @@ def _convert(value: Any, f: dataclasses.Field, ctx: _Ctx, section: str | None) -
         return None
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise fail(f"a number ({unit})")
-    v = float(value) * scale
+    v = _float(value) * scale
     lo, hi = md["lo"], md["hi"]
     if not math.isfinite(v):
         raise fail(f"a finite number ({unit})")

@@ -29,6 +29,8 @@ DEFAULT_SMOOTHING = 0.10  #: m, RMS distance the smoother may move the points
 MAX_POINTS = 1_000_000  #: most points a track may have, read or after resampling
 MIN_DS = 0.01  #: m, finest mesh spacing accepted
 MIN_LENGTH = 1.0  #: m, shortest track accepted on load
+MAX_LENGTH = 100_000.0  #: m, longest track accepted (the Isle of Man TT course is 60.7 km)
+MAX_COORD = 1.0e7  #: m, largest |x| or |y| of a centreline point
 MAX_CURVATURE = 1.0  #: 1/m, largest |curvature| accepted on load (radius >= 1 m)
 CLOSURE_GAP_MAX = 50.0  #: m, largest end-to-start gap of a closed lap, whatever its size
 
@@ -58,8 +60,12 @@ def check_mesh(length: float, ds: float, source: str = "", what: str = "ds") -> 
     Raises
     ------
     InputError
-        If ``ds < MIN_DS`` or the mesh would need more than ``MAX_POINTS`` points.
+        If the track is longer than ``MAX_LENGTH``, ``ds < MIN_DS`` or the mesh would need
+        more than ``MAX_POINTS`` points.
     """
+    if not length <= MAX_LENGTH:
+        raise InputError(f"the track is {length / 1000:.4g} km long; expected at most "
+                         f"{MAX_LENGTH / 1000:g} km (check the units: metres)", source, "length")
     need = length / ds if ds > 0 else math.inf
     if ds < MIN_DS or need > MAX_POINTS:
         lo = max(MIN_DS, length / MAX_POINTS)
