@@ -69,6 +69,7 @@ from .track import (
     MAX_CURVATURE,
     MAX_LENGTH,
     MAX_POINTS,
+    MIN_DS,
     MIN_LENGTH,
     Track,
     _segments_intersect,
@@ -541,8 +542,8 @@ def _from_points(f: _File, x: np.ndarray, y: np.ndarray, wr: np.ndarray, wl: np.
     step = np.hypot(np.diff(x), np.diff(y))
     spacing = float(np.median(step))
     total = float(step.sum())
-    if ds is not None:  # before smoothing and fitting: a mesh too fine is refused first
-        check_mesh(total, float(ds), f.label)
+    # before smoothing and fitting: a track too long or a mesh too fine is refused first
+    check_mesh(total, float(ds) if ds is not None else max(min(spacing, 1.0), MIN_DS), f.label)
     if trim and closed is not False:
         x, y, wr, wl, linenos = _trim_overlap(x, y, wr, wl, linenos, spacing)
         _need_points(f, len(x), "distinct points")
