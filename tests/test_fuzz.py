@@ -19,8 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import qss
-from hybridlap import InputError, Track, Vehicle, bundled_vehicles, load_track, load_vehicle
+from hybridlap import InputError, Track, Vehicle, bundled_vehicles, load_track, load_vehicle, qss
 from hybridlap.track import MAX_CURVATURE, MAX_POINTS, MIN_LENGTH
 
 SEED = 20261217
