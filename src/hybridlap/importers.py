@@ -48,7 +48,18 @@ GPS points are projected to local metres by an equirectangular projection about 
 mean position with the WGS-84 meridional and prime-vertical radii at the mean latitude
 (a local tangent plane to first order; the scale error is about ``tan(lat0) * dlat``,
 under 0.02 % across a 1 km track). Points closer than 0.1 m to the previous one are
-dropped, and a closed trace that runs past its start is cut at its closest return.
+dropped, and a closed trace that runs past its start (heading the way it started, and
+retracing its first metres) is cut at its closest return; a figure of eight that passes
+its start crosswise is kept whole. Numbers are read as GPS only where they are plausible
+degrees spanning under ``MAX_GPS_SPAN_DEG``; otherwise the error says what the file looks
+like (a TUM file with a mistyped header, an FS file without one). A closed GPS or GPX
+trace may cross itself (a bridge); a closed lap of any other format may not.
+
+Limits checked on load (``hybridlap.track``): at most ``MAX_POINTS`` rows and points,
+spacing at least ``MIN_DS``, length ``MIN_LENGTH`` to ``MAX_LENGTH``, curvature at most
+``MAX_CURVATURE``, closure gap at most ``CLOSURE_GAP_MAX``, and for segment lists and
+curvature tables a net heading within ``HEADING_CLOSURE_TOL_DEG`` of +-360 deg. See
+``docs/reliability.md``.
 """
 
 from __future__ import annotations
