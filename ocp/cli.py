@@ -47,6 +47,7 @@ from hybridlap.cli import (
     whole_number,
 )
 from hybridlap.errors import InputError
+from hybridlap.smoothing import OPTION_HELP, parse_option
 
 #: short names accepted by ``--free``
 FREE_ALIASES = {"final_drive": "driveline.final_drive", "motor_ratio": "driveline.motor_ratio"}
@@ -148,6 +149,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, metavar="DIR",
                    help="write channels.csv, reference.csv, summary.json and figures to DIR")
     p.add_argument("--verbose", action="store_true", help="show Ipopt's iteration log")
+    p.add_argument("--smoothing", default=None, metavar="M|auto", help=OPTION_HELP)
     return p
 
 
@@ -341,7 +343,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--degree applies to --transcription radau only", "--degree")
     method = Radau(args.degree or 3) if args.transcription == "radau" else Trapezoidal()
     veh = load_vehicle(args.vehicle, overrides=parse_sets(args.set))
-    track = _mesh(load_track(args.track), args.n, args.ds)
+    smoothing = parse_option(args.smoothing, "--smoothing", None)
+    track = _mesh(load_track(args.track, smoothing=smoothing), args.n, args.ds)
     start = args.start or ("flying" if track.closed else "standing")
     if args.v0 is not None and start == "flying":
         raise InputError("--v0 applies to a standing start (a flying lap is periodic)",

@@ -156,11 +156,12 @@ def test_circle_round_trip_exact(circle_files: dict[str, Path], fmt: str) -> Non
 
 
 @pytest.mark.parametrize("fmt", ["tum", "fs"])
-def test_circle_default_smoothing_has_no_ripple(circle_files: dict[str, Path], fmt: str) -> None:
-    # the default 0.10 m RMS smoothing shrinks the circle by about 0.10 m, uniformly
-    tr = load_track(circle_files[fmt])
-    sm = DEFAULT_SMOOTHING_BY_FORMAT[fmt]
-    assert tr.meta["smoothing_m"] == sm
+def test_circle_given_smoothing_has_no_ripple(circle_files: dict[str, Path], fmt: str) -> None:
+    # a given 0.10 m RMS smoothing shrinks the circle by about 0.10 m, uniformly
+    sm = 0.10
+    tr = load_track(circle_files[fmt], smoothing=sm)
+    assert tr.meta["smoothing_method"] == "rms"
+    assert tr.meta["smoothing_m"] == pytest.approx(sm, rel=0.02)
     assert tr.length == pytest.approx(2 * math.pi * (R - sm), rel=2e-3)
     assert np.std(tr.kappa) * R < 0.005  # constant curvature: no ripple
     assert kappa_rms_rel(tr) < 0.01
@@ -168,9 +169,9 @@ def test_circle_default_smoothing_has_no_ripple(circle_files: dict[str, Path], f
 
 @pytest.mark.parametrize("ext", ["txt", "gpx"])
 def test_noisy_gps_circle(tmp_path: Path, ext: str) -> None:
-    # 0.2 m RMS position noise, 3 m spacing, default GPS smoothing (0.5 m RMS): the
-    # circle shrinks by about the smoothing, so length and curvature carry a bias of about
-    # smoothing / R = 2.5 %; the tolerance is 4 % on both.
+    # 0.2 m RMS position noise, 3 m spacing, default ("auto") smoothing: the circle
+    # shrinks by about the shift, so length and curvature carry a bias of a few %; the
+    # tolerance is 4 % on both.
     rng = np.random.default_rng(7)
     x, y = circle_xy(42)
     x, y = x + 0.2 * rng.standard_normal(x.size), y + 0.2 * rng.standard_normal(y.size)
@@ -178,7 +179,9 @@ def test_noisy_gps_circle(tmp_path: Path, ext: str) -> None:
     path = (write_gpx(tmp_path / "n.gpx", lon, lat) if ext == "gpx"
             else write_lonlat(tmp_path / "n.txt", lon, lat, sep=","))
     tr = load_track(path)
-    assert tr.meta["smoothing_m"] == DEFAULT_SMOOTHING_BY_FORMAT["gps"]
+    assert DEFAULT_SMOOTHING_BY_FORMAT["gps"] == "auto"
+    assert tr.meta["smoothing_method"] == "auto"
+    assert tr.meta["smoothing_noise_m"] == pytest.approx(0.2, rel=0.5)
     assert tr.closed
     assert tr.length == pytest.approx(LAP, rel=0.04)
     assert kappa_rms_rel(tr) < 0.04
@@ -427,11 +430,14 @@ def test_fewer_than_three_points(tmp_path: Path) -> None:
 
 
 def test_self_intersecting_closed_track(tmp_path: Path) -> None:
-    th = np.linspace(0.0, 2 * math.pi, 60, endpoint=False)
-    x, y = 30 * np.sin(th), 15 * np.sin(2 * th)  # a figure of eight declared closed (TUM)
-    # it crosses at the centre, between points 0-1 (file lines 2-3) and 30-31 (lines 32-33)
+    # a figure of eight declared closed (TUM), sampled a quarter step off its centre so
+    # that two segments cross there (the points are loaded as they are: a polyline that
+    # only touches itself at a shared point is not a crossing)
+    th = np.linspace(0.0, 2 * math.pi, 60, endpoint=False) + 0.25 * (2 * math.pi / 60)
+    x, y = 30 * np.sin(th), 15 * np.sin(2 * th)
+    # it crosses at the centre, between points 29-30 (file lines 31-32) and 59-0 (61-2)
     expect_error(write_tum(tmp_path / "eight.csv", x, y), "eight.csv", "crosses itself",
-                 "from line 2 to 3", "from line 32 to 33", "expected a simple loop")
+                 "from line 31 to 32", "from line 61 to 2", "expected a simple loop")
     # the same figure of eight as an open path is allowed (a skidpad-like run)
     assert not load_track(write_tum(tmp_path / "eight_open.csv", x[2:-2], y[2:-2],
                                     extra="# closed: false\n")).closed

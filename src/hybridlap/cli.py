@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import InputError
+from .smoothing import OPTION_HELP, parse_option
 
 PROG = "hybridlap"
 
@@ -150,7 +151,7 @@ def _default_start(track: Any) -> str:
     return "flying" if track.closed else "standing"
 
 
-def _load_track(name: str, ds: float | None = None, smoothing: float | None = None) -> Any:
+def _load_track(name: str, ds: float | None = None, smoothing: Any = None) -> Any:
     from . import load_track
 
     return load_track(name, ds=ds, smoothing=smoothing)
@@ -240,7 +241,8 @@ def cmd_qss(args: argparse.Namespace) -> int:
     from . import load_vehicle
 
     veh = load_vehicle(args.vehicle, overrides=parse_sets(args.set))
-    track = _load_track(args.track, ds=args.ds)
+    smoothing = parse_option(args.smoothing, "--smoothing", None)
+    track = _load_track(args.track, ds=args.ds, smoothing=smoothing)
     start = args.start or _default_start(track)
     result = qss.solve(veh, track, start=start, v0=args.v0)
     summary = qss_summary(result)
@@ -311,7 +313,7 @@ def _lap_time(track: Any) -> tuple[float, str]:
 
 
 def smoothing_effect(name: str, ds: float | None = None,
-                     smoothing: float | None = None) -> dict[str, Any]:
+                     smoothing: float | str | None = None) -> dict[str, Any]:
     """Measure how curvature smoothing changes a track's minimum radius and lap time.
 
     Parameters
@@ -320,24 +322,26 @@ def smoothing_effect(name: str, ds: float | None = None,
         Bundled track name or path.
     ds : float, optional
         Spacing (m) passed to the loader.
-    smoothing : float, optional
+    smoothing : float or str, optional
         An extra smoothing (m, RMS lateral deviation) to compare, besides none and the
-        loader's default.
+        loader's default (``"auto"``).
 
     Returns
     -------
     dict
-        ``applies`` (False for formats that carry curvature directly), ``default_m``,
+        ``applies`` (False for formats that carry curvature directly), ``default_m``
+        (the RMS shift the default smoothing gave, m), ``default`` (what it chose, text),
         and ``rows``: a list of dicts with ``smoothing_m``, ``min_radius_m`` (m),
         ``lap_time_s`` (s, the paper car's QSS lap, NaN if it fails) and
         ``change_pct`` (% against the default).
     """
     base = _load_track(name, ds=ds)
     if "smoothing_m" not in base.meta:
-        return {"applies": False, "default_m": None, "rows": []}
+        return {"applies": False, "default_m": None, "default": None, "rows": []}
     default = float(base.meta["smoothing_m"])
     levels: list[tuple[str, float | None]] = [("none", 0.0), ("default", None)]
-    if smoothing is not None and not math.isclose(smoothing, default) and smoothing != 0:
+    if (isinstance(smoothing, int | float) and not math.isclose(smoothing, default)
+            and smoothing != 0):
         levels.append(("given", smoothing))
     rows = []
     for label, sm in levels:
@@ -349,12 +353,14 @@ def smoothing_effect(name: str, ds: float | None = None,
     t_def = rows[1]["lap_time_s"]
     for r in rows:
         r["change_pct"] = 100.0 * (r["lap_time_s"] - t_def) / t_def if t_def > 0 else math.nan
-    return {"applies": True, "default_m": default, "rows": rows}
+    return {"applies": True, "default_m": default, "default": base.meta.get("smoothing_choice"),
+            "rows": rows}
 
 
 def cmd_track_info(args: argparse.Namespace) -> int:
     """Print a track's figures and the effect of curvature smoothing."""
-    track = _load_track(args.track, ds=args.ds, smoothing=args.smoothing)
+    smoothing = parse_option(args.smoothing, "--smoothing", None)
+    track = _load_track(args.track, ds=args.ds, smoothing=smoothing)
     info = track.info()
     lines = [
         ("name", info["name"], ""),
@@ -372,21 +378,20 @@ def cmd_track_info(args: argparse.Namespace) -> int:
     for k, v in info.items():
         if k not in known and isinstance(v, int | float | str | bool):
             label, _, unit = k.rpartition("_")
-            if unit not in ("m", "deg", "s", "mps") or not label:
+            if unit not in ("m", "deg", "s", "mps", "m3", "1pm") or not label:
                 label, unit = k, ""
             lines.append((label.replace("_", " "),
                           f"{v:g}" if isinstance(v, float) else str(v), unit))
     for label, value, unit in lines:
-        print(f"{label:<18}{value} {unit}".rstrip())
-    eff = smoothing_effect(args.track, ds=args.ds, smoothing=args.smoothing)
+        print(f"{label:<22}{value} {unit}".rstrip())
+    eff = smoothing_effect(args.track, ds=args.ds, smoothing=smoothing)
     print()
     if not eff["applies"]:
         fmt = track.meta.get("format", "this")
         print(f"curvature smoothing: not applicable (the {fmt} format gives curvature "
               "directly)")
         return 0
-    print(f"curvature smoothing (default {eff['default_m']:g} m RMS lateral deviation); "
-          "QSS lap of the 'paper' car:")
+    print(f"curvature smoothing (default: {eff['default']}); QSS lap of the 'paper' car:")
     print(f"  {'smoothing (m)':>13}  {'min radius (m)':>14}  {'lap time (s)':>12}  "
           f"{'change (%)':>10}")
     for r in eff["rows"]:
@@ -537,6 +542,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--json", action="store_true", help="print one JSON object")
     q.add_argument("--out", default=None, metavar="DIR",
                    help="write channels.csv, speed.png and summary.json to DIR")
+    q.add_argument("--smoothing", default=None, metavar="M|auto", help=OPTION_HELP)
     q.set_defaults(func=cmd_qss)
 
     t = sub.add_parser("track", help="bundled circuits and track figures")
@@ -547,9 +553,7 @@ def build_parser() -> argparse.ArgumentParser:
     ti.add_argument("track", metavar="TRACK", help="bundled circuit name or track file")
     ti.add_argument("--ds", type=positive_number, default=None, metavar="M",
                     help="spacing (m)")
-    ti.add_argument("--smoothing", type=nonneg_number, default=None, metavar="M",
-                    help="curvature smoothing (m, RMS lateral deviation of the spline) "
-                         "for point-based formats; default: the loader's")
+    ti.add_argument("--smoothing", default=None, metavar="M|auto", help=OPTION_HELP)
     ti.set_defaults(func=cmd_track_info)
 
     v = sub.add_parser("vehicle", help="bundled vehicles and their parameters")

@@ -37,12 +37,14 @@ ignored. Every error is an :class:`~hybridlap.InputError` naming the file, the l
 (1-based) or field, and what was expected.
 
 Point formats (TUM, FS, GPS, GPX) are smoothed by :func:`smooth_xy`, a penalised
-(Whittaker, discrete cubic smoothing spline) smoother whose ``smoothing`` argument is the
-RMS distance (m) the points may move, then interpolated by ``Track.from_xy(...,
-smoothing=0)``. Defaults in ``DEFAULT_SMOOTHING_BY_FORMAT``: 0.10 m for TUM and FS,
-``GPS_SMOOTHING`` = 0.5 m for GPS and GPX. ``Track.from_xy`` uses the same smoother (a
-knot-reducing FITPACK smoothing fit would leave a curvature ripple of about 6 % RMS on an
-exact 20 m circle at 0.10 m).
+(Whittaker, discrete cubic smoothing spline) smoother (:mod:`hybridlap.smoothing`), then
+interpolated by ``Track.from_xy(..., smoothing=0)``. Its ``smoothing`` argument is
+``"auto"`` (the default for every point format, ``DEFAULT_SMOOTHING_BY_FORMAT``: the
+weight chosen from the data by generalised cross-validation, so clean points are kept and
+noisy ones smoothed as their noise needs), an RMS distance (m) the points may move, or 0
+(off). ``track.meta`` records what was chosen and why. ``Track.from_xy`` uses the same
+smoother (a knot-reducing FITPACK smoothing fit would leave a curvature ripple of about
+6 % RMS on an exact 20 m circle at 0.10 m).
 
 GPS points are projected to local metres by an equirectangular projection about the
 mean position with the WGS-84 meridional and prime-vertical radii at the mean latitude
@@ -61,20 +63,20 @@ from typing import Any
 
 import numpy as np
 
+from . import smoothing as _smoothing
 from .errors import InputError
-from .track import DEFAULT_SMOOTHING, Track, _segments_intersect
+from .track import Track, _segments_intersect
 
 CIRCUIT_DIR = Path(__file__).resolve().parent.parent.parent / "circuits"
 TRACK_SUFFIXES = (".csv", ".txt", ".gpx")
 
-GPS_SMOOTHING = 0.5  #: m RMS, default smoothing of GPS traces (metre-level noise)
-#: Default smoothing (m RMS shift of the points) by point-based format. TUM centrelines
-#: are already smooth; Formula Student centrelines are cone midpoints about 4 m apart.
-DEFAULT_SMOOTHING_BY_FORMAT: dict[str, float] = {
-    "tum": DEFAULT_SMOOTHING,
-    "fs": DEFAULT_SMOOTHING,
-    "gps": GPS_SMOOTHING,
-    "gpx": GPS_SMOOTHING,
+#: Default smoothing by point-based format: ``"auto"`` (weight chosen from the data, see
+#: :mod:`hybridlap.smoothing`) or an RMS shift of the points (m).
+DEFAULT_SMOOTHING_BY_FORMAT: dict[str, float | str] = {
+    "tum": _smoothing.AUTO,
+    "fs": _smoothing.AUTO,
+    "gps": _smoothing.AUTO,
+    "gpx": _smoothing.AUTO,
 }
 GPS_MIN_STEP = 0.1  #: m, GPS points closer than this to the previous kept point are dropped
 SEGMENT_STEP = 0.5  #: m, largest sampling step of a segment list (every boundary is a point)
@@ -122,7 +124,7 @@ def bundled_tracks() -> dict[str, Path]:
 
 
 def load_track(name_or_path: str | Path, ds: float | None = None,
-               smoothing: float | None = None, *, fmt: str | None = None) -> Track:
+               smoothing: float | str | None = None, *, fmt: str | None = None) -> Track:
     """Load a track by bundled name or path, picking the format from the content.
 
     Parameters
@@ -134,10 +136,11 @@ def load_track(name_or_path: str | Path, ds: float | None = None,
         lists are sampled with steps of at most ``ds``, curvature formats are resampled.
         Default: the format's own (1 m or the input spacing for points, 0.5 m for
         segments, 1 m for logged laps, the file's for curvature tables).
-    smoothing : float, optional
-        Smoothing for point formats (TUM, FS, GPS, GPX): the RMS distance (m) the
-        points may move (see :func:`smooth_xy`), overriding
-        ``DEFAULT_SMOOTHING_BY_FORMAT``; 0 interpolates the points. Ignored by
+    smoothing : float or str, optional
+        Smoothing for point formats (TUM, FS, GPS, GPX), overriding
+        ``DEFAULT_SMOOTHING_BY_FORMAT`` (``"auto"``): ``"auto"`` chooses the weight from
+        the data (generalised cross-validation), a number is the RMS distance (m) the
+        points may move (see :func:`smooth_xy`), 0 interpolates the points. Ignored by
         curvature formats (segments, logged, curvature table), used as given.
     fmt : str, optional
         Force a format (one of ``FORMATS``) instead of sniffing it.
@@ -145,8 +148,12 @@ def load_track(name_or_path: str | Path, ds: float | None = None,
     Returns
     -------
     Track
-        With ``meta["format"]`` and, for point formats, ``meta["smoothing_m"]`` and
-        ``meta["smoothing_max_shift_m"]`` (the largest distance a point moved).
+        With ``meta["format"]`` and, for point formats, the ``smoothing_*`` entries of
+        :meth:`hybridlap.smoothing.SmoothingReport.meta`: ``smoothing_choice`` (what was
+        chosen and why, one line), ``smoothing_method``, ``smoothing_m`` and
+        ``smoothing_max_shift_m`` (RMS and largest distance the points moved, m),
+        ``smoothing_lambda_m3`` (the weight) and ``smoothing_noise_m`` (estimated
+        lateral noise of the points, m; NaN unless chosen from the data).
 
     Raises
     ------
@@ -157,10 +164,8 @@ def load_track(name_or_path: str | Path, ds: float | None = None,
     path, label = _resolve(name_or_path)
     if ds is not None and not (isinstance(ds, int | float) and math.isfinite(ds) and ds > 0):
         raise InputError(f"spacing must be a number > 0 m, got {ds!r}", label, "ds")
-    if smoothing is not None and not (isinstance(smoothing, int | float)
-                                      and math.isfinite(smoothing) and smoothing >= 0):
-        raise InputError(f"smoothing must be a number >= 0 m (RMS), got {smoothing!r}",
-                         label, "smoothing")
+    if smoothing is not None:
+        smoothing = _smoothing.parse_option(smoothing, label, "smoothing")
     f = _File(path, label)
     kind = fmt if fmt is not None else detect_format(f)
     if kind not in FORMATS:
@@ -168,7 +173,7 @@ def load_track(name_or_path: str | Path, ds: float | None = None,
                          label, "fmt")
     loader = _LOADERS[kind]
     if kind in POINT_FORMATS:
-        sm = DEFAULT_SMOOTHING_BY_FORMAT[kind] if smoothing is None else float(smoothing)
+        sm = DEFAULT_SMOOTHING_BY_FORMAT[kind] if smoothing is None else smoothing
         track = loader(f, ds=ds, smoothing=sm)
     else:
         track = loader(f, ds=ds)
@@ -429,7 +434,7 @@ def _closure_tol(spacing: float, length: float) -> float:
 
 # ---------------------------------------------------------------------- point formats
 def _from_points(f: _File, x: np.ndarray, y: np.ndarray, wr: np.ndarray, wl: np.ndarray,
-                 linenos: np.ndarray, *, closed: bool | None, smoothing: float,
+                 linenos: np.ndarray, *, closed: bool | None, smoothing: float | str,
                  ds: float | None, min_step: float = 1e-9, trim: bool = False) -> Track:
     """Validate points with file lines named, decide open/closed, fit the spline."""
     _need_points(f, len(x))
@@ -462,10 +467,7 @@ def _from_points(f: _File, x: np.ndarray, y: np.ndarray, wr: np.ndarray, wl: np.
     if closed and gap < 1e-3 * spacing:  # the first point repeated at the end
         x, y, wr, wl, linenos = x[:-1], y[:-1], wr[:-1], wl[:-1], linenos[:-1]
         _need_points(f, len(x), "distinct points")
-    if smoothing > 0:
-        x, y, shift = smooth_xy(x, y, closed, smoothing, source=f.label)
-    else:
-        shift = 0.0
+    x, y, report = _smoothing.smooth(x, y, closed, smoothing, source=f.label)
     if closed:
         hit = _segments_intersect(x, y, True)
         if hit is not None:
@@ -480,20 +482,22 @@ def _from_points(f: _File, x: np.ndarray, y: np.ndarray, wr: np.ndarray, wl: np.
                     field="ds")
     track = Track.from_xy(x, y, wr, wl, closed=closed, name=f.name(), source=f.label,
                           smoothing=0.0, ds=ds)
-    track.meta.update({"smoothing_m": smoothing, "smoothing_max_shift_m": shift})
+    track.meta.update(report.meta())
     return track
 
 
-def smooth_xy(x: np.ndarray, y: np.ndarray, closed: bool, smoothing: float,
+def smooth_xy(x: np.ndarray, y: np.ndarray, closed: bool, smoothing: float | str,
               source: str = "") -> tuple[np.ndarray, np.ndarray, float]:
-    """Smooth centreline points by a penalised (Whittaker) smoother with a given RMS shift.
+    """Smooth centreline points by a penalised (Whittaker) smoother.
 
     Minimises ``sum |z_i - p_i|^2 + lam * sum_i w_i |z''_i|^2`` over the smoothed points
     ``z`` (``z''`` the second divided difference along chord length, ``w_i`` the local
-    spacing: the discrete cubic smoothing spline), with ``lam`` chosen so that the RMS
-    distance between smoothed and given points equals ``smoothing``. Unlike a
-    knot-reducing spline fit it leaves no curvature ripple: a sampled circle shrinks
-    uniformly by ``smoothing``, and its curvature stays constant.
+    spacing: the discrete cubic smoothing spline). ``lam`` is chosen so that the RMS
+    distance between smoothed and given points equals ``smoothing``, or, for ``"auto"``,
+    by generalised cross-validation (:func:`hybridlap.smoothing.smooth`, which also
+    reports the weight and the noise estimate). Unlike a knot-reducing spline fit it
+    leaves no curvature ripple: a sampled circle shrinks uniformly by ``smoothing``, and
+    its curvature stays constant.
 
     Parameters
     ----------
@@ -501,8 +505,9 @@ def smooth_xy(x: np.ndarray, y: np.ndarray, closed: bool, smoothing: float,
         Points (m), no repeats.
     closed : bool
         Whether the points form a loop (the penalty wraps round).
-    smoothing : float
-        RMS distance (m) between the given and smoothed points; > 0.
+    smoothing : float or str
+        RMS distance (m) between the given and smoothed points (0 keeps them), or
+        ``"auto"``.
     source : str
         File named in errors.
 
@@ -516,54 +521,10 @@ def smooth_xy(x: np.ndarray, y: np.ndarray, closed: bool, smoothing: float,
     Raises
     ------
     InputError
-        If ``smoothing`` exceeds what the track's size allows.
+        If ``smoothing`` is bad or exceeds what the track's size allows.
     """
-    import scipy.sparse as sp
-    from scipy.sparse.linalg import splu
-
-    x = np.asarray(x, dtype=float)
-    y = np.asarray(y, dtype=float)
-    n = len(x)
-    u = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))])
-    if closed:
-        h = np.append(np.diff(u), math.hypot(x[0] - x[-1], y[0] - y[-1]))
-        i = np.arange(n)
-        im, ip = (i - 1) % n, (i + 1) % n
-        h1, h2 = h[im], h[i]
-    else:
-        i = np.arange(1, n - 1)
-        im, ip = i - 1, i + 1
-        h = np.diff(u)
-        h1, h2 = h[im], h[i]
-    h1 = np.maximum(h1, 1e-9)
-    h2 = np.maximum(h2, 1e-9)
-    wgt = np.sqrt(0.5 * (h1 + h2))
-    a = 2.0 / (h1 * (h1 + h2))
-    c = 2.0 / (h2 * (h1 + h2))
-    vals = (np.stack([a, -(a + c), c], axis=1) * wgt[:, None]).ravel()
-    rows = np.repeat(np.arange(len(i)), 3)
-    cols = np.stack([im, i, ip], axis=1).ravel()
-    d2 = sp.csr_matrix((vals, (rows, cols)), shape=(len(i), n))
-    pen = (d2.T @ d2).tocsc()
-    eye = sp.identity(n, format="csc")
-
-    def fit(loglam: float) -> tuple[np.ndarray, np.ndarray, float]:
-        lu = splu((eye + 10.0**loglam * pen).tocsc())
-        xs, ys = lu.solve(x), lu.solve(y)
-        return xs, ys, math.sqrt(float(np.mean((xs - x) ** 2 + (ys - y) ** 2)))
-
-    lo, hi = -8.0, 16.0
-    if fit(hi)[2] < smoothing:
-        raise InputError(f"smoothing {smoothing:g} m (RMS) is too large for this track; "
-                         "expected a shift well below its size", source, "smoothing")
-    while hi - lo > 0.005:
-        mid = 0.5 * (lo + hi)
-        if fit(mid)[2] > smoothing:
-            hi = mid
-        else:
-            lo = mid
-    xs, ys, _ = fit(lo)
-    return xs, ys, float(np.max(np.hypot(xs - x, ys - y)))
+    xs, ys, report = _smoothing.smooth(x, y, closed, smoothing, source=source)
+    return xs, ys, report.max_shift_m
 
 
 def _trim_overlap(x: np.ndarray, y: np.ndarray, wr: np.ndarray, wl: np.ndarray,
