@@ -179,3 +179,18 @@ def test_track_info_says_what_was_chosen(capsys) -> None:
     out = capsys.readouterr().out
     assert "smoothing choice" in out and "estimated point noise" in out
     assert "smoothing lambda" in out and "m3" in out
+
+
+def test_coarse_points_move_no_more_than_their_noise() -> None:
+    # Formula Student cone midpoints 4 m apart: the weight for the curvature aim would round
+    # the hairpins off, so the points move by the noise's own distance and no more
+    tr = load_track("fsds_competition_1")
+    cap = math.sqrt(2.0) * tr.meta["smoothing_noise_m"]
+    assert tr.meta["smoothing_m"] == pytest.approx(cap, rel=0.02)
+    assert tr.meta["smoothing_kappa_noise_1pm"] > KAPPA_NOISE_TOL
+    assert "the most it may" in tr.meta["smoothing_choice"]
+    # the 5 cm ellipse is not capped: its shift stays under its noise's distance
+    x, y = ellipse(0.05, seed=3)
+    _, _, rep = smooth(x, y, True, "auto")
+    assert rep.rms_shift_m < math.sqrt(2.0) * rep.noise_m
+    assert rep.kappa_noise == pytest.approx(KAPPA_NOISE_TOL, rel=0.01)

@@ -22,7 +22,10 @@ The weight is chosen in one of two ways (:func:`smooth`):
     2. ``lam`` is the smallest weight that leaves a curvature noise of at most
        ``KAPPA_NOISE_TOL`` (1/m RMS), predicted from ``sigma`` and the smoother's
        frequency response at the median spacing. Points whose noise already gives less
-       are kept as they are (``lam = 0``).
+       are kept as they are (``lam = 0``);
+    3. but the points may move by no more than the noise itself, ``sqrt(2) sigma`` RMS
+       (the discrepancy principle): on coarse points (Formula Student cones 4 m apart)
+       the weight of step 2 would round the corners off, moving geometry, not noise.
 
     A cleanly sampled track is thus loaded as it is, and noisy GPS or survey points are
     smoothed as much as their noise needs.
@@ -184,9 +187,21 @@ def smooth(x: np.ndarray, y: np.ndarray, closed: bool, smoothing: float | str = 
                 "points kept as given")
         xs, ys = sm.fit(lam)
         rms, mx = _shifts(xs - x, ys - y)
-        reason = (f"{why}; weight {lam:.3g} m^3 (averages over {lam ** 0.25:.2f} m) for a "
-                  f"curvature noise of {left:.2g} 1/m; points moved {rms:.2g} m RMS, "
-                  f"{mx:.2g} m max")
+        cap = math.sqrt(2.0) * noise  # the noise's own RMS distance (2-D)
+        if rms <= cap:
+            reason = (f"{why}; weight {lam:.3g} m^3 (averages over {lam ** 0.25:.2f} m) "
+                      f"for a curvature noise of {left:.2g} 1/m; points moved {rms:.2g} m "
+                      f"RMS, {mx:.2g} m max")
+            return xs, ys, SmoothingReport("auto", lam, noise, left, rms, mx, reason)
+        # more would move the geometry, not the noise: stop at the noise's own distance
+        lam = sm.lam_for_rms(cap, source)
+        left = sm.kappa_noise(noise, lam)
+        xs, ys = sm.fit(lam)
+        rms, mx = _shifts(xs - x, ys - y)
+        reason = (f"{why}; weight {lam:.3g} m^3 (averages over {lam ** 0.25:.2f} m) moves "
+                  f"the points by the noise, {rms:.2g} m RMS ({mx:.2g} m max), the most it "
+                  f"may, and leaves a curvature noise of {left:.2g} 1/m (aim "
+                  f"{KAPPA_NOISE_TOL:g})")
         return xs, ys, SmoothingReport("auto", lam, noise, left, rms, mx, reason)
     target = float(smoothing)
     lam = sm.lam_for_rms(target, source)
@@ -279,24 +294,24 @@ class _Smoother:
         curvature variance of ``sigma^2 mean(g^2 q^2 / h^4)``. Returns ``(lam, noise
         left)``, with ``lam = 0`` if the points' own noise is within ``tol``.
         """
+        if self.kappa_noise(sigma, 0.0) <= tol:
+            return 0.0, self.kappa_noise(sigma, 0.0)
         h = self.spacing
-        q = 2.0 - 2.0 * np.cos(np.linspace(0.0, math.pi, 2049))
-        d2, e = (q / h ** 2) ** 2, q ** 2 / h ** 3
-
-        def left(loglam: float | None) -> float:
-            g = 1.0 if loglam is None else 1.0 / (1.0 + 10.0 ** loglam * e)
-            return sigma * math.sqrt(float(np.mean(d2 * g ** 2)))
-
-        if left(None) <= tol:
-            return 0.0, left(None)
         lo, hi = 4.0 * math.log10(h) - 8.0, 4.0 * math.log10(h) + 12.0
         while hi - lo > 0.002:
             mid = 0.5 * (lo + hi)
-            if left(mid) > tol:
+            if self.kappa_noise(sigma, 10.0 ** mid) > tol:
                 lo = mid
             else:
                 hi = mid
-        return 10.0 ** hi, left(hi)
+        return 10.0 ** hi, self.kappa_noise(sigma, 10.0 ** hi)
+
+    def kappa_noise(self, sigma: float, lam: float) -> float:
+        """Curvature noise (1/m RMS) that white noise ``sigma`` (m) leaves at weight ``lam``."""
+        h = self.spacing
+        q = 2.0 - 2.0 * np.cos(np.linspace(0.0, math.pi, 2049))
+        g = 1.0 / (1.0 + lam * q ** 2 / h ** 3)
+        return sigma * math.sqrt(float(np.mean((q / h ** 2) ** 2 * g ** 2)))
 
     def lam_for_rms(self, target: float, source: str) -> float:
         """Weight (m^3) whose fit moves the points by ``target`` m RMS (bisection)."""
