@@ -49,6 +49,8 @@ from hybridlap.options import (
 )
 from hybridlap.provenance import write_run_json
 from hybridlap.result import REFERENCE_COLUMNS, reference_frame
+from hybridlap.smoothing import OPTION_HELP as SMOOTHING_HELP
+from hybridlap.smoothing import parse_option
 
 from .app import PROG, _one_line, _track_record
 
@@ -144,6 +146,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_output_options(p, out_help="write channels.csv, reference.csv, summary.json, "
                                    "run.json and figures to DIR")
     p.add_argument("--verbose", action="store_true", help="show Ipopt's iteration log")
+    p.add_argument("--smoothing", default=None, metavar="M|auto", help=SMOOTHING_HELP)
     return p
 
 
@@ -317,7 +320,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--degree applies to --transcription radau only", "--degree")
     method = Radau(args.degree or 3) if args.transcription == "radau" else Trapezoidal()
     veh = load_vehicle(args.vehicle, overrides=parse_sets(args.set))
-    track = _mesh(load_track(args.track), args.n, args.ds)
+    smoothing = parse_option(args.smoothing, "--smoothing", None)
+    track = _mesh(load_track(args.track, smoothing=smoothing), args.n, args.ds)
     start = args.start or ("flying" if track.closed else "standing")
     if args.v0 is not None and start == "flying":
         raise InputError("--v0 applies to a standing start (a flying lap is periodic)",

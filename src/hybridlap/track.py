@@ -80,7 +80,8 @@ def _segments_intersect(x: np.ndarray, y: np.ndarray, closed: bool) -> tuple[int
     """Return the first pair ``(i, j)``, ``i < j``, of non-adjacent crossing segments, or None.
 
     Segment ``i`` runs from point ``i`` to ``i + 1`` (to point 0 for the last of a closed
-    polyline). Touching or collinear segments do not count. A uniform grid, with
+    polyline). A point of one segment lying on the other counts (two non-adjacent
+    points at the same place); collinear neighbours do not. A uniform grid, with
     segments cut into pieces no longer than a cell, finds the candidate pairs: about
     O(n log n) for a track-like polyline (the sort), instead of testing all n^2 pairs.
     """
@@ -144,6 +145,13 @@ def _segments_intersect(x: np.ndarray, y: np.ndarray, closed: bool) -> tuple[int
 
     cross = ((orient(i, ax[jj], ay[jj]) * orient(i, bx[jj], by[jj]) < 0)
              & (orient(jj, ax[i], ay[i]) * orient(jj, bx[i], by[i]) < 0))
+    # a point of one segment on the other (a loop sampled exactly at its crossing, where
+    # two non-adjacent points coincide) is a crossing too
+    for p, q in ((i, jj), (jj, i)):
+        for rx, ry in ((ax[q], ay[q]), (bx[q], by[q])):
+            on_line = np.abs(orient(p, rx, ry)) <= 1e-9 * seg[p] ** 2
+            u = ((rx - ax[p]) * dx[p] + (ry - ay[p]) * dy[p]) / np.maximum(seg[p] ** 2, 1e-300)
+            cross |= on_line & (u >= 0.0) & (u <= 1.0)
     if not np.any(cross):
         return None
     first = int(np.argmax(cross))  # codes are sorted: the first in (i, j) order
