@@ -68,6 +68,7 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Mapping
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -410,7 +411,7 @@ def _strip_unit(cell: str) -> tuple[str, str | None]:
     return cell.strip().lower(), None
 
 
-def _columns(f: _File, lineno: int, cells: list[str], want: dict[str, tuple[str, ...]],
+def _columns(f: _File, lineno: int, cells: list[str], want: Mapping[str, tuple[str, ...]],
              required: tuple[str, ...], expected: str) -> dict[str, int]:
     """Map canonical column names to indices; raise naming the missing ones."""
     norm = _norm_cells(cells)
@@ -856,7 +857,8 @@ def _load_gpx(f: _File, ds: float | None, smoothing: float) -> Track:
         raise f.err("no <trkpt>, <rtept> or <wpt> points; expected a GPX track",
                     field="gpx")
     linenos = _gpx_lines(f.text, kind, len(pts[kind]))
-    lon, lat = [], []
+    lon: list[float] = []
+    lat: list[float] = []
     for el, lineno in zip(pts[kind], linenos, strict=True):
         for attr, out in (("lon", lon), ("lat", lat)):
             if attr not in el.attrib:
@@ -962,24 +964,27 @@ def _load_segments(f: _File, ds: float | None) -> Track:
     want = {"type": ("type",), "length": ("section length", "length"),
             "radius": ("corner radius", "radius")}
     cols = _columns(f, hline, norm, want, ("type", "length", "radius"), expected)
-    kinds, lengths, radii, linenos = [], [], [], []
+    kinds: list[int] = []
+    lengths: list[float] = []
+    radii: list[float] = []
+    linenos: list[int] = []
     for lineno, raw in f.data_lines(i + 1):
-        c = _split_csv(raw)
-        if len(c) <= max(cols.values()):
-            raise f.err(f"{len(c)} value(s); expected Type, Section Length [m], "
+        row = _split_csv(raw)
+        if len(row) <= max(cols.values()):
+            raise f.err(f"{len(row)} value(s); expected Type, Section Length [m], "
                         "Corner Radius [m]", lineno)
-        t = c[cols["type"]].strip().lower()
+        t = row[cols["type"]].strip().lower()
         sign = {"straight": 0, "left": 1, "right": -1}.get(t)
         if sign is None:
-            raise f.err(f"Type is {c[cols['type']]!r}; expected Straight, Left or Right",
+            raise f.err(f"Type is {row[cols['type']]!r}; expected Straight, Left or Right",
                         lineno)
-        length = f.number(c[cols["length"]], lineno, "Section Length", "m")
+        length = f.number(row[cols["length"]], lineno, "Section Length", "m")
         if length < 0:
             raise f.err(f"Section Length is {length:g}; expected a length >= 0 m", lineno)
         if sign == 0:
             radius = math.inf
         else:
-            radius = f.number(c[cols["radius"]], lineno, "Corner Radius", "m")
+            radius = f.number(row[cols["radius"]], lineno, "Corner Radius", "m")
             if radius <= 0:
                 raise f.err(f"Corner Radius is {radius:g} for a {t} corner; expected a "
                             "radius > 0 m", lineno)

@@ -92,7 +92,7 @@ def track_map(result: Any, track: Any, path: str | Path) -> Path:
                 ls="--", label="centreline")
         pts = np.column_stack([x, y]).reshape(-1, 1, 2)
         segs = np.concatenate([pts[:-1], pts[1:]], axis=1)
-        lc = LineCollection(segs, cmap="viridis", linewidths=2.0)
+        lc = LineCollection(list(segs), cmap="viridis", linewidths=2.0)
         lc.set_array(0.5 * (v[:-1] + v[1:]))
         ax.add_collection(lc)
         cb = fig.colorbar(lc, ax=ax, shrink=0.8)
