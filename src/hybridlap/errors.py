@@ -93,8 +93,15 @@ def read_input(path: str | os.PathLike[str], what: str = "text file", *,
         raise InputError(f"is {_size(st.st_size)}; expected a {what} of at most "
                          f"{_size(max_bytes)}", label)
     try:
-        with open(p, "rb") as fh:
-            data = fh.read(max_bytes + 1)
+        with open(p, "rb") as fh:  # in chunks: a huge limit allocates nothing up front
+            chunks, size = [], 0
+            while size <= max_bytes:
+                chunk = fh.read(min(1 << 20, max_bytes + 1 - size))
+                if not chunk:
+                    break
+                chunks.append(chunk)
+                size += len(chunk)
+            data = b"".join(chunks)
     except OSError as exc:
         raise InputError(f"cannot read the file ({exc.strerror or exc}); expected a {what}",
                          label) from None
