@@ -51,6 +51,7 @@ from hybridlap import energy as en
 from hybridlap.options import Parser as _Parser
 from hybridlap.options import UsageError as _UsageError
 from hybridlap.options import finite_number, positive_number
+from hybridlap.progress import Progress
 from hybridlap.provenance import write_run_json
 
 PROG = "python -m studies.energy"
@@ -759,10 +760,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (_UsageError, InputError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
-    from tqdm import tqdm
-
-    bar = tqdm(unit="lap", desc="energy study", disable=args.quiet or not sys.stderr.isatty(),
-               leave=False)
+    bar = Progress(total=None, unit="lap", desc="energy study", enabled=not args.quiet)
     try:
         study = run(veh, track, args.budgets_kj, args.final_drive, args.motor_ratio,
                     None if args.map_budget_kj is None else args.map_budget_kj * 1e3,

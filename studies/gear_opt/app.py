@@ -16,6 +16,7 @@ from hybridlap import InputError
 from hybridlap.options import Parser as _Parser
 from hybridlap.options import UsageError as _UsageError
 from hybridlap.options import positive_number
+from hybridlap.progress import Progress
 from hybridlap.provenance import write_run_json
 
 from .config import (
@@ -232,12 +233,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
-    from tqdm import tqdm
-
     runner = None if args.no_ocp else OCPRunner(veh, tracks[0].name, jobs=args.jobs,
-                                                quick=args.quick, ds=args.ocp_ds)
-    bar = tqdm(total=n_laps(veh, tracks, fds, mrs), unit="lap", desc="gear sweeps",
-               disable=args.quiet or not sys.stderr.isatty(), leave=False)
+                                                quick=args.quick, ds=args.ocp_ds,
+                                                quiet=args.quiet)
+    bar = Progress(total=n_laps(veh, tracks, fds, mrs), unit="lap", desc="gear sweeps",
+                   enabled=not args.quiet)
     try:
         try:
             study = run(veh, tracks, fds, mrs, quick=args.quick, progress=bar.update,

@@ -502,11 +502,14 @@ class OCPRunner:
         The main circuit only, at :data:`QUICK_OCP_DS`.
     ds : float, optional
         Mesh spacing (m) on every circuit (default: :func:`ocp_spacing`).
+    quiet : bool
+        No progress lines while :meth:`collect` waits for the solves.
     """
 
     def __init__(self, veh: Vehicle, main: str, jobs: int = DEFAULT_JOBS,
-                 quick: bool = False, ds: float | None = None):
+                 quick: bool = False, ds: float | None = None, quiet: bool = True):
         self.veh, self.main, self.jobs, self.quick, self.ds = veh, main, jobs, quick, ds
+        self.quiet = quiet
         self.pending: list[tuple[OCPCase, dict[str, Any]]] = []
         self.queue: list[tuple[float, dict[str, Any], str, Callable[..., Any], tuple]] = []
         #: (circuit, reason) of the circuits the OCP does not run on
@@ -558,9 +561,25 @@ class OCPRunner:
             self.pool = CallPool(self.jobs)
         return self.pool.submit(fn, *args)
 
+    def _wait_reporting(self) -> None:
+        """Wait for the solves, with a progress line every few seconds (none if quiet)."""
+        from concurrent.futures import FIRST_COMPLETED, wait
+
+        from hybridlap.progress import Progress
+
+        futures = {job for _, jobs in self.pending for job in jobs.values()}
+        with Progress(total=len(futures), desc="OCP solves", unit="solve",
+                      enabled=not self.quiet and bool(futures)) as bar:
+            bar.update(sum(f.done() for f in futures))
+            left = {f for f in futures if not f.done()}
+            while left:
+                done, left = wait(left, timeout=bar.interval, return_when=FIRST_COMPLETED)
+                bar.update(len(done))
+
     def collect(self) -> list[OCPCase]:
         """Wait for every job; return the OCP cases (a job that raised counts as failed)."""
         self.start()
+        self._wait_reporting()
         for oc, jobs in self.pending:
             for key, job in sorted(jobs.items()):
                 try:
