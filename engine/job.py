@@ -28,12 +28,22 @@ A job file is TOML::
 Every task is a (solver, vehicle after overrides and grid values, circuit, options)
 combination. Its key is the SHA-256 of the fully resolved inputs: the vehicle's
 ``to_dict()``, a digest of the track's arrays (s, kappa, widths), the solver, its
-options with defaults filled in, and ``hybridlap.__version__``.
+options with defaults filled in, the vehicle and circuit labels, ``hybridlap.__version__``
+and :func:`code_version` (a hash of the model's and solvers' source files), so a resumed
+run never reuses a result computed by other code.
+
+Limits, checked before any task is built (``--check`` included): at most
+:data:`MAX_TASKS` tasks (counted from the axes' lengths; ``--max-tasks`` raises it),
+at most :data:`MAX_TRACK_POINTS` points per QSS lap after ``[qss] ds``, and at most
+:data:`MAX_OCP_POINTS` OCP mesh points (``[ocp] n``, or the circuit's length over
+``[ocp] ds``).
 """
 
 from __future__ import annotations
 
+import codecs
 import hashlib
+import importlib.util
 import inspect
 import itertools
 import json
@@ -62,6 +72,16 @@ OCP_FALLBACK_OPTIONS = ("free", "transcription", "width", "n", "ds", "bounds", "
                         "options", "recover", "verbose")
 RATIO_PATHS = ("driveline.final_drive", "driveline.motor_ratio")
 DEFAULT_CHUNK = 50
+#: most tasks a job may have unless ``--max-tasks`` (``load_job(max_tasks=...)``) raises it
+MAX_TASKS = 100_000
+#: most points of a QSS lap after ``[qss] ds`` resampling (the track readers' limit too)
+MAX_TRACK_POINTS = 1_000_000
+#: most OCP mesh points (``[ocp] n``, or the circuit's length over ``[ocp] ds``)
+MAX_OCP_POINTS = 20_000
+#: largest job file read (bytes); a job file is a few kB
+MAX_JOB_BYTES = 10_000_000
+#: source files hashed into every task key (:func:`code_version`): package -> recursive
+CODE_PACKAGES = (("hybridlap", False), ("hybridlap.qss", True), ("hybridlap.ocp", True))
 
 
 @dataclass(frozen=True)
@@ -110,6 +130,10 @@ class Job:
     chunk: int
     text_sha: str
     tasks: list[Task] = field(default_factory=list)
+    #: tasks before removing repeats: solvers x circuits x vehicles x grid axes' lengths
+    size: int = 0
+    #: remarks for the user (e.g. two labels that give identical laps), one line each
+    notes: list[str] = field(default_factory=list)
 
 
 # ---------------------------------------------------------------------------- helpers
@@ -140,12 +164,62 @@ def track_digest(track: Track) -> str:
     return h.hexdigest()
 
 
-def task_key(solver: str, options_json: str, track_dig: str, vehicle_json: str) -> str:
-    """Return the stable key of a task from its canonical parts (see the module doc)."""
-    text = "\n".join([f"hybridlap={hybridlap.__version__}", f"solver={solver}",
-                      f"options={options_json}", f"track={track_dig}",
+_CODE: dict[str, str] = {}
+
+
+def code_files() -> list[Path]:
+    """Return the source files :func:`code_version` hashes, sorted.
+
+    The model package's own modules (``hybridlap/*.py``), every module of the QSS and OCP
+    solvers, and the batch worker (which turns a result into journal columns).
+    """
+    files: list[Path] = []
+    for name, recursive in CODE_PACKAGES:
+        spec = importlib.util.find_spec(name)
+        for d in (spec.submodule_search_locations or []) if spec else []:
+            files += (Path(d).rglob if recursive else Path(d).glob)("*.py")
+    files.append(Path(__file__).with_name("worker.py"))
+    return sorted(set(files))
+
+
+def code_version() -> str:
+    """SHA-256 of the model's and solvers' source code (computed once per process).
+
+    Hashes each file of :func:`code_files` by its path relative to its package and its
+    bytes. Any edit changes it, comments included: a false recompute costs time, a result
+    kept from other code would be a silent wrong answer.
+    """
+    if "sha" not in _CODE:
+        h = hashlib.sha256()
+        for f in code_files():
+            try:
+                data = f.read_bytes()
+            except OSError:  # pragma: no cover - a file removed under us
+                data = b"<unreadable>"
+            h.update(f"{f.parent.name}/{f.name}\0{len(data)}\0".encode())
+            h.update(data)
+        _CODE["sha"] = h.hexdigest()
+    return _CODE["sha"]
+
+
+def task_key(solver: str, options_json: str, track_dig: str, vehicle_json: str,
+             vehicle_label: str = "", circuit_label: str = "") -> str:
+    """Return the stable key of a task from its canonical parts (see the module doc).
+
+    The labels are part of the key: two labels are two rows of results, even when
+    their cars (or circuits) are identical, so neither is silently dropped.
+    """
+    content = hashlib.sha256(_content(solver, options_json, track_dig,
+                                      vehicle_json).encode()).hexdigest()
+    return hashlib.sha256((content + "\nlabels=" + json.dumps(
+        [vehicle_label, circuit_label])).encode()).hexdigest()
+
+
+def _content(solver: str, options_json: str, track_dig: str, vehicle_json: str) -> str:
+    """Return the text of a lap's physical inputs and the code (no labels)."""
+    return "\n".join([f"hybridlap={hybridlap.__version__}", f"code={code_version()}",
+                      f"solver={solver}", f"options={options_json}", f"track={track_dig}",
                       f"vehicle={vehicle_json}"])
-    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def _nice(x: float) -> float | int:
@@ -193,7 +267,41 @@ class _Ctx:
 
 
 # ---------------------------------------------------------------------------- reading
-def load_job(path: str | Path, resolve: bool = True) -> Job:
+def _text_problem(p: Path, limit: int = MAX_JOB_BYTES) -> tuple[str | None, str]:
+    """Read ``p`` as UTF-8 text: ``(None, text)``, or ``(what is wrong, "")``.
+
+    A private guard until the model's guarded reader is shared: a directory, a special
+    file, an unreadable, huge, binary or UTF-16/32 file is named, never a traceback.
+    """
+    try:
+        if p.is_dir():
+            return "is a directory, expected a text file", ""
+        if not p.exists():
+            return "no such file", ""
+        if not p.is_file():
+            return "is not a regular file, expected a text file", ""
+        if p.stat().st_size > limit:
+            return (f"is {p.stat().st_size:,} bytes, more than a job's text can be "
+                    f"({limit:,} bytes)"), ""
+        data = p.read_bytes()
+    except OSError as exc:
+        return f"cannot be read ({exc.strerror or exc})", ""
+    for bom, enc in ((codecs.BOM_UTF32_LE, "UTF-32"), (codecs.BOM_UTF32_BE, "UTF-32"),
+                     (codecs.BOM_UTF16_LE, "UTF-16"), (codecs.BOM_UTF16_BE, "UTF-16")):
+        if data.startswith(bom):
+            return f"is {enc} text; save it as UTF-8", ""
+    if b"\0" in data[:65536]:
+        return "is a binary file (NUL bytes), expected UTF-8 text", ""
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = data[:exc.start].count(b"\n") + 1
+        return (f"is not UTF-8 text (byte 0x{data[exc.start]:02x} on line {line}); save it "
+                "as UTF-8"), ""
+    return None, text
+
+
+def load_job(path: str | Path, resolve: bool = True, max_tasks: int = MAX_TASKS) -> Job:
     """Read and validate a job file; with ``resolve``, build all its tasks.
 
     Parameters
@@ -204,6 +312,9 @@ def load_job(path: str | Path, resolve: bool = True) -> Job:
     resolve : bool
         Also build every task (vehicle after overrides and grid values, key, inputs).
         This validates every grid value against every vehicle.
+    max_tasks : int
+        Refuse a job of more tasks than this (counted from the grid's axes before any
+        task is built; default :data:`MAX_TASKS`).
 
     Returns
     -------
@@ -218,10 +329,12 @@ def load_job(path: str | Path, resolve: bool = True) -> Job:
     from .jobs import bundled_jobs, resolve_job
 
     p = Path(resolve_job(str(path)))
-    if not p.is_file():
+    why, text = _text_problem(p)
+    if why == "no such file":
         names = ", ".join(bundled_jobs()) or "none"
-        raise InputError(f"no such job file (bundled jobs: {names})", str(p))
-    text = p.read_text(encoding="utf-8")
+        why = f"no such job file (bundled jobs: {names})"
+    if why is not None:
+        raise InputError(why, str(p))
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -238,19 +351,55 @@ def load_job(path: str | Path, resolve: bool = True) -> Job:
     if not isinstance(desc, str):
         raise ctx.error("description", "expected a string", "description")
     solvers = _read_solvers(ctx, data)
-    vehicles = _read_vehicles(ctx, data)
-    circuits = _read_circuits(ctx, data)
-    grid = _read_grid(ctx, data, vehicles)
-    options = {s: _read_options(ctx, data, s, solvers) for s in SOLVERS}
     chunk = data.get("chunk", DEFAULT_CHUNK)
     if isinstance(chunk, bool) or not isinstance(chunk, int) or not 1 <= chunk <= 100_000:
         raise ctx.error("chunk", f"expected an integer number of laps from 1 to 100000, got "
                         f"{chunk!r}", "chunk")
+    options = {s: _read_options(ctx, data, s, solvers) for s in SOLVERS}
+    vehicles = _read_vehicles(ctx, data)
+    circuits = _read_circuits(ctx, data)
+    specs = _grid_specs(ctx, data)
+    size = len(solvers) * len(circuits) * len(vehicles) * math.prod(n for _, _, n in specs)
+    if size > max_tasks:
+        axes = " x ".join([f"{len(solvers)} solver(s)", f"{len(circuits)} circuit(s)",
+                           f"{len(vehicles)} vehicle(s)"] + [f"{n:,} ({k})" for k, _, n in specs])
+        raise ctx.error("[grid]", f"the job has {size:,} tasks ({axes}), more than the limit "
+                        f"of {max_tasks:,}; shrink the grid or raise the limit with "
+                        "--max-tasks N", specs[0][0] if specs else None)
+    for solver in solvers:
+        for circ in circuits:
+            _check_points(ctx, solver, options[solver], circ)
+    grid = _read_grid(ctx, specs, vehicles)
     job = Job(p, name.strip(), desc, solvers, vehicles, circuits, grid, options, chunk,
-              hashlib.sha256(text.encode()).hexdigest())
+              hashlib.sha256(text.encode()).hexdigest(), size=size)
     if resolve:
         job.tasks = _resolve(ctx, job)
     return job
+
+
+def _check_points(ctx: _Ctx, solver: str, opts: dict[str, Any], circ: Circuit) -> None:
+    """Refuse a lap whose point count (after ds or n) is over its documented maximum."""
+    length = float(circ.track.length)
+    if solver == "qss":
+        ds = opts.get("ds")
+        if ds is not None and length / ds + 1 > MAX_TRACK_POINTS:
+            raise ctx.error("[qss] ds", f"spacing {ds:g} m gives {length / ds + 1:,.0f} "
+                            f"points on circuit {circ.label!r} ({length:.1f} m), more than "
+                            f"{MAX_TRACK_POINTS:,}; expected ds >= "
+                            f"{length / (MAX_TRACK_POINTS - 1):.3g} m", "ds")
+        return
+    n = opts.get("n")
+    if n is not None:
+        if n > MAX_OCP_POINTS:
+            raise ctx.error("[ocp] n", f"expected at most {MAX_OCP_POINTS:,} mesh points, "
+                            f"got {n:,}", "n")
+        return
+    ds = opts.get("ds")
+    if ds is not None and length / ds + 1 > MAX_OCP_POINTS:
+        raise ctx.error("[ocp] ds", f"spacing {ds:g} m gives {length / ds + 1:,.0f} mesh "
+                        f"points on circuit {circ.label!r} ({length:.1f} m), more than "
+                        f"{MAX_OCP_POINTS:,}; expected ds >= "
+                        f"{length / (MAX_OCP_POINTS - 1):.3g} m", "ds")
 
 
 def _read_solvers(ctx: _Ctx, data: dict) -> tuple[str, ...]:
@@ -297,11 +446,17 @@ def _read_vehicles(ctx: _Ctx, data: dict) -> list[tuple[str, Vehicle]]:
             raise ctx.error(f"{where}.overrides", "expected a table of dotted-path overrides, "
                             "e.g. { \"driveline.final_drive\" = 12 }", "overrides")
         ov = _flatten(ov)
+        bundled = hybridlap.bundled_vehicles()
+        loc = _local(ctx, src, bundled)
+        _guard_file(ctx, f"{where}.name", "vehicle", src, loc, bundled)
         try:
-            veh = hybridlap.load_vehicle(_local(ctx, src, hybridlap.bundled_vehicles()))
+            veh = hybridlap.load_vehicle(loc)
         except InputError as exc:
             raise InputError(f"vehicle {src!r}: {exc}", str(ctx.path), f"{where}.name") \
                 from None
+        except (OSError, UnicodeError, MemoryError) as exc:  # until the model's reader guards
+            raise InputError(f"vehicle {src!r}: cannot be read ({type(exc).__name__}: {exc})",
+                             str(ctx.path), f"{where}.name") from None
         for k, v in ov.items():
             try:
                 veh.get(k)
@@ -377,14 +532,33 @@ def _read_circuits(ctx: _Ctx, data: dict) -> list[Circuit]:
     return out
 
 
+def _guard_file(ctx: _Ctx, where: str, what: str, src: str, loc: str, bundled: Any,
+                limit: int = MAX_JOB_BYTES) -> None:
+    """Refuse a directory, binary, UTF-16 or unreadable file given as a job's input."""
+    if loc in bundled or not Path(loc).exists():
+        return  # a bundled name, or absent: the loader says so
+    why, _ = _text_problem(Path(loc), limit)
+    if why is not None:
+        raise InputError(f"{what} {src!r}: {loc} {why}", str(ctx.path), where)
+
+
 def _load_track(ctx: _Ctx, where: str, src: str) -> Track:
+    try:
+        bundled = hybridlap.bundled_tracks()
+    except Exception:  # noqa: BLE001 - see _read_circuits
+        bundled = {}
+    _guard_file(ctx, where, "circuit", src, src, bundled, limit=2**40)
     try:
         return hybridlap.load_track(src)
     except InputError as exc:
         raise InputError(f"circuit {src!r}: {exc}", str(ctx.path), where) from None
+    except (OSError, UnicodeError, MemoryError) as exc:  # until the model's reader guards
+        raise InputError(f"circuit {src!r}: cannot be read ({type(exc).__name__}: {exc})",
+                         str(ctx.path), where) from None
 
 
-def _range_values(ctx: _Ctx, key: str, spec: dict) -> list[float]:
+def _range_count(ctx: _Ctx, key: str, spec: dict) -> int:
+    """Check a range ``{start, stop, num|step}`` and return its number of values."""
     where = f"[grid] {key}"
     bad = [k for k in spec if k not in RANGE_KEYS]
     if bad:
@@ -400,42 +574,62 @@ def _range_values(ctx: _Ctx, key: str, spec: dict) -> list[float]:
                         "included) or step (spacing, stop included)", key)
     if "num" in spec:
         num = spec["num"]
-        if isinstance(num, bool) or not isinstance(num, int) or not 1 <= num <= 1_000_000:
-            raise ctx.error(where, f"num must be an integer from 1 to 1000000, got {num!r}",
-                            key)
+        if isinstance(num, bool) or not isinstance(num, int) or num < 1:
+            raise ctx.error(where, f"num must be an integer >= 1, got {num!r}", key)
+        return num
+    step = spec["step"]
+    if isinstance(step, bool) or not isinstance(step, int | float) or not step > 0 \
+            or not math.isfinite(step) or stop < start:
+        raise ctx.error(where, f"step must be a finite number > 0 with stop >= start, got "
+                        f"step={step!r}", key)
+    n = (stop - start) / step + 1e-9
+    return int(math.floor(n)) + 1 if n < 1e18 else 10**18
+
+
+def _range_values(spec: dict, num: int) -> list[float]:
+    """Return the ``num`` values of a range checked by :func:`_range_count`."""
+    start, stop = float(spec["start"]), float(spec["stop"])
+    if "num" in spec:
         vals = np.linspace(start, stop, num) if num > 1 else np.array([start])
     else:
-        step = spec["step"]
-        if isinstance(step, bool) or not isinstance(step, int | float) or not step > 0 \
-                or stop < start:
-            raise ctx.error(where, f"step must be a number > 0 with stop >= start, got "
-                            f"step={step!r}", key)
-        n = int(math.floor((stop - start) / step + 1e-9)) + 1
-        if n > 1_000_000:
-            raise ctx.error(where, f"the range has {n} values; at most 1000000", key)
-        vals = start + step * np.arange(n)
+        vals = start + float(spec["step"]) * np.arange(num)
     return [_nice(v) for v in vals]
 
 
-def _read_grid(ctx: _Ctx, data: dict, vehicles: list[tuple[str, Vehicle]]
-               ) -> dict[str, list[Any]]:
+def _grid_specs(ctx: _Ctx, data: dict) -> list[tuple[str, Any, int]]:
+    """Return the grid axes as ``(dotted key, spec, count)``, building no values."""
     raw = data.get("grid", {})
     if not isinstance(raw, dict):
         raise ctx.error("grid", "expected a table of dotted vehicle paths, e.g. "
                         "driveline.final_drive = {start = 1, stop = 30, num = 30}", "grid")
-    flat = _flatten(raw, is_leaf=_is_range)
-    grid: dict[str, list[Any]] = {}
-    for key, spec in flat.items():
+    out = []
+    for key, spec in _flatten(raw, is_leaf=_is_range).items():
         where = f"[grid] {key}"
         if _is_range(spec):
-            vals = _range_values(ctx, key, spec)
+            n = _range_count(ctx, key, spec)
         elif isinstance(spec, list):
             if not spec:
                 raise ctx.error(where, "empty list of values", key)
-            vals = [_nice(v) if isinstance(v, float) else v for v in spec]
+            n = len(spec)
         elif isinstance(spec, dict):
             raise ctx.error(where, "expected a list of values or a range {start, stop, num}",
                             key)
+        else:
+            n = 1
+        out.append((key, spec, n))
+    return out
+
+
+def _read_grid(ctx: _Ctx, specs: list[tuple[str, Any, int]],
+               vehicles: list[tuple[str, Vehicle]]) -> dict[str, list[Any]]:
+    """Build each axis's values and check every value against every vehicle."""
+    grid: dict[str, list[Any]] = {}
+    for key, spec, n in specs:
+        where = f"[grid] {key}"
+        if _is_range(spec):
+            vals = _range_values(spec, n)
+        elif isinstance(spec, list):
+            vals = [_nice(v) if isinstance(v, float) else v for v in spec]
         else:
             vals = [spec]
         for label, veh in vehicles:
@@ -596,12 +790,88 @@ def _read_options(ctx: _Ctx, data: dict, solver: str, solvers: tuple[str, ...]
             if badk:
                 raise ctx.error(f"[ocp.options] {badk[0]}", f"unknown solver option "
                                 f"{badk[0]!r}; expected one of: {', '.join(names)}", badk[0])
+        _check_solver_options(ctx, so)
+    _check_budgets(ctx, flat)
     if "ocp" not in solvers:
         return flat
     opts = {**ocp_defaults(), **flat}
     if "start" in opts and "start" not in flat:
         opts["start"] = "auto"
     return opts
+
+
+#: allowed values of string-valued Ipopt options (others are passed through as typed)
+_IPOPT_CHOICES = {"mu_strategy": ("adaptive", "monotone"),
+                  "mu_globalization": ("obj-constr-filter", "kkt-error",
+                                       "never-monotone-mode")}
+#: integer Ipopt options and their range
+_IPOPT_INT = {"max_iter": (0, 10_000_000), "mumps_pivot_order": (0, 7)}
+
+
+def _solver_option_types() -> dict[str, tuple[str, Any]]:
+    """``ocp.SolverOptions`` field name -> (annotation text, default), or {} if absent."""
+    try:
+        import dataclasses
+
+        from hybridlap import ocp
+
+        out = {}
+        for f in dataclasses.fields(ocp.SolverOptions):
+            d = f.default if f.default is not dataclasses.MISSING else None
+            out[f.name] = (str(f.type), d)
+        return out
+    except Exception:  # noqa: BLE001 - the ocp package is optional at validation time
+        return {}
+
+
+def _check_solver_options(ctx: _Ctx, so: dict[str, Any]) -> None:
+    """Type and range of each ``[ocp.options]`` value, before anything runs."""
+    types = _solver_option_types()
+    for k, v in so.items():
+        where = f"[ocp.options] {k}"
+        ann = types.get(k, ("", None))[0].replace(" ", "")
+        kinds = set(ann.split("|")) - {"None"}
+        if k in _IPOPT_CHOICES:
+            if v not in _IPOPT_CHOICES[k]:
+                raise ctx.error(where, f"expected one of {', '.join(_IPOPT_CHOICES[k])}, got "
+                                f"{v!r}", k)
+        elif k in _IPOPT_INT or kinds == {"int"}:
+            lo, hi = _IPOPT_INT.get(k, (0, 2**31 - 1))
+            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+                raise ctx.error(where, f"expected an integer from {lo} to {hi:,}, got {v!r}",
+                                k)
+        elif kinds == {"float"}:
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) \
+                    or v < 0:
+                raise ctx.error(where, f"expected a finite number >= 0, got {v!r}", k)
+        elif kinds == {"bool"}:
+            if not isinstance(v, bool):
+                raise ctx.error(where, f"expected true or false, got {v!r}", k)
+        elif kinds == {"str"}:
+            if not isinstance(v, str):
+                raise ctx.error(where, f"expected a string, got {v!r}", k)
+        elif ann.startswith("dict"):
+            if not isinstance(v, dict):
+                raise ctx.error(where, "expected a table of raw Ipopt options, e.g. "
+                                "{ \"ipopt.print_level\" = 0 }", k)
+            for kk, vv in v.items():
+                if not isinstance(vv, bool | int | float | str):
+                    raise ctx.error(f"{where}.{kk}", f"expected a number, string or true/"
+                                    f"false, got {vv!r}", kk)
+
+
+def _check_budgets(ctx: _Ctx, flat: dict[str, Any]) -> None:
+    """Types of the OCP energy options (``battery_budget``, ``fuel_budget``, ...)."""
+    for k in ("battery_budget", "fuel_budget"):
+        if k in flat:
+            v = flat[k]
+            if isinstance(v, bool) or not isinstance(v, int | float) or math.isnan(v) or (
+                    k == "fuel_budget" and v < 0):
+                unit = "J, inf for none" if k == "battery_budget" else "kg >= 0, inf for none"
+                raise ctx.error(f"[ocp] {k}", f"expected a number ({unit}), got {v!r}", k)
+    if "charge_sustaining" in flat and not isinstance(flat["charge_sustaining"], bool):
+        raise ctx.error("[ocp] charge_sustaining", f"expected true or false, got "
+                        f"{flat['charge_sustaining']!r}", "charge_sustaining")
 
 
 # ---------------------------------------------------------------------------- tasks
@@ -622,6 +892,9 @@ def _resolve(ctx: _Ctx, job: Job) -> list[Task]:
         built.append((label, rows))
     tasks: list[Task] = []
     seen: dict[str, Task] = {}
+    same: dict[str, tuple[str, str]] = {}  # content (no labels) -> first (vehicle, circuit)
+    twins: dict[tuple, int] = {}  # (first labels, these labels) -> tasks in common
+    code = code_version()
     for solver in job.solvers:
         for circ in job.circuits:
             opts = dict(job.options[solver])
@@ -648,10 +921,18 @@ def _resolve(ctx: _Ctx, job: Job) -> list[Task]:
             for label, rows in built:
                 group = (solver, label, circ.label, opts_json)
                 for params, veh, veh_json in rows:
-                    key = task_key(solver, opts_json, circ.digest, veh_json)
+                    content = hashlib.sha256(_content(solver, opts_json, circ.digest,
+                                                      veh_json).encode()).hexdigest()
+                    key = hashlib.sha256((content + "\n" + "labels=" + json.dumps(
+                        [label, circ.label])).encode()).hexdigest()
                     if key in seen:  # the same lap reached twice (e.g. a repeated value)
                         continue
+                    first = same.setdefault(content, (label, circ.label))
+                    if first != (label, circ.label):
+                        pair = (solver, first, (label, circ.label))
+                        twins[pair] = twins.get(pair, 0) + 1
                     inputs = ('{"hybridlap":' + json.dumps(hybridlap.__version__)
+                              + ',"code":"' + code + '"'
                               + ',"solver":"' + solver + '","options":' + opts_json
                               + ',"circuit":' + circ_json + ',"params":' + _canon(params)
                               + ',"vehicle_label":' + json.dumps(label)
@@ -659,4 +940,10 @@ def _resolve(ctx: _Ctx, job: Job) -> list[Task]:
                     t = Task(key, solver, label, circ, params, veh, opts, inputs, group)
                     seen[key] = t
                     tasks.append(t)
+    for (solver, (v1, c1), (v2, c2)), n in twins.items():
+        what = (f"vehicles {v1!r} and {v2!r}" if v1 != v2 else f"vehicle {v1!r}") + \
+            (f" on circuits {c1!r} and {c2!r}" if c1 != c2 else f" on circuit {c1!r}")
+        job.notes.append(f"note: {what} give {n} identical {solver.upper()} lap(s) (the "
+                         "same inputs after overrides and grid values); each label keeps "
+                         "its own results, so they are computed twice")
     return tasks

@@ -20,6 +20,19 @@ from typing import Any
 
 SCHEMA_VERSION = 1
 
+
+def _input_error() -> type:
+    from hybridlap import InputError
+
+    return InputError
+
+
+def damaged(path: str | Path, detail: str) -> Exception:
+    """Return the one-line error for a journal SQLite cannot read or finds corrupted."""
+    return _input_error()(
+        f"the journal is damaged ({detail}); it cannot be trusted to resume or export. "
+        "Move it aside and run again into a new --out, or restore a copy", str(path))
+
 #: the ``tasks`` table: column -> (SQL type, meaning)
 COLUMNS: dict[str, tuple[str, str]] = {
     "key": ("TEXT PRIMARY KEY", "SHA-256 of the task's fully resolved inputs"),
@@ -77,23 +90,50 @@ class Journal:
         Open an existing journal for reading only (``status``).
     """
 
-    def __init__(self, path: str | Path, readonly: bool = False):
+    def __init__(self, path: str | Path, readonly: bool = False, check: bool = True):
         self.path = Path(path)
         if readonly:
-            if not self.path.is_file():
-                from hybridlap import InputError
-
-                raise InputError("no such journal file", str(self.path))
+            if self.path.is_dir() or not self.path.exists():
+                raise _input_error()("no such journal file", str(self.path))
             self.conn = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True, timeout=30.0)
             try:
                 self.conn.execute("SELECT count(*) FROM tasks").fetchone()
             except sqlite3.DatabaseError as exc:
-                from hybridlap import InputError
-
-                raise InputError(f"not a batch journal ({exc})", str(self.path)) from None
+                self.close()
+                if "no such table" in str(exc):
+                    raise _input_error()(f"not a batch journal ({exc})", str(self.path)) \
+                        from None
+                raise damaged(self.path, str(exc)) from None
+            if check:
+                self._check()
             return
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        existed = self.path.exists() and self.path.stat().st_size > 0
         self.conn = sqlite3.connect(str(self.path), timeout=30.0, isolation_level=None)
+        if existed and check:
+            self._check()
+        self._create()
+
+    def _check(self) -> None:
+        """Raise the one-line :func:`damaged` error unless SQLite's quick_check passes."""
+        try:
+            rows = self.conn.execute("PRAGMA quick_check(5)").fetchall()
+            bad = [str(r[0]) for r in rows if r and r[0] != "ok"]
+            tables = {r[0] for r in self.conn.execute(
+                "SELECT name FROM sqlite_master WHERE type = 'table'")} if not bad else set()
+        except sqlite3.DatabaseError as exc:
+            bad = [str(exc)]
+        if bad:
+            self.close()
+            text = " ".join("; ".join(bad).split())  # one line
+            raise damaged(self.path, f"SQLite quick_check: {text[:200]}")
+        if "tasks" not in tables:
+            self.close()
+            raise _input_error()("not a batch journal (an SQLite file without a tasks "
+                                 "table)", str(self.path))
+
+    def _create(self) -> None:
+        """Set WAL mode and create the tables if absent."""
         self.conn.execute("PRAGMA journal_mode=WAL")
         self.conn.execute("PRAGMA synchronous=NORMAL")
         cols = ",\n  ".join(f"{c} {t}" for c, (t, _) in COLUMNS.items())

@@ -31,11 +31,14 @@ Exit status: 0 when every task of the job is in the journal, 130 when interrupte
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import math
 import multiprocessing as mp
 import os
+import re
 import signal
+import sqlite3
 import sys
 import threading
 import time
@@ -49,9 +52,11 @@ from typing import Any
 
 import hybridlap
 from hybridlap import InputError
+from hybridlap.progress import Progress
 
-from .job import Job, Task, load_job
-from .journal import Journal, journal_path
+from .job import MAX_TASKS, Job, Task, code_version, load_job
+from .journal import Journal, damaged, journal_path
+from .lock import OutputLock
 from .worker import pin_threads_env, run_chunk, setup_worker
 
 PROG = "hybridlap batch"
@@ -247,16 +252,20 @@ class Runner:
     workers : int
         Worker processes.
     progress : bool
-        Show a progress bar on stderr.
+        Report progress on stderr (:class:`hybridlap.progress.Progress`: a bar on a
+        terminal, a plain line every few seconds otherwise).
+    interval : float
+        Seconds between plain progress lines (s).
     """
 
     def __init__(self, job: Job, journal: Journal, backend_factory: Any, workers: int,
-                 progress: bool = True):
+                 progress: bool = True, interval: float = 5.0):
         self.job = job
         self.journal = journal
         self.factory = backend_factory
         self.workers = workers
         self.progress = progress
+        self.interval = interval
         self.stop_level = 0
         self.crashes: dict[str, int] = {}
         self.stats = RunStats()
@@ -272,7 +281,7 @@ class Runner:
 
     def _say(self, text: str) -> None:
         if self.bar is not None:
-            self.bar.write(text, file=sys.stderr)
+            self.bar.write(text)
         else:
             print(text, file=sys.stderr, flush=True)
 
@@ -280,12 +289,19 @@ class Runner:
     def _record(self, task: Task, row: dict[str, Any]) -> None:
         full = dict(row)
         ver = full.pop("version", hybridlap.__version__)
+        code = full.pop("code", None)
         if ver != hybridlap.__version__:  # a cluster worker with other code: not valid
             full.update(status="failed", success=False, lap_time=None,
                         solver_status="version_mismatch",
                         message=f"the worker runs hybridlap {ver}, this client "
                         f"{hybridlap.__version__}; install the same version on the workers "
                         "and rerun with --resume --retry-failed")
+        elif code is not None and code != code_version():
+            full.update(status="failed", success=False, lap_time=None,
+                        solver_status="version_mismatch",
+                        message=f"the worker's model/solver code ({code[:12]}) differs from "
+                        f"this client's ({code_version()[:12]}); install the same code on "
+                        "the workers and rerun with --resume --retry-failed")
         full.update(key=task.key, job=self.job.name, solver=task.solver,
                     vehicle=task.vehicle_label, circuit=task.circuit.label,
                     params=json.dumps(task.params, sort_keys=True), inputs=task.inputs_json,
@@ -300,9 +316,8 @@ class Runner:
             self.stats.failed += 1
         if self.bar is not None:
             left = self.stats.total - self.stats.skipped - self.stats.done
-            self.bar.set_postfix_str(f"ok={self.stats.ok} failed="
-                                     f"{self.stats.failed + self.stats.crashed} left={left}",
-                                     refresh=False)
+            self.bar.set_postfix(f"ok={self.stats.ok} failed="
+                                 f"{self.stats.failed + self.stats.crashed} left={left}")
             self.bar.update(1)
 
     def _record_chunk(self, chunk: Chunk, rows: list[dict[str, Any]]) -> None:
@@ -331,15 +346,15 @@ class Runner:
         try:
             if tasks:
                 if self.progress:
-                    from tqdm import tqdm
-
-                    self.bar = tqdm(total=self.stats.total, initial=self.stats.skipped,
-                                    unit="task", file=sys.stderr, dynamic_ncols=True,
-                                    mininterval=0.5, smoothing=0.1)
+                    self.bar = Progress(self.stats.total, desc=self.job.name, unit="task",
+                                        initial=self.stats.skipped, interval=self.interval)
                 backend = self.factory(self.workers)
                 n_qss = sum(t.solver == "qss" for t in tasks)
                 size = chunk_size(n_qss, backend.capacity, self.job.chunk)
                 self._execute(backend, deque(make_chunks(tasks, size)), size)
+        except BaseException:  # e.g. the journal cannot be written: stop the workers now
+            self.stop_level = max(self.stop_level, 2)
+            raise
         finally:
             if backend is not None:
                 if self.stop_level >= 2:
@@ -533,7 +548,11 @@ def _run_parser() -> argparse.ArgumentParser:
                    help="also write DIR/results.parquet or .csv (pandas)")
     p.add_argument("--chunk", type=int, default=None,
                    help="QSS laps per submission (default: the job's chunk, 50)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-progress", "--quiet", dest="no_progress", action="store_true",
+                   help="no progress report (by default a bar on a terminal, else a line "
+                   "every 5 s)")
+    p.add_argument("--max-tasks", type=int, default=None, metavar="N",
+                   help=f"refuse a job of more than N tasks (default {MAX_TASKS:,})")
     p.add_argument("--check", action="store_true",
                    help="validate the job and print its task count, run nothing")
     return p
@@ -555,9 +574,63 @@ def _default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def default_out(name: str, cwd: str | Path | None = None) -> Path:
+    """Return the default output folder of a job: ``batch_out/<name>`` in ``cwd``.
+
+    The name becomes one safe folder name (letters, digits, ``.``, ``_``, ``-``), so a
+    job named ``../../x`` or ``/abs/path`` writes under ``batch_out/``, never outside.
+
+    Raises
+    ------
+    InputError
+        If the folder would still lie outside ``cwd`` (not expected after sanitising).
+    """
+    safe = re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("._-") or "job"
+    base = Path(cwd) if cwd is not None else Path.cwd()
+    out = base / "batch_out" / safe
+    norm = Path(os.path.normpath(out.absolute()))
+    if not norm.is_relative_to(Path(os.path.normpath(base.absolute()))):
+        raise InputError(f"the default output folder {out} is outside {base}; give --out",
+                         where="--out")
+    return Path("batch_out") / safe if cwd is None else out
+
+
+def write_error(exc: BaseException, path: Path) -> InputError:
+    """Return the one-line error for a failed write into the output folder at ``path``.
+
+    A full disk (``ENOSPC``, SQLite's "database or disk is full"), a read-only or
+    forbidden folder, or a journal that SQLite finds damaged. The journal keeps every task
+    committed before the failure, so the message says how to continue.
+    """
+    text = str(exc)
+    errno_ = getattr(exc, "errno", None)
+    if errno_ in (errno.ENOSPC, errno.EDQUOT) or "disk is full" in text \
+            or "disk quota" in text.lower():
+        return InputError("cannot write: the disk is full; every finished task is kept in "
+                          "the journal: free some space and continue with --resume",
+                          str(path))
+    if errno_ in (errno.EROFS, errno.EACCES, errno.EPERM) or "readonly" in text \
+            or "read-only" in text or "unable to open database" in text:
+        why = getattr(exc, "strerror", None) or text
+        return InputError(f"cannot write the output folder ({why}); choose a writable "
+                          "--out", str(path), "--out")
+    if isinstance(exc, sqlite3.DatabaseError) and not isinstance(exc, sqlite3.OperationalError):
+        return damaged(path, text)
+    why = getattr(exc, "strerror", None) or text
+    return InputError(f"cannot write ({type(exc).__name__}: {why}); every finished task is "
+                      "kept in the journal: fix the cause and continue with --resume",
+                      str(path))
+
+
 def run_command(args: argparse.Namespace) -> int:
     """Run a job (the run form of the command); return the exit status."""
-    job = load_job(args.job)
+    max_tasks = MAX_TASKS if args.max_tasks is None else args.max_tasks
+    if max_tasks < 1:
+        raise InputError(f"expected a number of tasks >= 1, got {max_tasks}",
+                         where="--max-tasks")
+    job = load_job(args.job, max_tasks=max_tasks)
+    for note in job.notes:
+        print(f"{PROG}: {note}", file=sys.stderr)
     if args.chunk is not None:
         if args.chunk < 1:
             raise InputError(f"expected a number of laps >= 1, got {args.chunk}",
@@ -569,14 +642,36 @@ def run_command(args: argparse.Namespace) -> int:
                          where="--workers")
     if args.retry_failed and not args.resume:
         raise InputError("--retry-failed needs --resume", where="--retry-failed")
-    out = Path(args.out) if args.out else Path("batch_out") / job.name
+    out = Path(args.out) if args.out else default_out(job.name)
     if args.check:
         n_qss = sum(t.solver == "qss" for t in job.tasks)
         print(f"{job.path}: job {job.name!r}: {len(job.tasks)} tasks ({n_qss} QSS, "
               f"{len(job.tasks) - n_qss} OCP) on {len(job.circuits)} circuit(s), "
-              f"{len(job.vehicles)} vehicle(s)")
+              f"{len(job.vehicles)} vehicle(s); output folder {out}")
         return 0
     jpath = journal_path(out)
+    if out.exists() and not out.is_dir():
+        raise InputError("is not a folder; expected an output folder", str(out), "--out")
+    lock = OutputLock(out)
+    try:
+        lock.acquire()
+    except OSError as exc:
+        raise write_error(exc, out) from None
+    try:
+        note = lock.took_over_note()
+        if note:
+            print(f"{PROG}: {note}", file=sys.stderr)
+        try:
+            return _run_locked(args, job, out, jpath, workers)
+        except (OSError, sqlite3.Error) as exc:
+            raise write_error(exc, jpath) from None
+    finally:
+        lock.release()
+
+
+def _run_locked(args: argparse.Namespace, job: Job, out: Path, jpath: Path,
+                workers: int) -> int:
+    """Run the job while holding the output folder's lock."""
     if jpath.exists() and not args.resume:
         jr = Journal(jpath, readonly=True)
         n = jr.count()
@@ -588,6 +683,12 @@ def run_command(args: argparse.Namespace) -> int:
     journal = Journal(jpath)
     try:
         skip = journal.finished_keys(("ok",) if args.retry_failed else None)
+        keys = {t.key for t in job.tasks}
+        other = len(journal.finished_keys() - keys)
+        if args.resume and other:
+            print(f"{PROG}: note: {other} result(s) in the journal are not tasks of this job "
+                  "(other inputs, or older model/solver code); they are kept but not "
+                  "reused or exported", file=sys.stderr)
         pending = [t for t in job.tasks if t.key not in skip]
         runner = Runner(job, journal, _backend_factory(args.dask), workers,
                         progress=not args.no_progress)
@@ -599,8 +700,15 @@ def run_command(args: argparse.Namespace) -> int:
         try:
             st = runner.run(pending)
             state = "interrupted" if st.interrupted else "complete"
+        except BaseException:
+            state = "failed"
+            raise
         finally:
-            journal.end_run(run_id, runner.stats.done, state)
+            try:
+                journal.end_run(run_id, runner.stats.done, state)
+            except (sqlite3.Error, OSError):  # the disk is full: the run log is not vital
+                if state != "failed":
+                    raise
         rate = st.done / st.wall_time if st.wall_time > 0 else 0.0
         print(f"{job.name}: {st.total} tasks: {st.skipped} already in the journal, "
               f"{st.done} run ({st.ok} ok, {st.failed} failed, {st.crashed} crashed) in "
@@ -630,6 +738,8 @@ def status_command(args: argparse.Namespace) -> int:
     jr = Journal(p, readonly=True)
     try:
         s = jr.summary()
+    except sqlite3.DatabaseError as exc:
+        raise damaged(p, str(exc)) from None
     finally:
         jr.close()
     if args.json:
@@ -673,6 +783,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return run_command(_run_parser().parse_args(argv))
     except InputError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    except sqlite3.DatabaseError as exc:  # a journal read outside the commands' own checks
+        print(f"{PROG}: error: journal: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     except SystemExit as exc:  # argparse: --help or a usage error
         return exc.code if isinstance(exc.code, int) else 2

@@ -194,14 +194,18 @@ def run_chunk(chunk: dict[str, Any]) -> list[dict[str, Any]]:
     Returns
     -------
     list of dict
-        One journal row (outputs and timings) per task, with its ``key`` and the
-        worker's ``version`` of hybridlap. A task that raises or whose solver fails
+        One journal row (outputs and timings) per task, with its ``key``, the
+        worker's ``version`` of hybridlap and its ``code`` hash
+        (:func:`hybridlap.engine.job.code_version`). A task that raises or whose solver fails
         gives a ``failed`` row; nothing is lost.
     """
     setup_worker()
     import hybridlap
 
+    from .job import code_version
+
     version = hybridlap.__version__
+    code = code_version()
     solver = chunk["solver"]
     opts = chunk["options"]
     notify = _STATE["notify"]
@@ -227,7 +231,7 @@ def run_chunk(chunk: dict[str, Any]) -> list[dict[str, Any]]:
         row.update(key=key, started_at=t0, finished_at=time.time(),
                    wall_time=time.perf_counter() - w0, cpu_time=time.process_time() - c0,
                    worker=_STATE["ident"],
-                   version=version)
+                   version=version, code=code)
         out.append(row)
     return out
 
