@@ -127,7 +127,7 @@ class Journal:
             self.close()
             text = " ".join("; ".join(bad).split())  # one line
             raise damaged(self.path, f"SQLite quick_check: {text[:200]}")
-        if "tasks" not in tables:
+        if tables and "tasks" not in tables:  # none: a journal whose creation failed
             self.close()
             raise _input_error()("not a batch journal (an SQLite file without a tasks "
                                  "table)", str(self.path))

@@ -37,6 +37,7 @@ import math
 import multiprocessing as mp
 import os
 import re
+import shutil
 import signal
 import sqlite3
 import sys
@@ -605,7 +606,7 @@ def write_error(exc: BaseException, path: Path) -> InputError:
     text = str(exc)
     errno_ = getattr(exc, "errno", None)
     if errno_ in (errno.ENOSPC, errno.EDQUOT) or "disk is full" in text \
-            or "disk quota" in text.lower():
+            or "disk quota" in text.lower() or ("disk I/O error" in text and _full(path)):
         return InputError("cannot write: the disk is full; every finished task is kept in "
                           "the journal: free some space and continue with --resume",
                           str(path))
@@ -620,6 +621,19 @@ def write_error(exc: BaseException, path: Path) -> InputError:
     return InputError(f"cannot write ({type(exc).__name__}: {why}); every finished task is "
                       "kept in the journal: fix the cause and continue with --resume",
                       str(path))
+
+
+def _full(path: Path, room: int = 1 << 20) -> bool:
+    """Whether the file system of ``path`` has less than ``room`` bytes free.
+
+    SQLite reports a write that ran out of space in its WAL as "disk I/O error".
+    """
+    for p in (path, *path.parents):
+        try:
+            return shutil.disk_usage(p).free < room
+        except OSError:
+            continue
+    return False
 
 
 def run_command(args: argparse.Namespace) -> int:

@@ -1,0 +1,127 @@
+"""hybridlap.progress: a bar on a terminal, plain lines elsewhere, nothing when quiet."""
+
+from __future__ import annotations
+
+import io
+import re
+
+import pytest
+
+from hybridlap.progress import Progress, _duration
+
+
+class TTY(io.StringIO):
+    """A text stream that says it is a terminal."""
+
+    def isatty(self) -> bool:
+        return True
+
+
+class Clock:
+    """A fake monotonic clock, advanced by hand."""
+
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def test_plain_lines_every_interval_with_rate_and_eta():
+    out, clk = io.StringIO(), Clock()
+    with Progress(100, desc="grid", stream=out, interval=5.0, unit="lap", clock=clk) as p:
+        assert p.mode == "lines"
+        for _ in range(10):  # 10 laps in 4 s: under the interval, nothing written
+            clk.t += 0.4
+            p.update()
+        assert out.getvalue() == ""
+        clk.t += 1.0  # 5 s since the start, 11 laps done
+        p.update()
+        p.set_postfix("ok=11 failed=0")
+        for _ in range(9):  # 4.5 s more: no second line yet
+            clk.t += 0.5
+            p.update()
+        clk.t += 0.5  # 10 s, 21 laps
+        p.update()
+    lines = out.getvalue().splitlines()
+    assert len(lines) == 3  # two timed lines and the closing one
+    assert lines[0] == "grid: 11/100 laps (11 %), 2.2 lap/s, ETA 40 s"
+    # 21 laps in 10 s: 2.1 lap/s, 79 left: 37.6 s
+    assert lines[1] == "grid: 21/100 laps (21 %), 2.1 lap/s, ETA 38 s, ok=11 failed=0"
+    assert lines[2].startswith("grid: 21/100 laps (21 %), 2.1 lap/s, 10 s elapsed")
+    assert "\r" not in out.getvalue() and "\x1b" not in out.getvalue()
+
+
+def test_initial_units_do_not_count_in_the_rate():
+    out, clk = io.StringIO(), Clock()
+    p = Progress(1000, desc="resume", stream=out, interval=1.0, unit="task", initial=900,
+                 clock=clk)
+    clk.t += 2.0
+    p.update(50)
+    p.close()
+    first = out.getvalue().splitlines()[0]
+    # 50 done here in 2 s (not 950): 25 task/s, 50 left: 2 s
+    assert first == "resume: 950/1000 tasks (95 %), 25 task/s, ETA 2 s"
+
+
+def test_unknown_total_has_no_percentage_nor_eta():
+    out, clk = io.StringIO(), Clock()
+    p = Progress(None, desc="energy", stream=out, interval=1.0, unit="lap", clock=clk)
+    clk.t += 3.0
+    p.update(6)
+    p.close()
+    first = out.getvalue().splitlines()[0]
+    assert first == "energy: 6 laps, 2 lap/s"
+
+
+def test_short_work_writes_nothing_and_close_is_idempotent():
+    out = io.StringIO()
+    p = Progress(5, stream=out, interval=60.0)
+    p.update(5)
+    p.close()
+    p.close()
+    assert out.getvalue() == ""
+
+
+def test_terminal_gets_a_tqdm_bar():
+    out = TTY()
+    with Progress(4, desc="batch", stream=out, unit="task") as p:
+        assert p.mode == "bar"
+        p.write("a message")
+        for _ in range(4):
+            p.update()
+    text = out.getvalue()
+    assert "\r" in text  # the bar redraws in place
+    assert "a message" in text
+    assert re.search(r"batch: 100%.*4/4", text)
+
+
+def test_quiet_writes_nothing_on_a_terminal_or_a_file():
+    for stream in (TTY(), io.StringIO()):
+        clk = Clock()
+        p = Progress(10, desc="x", stream=stream, enabled=False, interval=0.1, clock=clk)
+        assert p.mode == "off"
+        for _ in range(10):
+            clk.t += 1.0
+            p.update()
+        p.close()
+        assert stream.getvalue() == ""
+
+
+def test_default_stream_is_stderr_without_a_terminal(capsys):
+    p = Progress(2, desc="d", interval=1e-9)
+    p.update()
+    p.close()
+    err = capsys.readouterr().err
+    assert err.startswith("d: 1/2 its (50 %)")
+
+
+def test_bad_interval_is_refused():
+    with pytest.raises(ValueError, match="interval"):
+        Progress(1, interval=0)
+
+
+@pytest.mark.parametrize("sec,text", [(0.4, "0 s"), (42, "42 s"), (185, "3 min 05 s"),
+                                      (7440, "2 h 04 min"), (float("nan"), "?")])
+def test_duration(sec, text):
+    assert _duration(sec) == text
