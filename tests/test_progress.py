@@ -45,33 +45,55 @@ def test_plain_lines_every_interval_with_rate_and_eta():
         p.update()
     lines = out.getvalue().splitlines()
     assert len(lines) == 3  # two timed lines and the closing one
-    assert lines[0] == "grid: 11/100 laps (11 %), 2.2 lap/s, ETA 40 s"
-    # 21 laps in 10 s: 2.1 lap/s, 79 left: 37.6 s
-    assert lines[1] == "grid: 21/100 laps (21 %), 2.1 lap/s, ETA 38 s, ok=11 failed=0"
+    # the rate counts from the first update (t = 0.4 s, 1 lap): 10 laps in 4.6 s
+    assert lines[0] == "grid: 11/100 laps (11 %), 2.17 lap/s, ETA 41 s"
+    # 20 laps in 9.6 s: 2.08 lap/s, 79 left: 37.9 s
+    assert lines[1] == "grid: 21/100 laps (21 %), 2.08 lap/s, ETA 38 s, ok=11 failed=0"
+    # the closing line: the whole run, 21 laps in 10 s
     assert lines[2].startswith("grid: 21/100 laps (21 %), 2.1 lap/s, 10 s elapsed")
     assert "\r" not in out.getvalue() and "\x1b" not in out.getvalue()
 
 
 def test_initial_units_do_not_count_in_the_rate():
     out, clk = io.StringIO(), Clock()
-    p = Progress(1000, desc="resume", stream=out, interval=1.0, unit="task", initial=900,
+    p = Progress(1000, desc="resume", stream=out, interval=1.5, unit="task", initial=900,
                  clock=clk)
-    clk.t += 2.0
-    p.update(50)
+    clk.t += 1.0
+    p.update(25)
+    clk.t += 1.0
+    p.update(25)
     p.close()
-    first = out.getvalue().splitlines()[0]
-    # 50 done here in 2 s (not 950): 25 task/s, 50 left: 2 s
+    first, last = out.getvalue().splitlines()
+    # 25 done in 1 s since the first update (not 950): 25 task/s, 50 left: 2 s
     assert first == "resume: 950/1000 tasks (95 %), 25 task/s, ETA 2 s"
+    assert last == "resume: 950/1000 tasks (95 %), 25 task/s, 2 s elapsed"
 
 
 def test_unknown_total_has_no_percentage_nor_eta():
     out, clk = io.StringIO(), Clock()
-    p = Progress(None, desc="energy", stream=out, interval=1.0, unit="lap", clock=clk)
-    clk.t += 3.0
-    p.update(6)
+    p = Progress(None, desc="energy", stream=out, interval=2.0, unit="lap", clock=clk)
+    clk.t += 1.5
+    p.update(3)
+    clk.t += 1.5
+    p.update(3)
     p.close()
     first = out.getvalue().splitlines()[0]
     assert first == "energy: 6 laps, 2 lap/s"
+
+
+def test_slow_start_gives_no_absurd_eta():
+    """Workers that take 12 s to start, then 8 laps/s: the first line has no rate yet,
+    the next one the real rate (the whole run's rate would say 0.08 lap/s)."""
+    out, clk = io.StringIO(), Clock()
+    p = Progress(300, desc="p", stream=out, interval=5.0, unit="lap", clock=clk)
+    clk.t += 12.0
+    p.update()
+    for _ in range(60):
+        clk.t += 0.125
+        p.update()
+    lines = out.getvalue().splitlines()
+    assert lines[0] == "p: 1/300 laps (0 %), ? lap/s, ETA ?"
+    assert lines[1] == "p: 41/300 laps (14 %), 8 lap/s, ETA 32 s"
 
 
 def test_short_work_writes_nothing_and_close_is_idempotent():

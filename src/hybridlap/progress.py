@@ -10,8 +10,10 @@ looks the same in ``hybridlap batch`` and the studies::
 
 On a terminal (``stream.isatty()``) this is a tqdm bar. Anywhere else (a log file, a pipe,
 CI) it writes one plain line every ``interval`` seconds, ``desc: done/total (pct), rate,
-ETA``, and a last line when it closes, so a log shows the work advancing without the bar's
-carriage returns. ``enabled=False`` (``--quiet``) writes nothing.
+ETA``, and a last line when it closes (with the whole run's rate and time), so a log shows
+the work advancing without the bar's carriage returns. The rate and ETA of the timed lines
+count from the first update, so a slow start (spawning workers, compiling) does not make
+the first ETA absurd. ``enabled=False`` (``--quiet``) writes nothing.
 """
 
 from __future__ import annotations
@@ -86,6 +88,7 @@ class Progress:
         self._clock = clock or time.monotonic
         self._t0 = self._clock()
         self._last = self._t0
+        self._first: tuple[float, int] | None = None  # (time, count) at the first update
         self._closed = False
         self._bar: Any = None
         if self.enabled and _isatty(self.stream):
@@ -117,6 +120,8 @@ class Progress:
             self._bar.update(n)
         elif self.enabled:
             now = self._clock()
+            if self._first is None:
+                self._first = (now, self.n)
             if now - self._last >= self.interval:
                 self._last = now
                 self._line(now)
@@ -156,15 +161,18 @@ class Progress:
 
     def _format(self, now: float, final: bool = False) -> str:
         el = max(now - self._t0, 0.0)
-        done = self.n - self.initial
-        rate = done / el if el > 0 else 0.0
+        if final or self._first is None:  # over the whole run
+            done, span = self.n - self.initial, el
+        else:  # since the first update: start-up (worker spawn, JIT) is not work
+            done, span = self.n - self._first[1], now - self._first[0]
+        rate = done / span if span > 0 and done > 0 else 0.0
         head = f"{self.desc}: " if self.desc else ""
         if self.total:
             pct = 100.0 * self.n / self.total
             counts = f"{self.n}/{self.total} {self.unit}s ({pct:.0f} %)"
         else:
             counts = f"{self.n} {self.unit}s"
-        parts = [counts, f"{rate:.3g} {self.unit}/s"]
+        parts = [counts, f"{rate:.3g} {self.unit}/s" if rate > 0 else f"? {self.unit}/s"]
         if final:
             parts.append(f"{_duration(el)} elapsed")
         elif self.total:
