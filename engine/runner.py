@@ -10,8 +10,9 @@ Usage::
 examples are in ``engine/jobs/``.
 
 - **Journal.** Results go to ``DIR/journal.sqlite`` (SQLite, WAL), one transaction per
-  finished task, keyed by a SHA-256 of the task's fully resolved inputs and the
-  hybridlap version. A re-run with ``--resume`` skips every key already there, so a run
+  finished task, keyed by a SHA-256 of the task's fully resolved inputs, its labels, the
+  hybridlap version and a hash of the model's and solvers' code. A re-run with
+  ``--resume`` skips every key already there, so a run
   killed at any moment (even ``kill -9``) resumes with nothing lost or duplicated.
 - **Execution.** By default a ``ProcessPoolExecutor`` (spawn, BLAS/OpenMP threads pinned
   to 1, Ipopt quiet) of ``--workers`` processes; QSS laps are sent in chunks that share a
@@ -24,8 +25,19 @@ examples are in ``engine/jobs/``.
   every finished result and waits for the running tasks; a second Ctrl-C stops them now.
   Workers exit when the parent dies.
 
+- **One run per folder.** A run holds ``fcntl.flock`` on ``DIR/batch.lock``
+  (:mod:`hybridlap.engine.lock`) from before it reads the journal to its end; a second run
+  on the same ``--out`` refuses, naming the holder's pid and host. The kernel drops the
+  lock of a killed run, so the next run takes it over.
+- **Limits.** A job of more than ``MAX_TASKS`` tasks (``--max-tasks``), a QSS lap of more
+  than ``MAX_TRACK_POINTS`` points or an OCP mesh of more than ``MAX_OCP_POINTS`` is
+  refused at ``--check`` and before any work (:mod:`hybridlap.engine.job`).
+- **Errors.** A damaged journal (SQLite ``quick_check``), a read-only or full disk: one
+  line, exit 2; every committed task stays in the journal for ``--resume``.
+
 Exit status: 0 when every task of the job is in the journal, 130 when interrupted,
-2 for bad input (job file, options).
+2 for bad input (job file, options), a locked output folder, a damaged journal or a
+failed write.
 """
 
 from __future__ import annotations
@@ -532,7 +544,9 @@ def _run_parser() -> argparse.ArgumentParser:
         description="Run a batch job (a TOML job file) into a resumable SQLite journal; "
         "'status JOURNAL' summarizes a journal.",
         epilog="Example jobs: engine/jobs/. Exit status: 0 when every task is in the "
-        "journal (failed tasks included), 130 when interrupted, 2 for bad input.")
+        "journal (failed tasks included), 130 when interrupted, 2 for bad input, an output "
+        "folder in use by another run, a damaged journal, or a folder that cannot be "
+        "written (read-only, full: continue with --resume).")
     p.add_argument("job", help="the job file (TOML); see engine/jobs/")
     p.add_argument("--workers", type=int, default=None,
                    help="worker processes (default: the CPUs available)")
@@ -544,7 +558,8 @@ def _run_parser() -> argparse.ArgumentParser:
     p.add_argument("--retry-failed", action="store_true",
                    help="with --resume, run failed and crashed tasks again")
     p.add_argument("--out", default=None,
-                   help="output directory (default: batch_out/<job name>)")
+                   help="output directory (default: batch_out/<job name> under the current "
+                   "folder, the name made a safe folder name); one run at a time")
     p.add_argument("--export", choices=EXPORTS, default=None,
                    help="also write DIR/results.parquet or .csv (pandas)")
     p.add_argument("--chunk", type=int, default=None,
