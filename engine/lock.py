@@ -12,6 +12,7 @@ would let two runs lock two different files under one name.
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import json
 import os
@@ -67,6 +68,13 @@ class OutputLock:
             raise FolderLocked(f"another batch run ({_who(holder)}) is using this output "
                                "folder; wait for it to finish, or choose another --out",
                                str(self.dir), "--out") from None
+        except OSError as exc:
+            os.close(fd)
+            if exc.errno in (errno.ENOLCK, errno.EOPNOTSUPP, errno.EINVAL):
+                raise InputError(f"this folder's file system cannot lock files "
+                                 f"({exc.strerror}); choose an --out on a local disk",
+                                 str(self.dir), "--out") from None
+            raise
         except BaseException:
             os.close(fd)
             raise

@@ -597,3 +597,17 @@ def test_runner_reports_plain_lines_off_a_terminal(tmp_path, capsys):
     assert lines and "\r" not in err
     assert lines[-1].startswith("tiny: 4/4 tasks (100 %)") and "elapsed" in lines[-1]
     assert all("task/s" in s for s in lines)
+
+
+def test_folder_that_cannot_lock_is_a_clean_error(tmp_path, capsys, monkeypatch, threads):
+    from hybridlap.engine import lock as lock_mod
+
+    def flock(fd, op):
+        raise OSError(errno.ENOLCK, "No locks available")
+
+    monkeypatch.setattr(lock_mod.fcntl, "flock", flock)
+    job = write(tmp_path, TINY)
+    assert run([str(job), "--out", str(tmp_path / "out")]) == 2
+    err = one_line(capsys.readouterr().err)
+    assert "cannot lock files (No locks available)" in err
+    assert not journal_path(tmp_path / "out").exists()
