@@ -4,7 +4,7 @@ Writes an N-point closed centreline (0.25 m apart, or ``--spacing``) as TUM, FS,
 GPX files in a temporary folder and loads each with ``load_track``; prints wall and CPU
 seconds.
 
-    OMP_NUM_THREADS=1 python benchmarks/big_track_load.py 200000 [smoothing_m] [--spacing m]
+    OMP_NUM_THREADS=1 python benchmarks/big_track_load.py N [smoothing_m] [--spacing m] [--ds m]
 """
 
 from __future__ import annotations
@@ -49,12 +49,13 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("smoothing", type=float, nargs="?", default=None,
                     help="smoothing (m RMS); default: each format's")
     ap.add_argument("--spacing", type=float, default=0.25, help="point spacing (m)")
+    ap.add_argument("--ds", type=float, default=None, help="output spacing (m)")
     args = ap.parse_args(argv)
     load_track("norisring")  # a TUM file: the imports and first calls outside the timing
     with tempfile.TemporaryDirectory() as tmp:
         for fmt, path in write_files(Path(tmp), args.n, args.spacing).items():
             w0, c0 = time.perf_counter(), time.process_time()
-            tr = load_track(path, smoothing=args.smoothing)
+            tr = load_track(path, ds=args.ds, smoothing=args.smoothing)
             wall, cpu = time.perf_counter() - w0, time.process_time() - c0
             print(f"{fmt:4s} {args.n} points, {tr.length / 1000:.1f} km -> {tr.n} points, "
                   f"smoothing {tr.meta['smoothing_m']:g} m: {wall:.2f} s wall, {cpu:.2f} s CPU",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -719,22 +720,33 @@ def test_mesh_limits_before_work(tmp_path: Path, circle_files: dict[str, Path]) 
     err = expect_error("skidpad", "skidpad", "spacing 1e-09 m", "5.733e+10 points",
                        f"{MAX_POINTS:,} points", ds=1e-9)
     assert err.where == "ds"
-    expect_error("skidpad", "5.733e+05 points", f"never under {MIN_DS:g} m", ds=1e-4)
+    err = expect_error("skidpad", f"never under {MIN_DS:g} m", ds=1e-4)
+    assert re.search(r"would need 573,\d{3} points", str(err)), str(err)
     for fmt, path in circle_files.items():
         err = expect_error(path, path.name, "would need", ds=1e-5)
         assert err.where == "ds", fmt
     tr = load_track("paper_800m")
-    with pytest.raises(InputError, match="would need 8e\\+06 points"):
+    with pytest.raises(InputError, match="would need 8,000,000 points"):
         tr.resample(1e-4)
     assert tr.resample(0.5).n == 1600
 
 
 def test_too_many_rows(tmp_path: Path, monkeypatch) -> None:
     import hybridlap.importers as imp
+    import hybridlap.track as trk
 
     monkeypatch.setattr(imp, "MAX_POINTS", 20)
     expect_error(write_tum(tmp_path / "many.csv", *circle_xy(26)), "many.csv", "data rows",
                  "26 data rows; expected at most 20 points")
+    # the points are read, but the default mesh (their spacing) would be too fine
+    monkeypatch.setattr(imp, "MAX_POINTS", 100)
+    monkeypatch.setattr(trk, "MAX_POINTS", 30)
+    err = expect_error(tmp_path / "many.csv", "spacing 1 m", "at most 30 points")
+    need = int(re.search(r"would need (\d+) points", str(err)).group(1))
+    assert 0.95 * LAP < need < 1.01 * LAP  # the 26 points' polyline, at 1 m
+    assert err.where == "ds (default: the median point spacing, at most 1 m)"
+    tr = load_track(tmp_path / "many.csv", ds=7.0)  # a coarser mesh is fine
+    assert tr.n == round(tr.length / 7.0) <= 30
 
 
 def test_curvature_and_length_limits(tmp_path: Path) -> None:

@@ -554,7 +554,11 @@ def _from_points(f: _File, x: np.ndarray, y: np.ndarray, wr: np.ndarray, wl: np.
     spacing = float(np.median(step))
     total = float(step.sum())
     # before smoothing and fitting: a track too long or a mesh too fine is refused first
-    check_mesh(total, float(ds) if ds is not None else max(min(spacing, 1.0), MIN_DS), f.label)
+    if ds is None:
+        check_mesh(total, max(min(spacing, 1.0), MIN_DS), f.label,
+                   "ds (default: the median point spacing, at most 1 m)")
+    else:
+        check_mesh(total, float(ds), f.label)
     if trim and closed is not False:
         x, y, wr, wl, linenos = _trim_overlap(x, y, wr, wl, linenos, spacing)
         _need_points(f, len(x), "distinct points")
