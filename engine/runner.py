@@ -66,6 +66,7 @@ from typing import Any
 import hybridlap
 from hybridlap import InputError
 from hybridlap.progress import Progress
+from hybridlap.provenance import write_run_json
 
 from .job import MAX_TASKS, Job, Task, code_version, load_job
 from .journal import Journal, damaged, journal_path
@@ -711,6 +712,10 @@ def _run_locked(args: argparse.Namespace, job: Job, out: Path, jpath: Path,
                              "--out", str(jpath), "--out")
     journal = Journal(jpath)
     try:
+        write_run_json(out, "hybridlap batch", args, dict(job.vehicles),
+                       {"job": str(job.path), "job_sha256": job.text_sha,
+                        "circuits": [c.describe() for c in job.circuits],
+                        "tasks": len(job.tasks)})
         skip = journal.finished_keys(("ok",) if args.retry_failed else None)
         keys = {t.key for t in job.tasks}
         other = len(journal.finished_keys() - keys)
