@@ -34,7 +34,8 @@ run never reuses a result computed by other code.
 
 Limits, checked before any task is built (``--check`` included): at most
 :data:`MAX_TASKS` tasks (counted from the axes' lengths; ``--max-tasks`` raises it),
-at most :data:`MAX_TRACK_POINTS` points per QSS lap after ``[qss] ds``, and at most
+the track's mesh limits on ``[qss] ds`` (:func:`hybridlap.track.check_mesh`: at least
+``MIN_DS``, at most :data:`MAX_TRACK_POINTS` points), and at most
 :data:`MAX_OCP_POINTS` OCP mesh points (``[ocp] n``, or the circuit's length over
 ``[ocp] ds``).
 """
@@ -57,6 +58,7 @@ import numpy as np
 import hybridlap
 from hybridlap import InputError, Track, Vehicle
 from hybridlap.errors import MAX_INPUT_BYTES, read_input
+from hybridlap.track import MAX_POINTS, MIN_DS, check_mesh
 
 SOLVERS = ("qss", "ocp")
 TOP_KEYS = ("name", "description", "solver", "vehicles", "circuits", "grid", "qss", "ocp",
@@ -74,8 +76,8 @@ RATIO_PATHS = ("driveline.final_drive", "driveline.motor_ratio")
 DEFAULT_CHUNK = 50
 #: most tasks a job may have unless ``--max-tasks`` (``load_job(max_tasks=...)``) raises it
 MAX_TASKS = 100_000
-#: most points of a QSS lap after ``[qss] ds`` resampling (the track readers' limit too)
-MAX_TRACK_POINTS = 1_000_000
+#: most points of a QSS lap after ``[qss] ds`` resampling: the track's own limit
+MAX_TRACK_POINTS = MAX_POINTS
 #: most OCP mesh points (``[ocp] n``, or the circuit's length over ``[ocp] ds``)
 MAX_OCP_POINTS = 20_000
 #: largest job file read (bytes); a job file is a few kB
@@ -361,11 +363,12 @@ def _check_points(ctx: _Ctx, solver: str, opts: dict[str, Any], circ: Circuit) -
     length = float(circ.track.length)
     if solver == "qss":
         ds = opts.get("ds")
-        if ds is not None and length / ds + 1 > MAX_TRACK_POINTS:
-            raise ctx.error("[qss] ds", f"spacing {ds:g} m gives {length / ds + 1:,.0f} "
-                            f"points on circuit {circ.label!r} ({length:.1f} m), more than "
-                            f"{MAX_TRACK_POINTS:,}; expected ds >= "
-                            f"{length / (MAX_TRACK_POINTS - 1):.3g} m", "ds")
+        if ds is not None:
+            try:  # the model's own limit (MIN_DS, MAX_POINTS), before any array is built
+                check_mesh(length, ds, what="ds")
+            except InputError as exc:
+                raise ctx.error("[qss] ds", f"circuit {circ.label!r}: {exc.detail}",
+                                "ds") from None
         return
     n = opts.get("n")
     if n is not None:
@@ -374,6 +377,9 @@ def _check_points(ctx: _Ctx, solver: str, opts: dict[str, Any], circ: Circuit) -
                             f"got {n:,}", "n")
         return
     ds = opts.get("ds")
+    if ds is not None and ds < MIN_DS:
+        raise ctx.error("[ocp] ds", f"expected a mesh spacing of at least {MIN_DS:g} m, got "
+                        f"{ds:g} m", "ds")
     if ds is not None and length / ds + 1 > MAX_OCP_POINTS:
         raise ctx.error("[ocp] ds", f"spacing {ds:g} m gives {length / ds + 1:,.0f} mesh "
                         f"points on circuit {circ.label!r} ({length:.1f} m), more than "

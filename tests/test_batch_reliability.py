@@ -457,11 +457,13 @@ vehicles = ["paper"]
 CHECKED = [
     (TINY.replace('solver = "qss"', 'solver = "ocp"') + "[ocp]\nn = 100000000\n", "[ocp] n",
      f"at most {MAX_OCP_POINTS:,}"),
-    (OCP_JOB + "[ocp]\nds = 1e-4\n", "[ocp] ds", "mesh points on circuit 'skidpad'"),
-    (TINY + "[qss]\nds = 1e-9\n", "[qss] ds", f"more than {MAX_TRACK_POINTS:,}"),
+    (OCP_JOB + "[ocp]\nds = 1e-3\n", "[ocp] ds", "at least 0.01 m, got 0.001 m"),
+    (OCP_JOB.replace('"skidpad"', '"paul_ricard_logged"') + "[ocp]\nds = 0.2\n", "[ocp] ds",
+     "mesh points on circuit 'paul_ricard_logged'"),
+    (TINY + "[qss]\nds = 1e-9\n", "[qss] ds", "circuit 'skidpad': spacing 1e-09 m"),
     (TINY.replace('"skidpad"', '"paper_800m"') + "[qss]\nds = 1e-4\n", "[qss] ds",
-     "8,000,001 points on circuit 'paper_800m' (800.0 m), more than 1,000,000; expected "
-     "ds >= 0.0008 m"),
+     f"8e+06 points; expected a spacing of at least 0.01 m (never under 0.01 m, and at most "
+     f"{MAX_TRACK_POINTS:,} points)"),
     (OCP_JOB + '[ocp.options]\nmax_iter = "many"\n', "max_iter", "expected an integer"),
     (OCP_JOB + "[ocp.options]\nmax_iter = 1.5\n", "max_iter", "expected an integer"),
     (OCP_JOB + '[ocp.options]\ntol = "small"\n', "tol", "expected a finite number"),
@@ -482,6 +484,17 @@ def test_check_checks_every_option(tmp_path, capsys, text, key, what):
     assert run([str(job), "--check"]) == 2
     err = one_line(capsys.readouterr().err)
     assert str(job) in err and key in err and what in err, err
+
+
+def test_qss_point_limit_is_the_tracks(tmp_path, capsys, monkeypatch):
+    import hybridlap.track
+
+    assert MAX_TRACK_POINTS == hybridlap.track.MAX_POINTS
+    monkeypatch.setattr(hybridlap.track, "MAX_POINTS", 1700)  # the circuit has 1,613
+    job = write(tmp_path, TINY.replace('"skidpad"', '"paper_800m"') + "[qss]\nds = 0.25\n")
+    assert run([str(job), "--check"]) == 2
+    err = one_line(capsys.readouterr().err)
+    assert "[qss] ds" in err and "circuit 'paper_800m'" in err and "1,700 points" in err
 
 
 def test_valid_ocp_options_pass_check(tmp_path, capsys):
