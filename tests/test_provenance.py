@@ -52,3 +52,17 @@ def test_record_is_plain_json():
     rec = run_record("x", {"a": np.float64(1.5), "b": [np.nan], "p": Path("/tmp")})
     assert rec["arguments"] == {"a": 1.5, "b": [None], "p": "/tmp"}
     json.dumps(rec, allow_nan=False)
+
+
+def test_batch_folder_writes_run_json(tmp_path):
+    job = tmp_path / "tiny.toml"
+    job.write_text('name = "tiny"\nsolver = "qss"\ncircuits = ["skidpad"]\n'
+                   'vehicles = ["paper"]\n[grid]\ndriveline.final_drive = [1.5, 3.0]\n',
+                   encoding="utf-8")
+    out = tmp_path / "out"
+    assert cli.main(["batch", str(job), "--out", str(out), "--workers", "1",
+                     "--quiet"]) == 0
+    rec = json.loads((out / "run.json").read_text())
+    assert rec["command"] == "hybridlap batch" and rec["extra"]["tasks"] == 2
+    assert rec["vehicles"]["paper"]["mass"] == load_vehicle("paper").mass
+    assert rec["extra"]["circuits"][0]["name"] == "skidpad"
