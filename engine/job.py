@@ -102,7 +102,30 @@ class Circuit:
 
 @dataclass
 class Task:
-    """One lap to solve: everything a worker needs, plus what the journal stores."""
+    """One lap to solve: everything a worker needs, plus what the journal stores.
+
+    Attributes
+    ----------
+    key : str
+        SHA-256 (hex) of the resolved inputs and the labels: the journal's key.
+    solver : str
+        ``"qss"`` or ``"ocp"``.
+    vehicle_label : str
+        Label of the job's vehicle entry.
+    circuit : Circuit
+        The resolved circuit.
+    params : dict
+        Grid values of this task, by dotted parameter path.
+    vehicle : Vehicle
+        The vehicle after overrides and grid values.
+    options : dict
+        Solver options with defaults filled in (``start`` resolved).
+    inputs_json : str
+        Canonical JSON of everything ``key`` is hashed from, stored in the journal.
+    group : tuple
+        (solver, vehicle label, circuit label, options JSON): tasks of one group may share
+        a QSS chunk.
+    """
 
     key: str
     solver: str
@@ -117,7 +140,37 @@ class Task:
 
 @dataclass
 class Job:
-    """A validated job file."""
+    """A validated job file.
+
+    Attributes
+    ----------
+    path : Path
+        The job file.
+    name : str
+        Job name (the file's stem unless ``name`` is given).
+    description : str
+        Free text from the file.
+    solvers : tuple of str
+        Solvers to run, ``"qss"`` and/or ``"ocp"``.
+    vehicles : list of (str, Vehicle)
+        (label, vehicle after overrides) pairs.
+    circuits : list of Circuit
+        The resolved circuits.
+    grid : dict
+        Values of each swept parameter, by dotted path.
+    options : dict
+        Options of each solver, with defaults filled in.
+    chunk : int
+        QSS laps per worker submission (at most).
+    text_sha : str
+        SHA-256 (hex) of the job file's text.
+    tasks : list of Task
+        The resolved tasks, without repeats (empty if not resolved).
+    size : int
+        Tasks before removing repeats.
+    notes : list of str
+        Remarks for the user, one line each.
+    """
 
     path: Path
     name: str

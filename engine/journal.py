@@ -88,6 +88,9 @@ class Journal:
         The SQLite file (``journal.sqlite`` in the output directory).
     readonly : bool
         Open an existing journal for reading only (``status``).
+    check : bool
+        Run SQLite's ``quick_check`` on an existing journal and raise the one-line
+        :func:`damaged` error if it fails.
     """
 
     def __init__(self, path: str | Path, readonly: bool = False, check: bool = True):
@@ -181,7 +184,25 @@ class Journal:
 
     def start_run(self, job: str, job_file: str, job_sha: str, version: str, executor: str,
                   tasks: int, skipped: int) -> int:
-        """Log the start of a run; return its id."""
+        """Log the start of a run; return its id.
+
+        Parameters
+        ----------
+        job : str
+            Job name.
+        job_file : str
+            Path of the job file.
+        job_sha : str
+            SHA-256 (hex) of the job file's text.
+        version : str
+            ``hybridlap.__version__``.
+        executor : str
+            What runs the tasks, e.g. ``"process-pool(2)"`` or ``"dask"``.
+        tasks : int
+            Tasks of the job.
+        skipped : int
+            Tasks skipped as already in the journal.
+        """
         with self.conn:
             cur = self.conn.execute(
                 "INSERT INTO runs (job, job_file, job_sha, version, executor, started_at, "
@@ -190,14 +211,30 @@ class Journal:
         return int(cur.lastrowid)
 
     def end_run(self, run_id: int, done: int, state: str) -> None:
-        """Log the end of a run (``state``: complete or interrupted)."""
+        """Log the end of a run.
+
+        Parameters
+        ----------
+        run_id : int
+            The id :meth:`start_run` returned.
+        done : int
+            Tasks finished in this run.
+        state : str
+            ``"complete"``, ``"interrupted"`` or ``"failed"``.
+        """
         with self.conn:
             self.conn.execute("UPDATE runs SET finished_at = ?, done = ?, state = ? "
                               "WHERE id = ?", (time.time(), done, state, run_id))
 
     # ------------------------------------------------------------------ reading
     def finished_keys(self, statuses: tuple[str, ...] | None = None) -> set[str]:
-        """Keys already in the journal (optionally only those with the given statuses)."""
+        """Return the task keys already in the journal.
+
+        Parameters
+        ----------
+        statuses : tuple of str, optional
+            Only keys with one of these statuses (e.g. ``("ok",)``); all keys if None.
+        """
         if statuses is None:
             rows = self.conn.execute("SELECT key FROM tasks")
         else:
@@ -276,7 +313,13 @@ class Journal:
 
 
 def journal_path(out_dir: str | Path) -> Path:
-    """Return the journal file of an output directory."""
+    """Return the journal file of an output directory.
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        The batch output directory.
+    """
     return Path(out_dir) / "journal.sqlite"
 
 

@@ -6,7 +6,7 @@ Usage::
                             [--out DIR] [--export parquet|csv] [--retry-failed]
     hybridlap batch status JOURNAL_OR_DIR [--json]
 
-(also ``hybridlap batch ...``). The job file is described in :mod:`studies._batch_job`;
+(also ``hybridlap batch ...``). The job file is described in :mod:`hybridlap.engine.job`;
 examples are in ``engine/jobs/``.
 
 - **Journal.** Results go to ``DIR/journal.sqlite`` (SQLite, WAL), one transaction per
@@ -84,7 +84,7 @@ class Chunk:
     tasks: list[Task]
 
     def payload(self) -> dict[str, Any]:
-        """Return the picklable work for :func:`studies._batch_worker.run_chunk`."""
+        """Return the picklable work for :func:`hybridlap.engine.worker.run_chunk`."""
         t0 = self.tasks[0]
         return {"solver": t0.solver, "options": t0.options, "track": t0.circuit.track,
                 "digest": t0.circuit.digest,
@@ -113,7 +113,13 @@ def chunk_size(n_qss: int, capacity: int, job_chunk: int) -> int:
 
 # ------------------------------------------------------------------------------ backends
 class PoolBackend:
-    """A spawn ``ProcessPoolExecutor`` whose workers report each task they start."""
+    """A spawn ``ProcessPoolExecutor`` whose workers report each task they start.
+
+    Parameters
+    ----------
+    workers : int
+        Worker processes.
+    """
 
     name = "process-pool"
 
@@ -134,7 +140,13 @@ class PoolBackend:
         return f"process-pool({self.workers})"
 
     def submit(self, payload: dict[str, Any]) -> Future:
-        """Submit a chunk."""
+        """Submit a chunk; return its future (a list of journal rows).
+
+        Parameters
+        ----------
+        payload : dict
+            The chunk's work, from :meth:`Chunk.payload`.
+        """
         return self.pool.submit(run_chunk, payload)
 
     def drain(self) -> list[tuple[int, str]]:
@@ -171,7 +183,17 @@ class PoolBackend:
 
 
 class DaskBackend:
-    """A Dask ``Client.get_executor()``: a scheduler address or a new LocalCluster."""
+    """A Dask ``Client.get_executor()``: a scheduler address or a new LocalCluster.
+
+    Parameters
+    ----------
+    address : str
+        Scheduler address (e.g. ``"tcp://host:8786"``), or ``"local"`` to start a
+        ``LocalCluster``.
+    workers : int
+        Worker processes of a ``LocalCluster`` (one thread each); otherwise the capacity
+        assumed when the scheduler reports no threads.
+    """
 
     name = "dask"
 
@@ -205,7 +227,13 @@ class DaskBackend:
         return f"dask({self.address}, {self.capacity} threads)"
 
     def submit(self, payload: dict[str, Any]) -> Future:
-        """Submit a chunk."""
+        """Submit a chunk; return its future (a list of journal rows).
+
+        Parameters
+        ----------
+        payload : dict
+            The chunk's work, from :meth:`Chunk.payload`.
+        """
         return self.executor.submit(run_chunk, payload)
 
     def drain(self) -> list[tuple[int, str]]:
@@ -233,7 +261,27 @@ class DaskBackend:
 # ------------------------------------------------------------------------------ runner
 @dataclass
 class RunStats:
-    """What a run did."""
+    """What a run did.
+
+    Attributes
+    ----------
+    total : int
+        Tasks of the job.
+    skipped : int
+        Tasks already in the journal, not run.
+    ok : int
+        Tasks finished with a lap.
+    failed : int
+        Tasks that raised or whose solver reported failure.
+    crashed : int
+        Tasks that crashed a worker, also when retried alone.
+    interrupted : bool
+        Whether a signal stopped the run before every task finished.
+    wall_time : float
+        Duration of :meth:`Runner.run` (s).
+    counts : dict of str to int
+        Extra counters by name (the runner itself leaves it empty).
+    """
 
     total: int = 0
     skipped: int = 0
@@ -346,7 +394,13 @@ class Runner:
 
     # --------------------------------------------------------------- running
     def run(self, tasks: list[Task]) -> RunStats:
-        """Run ``tasks`` (those not yet in the journal) to completion or interruption."""
+        """Run ``tasks`` to completion or interruption; return the run's statistics.
+
+        Parameters
+        ----------
+        tasks : list of Task
+            The job's tasks not yet in the journal.
+        """
         self.stats.total = len(self.job.tasks)
         self.stats.skipped = self.stats.total - len(tasks)
         t0 = time.perf_counter()
