@@ -73,6 +73,17 @@ def axle_capacity(fz_axle: float, fy_demand: float, mu_x: float, mu_y: float,
     """Longitudinal force left on an axle (N) after its lateral demand ``fy_demand`` (N).
 
     ``use * mu_x Fz sqrt(1 - (Fy / (use mu_y Fz))^2)``, 0 beyond the limit.
+
+    Parameters
+    ----------
+    fz_axle : float
+        Normal load on the axle (N).
+    fy_demand : float
+        Lateral force the axle must give (N).
+    mu_x, mu_y : float
+        Longitudinal and lateral friction coefficients (-).
+    use : float
+        Fraction of the friction ellipse that may be used (-).
     """
     cy = use * mu_y * fz_axle
     q = 1.0 - (fy_demand / cy) ** 2 if cy > 0 else 0.0

@@ -295,7 +295,17 @@ class GainSchedule:
     @classmethod
     def design(cls, model: SingleTrack, speeds: np.ndarray,
                weights: Weights | None = None) -> GainSchedule:
-        """Design the schedule at ``speeds`` (m/s)."""
+        """Design the schedule at ``speeds``.
+
+        Parameters
+        ----------
+        model : SingleTrack
+            The car.
+        speeds : ndarray
+            Design speeds (m/s), each > 0; sorted and repeats dropped.
+        weights : Weights, optional
+            LQI weights.
+        """
         sp = np.unique(np.asarray(speeds, dtype=float))
         if sp.size == 0:
             raise InputError("the gain schedule needs at least one speed", where="speeds")
@@ -303,7 +313,13 @@ class GainSchedule:
         return cls(sp, np.stack([p.k for p in pts]), pts)
 
     def gain(self, v: float) -> np.ndarray:
-        """Interpolated gain (2 x 7) at speed ``v`` (m/s)."""
+        """Return the interpolated gain (2 x 7) at speed ``v``.
+
+        Parameters
+        ----------
+        v : float
+            Speed (m/s).
+        """
         sp = self.speeds
         if v <= sp[0] or sp.size == 1:
             return self.gains[0]

@@ -249,7 +249,13 @@ class ClosedLoop:
 
     # ---------------------------------------------------------------- pieces
     def reference_at(self, s: float) -> list[float]:
-        """Return the reference (v, n, n_dot, xi_body, r, delta_ff, F_x_ff) at ``s`` (m)."""
+        """Return the reference (v, n, n_dot, xi_body, r, delta_ff, F_x_ff) at ``s``.
+
+        Parameters
+        ----------
+        s : float
+            Distance along the track (m); wrapped on a closed track.
+        """
         if self.ref.closed:
             s = s % self.ref.length
         q = s / self._rds
@@ -263,7 +269,13 @@ class ClosedLoop:
         return [c[i] + w * (c[i + 1] - c[i]) for c in self._rtab]
 
     def gain_at(self, v: float) -> list[float]:
-        """Scheduled gain (row-major 2 x 7) at speed ``v`` (m/s)."""
+        """Return the scheduled gain (row-major 2 x 7) at speed ``v``.
+
+        Parameters
+        ----------
+        v : float
+            Speed (m/s).
+        """
         sp = self._ksp
         if v <= sp[0] or len(sp) == 1:
             return self._kg[0]
@@ -277,7 +289,14 @@ class ClosedLoop:
         return [a + w * (b - a) for a, b in zip(g0, g1, strict=True)]
 
     def control(self, y: Any) -> tuple:
-        """Evaluate the controller at the augmented state ``y`` (9,).
+        """Evaluate the controller at the augmented state ``y``.
+
+        Parameters
+        ----------
+        y : sequence of float
+            Augmented state (9,): ``s`` (m), ``vx`` (m/s), ``n`` (m), ``n_dot`` (m/s),
+            ``xi`` (rad), ``r`` (rad/s), steer ``delta`` (rad) and the two integrator
+            states of the speed (m) and lateral offset (m s) errors.
 
         Returns
         -------
@@ -360,7 +379,17 @@ class ClosedLoop:
         return (te, tm, fb, d), d_lim, fx_cmd, f, limited, (zvd, znd), ref
 
     def rhs(self, t: float, y: Any) -> list[float]:
-        """Right-hand side of the closed loop (for ``solve_ivp``)."""
+        """Return the right-hand side of the closed loop (for ``solve_ivp``).
+
+        Parameters
+        ----------
+        t : float
+            Time (s); unused, the loop is time-invariant.
+        y : sequence of float
+            Augmented state (9,): ``s`` (m), ``vx`` (m/s), ``n`` (m), ``n_dot`` (m/s),
+            ``xi`` (rad), ``r`` (rad/s), steer ``delta`` (rad) and the two integrator
+            states of the speed (m) and lateral offset (m s) errors.
+        """
         self.nfev += 1
         y = y.tolist() if isinstance(y, np.ndarray) else y
         u, d_lim, _, _, _, (zvd, znd), _ = self.control(y)
@@ -377,10 +406,15 @@ class ClosedLoop:
         return [*xdot, dd, zvd, znd]
 
     def operating_point(self, s: float) -> tuple[np.ndarray, np.ndarray]:
-        """Return the reference state (6,) and feed-forward input (4,) at ``s`` (m).
+        """Return the reference state (6,) and feed-forward input (4,) at ``s``.
 
         ``SingleTrack.linearize(*loop.operating_point(s))`` gives eqs. 3-4 at that
         point of the reference.
+
+        Parameters
+        ----------
+        s : float
+            Distance along the track (m).
         """
         from .allocation import allocate
 
@@ -597,7 +631,9 @@ def simulate(vehicle: Vehicle, track: Track, reference: LapResult | Reference,
         The lap to follow; a LapResult is checked first
         (:func:`servo.reference.check_reference`).
     options : ServoOptions, optional
-        Settings; keyword arguments override single fields.
+        Settings.
+    **kw
+        Fields of :class:`ServoOptions` to override (e.g. ``split="motor_first"``).
 
     Returns
     -------
