@@ -69,7 +69,17 @@ _DV_TOP = 0.02  #: m/s, top-speed scan step (then bisection)
 
 
 def qss_top_speed(veh: Vehicle, fd: float, mr: float) -> float:
-    """Straight-line top speed (m/s) as the QSS kernel sees it (tabulated physics)."""
+    """Straight-line top speed (m/s) as the QSS kernel sees it (tabulated physics).
+
+    Parameters
+    ----------
+    veh : Vehicle
+        The car.
+    fd : float
+        Final drive ratio (-), used instead of ``veh.driveline.final_drive``.
+    mr : float
+        Motor reduction ratio (-), used instead of ``veh.driveline.motor_ratio``.
+    """
     tb = _tables(veh)
     cap = ph.speed_cap(fd, mr, veh)
     cap = _CAP_DEFAULT if not math.isfinite(cap) else cap
