@@ -179,6 +179,13 @@ class Track:
         Whether the lap ends where it starts.
     length : float
         Lap length (m).
+    source : str
+        File or origin of the track, named in error messages ("" if built in code).
+    closure_gap : float
+        Closed tracks: distance (m) from the centreline's end to its start before
+        closing (of the input points, or of the integrated curvature); 0 if open.
+    meta : dict
+        Reader and smoother notes (e.g. ``format``, ``smoothing_m``), for reports.
     """
 
     name: str
@@ -213,6 +220,16 @@ class Track:
         closed : bool
             Whether the lap is closed; then ``length`` (default: ``s[-1]`` plus the
             last step) closes it.
+        name : str
+            Track name.
+        source : str
+            File or origin, named in error messages.
+        length : float, optional
+            Lap length (m); default ``s[-1]``, plus the last step if closed.
+        x0, y0 : float
+            Start position of the integrated centreline (m).
+        heading0 : float
+            Start heading (rad).
         """
         s = np.asarray(s, dtype=float)
         kappa = np.asarray(kappa, dtype=float)
@@ -249,6 +266,10 @@ class Track:
             Distances to the right and left edges (m) at each point.
         closed : bool
             Whether the points form a loop (the last point need not repeat the first).
+        name : str
+            Track name.
+        source : str
+            File or origin, named in error messages.
         smoothing : float
             RMS distance (m) the points may move under the smoother; 0 keeps them.
         ds : float, optional
@@ -377,7 +398,12 @@ class Track:
         return np.unwrap(np.arctan2(dy, dx))
 
     def resample(self, ds: float) -> Track:
-        """Return the track resampled at uniform spacing ``ds`` (m).
+        """Return the track resampled at uniform spacing ``ds``.
+
+        Parameters
+        ----------
+        ds : float
+            Spacing (m).
 
         Raises
         ------
@@ -408,7 +434,15 @@ class Track:
                        w_right=f(self.w_right), x=f(self.x), y=f(self.y))
 
     def with_width(self, w_left: float, w_right: float | None = None) -> Track:
-        """Return a copy with constant half widths (m); ``with_width(0)`` for zero width."""
+        """Return a copy with constant half widths; ``with_width(0)`` for zero width.
+
+        Parameters
+        ----------
+        w_left : float
+            Distance from the centreline to the left edge (m).
+        w_right : float, optional
+            Distance to the right edge (m); default ``w_left``.
+        """
         w_right = w_left if w_right is None else w_right
         return replace(self, w_left=np.full(self.n, float(w_left)),
                        w_right=np.full(self.n, float(w_right)))
