@@ -275,7 +275,32 @@ class Vehicle:
     """The car: mass, size and its subsystems.
 
     ``engine``/``gearbox`` or ``motor`` may be absent (an EV or an engine-only car), but
-    not both.
+    not both. Each section's fields carry their unit and meaning in ``metadata``.
+
+    Attributes
+    ----------
+    name : str
+        Vehicle name.
+    mass : float
+        Total mass with driver (kg).
+    width : float
+        Overall width (m); the OCP keeps the car inside the edges.
+    aero : Aero
+        Aerodynamic coefficients.
+    tyre : Tyre
+        Radius, friction and rolling resistance.
+    driveline : Driveline
+        Final drive, motor reduction, efficiency and regeneration.
+    engine : Engine or None
+        Combustion engine; None for an EV.
+    gearbox : Gearbox or None
+        The engine's gearbox; needed with an engine.
+    motor : Motor or None
+        Electric motor; None for an engine-only car.
+    battery : Battery or None
+        Traction battery.
+    chassis : Chassis
+        Single-track model data for the servo (defaults when the file has none).
     """
 
     name: str = param("-", "vehicle name", kind="str")
@@ -308,7 +333,14 @@ class Vehicle:
         return _to_dict(self)
 
     def get(self, path: str) -> Any:
-        """Return the value at a dotted path, in SI (e.g. ``driveline.final_drive``)."""
+        """Return the value at a dotted path, in SI.
+
+        Parameters
+        ----------
+        path : str
+            Section and key, e.g. ``"driveline.final_drive"`` or
+            ``"engine.rev_limit_rpm"`` (TOML key or SI field name).
+        """
         obj: Any = self
         *heads, last = path.split(".")
         for h in heads:
@@ -544,6 +576,15 @@ def _build(cls: type, data: dict[str, Any], ctx: _Ctx, section: str | None) -> A
 def vehicle_from_dict(data: dict[str, Any], source: str = "<dict>",
                       text: str | None = None) -> Vehicle:
     """Build and validate a :class:`Vehicle` from a TOML-shaped dict (file units).
+
+    Parameters
+    ----------
+    data : dict
+        Sections and keys as in a vehicle TOML file, in file units (e.g. ``rev_limit_rpm``).
+    source : str
+        File or origin, named in error messages.
+    text : str, optional
+        The file's text, to name the line of a bad key.
 
     Raises
     ------
