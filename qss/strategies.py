@@ -184,8 +184,10 @@ def lap_boost(ds: np.ndarray, kappa: np.ndarray, vlim: np.ndarray, vb: np.ndarra
     v_lo, v_hi : float
         The motor drives only where ``v_lo <= v < v_hi`` (m/s).
     zone : ndarray of int
-        Zone index per point (-1: none); ``allow`` (J) is each zone's motor energy
-        allowance; boost stops in a zone once ``ezone`` reaches it.
+        Zone index per point (-1: none).
+    allow : ndarray
+        Each zone's motor energy allowance (J, terminal); boost stops in a zone once
+        ``ezone`` reaches it.
     v, b_out, fm_out, ezone : ndarray
         Outputs: speed per point, the factor used on each step, the motor force used on
         each step (N, an estimate from the step's acceleration) and the motor energy per

@@ -50,8 +50,11 @@ def augment(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np
     Parameters
     ----------
     a : ndarray, shape (n, n)
+        State matrix ``A``.
     b : ndarray, shape (n, m)
+        Input matrix ``B``.
     c : ndarray, shape (p, n)
+        Rows of the outputs to integrate, ``C``.
     """
     n, m = b.shape
     p = c.shape[0]
@@ -106,7 +109,9 @@ def controllability(a: np.ndarray, b: np.ndarray, tol: float = 1e-9) -> Controll
     Parameters
     ----------
     a : ndarray, shape (n, n)
+        State matrix ``A``.
     b : ndarray, shape (n, m)
+        Input matrix ``B``.
     tol : float
         Relative tolerance on the singular values of the Kalman matrix.
     """

@@ -39,7 +39,9 @@ def param(unit: str, desc: str, default: Any = dataclasses.MISSING, *, lo: float
     default : Any, optional
         Default value (SI); required if omitted.
     lo, hi : float, optional
-        Inclusive bounds on the stored value (``lo_open`` makes ``lo`` exclusive).
+        Inclusive bounds on the stored value (SI).
+    lo_open : bool
+        Make ``lo`` exclusive (a value must be above it).
     toml : str, optional
         TOML key, if it differs from the field name (file units).
     scale : float
