@@ -19,8 +19,8 @@ Categories (``--only`` selects some, comma-separated):
     QSS against OCP at zero width on the bundled closed circuits, the mesh convergence
     table, the racing-line gain with width, and QSS re-run along the OCP path;
 ``energy``
-    the work-energy balance of every lap; battery and fuel balances once the energy
-    issue has landed;
+    the work-energy balance of every lap, and the battery and fuel balances against
+    the totals each lap reports;
 ``fs_sanity``
     the paper car on the Formula Student acceleration and skidpad, next to public times;
 ``logged``
