@@ -695,8 +695,9 @@ def write_report(study: Study, out: Path, paths: dict[str, Path]) -> Path:
             L.append(f"- Median with a budget {med:.2f} s = {med / t_free:.2f} x the solve "
                      "without. Each is one Ipopt run from its start; the first solve of each "
                      "problem (the one without budget, and the first budget) also pays the "
-                     "one-time CasADi set-up, and all depend on the machine's load. Issue "
-                     "5's speed check is `benchmarks/ocp_bench.py --energy-kj` (README).")
+                     "one-time CasADi set-up, and all depend on the machine's load. The speed "
+                     "benchmark is `benchmarks/ocp_bench.py --energy-kj` "
+                     "(docs/benchmarks.md).")
         multi = [r for r in ocp_rows if ";" in str(r.result.stats.get("ocp_starts", ""))]
         if multi:
             L.append("- Laps from each start (the energy NLP has local minima; the fastest "

@@ -64,7 +64,7 @@ MAIN_FIGURE = FIGURES["map"]
 GRID_COLUMNS = ("circuit", "mode", "final_drive", "motor_ratio", "lap_time_s", "success")
 
 
-#: the OCP (issue 4): files written when it runs (``{circuit}``: the circuit's name)
+#: the OCP: files written when it runs (``{circuit}``: the circuit's name)
 OCP_TABLES = {"racing_line": "racing_line.csv"}
 
 

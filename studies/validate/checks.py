@@ -11,7 +11,6 @@ Tolerances are module constants, each with the reason it has that size.
 from __future__ import annotations
 
 import csv
-import importlib.util
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -74,11 +73,11 @@ TOL_LOGGED_RMS = 0.25
 #: the importer vs our own yaw rate / speed (unfiltered): the 0.1 s filter only
 TOL_YAW_CORR = 0.99
 TOL_YAW_RMS = 0.15
-#: plausibility: the issue's 1e-6 (speeds and usage relative; forces relative to m g)
+#: plausibility: 1e-6 (speeds and usage relative; forces relative to m g)
 TOL_PLAUS = 1e-6
 #: work-energy balance: exact at the discrete level for both solvers (Ipopt tolerance)
 TOL_WORK = 1e-5
-#: energy totals vs our own integral of the power channels (the energy issue's 0.1 %)
+#: energy totals vs our own integral of the power channels (0.1 %)
 TOL_ENERGY = 1e-3
 #: reference export: t from integrating v along the x, y path vs its t column (chords
 #: vs arcs and the trapezoidal rule: second order in the spacing)
@@ -529,10 +528,6 @@ def _plot_qss_ocp(ctx: Context, gaps: list, mesh_rows: list) -> None:
 # =================================================================================
 # energy balance
 # =================================================================================
-def _energy_landed() -> bool:
-    return importlib.util.find_spec("hybridlap.energy") is not None
-
-
 def _work_balance(rec: vc.LapRecord) -> tuple[float, float]:
     """Tyre work minus resistance work minus kinetic-energy change, and the scale (J).
 
@@ -655,7 +650,7 @@ def plan_energy(ctx: Context) -> list[LapRequest]:
 
 
 def check_energy(ctx: Context) -> list[Check]:
-    """Work-energy balance of every lap; battery and fuel totals if the energy issue landed."""
+    """Work-energy balance of every lap; battery and fuel balances against their totals."""
     cat = "energy"
     rows: list[Check] = []
     recs = [r for r in ctx.laps.values() if r.result.success and "engine_force" in
@@ -681,9 +676,9 @@ def check_energy(ctx: Context) -> list[Check]:
                              f"worst: {lab}"))
         else:
             rows.append(check_le(cat, name, worst, TOL_WORK, "-", f"worst: {lab}"))
-    landed = _energy_landed() and any("battery_net_j" in r.result.stats for r in recs)
+    landed = any("battery_net_j" in r.result.stats for r in recs)
     if not landed:
-        why = "energy issue not landed"
+        why = "no lap of this run carries the energy totals (battery_net_j, fuel_energy_j)"
         rows.append(skipped(cat, "battery energy balance (integral of battery power vs "
                             "battery_net_j)", why))
         rows.append(skipped(cat, "fuel energy balance (integral of fuel power vs "
@@ -694,7 +689,7 @@ def check_energy(ctx: Context) -> list[Check]:
                    and "battery_net_j" in r.result.stats]
             if not sel:
                 why = (f"no {solver.upper()} lap carries the energy totals (battery_net_j, "
-                       "fuel_energy_j): energy issue not landed for this solver")
+                       "fuel_energy_j)")
                 rows.append(skipped(cat, f"battery energy balance, {solver.upper()}", why))
                 rows.append(skipped(cat, f"fuel energy balance, {solver.upper()}", why))
                 continue
@@ -719,8 +714,6 @@ def check_energy(ctx: Context) -> list[Check]:
         "rolling resistance, integrated along the path (trapezoidal in s, the OCP's own "
         "form), equals the change of kinetic energy (zero on a flying lap). It ties the "
         "force channels to the speed channel.",
-        "" if landed else "\nThe battery and fuel balances wait for the energy issue "
-        "(`hybridlap.energy` and the `LapResult` energy totals): skipped.",
         "Battery and fuel balances (when present) integrate `battery_power` and "
         "`fuel_power` over time steps rebuilt from the speed and the path "
         "(`dt = 2 h / (v_k + v_k+1)`), not the `t` channel, and compare with the reported "
@@ -1050,15 +1043,9 @@ def check_plausibility(ctx: Context) -> list[Check]:
 # reference-trajectory export
 # =================================================================================
 def _reference_frame(res: LapResult) -> Any:
-    """Return the exported reference trajectory (``ocp.cli.reference_frame``) of a lap."""
-    try:
-        from hybridlap.result import reference_frame
-    except ImportError:  # pragma: no cover - the export is part of the OCP issue
-        import pandas as pd
+    """Return the exported reference trajectory (``hybridlap.result.reference_frame``)."""
+    from hybridlap.result import reference_frame
 
-        cols = (("s_m", "s"), ("t_s", "t"), ("x_m", "x"), ("y_m", "y"), ("v_mps", "v"),
-                ("n_m", "n"), ("psi_rad", "psi"))
-        return pd.DataFrame({c: res.channels[k] for c, k in cols})
     return reference_frame(res)
 
 
