@@ -726,13 +726,13 @@ def test_mesh_limits_before_work(tmp_path: Path, circle_files: dict[str, Path]) 
     err = expect_error("skidpad", "skidpad", "spacing 1e-09 m", "5.733e+10 points",
                        f"{MAX_POINTS:,} points", ds=1e-9)
     assert err.where == "ds"
-    err = expect_error("skidpad", f"never under {MIN_DS:g} m", ds=1e-4)
-    assert re.search(r"would need 573,\d{3} points", str(err)), str(err)
+    expect_error("skidpad", "would need 5.733e+05 points", f"never under {MIN_DS:g} m",
+                 ds=1e-4)
     for fmt, path in circle_files.items():
         err = expect_error(path, path.name, "would need", ds=1e-5)
         assert err.where == "ds", fmt
     tr = load_track("paper_800m")
-    with pytest.raises(InputError, match="would need 8,000,000 points"):
+    with pytest.raises(InputError, match="would need 8e\\+06 points"):
         tr.resample(1e-4)
     assert tr.resample(0.5).n == 1600
 
@@ -748,7 +748,7 @@ def test_too_many_rows(tmp_path: Path, monkeypatch) -> None:
     monkeypatch.setattr(imp, "MAX_POINTS", 100)
     monkeypatch.setattr(trk, "MAX_POINTS", 30)
     err = expect_error(tmp_path / "many.csv", "spacing 1 m", "at most 30 points")
-    need = int(re.search(r"would need (\d+) points", str(err)).group(1))
+    need = float(re.search(r"would need ([\d.e+]+) points", str(err)).group(1))
     assert 0.95 * LAP < need < 1.01 * LAP  # the 26 points' polyline, at 1 m
     assert err.where == "ds (default: the median point spacing, at most 1 m)"
     tr = load_track(tmp_path / "many.csv", ds=7.0)  # a coarser mesh is fine

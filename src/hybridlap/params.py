@@ -537,7 +537,7 @@ class _Ctx:
         return InputError(msg, self.source, f"{line}: {where}" if line else where)
 
 
-def _build(cls: type, data: dict[str, Any], ctx: _Ctx, section: str | None) -> Any:
+def _build(cls: type, data: Any, ctx: _Ctx, section: str | None) -> Any:
     if not isinstance(data, dict):
         raise ctx.error("expected a table of keys", section, "")
     known = {_key(f): f for f in fields(cls)} | {f.name: f for f in fields(cls)}

@@ -69,9 +69,8 @@ def check_mesh(length: float, ds: float, source: str = "", what: str = "ds") -> 
     need = length / ds if ds > 0 else math.inf
     if ds < MIN_DS or need > MAX_POINTS:
         lo = max(MIN_DS, length / MAX_POINTS)
-        count = f"{need:,.0f}" if need < 1e7 else f"{need:.4g}"
         raise InputError(f"spacing {ds:g} m on this {length:.4g} m track would need "
-                         f"{count} points; expected a spacing of at least {lo:.3g} m "
+                         f"{need:.4g} points; expected a spacing of at least {lo:.3g} m "
                          f"(never under {MIN_DS:g} m, and at most {MAX_POINTS:,} points)",
                          source, what)
     return int(round(need))
