@@ -84,3 +84,23 @@ def test_wheel_ships_licences_jobs_and_types(wheel):
     assert "hybridlap/engine/jobs/paper_gear_grid.toml" in names
     assert "hybridlap/py.typed" in names
     assert "hybridlap/qss/kernel.py" in names and "hybridlap/cli/app.py" in names
+    for study in ("gear_opt", "validate", "energy", "servo"):
+        assert f"hybridlap/studies/{study}/app.py" in names, study
+
+
+def test_wheel_holds_every_source_package(wheel):
+    """Every folder with an __init__.py under a mapped source folder is in the wheel."""
+    import tomllib
+
+    conf = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    names = set(wheel.namelist())
+    missing = []
+    for pkg, folder in conf["package-dir"].items():
+        for init in (ROOT / folder).rglob("__init__.py"):
+            rel = init.parent.relative_to(ROOT / folder).parts
+            if "__pycache__" in rel:
+                continue
+            mod = "/".join([*pkg.split("."), *rel, "__init__.py"])
+            if mod not in names:
+                missing.append(mod)
+    assert missing == []
