@@ -23,6 +23,7 @@ RPM = 2.0 * math.pi / 60.0  #: rad/s per rpm
 WH = 3600.0  #: J per Wh
 DEG = math.pi / 180.0  #: rad per degree
 G = 9.81  #: gravitational acceleration, m/s^2
+DRIVEN_AXLES = ("rear", "all")  #: values of ``driveline.driven_axle``
 
 
 def param(unit: str, desc: str, default: Any = dataclasses.MISSING, *, lo: float | None = None,
@@ -63,6 +64,10 @@ class Aero:
     cl_a: float = param("m^2", "downforce coefficient times frontal area C_L*A (>0: downforce)",
                         0.0, lo=0.0)
     air_density: float = param("kg/m^3", "air density", 1.2, lo=0.0, lo_open=True)
+    front_share: float | None = param("-", "aero balance: share of the downforce on the front "
+                                      "axle (default: the static weight share lr / "
+                                      "(lf + lr), which moves no load between the axles)",
+                                      None, kind="optfloat", lo=0.0, hi=1.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -73,6 +78,12 @@ class Tyre:
     mu_x: float = param("-", "longitudinal friction coefficient", lo=0.0, lo_open=True)
     mu_y: float = param("-", "lateral friction coefficient", lo=0.0, lo_open=True)
     rolling_resistance: float = param("-", "rolling resistance coefficient", 0.0, lo=0.0)
+    dmu_x_dfz: float = param("1/N", "tyre load sensitivity of mu_x per tyre, "
+                             "mu_x(Fz) = mu_x + dmu_x_dfz (Fz - nominal_load) (<= 0: grip "
+                             "falls with load); 0 = constant mu", 0.0, hi=0.0, lo=-1e-2)
+    dmu_y_dfz: float = param("1/N", "the same for mu_y", 0.0, hi=0.0, lo=-1e-2)
+    nominal_load: float = param("N", "per-tyre load at which mu_x and mu_y hold "
+                                "(load sensitivity)", 1000.0, lo=0.0, lo_open=True)
 
     def __post_init__(self) -> None:
         if self.rolling_resistance >= self.mu_x:
@@ -225,6 +236,15 @@ class Driveline:
                                       "the motor while it drives (load-point shifting); the "
                                       "energy-limited OCP forbids it when false", False,
                                       kind="bool")
+    driven_axle: str = param("-", "axle the powertrain drives: 'rear' or 'all' (all: the "
+                             "drive force shared in proportion to the axle loads); "
+                             "'all' with chassis.cog_height 0 is the point mass",
+                             "all", kind="str")
+
+    def __post_init__(self) -> None:
+        if self.driven_axle not in DRIVEN_AXLES:
+            raise ValueError(f"driven_axle: expected one of {', '.join(DRIVEN_AXLES)}, "
+                             f"got {self.driven_axle!r}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -250,19 +270,48 @@ class Battery:
 
 @dataclass(frozen=True, slots=True)
 class Chassis:
-    """Planar single-track (bicycle) model data, for the servo's closed-loop simulation."""
+    """Mass geometry (load transfer, both solvers) and single-track data (the servo only).
 
-    lf: float = param("m", "centre of gravity to front axle", 0.80, lo=0.0, lo_open=True)
-    lr: float = param("m", "centre of gravity to rear axle", 0.75, lo=0.0, lo_open=True)
-    yaw_inertia: float = param("kg*m^2", "yaw moment of inertia", 220.0, lo=0.0, lo_open=True)
-    cf: float = param("N/rad", "front axle cornering stiffness", 50000.0, lo=0.0,
-                      lo_open=True)
-    cr: float = param("N/rad", "rear axle cornering stiffness", 55000.0, lo=0.0, lo_open=True)
-    max_steer: float = param("rad", "road-wheel steering limit", 25.0 * DEG,
+    ``cog_height``, ``lf``, ``lr``, ``track_width``, ``brake_balance`` and
+    ``lateral_load_transfer`` define the quasi-steady axle model of
+    :mod:`hybridlap.axles`; with ``cog_height`` 0 (the default) and
+    ``driveline.driven_axle = "all"`` it is the point mass. ``yaw_inertia``, ``cf`` and
+    ``cr`` are needed only by the servo's single-track model
+    (:class:`hybridlap.chassis.SingleTrack` says so when one is missing).
+    """
+
+    lf: float = param("m", "centre of gravity to front axle", 0.80, lo=0.0, lo_open=True,
+                      hi=10.0)
+    lr: float = param("m", "centre of gravity to rear axle", 0.75, lo=0.0, lo_open=True,
+                      hi=10.0)
+    cog_height: float = param("m", "height of the centre of gravity above the ground "
+                              "(quasi-steady load transfer m a h / l; 0: none)", 0.0,
+                              lo=0.0, hi=5.0)
+    track_width: float | None = param("m", "track width, for lateral load transfer",
+                                      None, kind="optfloat", lo=0.0, lo_open=True, hi=5.0)
+    lateral_load_transfer: bool = param("-", "move load from the inner to the outer tyres "
+                                        "(m a_y h / track_width, shared between the axles "
+                                        "as their lateral forces); it changes the grip "
+                                        "only with tyre load sensitivity", False,
+                                        kind="bool")
+    brake_balance: float | str = param("-", "front share of the braking force (0..1), or "
+                                       "'ideal': shared in proportion to the axle loads",
+                                       "ideal", kind="balance")
+    yaw_inertia: float | None = param("kg*m^2", "yaw moment of inertia (servo only)", None,
+                                      kind="optfloat", lo=0.0, lo_open=True)
+    cf: float | None = param("N/rad", "front axle cornering stiffness (servo only)", None,
+                             kind="optfloat", lo=0.0, lo_open=True)
+    cr: float | None = param("N/rad", "rear axle cornering stiffness (servo only)", None,
+                             kind="optfloat", lo=0.0, lo_open=True)
+    max_steer: float = param("rad", "road-wheel steering limit (servo)", 25.0 * DEG,
                              toml="max_steer_deg", scale=DEG, lo=0.0, lo_open=True)
-    max_steer_rate: float = param("rad/s", "road-wheel steering rate limit", 180.0 * DEG,
-                                  toml="max_steer_rate_deg_s", scale=DEG, lo=0.0,
-                                  lo_open=True)
+    max_steer_rate: float = param("rad/s", "road-wheel steering rate limit (servo)",
+                                  180.0 * DEG, toml="max_steer_rate_deg_s", scale=DEG,
+                                  lo=0.0, lo_open=True)
+
+    def __post_init__(self) -> None:
+        if self.lateral_load_transfer and self.track_width is None:
+            raise ValueError("track_width: lateral_load_transfer needs the track width (m)")
 
     @property
     def wheelbase(self) -> float:
@@ -398,6 +447,13 @@ def _convert(value: Any, f: dataclasses.Field, ctx: _Ctx, section: str | None) -
         return out
     if kind == "optfloat" and value is None:
         return None
+    if kind == "balance":
+        if value == "ideal":
+            return value
+        if isinstance(value, bool) or not isinstance(value, int | float) \
+                or not 0.0 <= float(value) <= 1.0:
+            raise fail("'ideal' or a front share between 0 and 1 (-)")
+        return float(value)
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise fail(f"a number ({unit})")
     v = float(value) * scale

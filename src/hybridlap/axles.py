@@ -1,0 +1,389 @@
+"""The quasi-steady axle model: each formula written once, for numba, numpy and CasADi.
+
+The car is a point mass with two axles (DESIGN.md, docs/load_transfer.md):
+
+* normal loads per axle: static ``m g lr/l`` (front), ``m g lf/l`` (rear), plus the
+  downforce split by ``aero.front_share``, minus (front) / plus (rear) the longitudinal
+  load transfer ``m a_x h / l``;
+* lateral force split by the moment balance: ``F_y lr/l`` front, ``F_y lf/l`` rear;
+* per-axle friction ellipse ``(F_x,a / P_x,a)^2 + (F_y,a / P_y,a)^2 <= 1``, with the axle
+  potentials ``P = sum over its two tyres of mu(F_z,i) F_z,i``; ``mu`` falls linearly with
+  the tyre load (``tyre.dmu_x_dfz``, ``dmu_y_dfz``) and the tyre loads differ by the
+  lateral load transfer ``|F_y,a| h / track_width`` when it is switched on;
+* longitudinal force split: drive on the driven axle (``driveline.driven_axle``; ``"all"``
+  shares it in proportion to the axle loads), braking on both by ``chassis.brake_balance``
+  (a fixed front share, or ``"ideal"``: in proportion to the axle loads);
+* resistance: drag plus rolling resistance ``c_rr F_z`` on the total load.
+
+With ``cog_height`` 0, ``driven_axle = "all"``, the ideal brake balance and the default
+aero balance this is the single friction ellipse of the point mass, algebraically.
+
+Every formula is a plain function of scalars and the parameter tuple ``P``
+(:func:`pack`) using only arithmetic and the three primitives ``sqrt``, ``fmax``, ``fmin``
+(bound here to ``math.sqrt``, ``max``, ``min``). The same source is compiled three ways
+(:func:`backend`): ``"numba"`` (``numba.njit`` of these functions, for the QSS kernel),
+``"numpy"`` (primitives ``np.sqrt``, ``np.maximum``, ``np.minimum``: elementwise on arrays)
+and ``"casadi"`` (``ca.sqrt``, ``ca.fmax``, ``ca.fmin``: symbolic, for the OCP). Branches
+test only entries of ``P`` (Python floats), never a state, so they are fixed when a
+backend evaluates them.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import types
+from typing import Any
+
+from .params import G, Vehicle
+
+sqrt = math.sqrt
+fmax = max
+fmin = min
+
+#: names and meaning of the entries of the parameter tuple (all SI)
+FIELDS = (
+    ("m", "kg", "mass"),
+    ("g", "m/s^2", "gravity"),
+    ("lf", "m", "centre of gravity to front axle"),
+    ("lr", "m", "centre of gravity to rear axle"),
+    ("h", "m", "centre of gravity height"),
+    ("inv_tw", "1/m", "1 / track width if lateral load transfer is on, else 0"),
+    ("aero_front", "-", "front share of the downforce"),
+    ("lift", "kg/m", "downforce per v^2, rho C_L A / 2"),
+    ("drag", "kg/m", "drag per v^2, rho C_D A / 2"),
+    ("crr", "-", "rolling resistance coefficient"),
+    ("mu_x", "-", "longitudinal friction coefficient at the nominal load"),
+    ("mu_y", "-", "lateral friction coefficient at the nominal load"),
+    ("dmu_x", "1/N", "load sensitivity of mu_x"),
+    ("dmu_y", "1/N", "load sensitivity of mu_y"),
+    ("fz0", "N", "nominal tyre load"),
+    ("rwd", "-", "1 if only the rear axle is driven, 0 for all"),
+    ("brake_front", "-", "fixed front brake share, or -1 for the ideal balance"),
+)
+(M, GRAV, LF, LR, H, INV_TW, AERO_F, LIFT, DRAG, CRR, MUX, MUY, DMUX, DMUY, FZ0, RWD,
+ BRAKE_F) = range(len(FIELDS))
+
+
+def pack(veh: Vehicle) -> tuple[float, ...]:
+    """Return the parameter tuple ``P`` of :data:`FIELDS` for ``veh`` (SI floats).
+
+    Parameters
+    ----------
+    veh : Vehicle
+        The car.
+
+    Returns
+    -------
+    tuple of float
+        One entry per :data:`FIELDS` row.
+    """
+    ch, a, t = veh.chassis, veh.aero, veh.tyre
+    lf, lr = ch.lf, ch.lr
+    share = lr / (lf + lr) if a.front_share is None else a.front_share
+    inv_tw = 1.0 / ch.track_width if ch.lateral_load_transfer and ch.track_width else 0.0
+    bal = -1.0 if ch.brake_balance == "ideal" else float(ch.brake_balance)
+    return (float(veh.mass), G, float(lf), float(lr), float(ch.cog_height), inv_tw,
+            float(share), 0.5 * a.air_density * a.cl_a, 0.5 * a.air_density * a.cd_a,
+            float(t.rolling_resistance), float(t.mu_x), float(t.mu_y), float(t.dmu_x_dfz),
+            float(t.dmu_y_dfz), float(t.nominal_load),
+            1.0 if veh.driveline.driven_axle == "rear" else 0.0, bal)
+
+
+def is_point_mass(veh: Vehicle) -> bool:
+    """Whether the axle model of ``veh`` reduces to the single point-mass ellipse."""
+    P = pack(veh)
+    return (P[H] == 0.0 and P[RWD] == 0.0 and P[BRAKE_F] < 0.0 and P[DMUX] == 0.0
+            and P[DMUY] == 0.0 and P[AERO_F] == P[LR] / (P[LF] + P[LR]))
+
+
+# ---------------------------------------------------------------------------------
+# the formulas (scalars; primitives sqrt, fmax, fmin only)
+# ---------------------------------------------------------------------------------
+def total_load(v2: Any, P: tuple) -> Any:
+    """Total normal load ``m g + rho C_L A v^2 / 2`` (N) at ``v2 = v^2`` (m^2/s^2)."""
+    return P[0] * P[1] + P[7] * v2
+
+
+def resistance(v2: Any, P: tuple) -> Any:
+    """Drag plus rolling resistance on the total load (N) at ``v2 = v^2``."""
+    return P[8] * v2 + P[9] * (P[0] * P[1] + P[7] * v2)
+
+
+def axle_loads(v2: Any, ax: Any, P: tuple) -> tuple[Any, Any]:
+    """Front and rear normal loads (N) at ``v2 = v^2`` and acceleration ``ax`` (m/s^2).
+
+    Static share, downforce by the aero balance, and the quasi-steady longitudinal load
+    transfer ``m a_x h / l`` (from the front to the rear when accelerating).
+    """
+    m, lf, lr = P[0], P[2], P[3]
+    l_ = lf + lr
+    lift = P[7] * v2
+    dz = m * ax * P[4] / l_
+    fzf = m * P[1] * lr / l_ + P[6] * lift - dz
+    fzr = m * P[1] * lf / l_ + (1.0 - P[6]) * lift + dz
+    return fzf, fzr
+
+
+def lateral_split(fy: Any, P: tuple) -> tuple[Any, Any]:
+    """Front and rear lateral forces (N) of a total ``fy`` (N): the yaw moment balance."""
+    l_ = P[2] + P[3]
+    return fy * (P[3] / l_), fy * (P[2] / l_)
+
+
+def axle_potentials(fz: Any, fy: Any, P: tuple) -> tuple[Any, Any]:
+    """Longitudinal and lateral force potentials (N) of an axle with load ``fz`` (N).
+
+    ``fy`` is the axle's lateral force (N); with lateral load transfer the outer tyre
+    carries ``fz/2 + |fy| h / track_width`` (the inner tyre never below 0). Each tyre's
+    potential is ``(mu + dmu_dfz (F_z,i - F_z0)) F_z,i``.
+    """
+    if P[12] == 0.0 and P[13] == 0.0:
+        return P[10] * fz, P[11] * fz
+    if P[5] == 0.0:
+        half = 0.5 * fz
+        px = 2.0 * (P[10] + P[12] * (half - P[14])) * half
+        py = 2.0 * (P[11] + P[13] * (half - P[14])) * half
+        return px, py
+    d = fmax(fy, -fy) * P[4] * P[5]
+    fi = fmax(0.5 * fz - d, 0.0)
+    fo = fz - fi
+    px = (P[10] + P[12] * (fo - P[14])) * fo + (P[10] + P[12] * (fi - P[14])) * fi
+    py = (P[11] + P[13] * (fo - P[14])) * fo + (P[11] + P[13] * (fi - P[14])) * fi
+    return px, py
+
+
+def drive_front_share(fzf: Any, fzr: Any, P: tuple) -> Any:
+    """Front axle's share (-) of a drive force: 0 (rear drive) or ``F_zf / F_z`` (all)."""
+    if P[15] > 0.5:
+        return 0.0 * fzf
+    return fzf / (fzf + fzr)
+
+
+def brake_front_share(fzf: Any, fzr: Any, P: tuple) -> Any:
+    """Front axle's share (-) of a braking force: the fixed balance or ``F_zf / F_z``."""
+    if P[16] >= 0.0:
+        return P[16] + 0.0 * fzf
+    return fzf / (fzf + fzr)
+
+
+def longitudinal_split(fx: Any, fzf: Any, fzr: Any, P: tuple) -> tuple[Any, Any]:
+    """Front and rear longitudinal tyre forces (N) of a total ``fx`` (N; < 0 braking)."""
+    pos = fmax(fx, 0.0)
+    neg = fmin(fx, 0.0)
+    fxf = drive_front_share(fzf, fzr, P) * pos + brake_front_share(fzf, fzr, P) * neg
+    return fxf, fx - fxf
+
+
+def axle_usage(fx: Any, fy: Any, px: Any, py: Any) -> Any:
+    """Friction-ellipse use ``(F_x/P_x)^2 + (F_y/P_y)^2`` (-) of one axle; feasible <= 1."""
+    return (fx / px) ** 2 + (fy / py) ** 2
+
+
+def axle_fx_capacity(fy: Any, px: Any, py: Any) -> Any:
+    """Longitudinal force left on an axle (N, >= 0) after its lateral force ``fy`` (N)."""
+    r = 1.0 - (fy / py) ** 2
+    return px * sqrt(fmax(r, 0.0))
+
+
+# ---------------------------------------------------------------------------------
+# limits (iterative: numba and plain Python only; the OCP has a_x as an unknown instead)
+# ---------------------------------------------------------------------------------
+def fx_map(v2: float, fy: float, x: float, sign: float, P: tuple) -> float:
+    """Largest longitudinal force magnitude (N) the axles carrying it allow, loads fixed.
+
+    The loads are those at ``a_x = (sign x - R) / m`` (``sign`` +1 drive, -1 braking);
+    an axle that carries no share of the force is not checked here (see
+    :func:`fx_limit`).
+    """
+    r = resistance(v2, P)
+    ax = (sign * x - r) / P[0]
+    fzf, fzr = axle_loads(v2, ax, P)
+    fyf, fyr = lateral_split(fy, P)
+    pxf, pyf = axle_potentials(fzf, fyf, P)
+    pxr, pyr = axle_potentials(fzr, fyr, P)
+    if sign > 0.0:
+        wf = drive_front_share(fzf, fzr, P)
+    else:
+        wf = brake_front_share(fzf, fzr, P)
+    wr = 1.0 - wf
+    lim = math.inf
+    if wf > 1e-12:
+        lim = fmin(lim, axle_fx_capacity(fyf, pxf, pyf) / wf)
+    if wr > 1e-12:
+        lim = fmin(lim, axle_fx_capacity(fyr, pxr, pyr) / wr)
+    return fmax(lim, 0.0)
+
+
+def idle_axle_usage(v2: float, fy: float, x: float, sign: float, P: tuple) -> float:
+    """Ellipse use (-) of an axle that carries none of the force ``sign x`` (else 0)."""
+    r = resistance(v2, P)
+    ax = (sign * x - r) / P[0]
+    fzf, fzr = axle_loads(v2, ax, P)
+    fyf, fyr = lateral_split(fy, P)
+    if sign > 0.0:
+        wf = drive_front_share(fzf, fzr, P)
+    else:
+        wf = brake_front_share(fzf, fzr, P)
+    u = 0.0
+    if wf <= 1e-12:
+        pxf, pyf = axle_potentials(fzf, fyf, P)
+        u = fmax(u, axle_usage(0.0, fyf, pxf, pyf) if pyf > 0.0 else math.inf)
+    if wf >= 1.0 - 1e-12:
+        pxr, pyr = axle_potentials(fzr, fyr, P)
+        u = fmax(u, axle_usage(0.0, fyr, pxr, pyr) if pyr > 0.0 else math.inf)
+    return u
+
+
+def fx_limit(v2: float, fy: float, xmax: float, sign: float, P: tuple) -> float:
+    """Largest longitudinal force magnitude (N) at ``v^2`` with total lateral force ``fy``.
+
+    Solves the quasi-steady fixed point exactly (to rounding): the axle loads depend on
+    the acceleration the force itself gives, ``a_x = (sign x - R) / m``. ``sign`` +1:
+    drive, at most ``xmax`` (the powertrain's force); -1: braking (``xmax`` inf). The
+    map :func:`fx_map` is a contraction (slope about ``mu_x h / l``); secant steps find
+    its fixed point, then an axle that carries no force but loses load (the front when
+    accelerating a rear-driven car) caps the force where its lateral use reaches 1.
+    """
+    if P[4] == 0.0:  # no load transfer: the loads do not depend on the force
+        return fmin(xmax, fx_map(v2, fy, 0.0, sign, P))
+    a = xmax if sign > 0.0 else 0.0
+    ta = fmin(xmax, fx_map(v2, fy, a, sign, P))
+    ra = ta - a
+    if sign > 0.0 and ra >= 0.0:
+        x = xmax
+    else:
+        b = ta
+        tb = fmin(xmax, fx_map(v2, fy, b, sign, P))
+        rb = tb - b
+        for _ in range(60):
+            if abs(rb) <= 1e-12 * (1.0 + abs(b)) or rb == ra:
+                break
+            c = b - rb * (b - a) / (rb - ra)
+            if c < 0.0:
+                c = 0.0
+            a, ra = b, rb
+            b = c
+            tb = fmin(xmax, fx_map(v2, fy, b, sign, P))
+            rb = tb - b
+        x = tb
+    if idle_axle_usage(v2, fy, x, sign, P) > 1.0:
+        # the idle axle's load falls with x: the largest x where its use is 1
+        lo, hi = 0.0, x
+        if idle_axle_usage(v2, fy, 0.0, sign, P) > 1.0:
+            return 0.0
+        for _ in range(200):
+            mid = 0.5 * (lo + hi)
+            if idle_axle_usage(v2, fy, mid, sign, P) > 1.0:
+                hi = mid
+            else:
+                lo = mid
+            if hi - lo <= 1e-13 * (1.0 + hi):
+                break
+        x = lo
+    return x
+
+
+def steady_usage(q: float, kappa: float, P: tuple) -> float:
+    """Largest axle ellipse use (-) cornering steadily at ``v^2 = q`` on ``kappa`` (1/m).
+
+    Steady: ``a_x = 0``, the driven axle(s) supply the resistance.
+    """
+    fy = P[0] * q * abs(kappa)
+    r = resistance(q, P)
+    fzf, fzr = axle_loads(q, 0.0, P)
+    if fzf <= 0.0 or fzr <= 0.0:
+        return math.inf
+    fyf, fyr = lateral_split(fy, P)
+    pxf, pyf = axle_potentials(fzf, fyf, P)
+    pxr, pyr = axle_potentials(fzr, fyr, P)
+    if pxf <= 0.0 or pyf <= 0.0 or pxr <= 0.0 or pyr <= 0.0:
+        return math.inf
+    wf = drive_front_share(fzf, fzr, P)
+    return fmax(axle_usage(wf * r, fyf, pxf, pyf), axle_usage((1.0 - wf) * r, fyr, pxr, pyr))
+
+
+def corner_speed2(kappa: float, P: tuple) -> float:
+    """Steady cornering limit ``v^2`` (m^2/s^2) on curvature ``kappa`` (1/m); inf if none.
+
+    The first ``q`` where :func:`steady_usage` reaches 1: bracketed by doubling from
+    1 m^2/s^2, then bisected to rounding (a numeric root of the exact equation).
+    """
+    if steady_usage(0.0, kappa, P) > 1.0:
+        return 0.0
+    lo, hi = 0.0, 1.0
+    while steady_usage(hi, kappa, P) <= 1.0:
+        lo = hi
+        hi = 2.0 * hi
+        if hi > 1e7:
+            return math.inf
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if mid <= lo or mid >= hi:
+            break
+        if steady_usage(mid, kappa, P) <= 1.0:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+FORMULAS = ("total_load", "resistance", "axle_loads", "lateral_split", "axle_potentials",
+            "drive_front_share", "brake_front_share", "longitudinal_split", "axle_usage",
+            "axle_fx_capacity")
+#: the iterative limit solvers (numba and plain Python backends only)
+SOLVERS = ("fx_map", "idle_axle_usage", "fx_limit", "steady_usage", "corner_speed2")
+
+
+# ---------------------------------------------------------------------------------
+# backends
+# ---------------------------------------------------------------------------------
+def _primitives(name: str) -> dict[str, Any]:
+    if name == "numba":
+        return {"sqrt": math.sqrt, "fmax": max, "fmin": min}
+    if name == "python":
+        return {"sqrt": math.sqrt, "fmax": max, "fmin": min}
+    if name == "numpy":
+        import numpy as np
+
+        return {"sqrt": np.sqrt, "fmax": np.maximum, "fmin": np.minimum}
+    if name == "casadi":
+        import casadi as ca
+
+        return {"sqrt": ca.sqrt, "fmax": ca.fmax, "fmin": ca.fmin}
+    raise ValueError(f"unknown backend {name!r}; expected numba, python, numpy or casadi")
+
+
+@functools.lru_cache(maxsize=None)
+def backend(name: str) -> types.SimpleNamespace:
+    """Return the formulas of this module compiled for one backend.
+
+    Parameters
+    ----------
+    name : {"numba", "python", "numpy", "casadi"}
+        ``numba``: ``numba.njit`` functions of scalars (call them from other numba code),
+        with the limit solvers of :data:`SOLVERS`; ``python``: the same as plain Python
+        (the reference); ``numpy``: the formulas elementwise on arrays; ``casadi``: the
+        formulas on CasADi SX/MX symbols.
+
+    Returns
+    -------
+    types.SimpleNamespace
+        One attribute per name in :data:`FORMULAS` (and :data:`SOLVERS`), each built from this module's source
+        with the backend's ``sqrt``, ``fmax`` and ``fmin``.
+    """
+    ns: dict[str, Any] = dict(globals())
+    ns.update(_primitives(name))
+    out = {}
+    names = FORMULAS + (SOLVERS if name in ("numba", "python") else ())
+    for k in names:
+        f = globals()[k]
+        g = types.FunctionType(f.__code__, ns, f.__name__, f.__defaults__, f.__closure__)
+        g.__doc__ = f.__doc__
+        if name == "numba":
+            from numba import njit
+
+            g = njit(cache=True, error_model="numpy")(g)
+        out[k] = g
+        ns[k] = g
+    return types.SimpleNamespace(**out)
