@@ -1,7 +1,9 @@
 """The QSS inner loops, compiled with numba (``cache=True``: compiled once per machine).
 
-The kernels only interpolate tables that :mod:`hybridlap.physics` built, so the physics
-stays written once. :func:`plain_python` returns the same functions as plain Python
+The kernels only interpolate tables that :mod:`hybridlap.physics` built and call the
+axle model of :mod:`hybridlap.axles` (its numba backend: normal loads, ellipses, the
+quasi-steady force limits, resistance), so the physics stays written once.
+:func:`plain_python` returns the same functions as plain Python
 (every kernel rebound to its ``.py_func``), the reference the tests and the benchmark
 compare against.
 
@@ -14,13 +16,17 @@ CPU overlaps their two dependency chains (the result is the same as
 
 Array layouts (built by :mod:`qss.solver`):
 
-* ``c`` (consts): m, g, a_lift = rho C_L A / 2, d_drag = rho C_D A / 2, c_rr, mu_x, mu_y;
+* ``c`` (consts): the axle model's parameter tuple :func:`hybridlap.axles.pack` as an
+  array (m, g, lf, lr, h, ..., see :data:`hybridlap.axles.FIELDS`);
 * ``pt`` (powertrain): fd, mr, du (engine table step, m/s of v*fd), dw (motor table
   step, rad/s), r (tyre radius, m), eta (drive efficiency).
 
 Inside, these become tuples of scalars: ``P = (fd, kg, kh, cm)`` with ``kg = fd / du``
 and ``kh = mr fd / (r dw)`` (table index per m/s) and ``cm = mr fd eta / r`` (motor
-wheel force per N*m); ``C = (mg, a_lift, d_drag, c_rr, mu_x, m / mu_y, 1 / m)``.
+wheel force per N*m); ``C`` is ``c`` as a tuple (the axle model's ``P``).
+
+numba's cache does not see changes to :mod:`hybridlap.axles` (another file): after
+editing it, delete ``qss/__pycache__/*.nb*``.
 """
 
 from __future__ import annotations
@@ -32,6 +38,12 @@ from typing import Any
 import numpy as np
 from numba import njit
 from numba.core.registry import CPUDispatcher
+
+from hybridlap import axles
+
+_AX = axles.backend("numba")
+_fx_limit = _AX.fx_limit
+_res = _AX.resistance
 
 # error_model="numpy": a division by zero gives inf/nan instead of raising, and numba
 # need not guard every division (the loops here never divide by a speed).
@@ -66,9 +78,9 @@ def _pcoef(pt: np.ndarray) -> tuple[float, float, float, float]:
 
 
 @njit(**_JIT)
-def _ccoef(c: np.ndarray) -> tuple[float, float, float, float, float, float, float]:
-    m, g, a, d, crr, mux, muy = c[0], c[1], c[2], c[3], c[4], c[5], c[6]
-    return (m * g, a, d, crr, mux, m / muy, 1.0 / m)
+def _ccoef(c: np.ndarray) -> tuple:
+    return (c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8], c[9], c[10], c[11], c[12],
+            c[13], c[14], c[15], c[16])
 
 
 @njit(**_JIT)
@@ -84,34 +96,18 @@ def drive_force(v: float, gtab: np.ndarray, htab: np.ndarray, pt: np.ndarray) ->
 
 
 @njit(**_JIT)
-def _grip(v2: float, k: float, C: tuple) -> tuple[float, float]:
-    """Return the normal load and the longitudinal tyre force left after cornering (N)."""
-    mg, a, d, crr, mux, mky, inv_m = C
-    fz = mg + a * v2
-    fy = mky * v2 * abs(k)  # lateral force / mu_y
-    r2 = fz * fz - fy * fy  # = Fz^2 (1 - (Fy / (mu_y Fz))^2)
-    tx = mux * math.sqrt(r2) if r2 > 0.0 else 0.0
-    return fz, tx
-
-
-@njit(**_JIT)
 def _acc(v: float, v2: float, k: float, gtab: np.ndarray, htab: np.ndarray, P: tuple,
          C: tuple) -> float:
-    """Full-throttle acceleration (m/s^2): drive inside the ellipse minus resistance."""
-    mg, a, d, crr, mux, mky, inv_m = C
-    fz, tx = _grip(v2, k, C)
-    fdrv = _drive(v, gtab, htab, P)
-    if fdrv > tx:
-        fdrv = tx
-    return (fdrv - d * v2 - crr * fz) * inv_m
+    """Full-throttle acceleration (m/s^2): drive within the axles' limits minus resistance."""
+    fx = _fx_limit(v2, C[0] * v2 * abs(k), _drive(v, gtab, htab, P), 1.0, C)
+    return (fx - _res(v2, C)) / C[0]
 
 
 @njit(**_JIT)
 def _dec(v2: float, k: float, C: tuple) -> float:
-    """Full-braking deceleration (m/s^2, > 0): tyre inside the ellipse plus resistance."""
-    mg, a, d, crr, mux, mky, inv_m = C
-    fz, tx = _grip(v2, k, C)
-    return (tx + d * v2 + crr * fz) * inv_m
+    """Full-braking deceleration (m/s^2, > 0): the axles' braking limit plus resistance."""
+    fx = _fx_limit(v2, C[0] * v2 * abs(k), math.inf, -1.0, C)
+    return (fx + _res(v2, C)) / C[0]
 
 
 @njit(**_JIT)
@@ -204,16 +200,15 @@ def backward(ds: np.ndarray, kappa: np.ndarray, vlim: np.ndarray, v_end: float,
 @njit(**_JIT)
 def _top(gtab: np.ndarray, htab: np.ndarray, P: tuple, C: tuple, cap: float,
          dv: float) -> float:
-    mg, a, d, crr, mux, mky, inv_m = C
     v = 0.0
     while v < cap:
         vn = min(v + dv, cap)
-        net = _drive(vn, gtab, htab, P) - d * vn * vn - crr * (mg + a * vn * vn)
+        net = _drive(vn, gtab, htab, P) - _res(vn * vn, C)
         if net <= 0.0:
             lo, hi = v, vn
             for _ in range(50):
                 mid = 0.5 * (lo + hi)
-                nm = _drive(mid, gtab, htab, P) - d * mid * mid - crr * (mg + a * mid * mid)
+                nm = _drive(mid, gtab, htab, P) - _res(mid * mid, C)
                 if nm > 0.0:
                     lo = mid
                 else:
@@ -342,7 +337,10 @@ def plain_python() -> types.SimpleNamespace:
     global _PLAIN
     if _PLAIN is None:
         ns: dict[str, Any] = dict(globals())
-        names = [k for k, f in ns.items() if isinstance(f, CPUDispatcher)]
+        names = [k for k, f in ns.items() if isinstance(f, CPUDispatcher)
+                 and f.py_func.__module__ == __name__]
+        py = axles.backend("python")  # the axle model's plain-Python twin
+        ns["_fx_limit"], ns["_res"] = py.fx_limit, py.resistance
         for k in names:
             f = ns[k].py_func
             ns[k] = types.FunctionType(f.__code__, ns, f.__name__, f.__defaults__,

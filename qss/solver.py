@@ -18,10 +18,11 @@ from typing import Any
 
 import numpy as np
 
+from hybridlap import axles
 from hybridlap import physics as ph
 from hybridlap.energy import add_energy
 from hybridlap.errors import InputError
-from hybridlap.params import G, Vehicle
+from hybridlap.params import Vehicle
 from hybridlap.result import LapResult
 from hybridlap.track import Track
 
@@ -54,9 +55,7 @@ def _tables(veh: Vehicle) -> _Tables:
         dw = float(w[1] - w[0])
     else:
         htab, dw = np.zeros(2), 1.0
-    a = veh.aero
-    consts = np.array([veh.mass, G, 0.5 * a.air_density * a.cl_a, 0.5 * a.air_density * a.cd_a,
-                       veh.tyre.rolling_resistance, veh.tyre.mu_x, veh.tyre.mu_y])
+    consts = np.array(axles.pack(veh))  # the axle model's parameters (hybridlap.axles)
     return _Tables(gtab, du, htab, dw, consts)
 
 
@@ -210,14 +209,18 @@ def _channels(veh: Vehicle, track: Track, path: _Path, v_path: np.ndarray, fd: f
     else:
         v, a, t = v_path, a_pt, t_path
     kappa = track.kappa
-    fz = ph.normal_load(v, veh)
     fy = veh.mass * v**2 * kappa
     # the point acceleration (mean of two steps) can exceed what the tyre gives where a
     # corner starts: clip it to the point's own limits, so the channels stay in the ellipse
     res = ph.resistance(v, veh)
-    tx = ph.tyre_fx_max(v, kappa, veh)
     fdrv = ph.drive_force_max(v, fd, mr, veh)
-    a = np.clip(a, -(tx + res) / veh.mass, (np.minimum(fdrv, tx) - res) / veh.mass)
+    lim = axles.backend("numba").fx_limits
+    P = axles.pack(veh)
+    v2c, fyc = np.ascontiguousarray(v**2), np.ascontiguousarray(np.abs(fy))
+    f_hi = lim(v2c, fyc, np.ascontiguousarray(np.asarray(fdrv, dtype=float) * np.ones(n)),
+               1.0, P)
+    f_lo = lim(v2c, fyc, np.full(n, np.inf), -1.0, P)
+    a = np.clip(a, -(f_lo + res) / veh.mass, (f_hi - res) / veh.mass)
     fx = veh.mass * a + res  # tyre longitudinal force needed
     fe_max = ph.engine_force_max(v, fd, veh)
     fm_max = ph.motor_force_max(v, fd, mr, veh)
@@ -239,7 +242,7 @@ def _channels(veh: Vehicle, track: Track, path: _Path, v_path: np.ndarray, fd: f
         "motor_speed": ph.motor_speed(v, fd, mr, veh) if veh.motor else np.zeros(n),
         "engine_force": fe, "motor_force": fm, "brake_force": fb,
         "engine_share": share_e, "motor_share": share_m,
-        "ellipse": (fx / (veh.tyre.mu_x * fz)) ** 2 + (fy / (veh.tyre.mu_y * fz)) ** 2,
+        "ellipse": ph.ellipse_usage(fx, fy, v, veh),
         "n": np.zeros(n), "xi": np.zeros(n), "x": track.x.copy(), "y": track.y.copy(),
         "psi": track.heading,
         "battery_power": ph.motor_electrical_power(fm, v, veh),
@@ -322,12 +325,25 @@ def ggv(vehicle: Vehicle, speeds: Any = None, n_ay: int = 41) -> dict[str, np.nd
     fd, mr = vehicle.driveline.final_drive, vehicle.driveline.motor_ratio
     vtop = qss_top_speed(vehicle, fd, mr)
     v = np.linspace(0.0, vtop, 12) if speeds is None else np.asarray(speeds, dtype=float)
-    fz = ph.normal_load(v, vehicle)
-    aymax = vehicle.tyre.mu_y * fz / vehicle.mass
+    P = axles.pack(vehicle)
+    # lateral limit of the weaker axle, coasting (a_x = 0), without load sensitivity's
+    # lateral transfer: the scale of the ay axis
+    fzf, fzr = ph.axle_normal_loads(v, 0.0, vehicle)
+    shf, shr = axles.lateral_split(1.0, P)
+    pyf = axles.backend("numpy").axle_potentials(fzf, 0.0 * v, P)[1]
+    pyr = axles.backend("numpy").axle_potentials(fzr, 0.0 * v, P)[1]
+    aymax = np.minimum(pyf / shf, pyr / shr) / vehicle.mass
     frac = np.linspace(-1.0, 1.0, n_ay)
     ay = aymax[:, None] * frac[None, :]
-    tx = vehicle.tyre.mu_x * fz[:, None] * np.sqrt(np.maximum(1.0 - frac[None, :] ** 2, 0.0))
-    fpt = ph.drive_force_max(v, fd, mr, vehicle)[:, None]
+    vv = np.broadcast_to(v[:, None], ay.shape)
+    fy = np.ascontiguousarray((vehicle.mass * np.abs(ay)).ravel())
+    v2 = np.ascontiguousarray((vv**2).ravel())
+    fpt = np.ascontiguousarray(np.broadcast_to(
+        np.asarray(ph.drive_force_max(v, fd, mr, vehicle), dtype=float)[:, None] * np.ones_like(ay),
+        ay.shape).ravel())
+    lim = axles.backend("numba").fx_limits
+    drive = lim(v2, fy, fpt, 1.0, P).reshape(ay.shape)
+    brake = lim(v2, fy, np.full(v2.shape, np.inf), -1.0, P).reshape(ay.shape)
     res = ph.resistance(v, vehicle)[:, None]
-    return {"v": v, "ay": ay, "ax_drive": (np.minimum(fpt, tx) - res) / vehicle.mass,
-            "ax_brake": -(tx + res) / vehicle.mass}
+    return {"v": v, "ay": ay, "ax_drive": (drive - res) / vehicle.mass,
+            "ax_brake": -(brake + res) / vehicle.mass}

@@ -108,15 +108,15 @@ def _motor_avail(v: float, b: float, htab: np.ndarray, P: tuple, eta_dm: float,
 def _acc_b(v: float, v2: float, k: float, b: float, gtab: np.ndarray, htab: np.ndarray,
            P: tuple, C: tuple, eta_dm: float, p_cap: float) -> tuple[float, float, float]:
     """Acceleration (m/s^2), engine and motor force (N) within the grip, engine first."""
-    mg, a, d, crr, mux, mky, inv_m = C
-    fz, tx = kernel._grip(v2, k, C)
     fe = P[0] * kernel._lerp_idx(gtab, v * P[1])
-    if fe > tx:
-        fe = tx
     fm = _motor_avail(v, b, htab, P, eta_dm, p_cap)
-    if fe + fm > tx:
-        fm = tx - fe
-    return (fe + fm - d * v2 - crr * fz) * inv_m, fe, fm
+    # the axles' limit on the total (engine first, the motor tops up)
+    tot = kernel._fx_limit(v2, C[0] * v2 * abs(k), fe + fm, 1.0, C)
+    if fe > tot:
+        fe = tot
+    if fe + fm > tot:
+        fm = tot - fe
+    return (fe + fm - kernel._res(v2, C)) / C[0], fe, fm
 
 
 @njit(**_JIT)
@@ -129,7 +129,6 @@ def _fstep_b(v: float, v2: float, h: float, k0: float, k1: float, lim: float, b:
     step's mean force beyond the engine's (engine first), at most the mean of the
     motor's force at the two Heun stages; 0 when ``b`` is 0.
     """
-    mg, a, d, crr, mux, mky, inv_m = C
     lim2 = lim * lim
     a1, fe1, fm1 = _acc_b(v, v2, k0, b, gtab, htab, P, C, eta_dm, p_cap)
     q = v2 + 2.0 * h * a1
@@ -146,8 +145,8 @@ def _fstep_b(v: float, v2: float, h: float, k0: float, k1: float, lim: float, b:
     fm = 0.5 * (fm1 + fm2)
     if fm > 0.0:
         # the force the step really used (less than Heun's if a limit capped it)
-        res = d * 0.5 * (v2 + q) + crr * (mg + a * 0.5 * (v2 + q))
-        f_act = (q - v2) / (2.0 * h) / inv_m + res
+        res = kernel._res(0.5 * (v2 + q), C)
+        f_act = (q - v2) / (2.0 * h) * C[0] + res
         f_eng = 0.5 * (fe1 + fe2)
         if f_act - f_eng < fm:
             fm = f_act - f_eng

@@ -65,6 +65,7 @@ FIELDS = (
  BRAKE_F) = range(len(FIELDS))
 
 
+@functools.lru_cache(maxsize=256)
 def pack(veh: Vehicle) -> tuple[float, ...]:
     """Return the parameter tuple ``P`` of :data:`FIELDS` for ``veh`` (SI floats).
 
@@ -105,9 +106,14 @@ def total_load(v2: Any, P: tuple) -> Any:
     return P[0] * P[1] + P[7] * v2
 
 
+def drag_force(v2: Any, P: tuple) -> Any:
+    """Aerodynamic drag ``rho C_D A v^2 / 2`` (N) at ``v2 = v^2``."""
+    return P[8] * v2
+
+
 def resistance(v2: Any, P: tuple) -> Any:
     """Drag plus rolling resistance on the total load (N) at ``v2 = v^2``."""
-    return P[8] * v2 + P[9] * (P[0] * P[1] + P[7] * v2)
+    return drag_force(v2, P) + P[9] * total_load(v2, P)
 
 
 def axle_loads(v2: Any, ax: Any, P: tuple) -> tuple[Any, Any]:
@@ -328,11 +334,28 @@ def corner_speed2(kappa: float, P: tuple) -> float:
     return lo
 
 
-FORMULAS = ("total_load", "resistance", "axle_loads", "lateral_split", "axle_potentials",
-            "drive_front_share", "brake_front_share", "longitudinal_split", "axle_usage",
-            "axle_fx_capacity")
+def corner_speeds(kappa: Any, P: tuple) -> Any:
+    """Steady cornering limit ``v`` (m/s) at each curvature of the array ``kappa`` (1/m)."""
+    out = kappa * 0.0
+    for i in range(kappa.shape[0]):
+        out[i] = sqrt(corner_speed2(kappa[i], P))
+    return out
+
+
+def fx_limits(v2: Any, fy: Any, xmax: Any, sign: float, P: tuple) -> Any:
+    """:func:`fx_limit` at each point of the arrays ``v2``, ``fy``, ``xmax``."""
+    out = v2 * 0.0
+    for i in range(v2.shape[0]):
+        out[i] = fx_limit(v2[i], fy[i], xmax[i], sign, P)
+    return out
+
+
+FORMULAS = ("total_load", "drag_force", "resistance", "axle_loads", "lateral_split",
+            "axle_potentials", "drive_front_share", "brake_front_share",
+            "longitudinal_split", "axle_usage", "axle_fx_capacity")
 #: the iterative limit solvers (numba and plain Python backends only)
-SOLVERS = ("fx_map", "idle_axle_usage", "fx_limit", "steady_usage", "corner_speed2")
+SOLVERS = ("fx_map", "idle_axle_usage", "fx_limit", "steady_usage", "corner_speed2",
+           "corner_speeds", "fx_limits")
 
 
 # ---------------------------------------------------------------------------------
@@ -354,7 +377,7 @@ def _primitives(name: str) -> dict[str, Any]:
     raise ValueError(f"unknown backend {name!r}; expected numba, python, numpy or casadi")
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def backend(name: str) -> types.SimpleNamespace:
     """Return the formulas of this module compiled for one backend.
 
@@ -369,8 +392,8 @@ def backend(name: str) -> types.SimpleNamespace:
     Returns
     -------
     types.SimpleNamespace
-        One attribute per name in :data:`FORMULAS` (and :data:`SOLVERS`), each built from this module's source
-        with the backend's ``sqrt``, ``fmax`` and ``fmin``.
+        One attribute per name in :data:`FORMULAS` (and :data:`SOLVERS`), each built
+        from this module's source with the backend's ``sqrt``, ``fmax`` and ``fmin``.
     """
     ns: dict[str, Any] = dict(globals())
     ns.update(_primitives(name))

@@ -86,41 +86,9 @@ ENERGY_CHANNELS: dict[str, tuple[str, str]] = {
 # ---------------------------------------------------------------------------------
 # power flows (backend-agnostic)
 # ---------------------------------------------------------------------------------
-def regen_efficiency(veh: Vehicle) -> float:
-    """Motor+inverter efficiency when regenerating (-): ``regen_efficiency`` or ``efficiency``."""
-    m = veh.motor
-    if m is None:
-        return 1.0
-    return m.efficiency if m.regen_efficiency is None else m.regen_efficiency
-
-
-def motor_electrical_power(f_motor: Any, v: Any, veh: Vehicle, xp: Any = ph.NP) -> Any:
-    """Electrical power at the motor's terminals (W; < 0 when regenerating).
-
-    Parameters
-    ----------
-    f_motor : array_like or casadi symbol
-        Motor force at the wheels (N; < 0 regenerating).
-    v : array_like or casadi symbol
-        Speed (m/s).
-    veh : Vehicle
-        The car.
-    xp : backend
-        :data:`~hybridlap.physics.NP` or :data:`~hybridlap.physics.CA`.
-
-    Returns
-    -------
-    array_like or casadi symbol
-        ``F v / (eta_d eta_m)`` driving, ``F v eta_d eta_r`` regenerating. Equal to
-        :func:`hybridlap.physics.motor_electrical_power` unless ``regen_efficiency`` is
-        set.
-    """
-    if veh.motor is None:
-        return 0.0 * v
-    eta_d = veh.driveline.efficiency
-    p = f_motor * v
-    return xp.fmax(p, 0.0) / (eta_d * veh.motor.efficiency) \
-        + xp.fmin(p, 0.0) * (eta_d * regen_efficiency(veh))
+#: one definition each, in :mod:`hybridlap.physics` (re-exported here)
+regen_efficiency = ph.regen_efficiency
+motor_electrical_power = ph.motor_electrical_power
 
 
 def terminal_power(f_motor: Any, v: Any, veh: Vehicle, xp: Any = ph.NP) -> Any:

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from .params import G as GRAVITY
+from . import axles
 from .params import Motor, Vehicle
 
 
@@ -97,56 +97,96 @@ def _casadi_interpolant(t: Table) -> Any:
 # ---------------------------------------------------------------------------------
 def normal_load(v: Any, veh: Vehicle) -> Any:
     """Total normal load ``Fz = m g + 0.5 rho C_L A v^2`` (N) at speed ``v`` (m/s)."""
-    return veh.mass * GRAVITY + 0.5 * veh.aero.air_density * veh.aero.cl_a * v**2
+    return axles.total_load(v**2, axles.pack(veh))
 
 
 def drag(v: Any, veh: Vehicle) -> Any:
     """Aerodynamic drag ``0.5 rho C_D A v^2`` (N) at speed ``v`` (m/s)."""
-    return 0.5 * veh.aero.air_density * veh.aero.cd_a * v**2
+    return axles.drag_force(v**2, axles.pack(veh))
 
 
 def resistance(v: Any, veh: Vehicle) -> Any:
     """Drag plus rolling resistance ``c_rr Fz`` (N) at speed ``v`` (m/s)."""
-    return drag(v, veh) + veh.tyre.rolling_resistance * normal_load(v, veh)
+    return axles.resistance(v**2, axles.pack(veh))
 
 
-def ellipse_usage(fx: Any, fy: Any, v: Any, veh: Vehicle) -> Any:
-    """Friction-ellipse usage ``(Fx/(mu_x Fz))^2 + (Fy/(mu_y Fz))^2`` (-); feasible <= 1."""
-    fz = normal_load(v, veh)
-    return (fx / (veh.tyre.mu_x * fz)) ** 2 + (fy / (veh.tyre.mu_y * fz)) ** 2
+def axle_normal_loads(v: Any, ax: Any, veh: Vehicle) -> tuple[Any, Any]:
+    """Front and rear normal loads (N) at ``v`` (m/s) and acceleration ``ax`` (m/s^2)."""
+    return axles.axle_loads(v**2, ax, axles.pack(veh))
 
 
-def tyre_fx_max(v: Any, kappa: Any, veh: Vehicle, xp: Any = NP) -> Any:
-    """Longitudinal tyre force left (N) after cornering at ``v`` on curvature ``kappa``."""
-    fz = normal_load(v, veh)
-    fy = veh.mass * v**2 * kappa
-    r = 1.0 - (fy / (veh.tyre.mu_y * fz)) ** 2
-    return veh.tyre.mu_x * fz * xp.sqrt(xp.fmax(r, 0.0))
+def axle_usages(fx: Any, fy: Any, v: Any, veh: Vehicle, xp: Any = NP) -> tuple[Any, Any]:
+    """Friction-ellipse use (-) of the front and rear axle; each feasible when <= 1.
+
+    Parameters
+    ----------
+    fx : array_like or casadi symbol
+        Total longitudinal tyre force (N; < 0 braking).
+    fy : array_like or casadi symbol
+        Total lateral tyre force ``m v^2 kappa`` (N).
+    v : array_like or casadi symbol
+        Speed (m/s).
+    veh : Vehicle
+        The car.
+    xp : backend
+        :data:`NP` or :data:`CA`.
+
+    Returns
+    -------
+    (front, rear)
+        The axles' ellipse use, with the loads at ``a_x = (fx - R(v)) / m``
+        (:mod:`hybridlap.axles`).
+    """
+    ab = axles.backend("casadi" if xp is CA else "numpy")
+    P = axles.pack(veh)
+    v2 = v**2
+    ax = (fx - ab.resistance(v2, P)) / P[axles.M]
+    fzf, fzr = ab.axle_loads(v2, ax, P)
+    fyf, fyr = ab.lateral_split(fy, P)
+    fxf, fxr = ab.longitudinal_split(fx, fzf, fzr, P)
+    pxf, pyf = ab.axle_potentials(fzf, fyf, P)
+    pxr, pyr = ab.axle_potentials(fzr, fyr, P)
+    return ab.axle_usage(fxf, fyf, pxf, pyf), ab.axle_usage(fxr, fyr, pxr, pyr)
+
+
+def ellipse_usage(fx: Any, fy: Any, v: Any, veh: Vehicle, xp: Any = NP) -> Any:
+    """Return the larger axle's friction-ellipse use (-) (:func:`axle_usages`); <= 1.
+
+    For the point mass this is ``(Fx/(mu_x Fz))^2 + (Fy/(mu_y Fz))^2``.
+    """
+    uf, ur = axle_usages(fx, fy, v, veh, xp)
+    return xp.fmax(uf, ur)
+
+
+def tyre_fx_max(v: Any, kappa: Any, veh: Vehicle, sign: float = 1.0) -> np.ndarray:
+    """Largest tyre longitudinal force (N) at ``v`` (m/s) cornering on ``kappa`` (1/m).
+
+    ``sign`` +1: drive on the driven axle(s); -1: braking. The quasi-steady load
+    transfer of the force itself included (:func:`hybridlap.axles.fx_limit`); for the
+    point mass both are ``mu_x Fz sqrt(1 - (m v^2 kappa / (mu_y Fz))^2)``.
+    """
+    v, kappa = np.broadcast_arrays(np.asarray(v, dtype=float), np.asarray(kappa, dtype=float))
+    shape = v.shape
+    v2 = np.ascontiguousarray((v**2).ravel())
+    fy = np.ascontiguousarray((veh.mass * v**2 * np.abs(kappa)).ravel())
+    out = axles.backend("numba").fx_limits(v2, fy, np.full(v2.shape, np.inf), float(sign),
+                                           axles.pack(veh))
+    return out.reshape(shape)
 
 
 def cornering_speed(kappa: np.ndarray, veh: Vehicle) -> np.ndarray:
     """Steady cornering speed limit (m/s) on curvature ``kappa`` (1/m).
 
-    Solves the friction ellipse with drag and rolling resistance balanced by drive,
-    ``(R(v)/(mu_x Fz))^2 + (m v^2 kappa/(mu_y Fz))^2 = 1``, exactly: with ``q = v^2``
-    it is a quadratic. It does not check that the powertrain can supply ``R(v)``; the
-    caller caps the result at the straight-line top speed. ``inf`` where unlimited.
+    The highest speed at which every axle stays in its friction ellipse with drag and
+    rolling resistance balanced by the driven axle(s) (:func:`hybridlap.axles.
+    corner_speed2`, a numeric root of the exact equation; for the point mass the root
+    of ``(R(v)/(mu_x Fz))^2 + (m v^2 kappa/(mu_y Fz))^2 = 1``). It does not check that
+    the powertrain can supply ``R(v)``; the caller caps the result at the straight-line
+    top speed. ``inf`` where unlimited.
     """
-    k = np.abs(np.asarray(kappa, dtype=float))
-    m, mux, muy = veh.mass, veh.tyre.mu_x, veh.tyre.mu_y
-    a = 0.5 * veh.aero.air_density * veh.aero.cl_a
-    d = 0.5 * veh.aero.air_density * veh.aero.cd_a
-    crr = veh.tyre.rolling_resistance
-    mg = m * GRAVITY
-    r0, r1 = crr * mg, crr * a + d  # R(q) = r0 + r1 q
-    c2 = (r1 / mux) ** 2 + (k * m / muy) ** 2 - a**2
-    c1 = 2.0 * r0 * r1 / mux**2 - 2.0 * mg * a
-    c0 = (r0 / mux) ** 2 - mg**2  # < 0 because crr < mu_x
-    disc = c1**2 - 4.0 * c2 * c0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        den = c1 + np.sqrt(np.maximum(disc, 0.0))
-        q = np.where((disc >= 0) & (den > 0), -2.0 * c0 / den, np.inf)
-    return np.sqrt(q)
+    k = np.ascontiguousarray(np.atleast_1d(np.asarray(kappa, dtype=float)).ravel())
+    out = axles.backend("numba").corner_speeds(k, axles.pack(veh))
+    return out.reshape(np.shape(kappa))
 
 
 # ---------------------------------------------------------------------------------
@@ -450,13 +490,37 @@ def engine_fuel_power(f_engine: Any, v: Any, veh: Vehicle) -> Any:
     return f_engine * v / (veh.driveline.efficiency * veh.engine.thermal_efficiency)
 
 
-def motor_electrical_power(f_motor: Any, v: Any, veh: Vehicle, xp: Any = NP) -> Any:
-    """Electrical power drawn by the motor (W; negative when regenerating).
+def regen_efficiency(veh: Vehicle) -> float:
+    """Motor+inverter efficiency when regenerating (-): ``regen_efficiency`` or ``efficiency``."""
+    m = veh.motor
+    if m is None:
+        return 1.0
+    return m.efficiency if m.regen_efficiency is None else m.regen_efficiency
 
-    Driving: ``F v / (eta_drive eta_motor)``. Regenerating: ``F v eta_drive eta_motor``.
+
+def motor_electrical_power(f_motor: Any, v: Any, veh: Vehicle, xp: Any = NP) -> Any:
+    """Electrical power at the motor's terminals (W; < 0 when regenerating).
+
+    Parameters
+    ----------
+    f_motor : array_like or casadi symbol
+        Motor force at the wheels (N; < 0 regenerating).
+    v : array_like or casadi symbol
+        Speed (m/s).
+    veh : Vehicle
+        The car.
+    xp : backend
+        :data:`NP` or :data:`CA`.
+
+    Returns
+    -------
+    array_like or casadi symbol
+        ``F v / (eta_d eta_m)`` driving, ``F v eta_d eta_r`` regenerating, with
+        ``eta_r`` the motor's ``regen_efficiency`` (default its ``efficiency``).
     """
     if veh.motor is None:
         return 0.0 * v
-    eta = veh.driveline.efficiency * veh.motor.efficiency
+    eta_d = veh.driveline.efficiency
     p = f_motor * v
-    return xp.fmax(p, 0.0) / eta + xp.fmin(p, 0.0) * eta
+    return xp.fmax(p, 0.0) / (eta_d * veh.motor.efficiency) \
+        + xp.fmin(p, 0.0) * (eta_d * regen_efficiency(veh))
