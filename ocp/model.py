@@ -1,4 +1,4 @@
-"""The lap-time OCP's model: curvilinear point-mass dynamics on the shared physics.
+"""The lap-time OCP's model: curvilinear dynamics of the axle model on the shared physics.
 
 Everything about the car comes from :mod:`hybridlap.physics` evaluated with the CasADi
 backend; this module only arranges it as ODEs in arc length ``s`` (DESIGN.md):
@@ -23,14 +23,17 @@ from typing import Any
 
 import casadi as ca
 
+from hybridlap import axles
 from hybridlap import physics as ph
 from hybridlap.params import G, Vehicle
 
 STATE_NAMES = ("v", "n", "xi")
 CONTROL_NAMES = ("e", "fm", "fb", "c")
-#: path constraints returned by the model, each feasible when <= 0 (the motor's drive and
-#: regeneration limits come as one row per smooth piece of its envelope)
-PATH_NAMES = ("ellipse", "motor_drive...", "motor_regen...", "motor_speed")
+#: path constraints returned by the model, each feasible when <= 0: the friction ellipse
+#: of each axle (one row for the point mass, where the two coincide), the motor's drive
+#: and regeneration limits as one row per smooth piece of its envelope, its speed limit
+PATH_NAMES = ("ellipse_front", "ellipse_rear", "motor_drive...", "motor_regen...",
+              "motor_speed")
 
 
 @dataclass(frozen=True, eq=False)
@@ -78,7 +81,13 @@ def build_model(veh: Vehicle) -> LapModel:
     dv = ax / ca.fmax(sdot, 1e-6)  # the energy form (dphi) is what holds at v = 0
     dphi = ca.vertcat(ax * one_nk / cos_xi, dn, dxi)
     dx = ca.vertcat(dv, dn, dxi)
-    ellipse = ph.ellipse_usage(fx, fy, v, veh)
+    # per-axle ellipses (hybridlap.axles): the loads follow a_x = (F_x - R) / m, which the
+    # controls give directly, so there is no fixed point to solve here
+    use_f, use_r = ph.axle_usages(fx, fy, v, veh, ph.CA)
+    ellipse = ca.fmax(use_f, use_r)
+    # the point mass: both rows are the same ellipse; one row keeps the constraints
+    # independent (two equal rows would violate LICQ)
+    g_ell = use_f - 1 if axles.is_point_mass(veh) else ca.vertcat(use_f - 1, use_r - 1)
     if veh.motor is not None:
         mot = veh.motor
         w = ph.motor_speed(v, fd, mr, veh)
@@ -98,7 +107,7 @@ def build_model(veh: Vehicle) -> LapModel:
         g_drive = fm / mg
         g_regen = -fm / mg
         g_speed = 0 * v
-    g = ca.vertcat(ellipse - 1, g_drive, g_regen, g_speed)
+    g = ca.vertcat(g_ell, g_drive, g_regen, g_speed)
     ode = ca.Function("lap_ode", [x, u, p, kappa], [dx, dphi, sdot, g, fe],
                       ["x", "u", "p", "kappa"], ["dx", "dphi", "sdot", "g", "fe"])
     outputs = ca.Function("lap_out", [x, u, p, kappa], [fe, fx, fy, ellipse, ax],

@@ -241,53 +241,92 @@ def idle_axle_usage(v2: float, fy: float, x: float, sign: float, P: tuple) -> fl
     return u
 
 
+def usage_at(v2: float, fy: float, x: float, sign: float, P: tuple) -> float:
+    """Larger axle ellipse use (-) with longitudinal force ``sign x`` (N) at ``v^2``.
+
+    The loads are those at ``a_x = (sign x - R) / m``; ``inf`` if an axle lifts.
+    """
+    r = resistance(v2, P)
+    fx = sign * x
+    fzf, fzr = axle_loads(v2, (fx - r) / P[0], P)
+    if fzf <= 0.0 or fzr <= 0.0:
+        return math.inf
+    fyf, fyr = lateral_split(fy, P)
+    fxf, fxr = longitudinal_split(fx, fzf, fzr, P)
+    pxf, pyf = axle_potentials(fzf, fyf, P)
+    pxr, pyr = axle_potentials(fzr, fyr, P)
+    if pxf <= 0.0 or pyf <= 0.0 or pxr <= 0.0 or pyr <= 0.0:
+        return math.inf
+    return fmax(axle_usage(fxf, fyf, pxf, pyf), axle_usage(fxr, fyr, pxr, pyr))
+
+
 def fx_limit(v2: float, fy: float, xmax: float, sign: float, P: tuple) -> float:
     """Largest longitudinal force magnitude (N) at ``v^2`` with total lateral force ``fy``.
 
-    Solves the quasi-steady fixed point exactly (to rounding): the axle loads depend on
-    the acceleration the force itself gives, ``a_x = (sign x - R) / m``. ``sign`` +1:
-    drive, at most ``xmax`` (the powertrain's force); -1: braking (``xmax`` inf). The
-    map :func:`fx_map` is a contraction (slope about ``mu_x h / l``); secant steps find
-    its fixed point, then an axle that carries no force but loses load (the front when
-    accelerating a rear-driven car) caps the force where its lateral use reaches 1.
+    ``sign`` +1: drive, at most ``xmax`` (the powertrain's force); -1: braking (``xmax``
+    inf). Without load transfer the axle loads do not depend on the force and
+    :func:`fx_map` is the answer in closed form. With it, the loads follow the
+    acceleration the force itself gives, ``a_x = (sign x - R) / m``: the largest ``x``
+    with every axle in its ellipse (:func:`usage_at`, which rises with ``x``) is found
+    by bracketed regula falsi (Illinois) to rounding, so the fixed point is exact.
+    Where even coasting overloads an axle (near the cornering limit of a rear-driven
+    car), the search starts from the steady force ``R`` (``a_x = 0``); if that is not
+    feasible either, the steady force is returned (the speed limits cap such points).
     """
     if P[4] == 0.0:  # no load transfer: the loads do not depend on the force
-        return fmin(xmax, fx_map(v2, fy, 0.0, sign, P))
-    a = xmax if sign > 0.0 else 0.0
-    ta = fmin(xmax, fx_map(v2, fy, a, sign, P))
-    ra = ta - a
-    if sign > 0.0 and ra >= 0.0:
-        x = xmax
-    else:
-        b = ta
-        tb = fmin(xmax, fx_map(v2, fy, b, sign, P))
-        rb = tb - b
-        for _ in range(60):
-            if abs(rb) <= 1e-12 * (1.0 + abs(b)) or rb == ra:
-                break
-            c = b - rb * (b - a) / (rb - ra)
-            if c < 0.0:
-                c = 0.0
-            a, ra = b, rb
-            b = c
-            tb = fmin(xmax, fx_map(v2, fy, b, sign, P))
-            rb = tb - b
-        x = tb
-    if idle_axle_usage(v2, fy, x, sign, P) > 1.0:
-        # the idle axle's load falls with x: the largest x where its use is 1
-        lo, hi = 0.0, x
-        if idle_axle_usage(v2, fy, 0.0, sign, P) > 1.0:
+        x = fmin(xmax, fx_map(v2, fy, 0.0, sign, P))
+        if idle_axle_usage(v2, fy, x, sign, P) > 1.0:
             return 0.0
-        for _ in range(200):
-            mid = 0.5 * (lo + hi)
-            if idle_axle_usage(v2, fy, mid, sign, P) > 1.0:
-                hi = mid
-            else:
-                lo = mid
-            if hi - lo <= 1e-13 * (1.0 + hi):
+        return x
+    lo = 0.0
+    flo = usage_at(v2, fy, lo, sign, P) - 1.0
+    if flo > 0.0:
+        if sign < 0.0:  # not even coasting keeps the axles in their ellipses
+            return 0.0
+        # coasting moves load off the driven rear axle: near the steady cornering limit
+        # only the steady force (a_x = 0) is feasible; the largest one lies above it
+        lo = fmin(resistance(v2, P), xmax)
+        flo = usage_at(v2, fy, lo, sign, P) - 1.0
+        if flo > 0.0:
+            return lo
+    if sign > 0.0:
+        hi = xmax
+        fhi = usage_at(v2, fy, hi, sign, P) - 1.0
+        if fhi <= 0.0:
+            return xmax
+    else:
+        hi = fx_map(v2, fy, 0.0, sign, P) + 1.0
+        fhi = usage_at(v2, fy, hi, sign, P) - 1.0
+        for _ in range(60):
+            if fhi > 0.0:
                 break
-        x = lo
-    return x
+            lo, flo = hi, fhi
+            hi = 2.0 * hi
+            fhi = usage_at(v2, fy, hi, sign, P) - 1.0
+    side = 0
+    for _ in range(100):
+        if hi - lo <= 1e-13 * (1.0 + hi):
+            break
+        if fhi == math.inf:
+            c = 0.5 * (lo + hi)
+        else:
+            c = (lo * fhi - hi * flo) / (fhi - flo)
+            if not lo < c < hi:
+                c = 0.5 * (lo + hi)
+        fc = usage_at(v2, fy, c, sign, P) - 1.0
+        if fc <= 0.0:
+            lo, flo = c, fc
+            if side == -1:
+                fhi *= 0.5
+            side = -1
+        else:
+            hi, fhi = c, fc
+            if side == 1:
+                flo *= 0.5
+            side = 1
+        if fc == 0.0:
+            break
+    return lo
 
 
 def steady_usage(q: float, kappa: float, P: tuple) -> float:
@@ -354,7 +393,7 @@ FORMULAS = ("total_load", "drag_force", "resistance", "axle_loads", "lateral_spl
             "axle_potentials", "drive_front_share", "brake_front_share",
             "longitudinal_split", "axle_usage", "axle_fx_capacity")
 #: the iterative limit solvers (numba and plain Python backends only)
-SOLVERS = ("fx_map", "idle_axle_usage", "fx_limit", "steady_usage", "corner_speed2",
+SOLVERS = ("fx_map", "idle_axle_usage", "usage_at", "fx_limit", "steady_usage", "corner_speed2",
            "corner_speeds", "fx_limits")
 
 
