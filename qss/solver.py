@@ -175,7 +175,7 @@ def solve(vehicle: Vehicle, track: Track, start: str = "flying", ds: float | Non
     if not math.isfinite(lap_time):
         return LapResult("qss", False, "stalled", "the car stops on the lap (speed 0)",
                          math.nan, **common)
-    ch = _channels(vehicle, track, path, v, fd, mr)
+    ch = _channels(vehicle, track, path, v, fd, mr, vtop)
     stats = {"solve_time_s": time.perf_counter() - t_start, "vtop_mps": vtop,
              "start": start if v0 is None else "given",
              "closed": len(path.order) == track.n + 1}
@@ -185,8 +185,14 @@ def solve(vehicle: Vehicle, track: Track, start: str = "flying", ds: float | Non
 
 
 def _channels(veh: Vehicle, track: Track, path: _Path, v_path: np.ndarray, fd: float,
-              mr: float) -> dict[str, np.ndarray]:
-    """Channels along the track from the final speed profile on the path."""
+              mr: float, vtop: float = math.inf) -> dict[str, np.ndarray]:
+    """Channels along the track from the final speed profile on the path.
+
+    Drive is shared by engine and motor in proportion to their full-load forces, except
+    where the car is held at its top speed ``vtop`` (m/s; the motor's speed cap or the
+    rev limit): there, without load-point shifting, the engine alone holds the speed if
+    it can, and the motor idles (as the OCP's split; issue 14).
+    """
     n = track.n
     closed_unrolled = len(path.order) == n + 1
     ds = path.ds
@@ -229,6 +235,11 @@ def _channels(veh: Vehicle, track: Track, path: _Path, v_path: np.ndarray, fd: f
                     where=(fe_max + fm_max) > 0)
     lam = np.minimum(lam, 1.0)
     fe, fm = lam * fe_max, lam * fm_max
+    if math.isfinite(vtop) and not veh.driveline.load_point_shifting:
+        hold = v >= vtop * (1.0 - 1e-9)  # held at the speed cap: the engine first
+        fe_hold = np.minimum(drive, fe_max)
+        fe = np.where(hold, fe_hold, fe)
+        fm = np.where(hold, np.minimum(drive - fe_hold, fm_max), fm)
     brake = np.maximum(-fx, 0.0)
     regen = np.minimum(brake, ph.regen_force_max(v, fd, mr, veh))
     fm = fm - regen

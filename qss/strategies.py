@@ -306,7 +306,7 @@ def _lap_result(su: _Setup, run: _Run, status: str, message: str,
     if not math.isfinite(run.lap_time):
         return LapResult("qss", False, "stalled", "the car stops on the lap (speed 0)",
                          math.nan, **common)
-    ch = _channels(veh, su.track, su.path, run.v, fd, mr)
+    ch = _channels(veh, su.track, su.path, run.v, fd, mr, su.vtop)
     # the motor drive force at each point: the mean of the kernel's force on the two
     # adjacent steps (as the point acceleration is the mean of theirs), so a step that
     # the rule did not boost contributes no motor force
