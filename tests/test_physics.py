@@ -282,14 +282,15 @@ def test_casadi_backend_matches_numpy():
         x = ca.MX.sym("v")
         f = ca.Function("f", [x], [ph.drive_force_max(x, fd, mr, veh, ph.CA),
                                    ph.regen_force_max(x, fd, mr, veh, ph.CA),
-                                   ph.tyre_fx_max(x, 0.05, veh, ph.CA)])
+                                   ph.ellipse_usage(800.0 + 0 * x, 300.0 * x, x, veh, ph.CA)])
         v = np.linspace(0.0, 12.0, 157)
         out = [np.array(o).ravel() for o in f.map(len(v))(v.reshape(1, -1))]
         np.testing.assert_allclose(out[0], ph.drive_force_max(v, fd, mr, veh), rtol=1e-9,
                                    atol=1e-9)
         np.testing.assert_allclose(out[1], ph.regen_force_max(v, fd, mr, veh), rtol=1e-9,
                                    atol=1e-9)
-        np.testing.assert_allclose(out[2], ph.tyre_fx_max(v, 0.05, veh), rtol=1e-12)
+        np.testing.assert_allclose(out[2], ph.ellipse_usage(800.0 + 0 * v, 300.0 * v, v, veh),
+                                   rtol=1e-12)
 
 
 # ------------------------------------------------------------------ top speed and power

@@ -98,6 +98,29 @@ def is_point_mass(veh: Vehicle) -> bool:
             and P[DMUY] == 0.0 and P[AERO_F] == P[LR] / (P[LF] + P[LR]))
 
 
+def without_load_transfer(veh: Vehicle) -> Vehicle:
+    """Return ``veh`` as the point mass: no load transfer, one friction ellipse.
+
+    Sets ``chassis.cog_height`` 0, ``driveline.driven_axle = "all"``, the ideal brake
+    balance, no lateral load transfer, the default aero balance and no tyre load
+    sensitivity; everything else (geometry, powertrain) is kept.
+
+    Parameters
+    ----------
+    veh : Vehicle
+        The car.
+
+    Returns
+    -------
+    Vehicle
+        A validated copy (:func:`is_point_mass` is true for it).
+    """
+    return veh.with_({"chassis.cog_height": 0.0, "driveline.driven_axle": "all",
+                      "chassis.brake_balance": "ideal",
+                      "chassis.lateral_load_transfer": False, "aero.front_share": None,
+                      "tyre.dmu_x_dfz": 0.0, "tyre.dmu_y_dfz": 0.0})
+
+
 # ---------------------------------------------------------------------------------
 # the formulas (scalars; primitives sqrt, fmax, fmin only)
 # ---------------------------------------------------------------------------------
@@ -289,13 +312,13 @@ def fx_limit(v2: float, fy: float, xmax: float, sign: float, P: tuple) -> float:
         flo = usage_at(v2, fy, lo, sign, P) - 1.0
         if flo > 0.0:
             return lo
-    if sign > 0.0:
+    if sign > 0.0 and xmax < math.inf:
         hi = xmax
         fhi = usage_at(v2, fy, hi, sign, P) - 1.0
         if fhi <= 0.0:
             return xmax
-    else:
-        hi = fx_map(v2, fy, 0.0, sign, P) + 1.0
+    else:  # no cap on the force: bracket from the estimate with the loads at x = lo
+        hi = fx_map(v2, fy, lo, sign, P) + 1.0
         fhi = usage_at(v2, fy, hi, sign, P) - 1.0
         for _ in range(60):
             if fhi > 0.0:

@@ -29,9 +29,11 @@ Model
 * Path: ``s_dot = (vx cos(xi) - vy sin(xi)) / (1 - n kappa)``,
   ``n_dot = vx sin(xi) + vy cos(xi)``, ``xi_dot = r - kappa s_dot``. The body lateral
   speed is recovered from the state as ``vy = (n_dot - vx sin(xi)) / cos(xi)``.
-* Normal loads: the total ``Fz(v)`` of :func:`hybridlap.physics.normal_load` split
-  statically, ``Fz_f = Fz lr / L`` and ``Fz_r = Fz lf / L`` (no load transfer, as the
-  paper's own model).
+* Normal loads: the axle model of :mod:`hybridlap.axles` (the QSS's and the OCP's):
+  static share, aero balance and the quasi-steady longitudinal load transfer
+  ``m a_x h / L``, with ``a_x`` the acceleration the commanded tyre forces give (static,
+  ``Fz lr / L`` and ``Fz lf / L``, for the point mass: ``cog_height`` 0). Drive on the
+  driven axle (``driveline.driven_axle``), braking by the brake balance.
 * Tyres: linear in slip angle (cornering stiffness ``cf``, ``cr``), saturated on each
   axle at the friction ellipse: the longitudinal force is first clipped to
   ``mu_x Fz_axle``, then the lateral force to ``mu_y Fz_axle sqrt(1 - (Fx/(mu_x Fz_axle))^2)``.
@@ -64,6 +66,7 @@ from typing import Any
 
 import numpy as np
 
+from . import axles
 from . import physics as ph
 from .errors import InputError
 from .params import Vehicle
@@ -147,6 +150,11 @@ class SingleTrack:
         mr = vehicle.driveline.motor_ratio if motor_ratio is None else float(motor_ratio)
         self.fd, self.mr = fd, mr
         ch = vehicle.chassis
+        for key, unit in (("yaw_inertia", "kg*m^2"), ("cf", "N/rad"), ("cr", "N/rad")):
+            if getattr(ch, key) is None:
+                raise InputError(f"the servo's single-track model needs [chassis] {key} "
+                                 f"({unit}); vehicle {vehicle.name!r} has none",
+                                 where=f"chassis.{key}")
         self.m = vehicle.mass
         self.lf, self.lr, self.iz = ch.lf, ch.lr, ch.yaw_inertia
         self.cf, self.cr = ch.cf, ch.cr
@@ -154,6 +162,8 @@ class SingleTrack:
         self.wf = ch.lr / self.wheelbase  # front share of the normal load
         self.wr = ch.lf / self.wheelbase
         self.mu_x, self.mu_y = vehicle.tyre.mu_x, vehicle.tyre.mu_y
+        self._P = axles.pack(vehicle)
+        self._ax = axles.backend("python")  # the axle model, plain Python scalars
         self.top_speed = ph.top_speed(vehicle, fd, mr)
         self.speed_cap = ph.speed_cap(fd, mr, vehicle)
         vm = 1.5 * self.top_speed + 5.0 if v_max is None else float(v_max)
@@ -315,7 +325,6 @@ class SingleTrack:
         fe_max, ke, fm_max, fr_max, res, fz = self._lookup(vx)
         cxi, sxi = math.cos(xi), math.sin(xi)
         vy = (nd - vx * sxi) / cxi
-        fzf, fzr = fz * self.wf, fz * self.wr
         # powertrain (wheel forces)
         if saturate:
             te_max = fe_max / ke if ke > 0 else 0.0
@@ -332,26 +341,34 @@ class SingleTrack:
                 f_m = max(f_m, -fr_max)
         regen = max(-f_m, 0.0)
         total_brake = fb + regen
-        fb_f = min(fb, self.wf * total_brake) if fb > 0.0 else 0.0
+        # axle loads with the quasi-steady longitudinal load transfer of the force the
+        # tyres are asked for (hybridlap.axles; static for the point mass)
+        fzf, fzr = self.axle_loads(vx, (f_e + f_m - fb - res) / self.m)
+        wbf = self._ax.brake_front_share(fzf, fzr, self._P)
+        wdf = self._ax.drive_front_share(fzf, fzr, self._P)
+        fb_f = min(fb, wbf * total_brake) if fb > 0.0 else 0.0
         fb_r = fb - fb_f
-        fxf = -fb_f
-        fxr = f_e + f_m - fb_r
+        fxf = wdf * (f_e + f_m) - fb_f
+        fxr = (1.0 - wdf) * (f_e + f_m) - fb_r
         # tyres
         af = d - math.atan2(vy + self.lf * r, vx)
         ar = -math.atan2(vy - self.lr * r, vx)
         fyf = self.cf * af
         fyr = self.cr * ar
+        pot = self._ax.axle_potentials
+        pxf, pyf = pot(fzf, fyf, self._P)
+        pxr, pyr = pot(fzr, fyr, self._P)
         if saturate:
-            cxf, cxr = self.mu_x * fzf, self.mu_x * fzr
-            fxf = min(max(fxf, -cxf), cxf)
-            fxr = min(max(fxr, -cxr), cxr)
-            cyf = self.mu_y * fzf * math.sqrt(max(1.0 - (fxf / cxf) ** 2, 0.0))
-            cyr = self.mu_y * fzr * math.sqrt(max(1.0 - (fxr / cxr) ** 2, 0.0))
+            cap = self._ax.axle_fx_capacity
+            fxf = min(max(fxf, -pxf), pxf)
+            fxr = min(max(fxr, -pxr), pxr)
+            cyf = cap(fxf, pyf, pxf)  # lateral force left after the longitudinal
+            cyr = cap(fxr, pyr, pxr)
             fyf = min(max(fyf, -cyf), cyf)
             fyr = min(max(fyr, -cyr), cyr)
         if want_forces:
-            ef = (fxf / (self.mu_x * fzf)) ** 2 + (fyf / (self.mu_y * fzf)) ** 2
-            er = (fxr / (self.mu_x * fzr)) ** 2 + (fyr / (self.mu_y * fzr)) ** 2
+            use = self._ax.axle_usage
+            ef, er = use(fxf, fyf, pxf, pyf), use(fxr, fyr, pxr, pyr)
             return AxleForces(fxf, fxr, fyf, fyr, fzf, fzr, f_e, f_m, fb_f, fb_r, ef, er,
                               af, ar)
         cd, sd = math.cos(d), math.sin(d)
@@ -365,6 +382,22 @@ class SingleTrack:
         return sdot, vxd, nd, ndd, xid, rd
 
     # ------------------------------------------------------------------ helpers
+    def axle_loads(self, vx: float, ax: float) -> tuple[float, float]:
+        """Front and rear normal loads (N) at ``vx`` (m/s) and acceleration ``ax`` (m/s^2).
+
+        :func:`hybridlap.axles.axle_loads`: static share, aero balance and the
+        quasi-steady longitudinal load transfer.
+        """
+        return self._ax.axle_loads(vx * vx, ax, self._P)
+
+    def brake_front_share(self, vx: float, ax: float) -> float:
+        """Front axle's share (-) of the braking at ``vx`` and ``ax`` (the brake balance)."""
+        return self._ax.brake_front_share(*self.axle_loads(vx, ax), self._P)
+
+    def drive_front_share(self, vx: float, ax: float) -> float:
+        """Front axle's share (-) of the drive: 0 for rear drive (the paper's car)."""
+        return self._ax.drive_front_share(*self.axle_loads(vx, ax), self._P)
+
     def lateral_speed(self, x: Any) -> float:
         """Body lateral speed ``vy`` (m/s) from the state."""
         _, vx, _, nd, xi, _ = (float(q) for q in x)
