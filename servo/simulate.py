@@ -303,16 +303,27 @@ class ClosedLoop:
         # lateral demand of each axle from the current slip angles (linear tyre)
         cxi = math.cos(xi)
         vy = (nd - vx * math.sin(xi)) / cxi
-        fe_max, ke, fm_max, fr_max, _, fz = m._lookup(vx)
-        fzf, fzr = fz * m.wf, fz * m.wr
+        fe_max, ke, fm_max, fr_max, res_v, _ = m._lookup(vx)
+        # axle loads and shares of the axle model at the acceleration the demand gives
+        ax_q = (fx_cmd - res_v) / m.m
+        fzf, fzr = m.axle_loads(vx, ax_q)
+        wdf, wbf = m.drive_front_share(vx, ax_q), m.brake_front_share(vx, ax_q)
         af = d - math.atan2(vy + m.lf * r, vx)
         ar = -math.atan2(vy - m.lr * r, vx)
         use = opt.friction_use
         cap_f = axle_capacity(fzf, m.cf * af, m.mu_x, m.mu_y, use)
         cap_r = axle_capacity(fzr, m.cr * ar, m.mu_x, m.mu_y, use)
         # allocation (servo.allocation.allocate, inlined for speed)
-        f_hi = min((fe_max + fm_max) * m.governor(vx), cap_r)
-        f_lo = -min(cap_f / m.wf, cap_r / m.wr)
+        f_hi = (fe_max + fm_max) * m.governor(vx)
+        if wdf > 1e-12:
+            f_hi = min(f_hi, cap_f / wdf)
+        if wdf < 1.0 - 1e-12:
+            f_hi = min(f_hi, cap_r / (1.0 - wdf))
+        f_lo = -math.inf
+        if wbf > 1e-12:
+            f_lo = max(f_lo, -cap_f / wbf)
+        if wbf < 1.0 - 1e-12:
+            f_lo = max(f_lo, -cap_r / (1.0 - wbf))
         limited = 0
         if fx_cmd > f_hi:
             f, limited = f_hi, 1
@@ -334,7 +345,7 @@ class ClosedLoop:
             te = fe / ke if ke > 0 else 0.0
             tm = fm / m.k_motor_drive
         elif f < 0.0:
-            regen = min(fr_max, m.wr * (-f))
+            regen = min(fr_max, (1.0 - wbf) * (-f))
             tm = -regen / m.k_motor_regen
             fb = -f - regen
         # steering command limit: the rack, and (slip limiter) no further than the

@@ -105,7 +105,7 @@ def test_every_formula_is_the_same_in_numba_python_numpy_and_casadi():
     nb, py, npb, cab = (axles.backend(k) for k in ("numba", "python", "numpy", "casadi"))
     a, b, c = ca.SX.sym("a"), ca.SX.sym("b"), ca.SX.sym("c")
     for P in _params_all_options():
-        def chain(bk, v2_, ax_, fy_, fx_):
+        def chain(bk, v2_, ax_, fy_, fx_, P=P):
             fzf, fzr = bk.axle_loads(v2_, ax_, P)
             fyf, fyr = bk.lateral_split(fy_, P)
             fxf, fxr = bk.longitudinal_split(fx_, fzf, fzr, P)

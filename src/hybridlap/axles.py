@@ -298,7 +298,8 @@ def fx_limit(v2: float, fy: float, xmax: float, sign: float, P: tuple) -> float:
     """
     if P[4] == 0.0:  # no load transfer: the loads do not depend on the force
         x = fmin(xmax, fx_map(v2, fy, 0.0, sign, P))
-        if idle_axle_usage(v2, fy, x, sign, P) > 1.0:
+        idle = P[15] > 0.5 if sign > 0.0 else P[16] == 0.0 or P[16] == 1.0
+        if idle and idle_axle_usage(v2, fy, x, sign, P) > 1.0:
             return 0.0
         return x
     lo = 0.0
@@ -375,24 +376,45 @@ def corner_speed2(kappa: float, P: tuple) -> float:
     """Steady cornering limit ``v^2`` (m^2/s^2) on curvature ``kappa`` (1/m); inf if none.
 
     The first ``q`` where :func:`steady_usage` reaches 1: bracketed by doubling from
-    1 m^2/s^2, then bisected to rounding (a numeric root of the exact equation).
+    1 m^2/s^2, then regula falsi (Illinois) to rounding (a numeric root of the exact
+    equation).
     """
     if steady_usage(0.0, kappa, P) > 1.0:
         return 0.0
     lo, hi = 0.0, 1.0
-    while steady_usage(hi, kappa, P) <= 1.0:
-        lo = hi
+    flo = steady_usage(lo, kappa, P) - 1.0
+    fhi = steady_usage(hi, kappa, P) - 1.0
+    while fhi <= 0.0:
+        lo, flo = hi, fhi
         hi = 2.0 * hi
         if hi > 1e7:
             return math.inf
+        fhi = steady_usage(hi, kappa, P) - 1.0
+    side = 0  # Illinois regula falsi, keeping the bracket
     for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        if mid <= lo or mid >= hi:
+        if hi - lo <= 1e-15 * hi:
             break
-        if steady_usage(mid, kappa, P) <= 1.0:
-            lo = mid
+        if fhi == math.inf:
+            c = 0.5 * (lo + hi)
         else:
-            hi = mid
+            c = (lo * fhi - hi * flo) / (fhi - flo)
+            if not lo < c < hi:
+                c = 0.5 * (lo + hi)
+                if not lo < c < hi:
+                    break
+        fc = steady_usage(c, kappa, P) - 1.0
+        if fc <= 0.0:
+            lo, flo = c, fc
+            if side == -1:
+                fhi *= 0.5
+            side = -1
+        else:
+            hi, fhi = c, fc
+            if side == 1:
+                flo *= 0.5
+            side = 1
+        if fc == 0.0:
+            break
     return lo
 
 
@@ -415,6 +437,8 @@ def fx_limits(v2: Any, fy: Any, xmax: Any, sign: float, P: tuple) -> Any:
 FORMULAS = ("total_load", "drag_force", "resistance", "axle_loads", "lateral_split",
             "axle_potentials", "drive_front_share", "brake_front_share",
             "longitudinal_split", "axle_usage", "axle_fx_capacity")
+#: solvers without loops, inlined into their callers by numba
+INLINE_SOLVERS = ("fx_map", "idle_axle_usage", "usage_at", "steady_usage")
 #: the iterative limit solvers (numba and plain Python backends only)
 SOLVERS = ("fx_map", "idle_axle_usage", "usage_at", "fx_limit", "steady_usage", "corner_speed2",
            "corner_speeds", "fx_limits")
@@ -468,7 +492,10 @@ def backend(name: str) -> types.SimpleNamespace:
         if name == "numba":
             from numba import njit
 
-            g = njit(cache=True, error_model="numpy")(g)
+            # the formulas are inlined into their callers (no call overhead, no copy of
+            # the parameter tuple per call); the solvers stay functions
+            opts = {"inline": "always"} if k in FORMULAS + INLINE_SOLVERS else {}
+            g = njit(cache=True, error_model="numpy", **opts)(g)
         out[k] = g
         ns[k] = g
     return types.SimpleNamespace(**out)
