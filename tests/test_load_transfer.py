@@ -380,11 +380,15 @@ def test_zero_width_ocp_equals_qss_on_a_circle(extra):
 def test_zero_width_ocp_agrees_with_qss_on_paper_800m_with_load_transfer():
     from hybridlap import ocp
     veh = _paper(**CORNER_GEARING, **LT)
-    tr = hybridlap.load_track("paper_800m").resample(4.0)
-    q = qss.solve(veh, tr)
-    r = ocp.solve(veh, tr, width=False, ds=None)
-    assert r.success, (r.status, r.message)
-    assert abs(r.lap_time / q.lap_time - 1) < 3e-3  # tests/test_ocp.py's AGREE
+    gap = {}
+    for ds in (4.0, 2.0):
+        tr = hybridlap.load_track("paper_800m").resample(ds)
+        q = qss.solve(veh, tr)
+        r = ocp.solve(veh, tr, width=False, ds=None)
+        assert r.success, (r.status, r.message)
+        gap[ds] = abs(r.lap_time / q.lap_time - 1)
+    # tests/test_ocp.py's AGREE (3e-3, claimed at 1 m) at 2 m, and shrinking with ds
+    assert gap[2.0] < 3e-3 and gap[2.0] < gap[4.0], gap
 
 
 # ------------------------------------------------------------------ item 5

@@ -30,6 +30,7 @@ from conftest import oval
 
 import hybridlap
 from hybridlap import Track, ocp, qss
+from hybridlap.axles import without_load_transfer
 
 AGREE = 3e-3  #: zero-width OCP vs QSS at 1 m (issue 4)
 ALONG_PATH = 5e-3  #: QSS along the OCP path vs the OCP (issue 4)
@@ -40,7 +41,8 @@ BOTH = ("driveline.final_drive", "driveline.motor_ratio")
 # ------------------------------------------------------------------ shared solves
 @functools.cache
 def _veh(**ov: float) -> hybridlap.Vehicle:
-    return hybridlap.load_vehicle("paper", ov or None)
+    """The paper's point mass (the axle model's OCP: tests/test_load_transfer.py)."""
+    return without_load_transfer(hybridlap.load_vehicle("paper", ov or None))
 
 
 @functools.cache

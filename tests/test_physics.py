@@ -10,11 +10,13 @@ from scipy.optimize import brentq
 
 import hybridlap
 from hybridlap import physics as ph
+from hybridlap.axles import without_load_transfer
 from hybridlap.params import RPM, G
 
 
 def _paper(**ov) -> hybridlap.Vehicle:
-    return hybridlap.load_vehicle("paper", ov)
+    """The paper's car as the paper's point mass (the closed forms here are its)."""
+    return without_load_transfer(hybridlap.load_vehicle("paper", ov))
 
 
 def _ellipse_residual(v: float, kappa: float, veh: hybridlap.Vehicle) -> float:
