@@ -126,8 +126,8 @@ def test_missing_file_lists_bundled_names(tmp_path):
 
 # --------------------------------------------------------------------- overrides
 @pytest.mark.parametrize("path, fragment", [
-    ("driveline.fnal_drive", "unknown parameter 'fnal_drive'; expected one of: efficiency, "
-                             "final_drive"),
+    ("driveline.fnal_drive", "unknown parameter 'fnal_drive'; expected one of: driven_axle, "
+                             "efficiency, final_drive"),
     ("engin.rev_limit_rpm", "unknown section 'engin'"),
     ("mass.value", "unknown section 'mass'"),
     ("driveline", "unknown parameter 'driveline'"),
