@@ -345,5 +345,6 @@ def plain_python() -> types.SimpleNamespace:
             f = ns[k].py_func
             ns[k] = types.FunctionType(f.__code__, ns, f.__name__, f.__defaults__,
                                        f.__closure__)
-        _PLAIN = types.SimpleNamespace(**{k: ns[k] for k in names})
+        _PLAIN = types.SimpleNamespace(**{k: ns[k] for k in names},
+                                       _fx_limit=py.fx_limit, _res=py.resistance)
     return _PLAIN

@@ -13,13 +13,15 @@ import hybridlap
 from hybridlap import InputError, LapResult, Track, qss
 from hybridlap import energy as en
 from hybridlap import physics as ph
+from hybridlap.axles import without_load_transfer
 
 #: the study's gearing: the motor is useful on paper_800m (near the QSS optimum)
 GEARING = {"driveline.final_drive": 2.0, "driveline.motor_ratio": 1.0}
 
 
 def _car(**ov) -> hybridlap.Vehicle:
-    return hybridlap.load_vehicle("paper", {**GEARING, **ov})
+    # the paper's point mass (the energy claims here were measured on it; issue 14)
+    return without_load_transfer(hybridlap.load_vehicle("paper", {**GEARING, **ov}))
 
 
 def _without_motor(veh: hybridlap.Vehicle) -> hybridlap.Vehicle:
