@@ -191,16 +191,21 @@ def test_braking_uses_regen_first_and_the_engine_never_brakes(veh, regen):
     a = allocate(m, v, -demand)
     assert a.t_e == 0.0 and a.f_b >= 0.0
     regen_force = -a.t_m * m.k_motor_regen
+    # the rear's share of the braking: the brake balance at the loads of this deceleration
+    # (the paper car's ideal balance, with load transfer: less than the static lf / l)
+    ax = (-demand - m.envelopes(v)["resistance"]) / m.m
+    wr = 1.0 - m.brake_front_share(v, ax)
+    assert wr < m.wr
     if regen:
         assert regen_force == pytest.approx(min(m.envelopes(v)["regen_force_max"],
-                                                m.wr * demand))
+                                                wr * demand))
         assert a.t_m < 0
     else:
         assert a.t_m == 0.0
     assert a.f_b == pytest.approx(demand - regen_force)
     fo = m.forces([0.0, v, 0.0, 0.0, 0.0, 0.0], [a.t_e, a.t_m, a.f_b, 0.0])
     assert fo.fx_f + fo.fx_r == pytest.approx(-demand)
-    assert fo.fx_r / (fo.fx_f + fo.fx_r) == pytest.approx(m.wr)  # load-proportional
+    assert fo.fx_r / (fo.fx_f + fo.fx_r) == pytest.approx(wr)  # load-proportional
     for f in np.linspace(-6000.0, 0.0, 7):
         assert allocate(m, v, float(f)).t_e == 0.0
 
