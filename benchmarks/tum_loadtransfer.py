@@ -106,7 +106,9 @@ def hybridlap_vehicle(cog: float, topology: str) -> hybridlap.Vehicle:
         "aero": {"cd_a": CWA, "cl_a": CZA_F + CZA_R, "air_density": RHO,
                  "front_share": CZA_F / (CZA_F + CZA_R)},
         "tyre": {"radius": 0.3, "mu_x": MU_X, "mu_y": MU_Y, "rolling_resistance": FROLL},
-        "motor": {"peak_torque": 1e5, "peak_power": POWER, "no_load_speed_rpm": 1e7,
+        # no-load speed above the top speed's (about 2,300 rpm at r = 0.3 m), not far above:
+        # the QSS kernel tabulates the envelope up to it on 8,000 steps
+        "motor": {"peak_torque": 1e5, "peak_power": POWER, "no_load_speed_rpm": 5000.0,
                   "rated_voltage": 1.0, "voltage": 1.0, "fade": 1e-6, "efficiency": 1.0},
         "driveline": {"final_drive": 1.0, "motor_ratio": 1.0, "efficiency": ETA,
                       "regen": False, "driven_axle": "rear" if topology == "RWD" else "all"},
