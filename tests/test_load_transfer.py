@@ -77,8 +77,9 @@ def test_point_mass_laps_equal_commit_4119ef1(variant):
 
 def test_is_point_mass():
     assert axles.is_point_mass(hybridlap.load_vehicle("fs_combustion"))
-    assert not axles.is_point_mass(_paper())  # the bundled paper car: rear drive, h 0.3 m
+    assert axles.is_point_mass(_paper())  # the bundled default: the paper's point mass
     assert not axles.is_point_mass(_paper(**LT))
+    assert not axles.is_point_mass(axles.with_load_transfer(_paper(), 0.30))
     pm = axles.without_load_transfer(_paper())
     assert not axles.is_point_mass(pm.with_({"chassis.brake_balance": 0.6}))
 
@@ -195,7 +196,7 @@ def test_bad_chassis_keys_name_file_line_and_key(tmp_path, section, key, value, 
             f"{key} = 0.8\n", "").replace(f"{key} = 0.75\n", "") if key in ("lf", "lr") \
             else f"[chassis]\n{key} = {value}\n"
     else:
-        text = text.replace('driven_axle = "rear"', f"{key} = {value}", 1)
+        text = text.replace('driven_axle = "all"', f"{key} = {value}", 1)
     p = tmp_path / "bad.toml"
     p.write_text(text)
     with pytest.raises(InputError) as ei:

@@ -186,7 +186,9 @@ def test_drive_allocation_respects_envelopes_and_splits_proportionally(model):
 
 @pytest.mark.parametrize("regen", [True, False])
 def test_braking_uses_regen_first_and_the_engine_never_brakes(veh, regen):
-    m = SingleTrack(veh.with_({"driveline.regen": regen}))
+    # with load transfer (h 0.30 m, rear drive): the split follows the loads
+    m = SingleTrack(veh.with_({"driveline.regen": regen, "chassis.cog_height": 0.30,
+                               "driveline.driven_axle": "rear"}))
     v, demand = 5.0, 1500.0
     a = allocate(m, v, -demand)
     assert a.t_e == 0.0 and a.f_b >= 0.0

@@ -121,6 +121,27 @@ def without_load_transfer(veh: Vehicle) -> Vehicle:
                       "tyre.dmu_x_dfz": 0.0, "tyre.dmu_y_dfz": 0.0})
 
 
+def with_load_transfer(veh: Vehicle, cog_height: float, driven_axle: str = "rear") -> Vehicle:
+    """Return ``veh`` with the axle model switched on.
+
+    Parameters
+    ----------
+    veh : Vehicle
+        The car (its ``lf``, ``lr`` and other chassis keys are kept).
+    cog_height : float
+        Centre-of-gravity height (m); the bundled paper car's estimate is 0.30 m
+        (``vehicles/paper.toml``).
+    driven_axle : {"rear", "all"}
+        The driven axle.
+
+    Returns
+    -------
+    Vehicle
+        A validated copy.
+    """
+    return veh.with_({"chassis.cog_height": cog_height, "driveline.driven_axle": driven_axle})
+
+
 # ---------------------------------------------------------------------------------
 # the formulas (scalars; primitives sqrt, fmax, fmin only)
 # ---------------------------------------------------------------------------------
