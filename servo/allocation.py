@@ -116,7 +116,7 @@ def allocate(model: SingleTrack, vx: float, f_x: float, cap_front: float = math.
     fe_max, ke, fm_max, fr_max, res, _ = model._lookup(vx)
     if ax is None:
         ax = (f_x - res) / model.m
-    wdf, wbf = model.drive_front_share(vx, ax), model.brake_front_share(vx, ax)
+    wdf, wbf = 0.0, model.brake_front_share(vx, ax)  # rear drive (the plant's)
     f_hi = (fe_max + fm_max) * model.governor(vx)
     if wdf > 1e-12:
         f_hi = min(f_hi, cap_front / wdf)

@@ -307,7 +307,7 @@ class ClosedLoop:
         # axle loads and shares of the axle model at the acceleration the demand gives
         ax_q = (fx_cmd - res_v) / m.m
         fzf, fzr = m.axle_loads(vx, ax_q)
-        wdf, wbf = m.drive_front_share(vx, ax_q), m.brake_front_share(vx, ax_q)
+        wdf, wbf = 0.0, m.brake_front_share(vx, ax_q)  # rear drive (the plant's)
         af = d - math.atan2(vy + m.lf * r, vx)
         ar = -math.atan2(vy - m.lr * r, vx)
         use = opt.friction_use

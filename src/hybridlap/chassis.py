@@ -32,8 +32,9 @@ Model
 * Normal loads: the axle model of :mod:`hybridlap.axles` (the QSS's and the OCP's):
   static share, aero balance and the quasi-steady longitudinal load transfer
   ``m a_x h / L``, with ``a_x`` the acceleration the commanded tyre forces give (static,
-  ``Fz lr / L`` and ``Fz lf / L``, for the point mass: ``cog_height`` 0). Drive on the
-  driven axle (``driveline.driven_axle``), braking by the brake balance.
+  ``Fz lr / L`` and ``Fz lf / L``, for the point mass: ``cog_height`` 0). Braking by the
+  brake balance. The drive is on the rear axle whatever ``driveline.driven_axle`` says:
+  this is the paper's rear-driven car (all-wheel drive is not modelled here).
 * Tyres: linear in slip angle (cornering stiffness ``cf``, ``cr``), saturated on each
   axle at the friction ellipse: the longitudinal force is first clipped to
   ``mu_x Fz_axle``, then the lateral force to ``mu_y Fz_axle sqrt(1 - (Fx/(mu_x Fz_axle))^2)``.
@@ -345,11 +346,10 @@ class SingleTrack:
         # tyres are asked for (hybridlap.axles; static for the point mass)
         fzf, fzr = self.axle_loads(vx, (f_e + f_m - fb - res) / self.m)
         wbf = self._ax.brake_front_share(fzf, fzr, self._P)
-        wdf = self._ax.drive_front_share(fzf, fzr, self._P)
         fb_f = min(fb, wbf * total_brake) if fb > 0.0 else 0.0
         fb_r = fb - fb_f
-        fxf = wdf * (f_e + f_m) - fb_f
-        fxr = (1.0 - wdf) * (f_e + f_m) - fb_r
+        fxf = -fb_f
+        fxr = f_e + f_m - fb_r  # the single-track car is rear-driven (the paper's)
         # tyres
         af = d - math.atan2(vy + self.lf * r, vx)
         ar = -math.atan2(vy - self.lr * r, vx)
@@ -393,10 +393,6 @@ class SingleTrack:
     def brake_front_share(self, vx: float, ax: float) -> float:
         """Front axle's share (-) of the braking at ``vx`` and ``ax`` (the brake balance)."""
         return self._ax.brake_front_share(*self.axle_loads(vx, ax), self._P)
-
-    def drive_front_share(self, vx: float, ax: float) -> float:
-        """Front axle's share (-) of the drive: 0 for rear drive (the paper's car)."""
-        return self._ax.drive_front_share(*self.axle_loads(vx, ax), self._P)
 
     def lateral_speed(self, x: Any) -> float:
         """Body lateral speed ``vy`` (m/s) from the state."""
