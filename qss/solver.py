@@ -23,7 +23,7 @@ from hybridlap import physics as ph
 from hybridlap.energy import add_energy
 from hybridlap.errors import InputError
 from hybridlap.params import Vehicle
-from hybridlap.result import LapResult
+from hybridlap.result import LapResult, capped_note, capped_share
 from hybridlap.track import Track
 
 from . import kernel
@@ -189,8 +189,14 @@ def solve(vehicle: Vehicle, track: Track, start: str = "flying", ds: float | Non
     stats = {"solve_time_s": time.perf_counter() - t_start, "vtop_mps": vtop,
              "start": start if v0 is None else "given",
              "closed": len(path.order) == track.n + 1}
-    res = LapResult("qss", True, "ok", "QSS lap complete", lap_time, ch, **common,
-                    stats=stats)
+    cap = ph.speed_cap(fd, mr, vehicle)
+    why = ("the motor's speed limit" if math.isfinite(cap) and vtop >= (1 - 1e-3) * cap
+           else "the engine's rev limit or drag")
+    share = capped_share(ch["s"], ch["v"], vtop, track.length)
+    stats["top_speed_share"] = share
+    note = capped_note(share, vtop, why)
+    res = LapResult("qss", True, "ok", "QSS lap complete" + (f"; {note}" if note else ""),
+                    lap_time, ch, **common, stats=stats)
     return add_energy(res, vehicle)  # battery and fuel channels and totals
 
 

@@ -159,3 +159,60 @@ def reference_frame(result: Any) -> Any:
     import pandas as pd
 
     return pd.DataFrame({col: result.channels[ch] for col, ch in REFERENCE_COLUMNS})
+
+
+#: a lap "spends most of its distance at a speed cap" above this share of its distance
+CAPPED_SHARE = 0.5
+#: a point is at the cap within this fraction of the cap speed
+CAPPED_TOL = 1e-3
+
+
+def capped_share(s: np.ndarray, v: np.ndarray, v_cap: float, length: float) -> float:
+    """Return the share of the lap's distance (-) driven at the speed cap ``v_cap``.
+
+    Parameters
+    ----------
+    s : ndarray
+        Distance of each point along the lap (m), increasing.
+    v : ndarray
+        Speed at each point (m/s).
+    v_cap : float
+        The gearing's top speed (m/s): the motor's speed limit, the rev limit or drag.
+    length : float
+        The lap's length (m); the last point's step runs to it.
+
+    Returns
+    -------
+    float
+        In [0, 1]; 0 where ``v_cap`` is not finite.
+    """
+    s, v = np.asarray(s, dtype=float), np.asarray(v, dtype=float)
+    if not (math.isfinite(v_cap) and v_cap > 0 and s.size and length > 0):
+        return 0.0
+    step = np.diff(np.append(s, max(length, float(s[-1]))))
+    at = v >= (1.0 - CAPPED_TOL) * v_cap
+    return float(np.clip(np.sum(step[at]) / length, 0.0, 1.0))
+
+
+def capped_note(share: float, v_cap: float, why: str) -> str:
+    """Return the message a mostly capped lap carries, or ``""`` (see :func:`capped_share`).
+
+    Parameters
+    ----------
+    share : float
+        Share of the distance at the cap (-).
+    v_cap : float
+        The cap (m/s).
+    why : str
+        What sets it (``"the motor's speed limit"``, ``"the engine's rev limit"``).
+
+    Returns
+    -------
+    str
+        ``""`` unless ``share`` is over :data:`CAPPED_SHARE`.
+    """
+    if not share > CAPPED_SHARE:
+        return ""
+    return (f"held at its top speed {v_cap:.2f} m/s ({why}) for {100 * share:.0f} % of "
+            "the distance: this gearing is too short for the circuit (a longer final "
+            "drive or motor reduction, e.g. from 'hybridlap gear-opt', is faster)")
