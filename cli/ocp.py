@@ -22,7 +22,8 @@ energy (kJ, negative: the lap must charge the battery), ``--charge-sustaining`` 
 
 Exit status: 0 on success; 1 if the solver did not find a lap (the JSON is still printed,
 with ``success`` false and the status); 2 for bad input, with one line
-``hybridlap: error: ...`` on stderr.
+``hybridlap: error: ...`` on stderr; 130 on Ctrl-C (SIGINT), which ends the solve at once
+(no recovery, no lap, nothing written).
 """
 
 from __future__ import annotations
@@ -128,7 +129,8 @@ def build_parser() -> argparse.ArgumentParser:
     mesh.add_argument("--n", type=_count, default=None, metavar="N",
                       help="mesh points (the track is resampled to N points)")
     mesh.add_argument("--ds", type=positive_number, default=None, metavar="M",
-                      help="mesh spacing (m, default 1)")
+                      help="mesh spacing (m, default 1): the track is loaded at this "
+                           "spacing as 'hybridlap qss --ds' loads it")
     p.add_argument("--start", choices=("flying", "standing"), default=None,
                    help="flying lap (periodic; default on closed tracks) or standing "
                         "start (default on open ones; a closed circuit is then cut open "
@@ -149,11 +151,25 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _mesh(track: Any, n: int | None, ds: float | None) -> Any:
-    """Resample ``track`` as ``ocp.solve`` would for ``n`` points or spacing ``ds``."""
+#: mesh spacing (m) without ``--n`` or ``--ds``
+DEFAULT_DS = 1.0
+
+
+def _mesh(name: str, n: int | None, ds: float | None) -> Any:
+    """Load the track ``name`` on the OCP's mesh: ``n`` points, or spacing ``ds``.
+
+    With a spacing (``--ds``, default :data:`DEFAULT_DS`) the track is loaded as
+    ``hybridlap qss --ds`` loads it (``load_track(name, ds=ds)``: a segment list sampled
+    segment by segment, each corner whole), so the OCP's mesh and its comparison QSS lap
+    are the ones ``hybridlap qss`` gives with the same arguments. ``--n`` resamples the
+    track as loaded by default to exactly ``n`` points.
+    """
+    from hybridlap import load_track
+
     if n is not None:
+        track = load_track(name)
         return track.resample(track.length / (n if track.closed else n - 1))
-    return track.resample(1.0 if ds is None else ds)
+    return load_track(name, ds=DEFAULT_DS if ds is None else ds)
 
 
 def open_lap(track: Any) -> Any:
@@ -311,14 +327,14 @@ def run(args: argparse.Namespace) -> int:
     from hybridlap.ocp.solver import solve
     from hybridlap.ocp.transcription import Radau, Trapezoidal
 
-    from hybridlap import load_track, load_vehicle, qss
+    from hybridlap import load_vehicle, qss
 
     free = parse_free(args.free)
     if args.degree is not None and args.transcription != "radau":
         raise InputError("--degree applies to --transcription radau only", "--degree")
     method = Radau(args.degree or 3) if args.transcription == "radau" else Trapezoidal()
     veh = load_vehicle(args.vehicle, overrides=parse_sets(args.set))
-    track = _mesh(load_track(args.track), args.n, args.ds)
+    track = _mesh(args.track, args.n, args.ds)
     start = args.start or ("flying" if track.closed else "standing")
     if args.v0 is not None and start == "flying":
         raise InputError("--v0 applies to a standing start (a flying lap is periodic)",
@@ -342,7 +358,7 @@ def run(args: argparse.Namespace) -> int:
     written: list[Path] = []
     if args.out is not None:
         qres = None
-        if result.success:
+        if result.success:  # the comparison lap (stats["qss_lap_time_s"]), with channels
             at = veh.with_({"driveline.final_drive": result.params["final_drive"],
                             "driveline.motor_ratio": result.params["motor_ratio"]})
             qres = qss.solve(at, track, start=start, v0=args.v0 or None)

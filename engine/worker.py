@@ -244,7 +244,7 @@ def _ocp_kwargs(opts: dict[str, Any]) -> dict[str, Any]:
 
     kw = dict(opts)
     if isinstance(kw.get("options"), dict):
-        kw["options"] = ocp.SolverOptions(**kw["options"])
+        kw["options"] = ocp.SolverOptions.from_dict(kw["options"], "[ocp] options")
     if isinstance(kw.get("free"), list):
         kw["free"] = tuple(kw["free"])
     if isinstance(kw.get("bounds"), dict):
@@ -261,6 +261,6 @@ def _solve_ocp(vehicle: Any, track: Any, opts: dict[str, Any]) -> Any:
 
 def ocp_cache_size() -> int:
     """Return the number of OCP problems built (and kept) in this worker."""
-    from hybridlap.ocp import solver as ocp_solver
+    from hybridlap import ocp
 
-    return len(ocp_solver._CACHE)
+    return len(ocp.PROBLEMS)

@@ -8,9 +8,13 @@ equal bounds fix them, distinct bounds free them.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import signal
+import threading
 import time
-from dataclasses import dataclass, field
+from collections.abc import Iterator
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import casadi as ca
@@ -18,6 +22,7 @@ import numpy as np
 
 from hybridlap import physics as ph
 from hybridlap.energy import add_energy
+from hybridlap.errors import InputError
 from hybridlap.params import G, Vehicle
 from hybridlap.result import LapResult
 from hybridlap.track import Track
@@ -31,36 +36,40 @@ V_SCALE = 20.0  #: m/s, speed scale (order one for 5-40 m/s)
 RATIO_SCALE = (5.0, 3.0)  #: scales of final drive and motor reduction (-)
 
 
-@dataclass
+#: allowed values of the string options of :class:`SolverOptions`
+CHOICES: dict[str, tuple[str, ...]] = {
+    "mu_strategy": ("adaptive", "monotone"),
+    "mu_globalization": ("obj-constr-filter", "kkt-error", "never-monotone-mode"),
+    "linear_solver": ("mumps", "spral"),
+    "stages": ("joint", "two_stage"),
+}
+
+
+@dataclass(frozen=True)
 class SolverOptions:
-    """Ipopt options (quiet by default; ``verbose`` prints Ipopt's log).
+    """Ipopt options and the solve strategy (quiet by default; ``verbose`` prints Ipopt's log).
+
+    Every field is checked when the options are made: an unknown name (through
+    :meth:`from_dict`, or ``SolverOptions(**d)``), a value of the wrong type or range, or an
+    ``extra`` key that is not an Ipopt option is an :class:`~hybridlap.errors.InputError`
+    (a ``TypeError`` for an unknown keyword argument) naming the key.
 
     ``smoothing`` weighs a penalty on control changes between mesh nodes, relative to the
     lap time; it suppresses the odd-even chatter trapezoidal collocation allows.
     ``mu_max`` caps the adaptive barrier parameter: from a QSS warm start an uncapped one
-    can climb to 1 and drift to a crawling lap that never converges (seen at final drive
-    3.5, motor reduction 3 on ``paper_800m``). ``expand`` turns the NLP into SX
-    (the engine B-spline stays one call node): about 4x faster Ipopt iterations.
-    ``simple_bounds`` hands bounds on single variables (throttle, brake force, track
-    edges, heading, ratios) to Ipopt as variable bounds (CasADi's
-    ``detect_simple_bounds``) instead of general constraints with slacks. It is an
-    option, not the default: on ``paper_800m`` at 1 m (FD 1.951 / MR 1, from QSS) it took
-    87 Ipopt iterations in 5.8 s against 115 in 10.9 s, the same lap; but over the
-    reliability benchmark's 16 cases it saved only 10 % of the CPU time, one joint solve
-    (``paul_ricard_logged``, paper car) ended 49 ms slower, and with the energy block
-    Ipopt moved the warm start off its bounds (laps up to 31 ms slower at the same time).
-    ``mumps_pivot_order`` is MUMPS's fill-reducing ordering and ``mu_globalization``
-    Ipopt's ``adaptive_mu_globalization``; ``None`` picks per problem:
-
-    * without the energy block, MUMPS's automatic choice (7) and Ipopt's default. AMD (0)
-      made each iteration faster (1.7 s instead of 2.7 s for the same 33 iterations on
-      ``paper_800m`` at 1 m) but ended more solves at Ipopt's acceptable level (in
-      ``studies.gear_opt``, 4 of its OCP solves against 2, one of them a joint optimum
-      4e-6 slower than a lap it must not exceed);
-    * with it (:mod:`ocp.budget`), AMD and ``"never-monotone-mode"``: over six budgets on
-      ``paper_800m`` with width (FD 1.951 / MR 1, 1 m, from the lap without budget) 663
-      Ipopt iterations and 78 s, against 1,041 iterations for five of them with the
-      defaults, where the switch to monotone mode crawled at a barrier of 1e-10.
+    can climb to 1 and drift to a crawling lap that never converges. ``expand`` turns the
+    NLP into SX (the engine B-spline stays one call node): faster Ipopt iterations.
+    ``simple_bounds`` hands bounds on single variables to Ipopt as variable bounds
+    (CasADi's ``detect_simple_bounds``) instead of general constraints (an option, not
+    the default: docs/ocp_speed.md). ``mumps_pivot_order`` is MUMPS's fill-reducing
+    ordering and ``mu_globalization`` Ipopt's ``adaptive_mu_globalization``; ``None``
+    picks per problem (without the energy block MUMPS's automatic choice and Ipopt's
+    default; with it AMD and ``"never-monotone-mode"``). ``linear_solver`` is Ipopt's
+    (``"mumps"``; ``"spral"`` ships in the same wheel). ``stages`` is the strategy with free
+    ratios: ``"joint"`` solves the ratios with the lap in one Ipopt run, started from
+    the refined QSS optimum of the ratios, and falls back to ``"two_stage"`` (a lap at
+    fixed ratios first, then the joint solve from it) if that run fails or is slower than
+    the QSS check allows. ``extra`` passes further Ipopt options by name.
     """
 
     max_iter: int = 3000
@@ -73,13 +82,90 @@ class SolverOptions:
     mumps_pivot_order: int | None = None
     mu_globalization: str | None = None
     simple_bounds: bool = False
+    linear_solver: str = "mumps"
+    stages: str = "two_stage"
     verbose: bool = False
     extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        def bad(name: str, expected: str) -> InputError:
+            return InputError(f"solver option {name} = {getattr(self, name)!r}: expected "
+                              f"{expected}", "SolverOptions", name)
+
+        if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, int) \
+                or self.max_iter < 1:
+            raise bad("max_iter", "a whole number >= 1")
+        for name in ("tol", "acceptable_tol", "mu_max"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not (
+                    math.isfinite(v) and v > 0):
+                raise bad(name, "a number > 0")
+        if isinstance(self.smoothing, bool) or not isinstance(self.smoothing, int | float) \
+                or not (math.isfinite(self.smoothing) and self.smoothing >= 0):
+            raise bad("smoothing", "a number >= 0")
+        for name in ("expand", "simple_bounds", "verbose"):
+            if not isinstance(getattr(self, name), bool):
+                raise bad(name, "true or false")
+        if self.mumps_pivot_order is not None and (
+                isinstance(self.mumps_pivot_order, bool)
+                or self.mumps_pivot_order not in range(8)):
+            raise bad("mumps_pivot_order", "none or a whole number 0..7")
+        for name, allowed in CHOICES.items():
+            v = getattr(self, name)
+            if v is None and name == "mu_globalization":
+                continue
+            if v not in allowed:
+                raise bad(name, "one of " + ", ".join(allowed))
+        if not isinstance(self.extra, dict) or not all(isinstance(k, str)
+                                                       for k in self.extra):
+            raise bad("extra", "a table of Ipopt options by name")
+        if self.extra:
+            _check_ipopt_options(self.extra)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], source: str = "options") -> SolverOptions:
+        """Return options from a dict (a job file's ``[ocp.options]``), checking its keys.
+
+        Parameters
+        ----------
+        data : dict
+            Field names and values.
+        source : str
+            Where the dict came from, for the error message.
+
+        Raises
+        ------
+        InputError
+            For a key that is not a field (naming it and the valid keys) or a bad value.
+        """
+        names = [f.name for f in fields(cls)]
+        for k in data:
+            if k not in names:
+                raise InputError(f"unknown solver option {k!r}; expected one of "
+                                 f"{', '.join(names)}", source, k)
+        return cls(**data)
+
+    def build_key(self) -> tuple:
+        """Return what a built problem depends on: every field but ``stages``, in order.
+
+        Used in :class:`ocp.cache.ProblemKey`; ``extra`` enters as its sorted items.
+        """
+        out = []
+        for f in fields(self):
+            if f.name == "stages":
+                continue
+            v = getattr(self, f.name)
+            out.append((f.name, tuple(sorted((k, repr(x)) for k, x in v.items()))
+                        if isinstance(v, dict) else v))
+        return tuple(out)
 
     def casadi(self, energy: bool = False) -> dict[str, Any]:
         """Return the options dict for ``opti.solver("ipopt", ...)``.
 
-        ``energy``: for the problem with the energy block (the defaults above).
+        Parameters
+        ----------
+        energy : bool
+            For the problem with the energy block (the defaults above).
         """
         order = self.mumps_pivot_order
         if order is None:
@@ -93,17 +179,41 @@ class SolverOptions:
             "ipopt.acceptable_tol": self.acceptable_tol,
             "ipopt.mu_strategy": self.mu_strategy,
             "ipopt.mu_max": self.mu_max,
-            "ipopt.mumps_pivot_order": int(order),
+            "ipopt.linear_solver": self.linear_solver,
             "ipopt.print_level": 5 if self.verbose else 0,
             "ipopt.sb": "yes",
             "print_time": bool(self.verbose),
             "expand": bool(self.expand),
             "detect_simple_bounds": bool(self.simple_bounds),
         }
+        if self.linear_solver == "mumps":
+            opts["ipopt.mumps_pivot_order"] = int(order)
         if glob is not None:
             opts["ipopt.adaptive_mu_globalization"] = glob
         opts.update({k if "." in k else f"ipopt.{k}": v for k, v in self.extra.items()})
         return opts
+
+
+_IPOPT_CHECKED: set[tuple] = set()
+
+
+def _check_ipopt_options(extra: dict[str, Any]) -> None:
+    """Raise InputError for an ``extra`` key Ipopt (through CasADi) does not know."""
+    key = tuple(sorted((k, repr(v)) for k, v in extra.items()))
+    if key in _IPOPT_CHECKED:
+        return
+    x = ca.SX.sym("x")
+    for k, v in extra.items():
+        name = k if "." in k else f"ipopt.{k}"
+        try:
+            ca.nlpsol("check", "ipopt", {"x": x, "f": x * x},
+                      {name: v, "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes"})
+        except RuntimeError as exc:
+            why = str(exc).strip().splitlines()[-1].split(": ", 1)[-1]
+            raise InputError(f"solver option extra.{k} = {v!r}: {why} (expected an Ipopt "
+                             "option by name, of its type)", "SolverOptions",
+                             f"extra.{k}") from None
+    _IPOPT_CHECKED.add(key)
 
 
 class OCPProblem:
@@ -294,40 +404,42 @@ class OCPProblem:
             if blk.P_rho is None or not res.success or not leak > LPS_TOL_J:
                 break
             if rho >= RHO_MAX:
-                res.success = False
-                res.status = "lps_leak"
-                res.message = (f"the engine still charges the battery through the motor "
-                               f"({leak:.1f} J per lap, tolerance {LPS_TOL_J:g} J) at the "
-                               f"largest penalty weight ({RHO_MAX:g}); the lap time is not "
-                               "valid")
-                res.stats["lps_spurious_lap_time_s"] = res.lap_time
-                res.lap_time = math.nan
+                res = res.replace(
+                    success=False, status="lps_leak",
+                    message=(f"the engine still charges the battery through the motor "
+                             f"({leak:.1f} J per lap, tolerance {LPS_TOL_J:g} J) at the "
+                             f"largest penalty weight ({RHO_MAX:g}); the lap time is not "
+                             "valid"), stats={"lps_spurious_lap_time_s": res.lap_time})
                 break
             # the penalty was not exact at this weight: ten times more, from this lap
             rho *= 10.0
             guess = res
             xg, ug = start_from(guess)
-        res.stats["lps_rho"] = rho if blk.P_rho is not None else math.nan
-        res.stats["iterations"] = iters
-        res.stats["solve_time_s"] = time.perf_counter() - t0
-        return res
+        return res.replace(stats={"lps_rho": rho if blk.P_rho is not None else math.nan,
+                                  "iterations": iters,
+                                  "solve_time_s": time.perf_counter() - t0})
 
     def _solve_once(self, tr: Track, t0: float) -> LapResult:
         """One Ipopt call from the values set; the result with its stats."""
         veh = self.vehicle
         o = self.opti
         try:
-            sol = o.solve()
+            with _sigint_guard() as interrupted:
+                sol = o.solve()
             stats = sol.stats()
             getv = sol.value
             ok = True
         except RuntimeError as exc:
+            if interrupted:  # Ctrl-C: CasADi turns it into a failed solve; stop here
+                raise KeyboardInterrupt from None
             try:
                 stats = o.stats()
             except RuntimeError:  # failed before Ipopt started
                 stats = {"return_status": f"solver_error: {str(exc).splitlines()[-1]}"}
             getv = o.debug.value
             ok = False
+        if interrupted:
+            raise KeyboardInterrupt
         status = str(stats.get("return_status", "unknown"))
         success = ok and bool(stats.get("success", False))
         iters = int(stats.get("iter_count", -1))
@@ -353,13 +465,13 @@ class OCPProblem:
             success = False
         msg = "optimal lap found" if success else (
             f"Ipopt did not converge: {status}; the lap time is not valid")
+        res_stats["closed"] = self.closed
         res = LapResult("ocp", success, status, msg, lap if success else math.nan, ch,
                         params, res_stats, track_name=tr.name, vehicle_name=veh.name)
-        res.stats["closed"] = self.closed
-        add_energy(res, veh)  # battery and fuel channels and totals
+        res = add_energy(res, veh)  # battery and fuel channels and totals (made here)
         if self.energy is not None and res.success:
-            res.stats.update(self.energy.stats(getv))
-            res.stats["lps_energy_j"] = lps_energy(res, self.closed)
+            res = res.replace(stats={**self.energy.stats(getv),
+                                     "lps_energy_j": lps_energy(res, self.closed)})
         return res
 
     def _extract(self, getv: Any, tr: Track) -> tuple[dict, dict, float]:
@@ -394,6 +506,48 @@ class OCPProblem:
         ch["motor_share"] = np.divide(np.maximum(fm, 0.0), tot, out=np.zeros_like(fe),
                                       where=tot > 1e-9)
         return ch, {"final_drive": fd, "motor_ratio": mr}, lap
+
+
+class _Interrupted:
+    """Truth value of "SIGINT arrived during the guarded block"."""
+
+    def __init__(self) -> None:
+        self.flag = False
+
+    def __bool__(self) -> bool:
+        return self.flag
+
+
+@contextlib.contextmanager
+def _sigint_guard() -> Iterator[_Interrupted]:
+    """Note a SIGINT during an Ipopt call (which CasADi reports as a failed solve).
+
+    The previous handler still runs (Python's default raises ``KeyboardInterrupt``, which
+    CasADi's interrupt check catches to stop Ipopt); the flag lets the caller raise it
+    again instead of taking the stop for a failure. Outside the main thread, or where
+    SIGINT is ignored (batch workers), nothing is changed.
+    """
+    flag = _Interrupted()
+    if threading.current_thread() is not threading.main_thread():
+        yield flag
+        return
+    prev = signal.getsignal(signal.SIGINT)
+    if prev in (signal.SIG_IGN, None):
+        yield flag
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        flag.flag = True
+        if callable(prev):
+            prev(signum, frame)
+        else:  # SIG_DFL
+            raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, handler)
+    try:
+        yield flag
+    finally:
+        signal.signal(signal.SIGINT, prev)
 
 
 def _resample_to(track: Track, m: int) -> Track:

@@ -1,12 +1,11 @@
-"""``ocp.solve``: the minimum-lap-time OCP with QSS warm start and documented recovery.
+"""``ocp.solve``: the minimum-lap-time OCP, the thin public call.
 
-Recovery when Ipopt fails (each attempt is recorded in ``stats["attempts"]``):
-
-1. the same start with ``mu_strategy = "monotone"``;
-2. a fresh QSS start at the vehicle's own gearing (if the first start was elsewhere);
-3. mesh continuation: solve on half the mesh, and start the full mesh from that.
-
-A result that did not converge has ``success=False`` and a NaN ``lap_time``.
+The call checks its arguments, meshes the track and screens energy budgets; the problem
+is built (and kept) by :class:`~ocp.cache.ProblemCache`; the start, the stages and the
+recovery chain are :class:`~ocp.strategy.Strategy`'s (each Ipopt run is recorded in
+``stats["attempts"]``). A result that did not converge has ``success=False`` and a NaN
+``lap_time``; a Ctrl-C (SIGINT) during a solve raises ``KeyboardInterrupt`` at once,
+without recovery.
 
 Energy budgets (``battery_budget``, ``charge_sustaining``, ``fuel_budget``; :mod:`ocp.budget`)
 that no lap can meet come back the same way, with status ``"budget_infeasible"``: found up
@@ -19,20 +18,20 @@ that the budget may be the cause.
 from __future__ import annotations
 
 import math
-from collections import OrderedDict
 from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
 from hybridlap import energy as en
-from hybridlap import qss
 from hybridlap.errors import InputError
 from hybridlap.params import Vehicle
 from hybridlap.result import LapResult
 from hybridlap.track import Track
 
+from .cache import PROBLEMS, ProblemCache, structure
 from .problem import RATIO_PATHS, OCPProblem, SolverOptions
+from .strategy import Request, Strategy
 from .transcription import Transcription, make_transcription
 
 #: default bounds of free ratios: the paper's sweep ranges
@@ -41,41 +40,40 @@ DEFAULT_BOUNDS = {"driveline.final_drive": (1.0, 30.0), "driveline.motor_ratio":
 #: (finer gaps are discretisation: about 0.2 % at a 4 m mesh on paper_800m)
 SLOWER_THAN_QSS = 1e-2
 
-_CACHE: OrderedDict[tuple, OCPProblem] = OrderedDict()
-_CACHE_SIZE = 8
 
 
 def get_problem(vehicle: Vehicle, n_points: int, closed: bool,
                 transcription: str | Transcription = "trapezoidal",
-                options: SolverOptions | None = None, energy: bool = False) -> OCPProblem:
+                options: SolverOptions | None = None, energy: bool = False,
+                cache: ProblemCache | None = None) -> OCPProblem:
     """Return a built problem, reusing one built before for the same structure.
 
     The structure is everything but the final drive and motor reduction, which every
-    solve sets as parameters (the problem's scaling does not depend on them), so a ratio
-    sweep builds one problem. ``energy`` selects the problem with the battery and fuel
-    block (a different NLP).
+    solve sets as parameters (:class:`ocp.cache.ProblemKey`), so a ratio sweep builds one
+    problem. ``energy`` selects the problem with the battery and fuel block.
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+        The car.
+    n_points : int
+        Mesh nodes.
+    closed : bool
+        Periodic lap or open lap.
+    transcription : str or Transcription
+        As :func:`~ocp.transcription.make_transcription`.
+    options : SolverOptions, optional
+        Solver options.
+    energy : bool
+        With the energy block.
+    cache : ProblemCache, optional
+        Default: the process's :data:`ocp.cache.PROBLEMS`.
     """
-    tr = make_transcription(transcription)
-    opts = options or SolverOptions()
-    canon = _structure(vehicle)
-    key = (canon, n_points, closed, repr(tr), repr(opts), bool(energy))
-    prob = _CACHE.get(key)
-    if prob is None:
-        prob = OCPProblem(canon, n_points, closed, tr, opts, energy=bool(energy))
-        _CACHE[key] = prob
-        while len(_CACHE) > _CACHE_SIZE:
-            _CACHE.popitem(last=False)
-    else:
-        _CACHE.move_to_end(key)
-    return prob
+    return (PROBLEMS if cache is None else cache).get(vehicle, n_points, closed,
+                                                      transcription, options, energy)
 
 
-def _structure(vehicle: Vehicle) -> Vehicle:
-    """Return the vehicle with its ratios set to 1: what a built problem depends on."""
-    over = {"driveline.final_drive": 1.0}
-    if vehicle.motor is not None:
-        over["driveline.motor_ratio"] = 1.0
-    return vehicle.with_(over)
+_structure = structure  # the name used before the cache module
 
 
 def _fail(status: str, message: str, vehicle: Vehicle, track: Track,
@@ -190,24 +188,6 @@ def budget_screen(vehicle: Vehicle, battery_budget: float | None, charge_sustain
     return None
 
 
-def _coarse_grid_start(vehicle: Vehicle, track: Track, free: tuple[str, ...],
-                       bounds: dict[str, tuple[float, float]], start: str) -> tuple[float, float,
-                                                                                     float]:
-    """Best point of a coarse QSS grid over the free ratios (DESIGN.md local-minimum trap)."""
-    fd0, mr0 = vehicle.driveline.final_drive, vehicle.driveline.motor_ratio
-    lo_fd, hi_fd = bounds["driveline.final_drive"]
-    lo_mr, hi_mr = bounds["driveline.motor_ratio"]
-    fds = np.geomspace(lo_fd, hi_fd, 25) if "driveline.final_drive" in free else np.array([fd0])
-    has_motor = vehicle.motor is not None
-    mrs = np.geomspace(lo_mr, hi_mr, 15) if ("driveline.motor_ratio" in free and has_motor) \
-        else np.array([mr0])
-    T = qss.sweep(vehicle, track, fds, mrs, start=start)
-    if not np.any(np.isfinite(T)):
-        return math.nan, fd0, mr0
-    i, j = np.unravel_index(np.nanargmin(T), T.shape)
-    return float(T[i, j]), float(fds[i]), float(mrs[j])
-
-
 def solve(vehicle: Vehicle, track: Track, free: tuple[str, ...] | list[str] = (),
           transcription: str | Transcription = "trapezoidal",
           warm_start: LapResult | None = None, width: bool = True, n: int | None = None,
@@ -267,6 +247,45 @@ def solve(vehicle: Vehicle, track: Track, free: tuple[str, ...] | list[str] = ()
         same ratios) and the energy totals (:data:`hybridlap.energy.TOTALS`). A budget
         no lap can meet: ``success`` False, status ``"budget_infeasible"``, NaN lap time.
     """
+    req = _request(vehicle, track, free, transcription, width, n, ds, bounds, start, v0,
+                   options, verbose, recover, battery_budget, charge_sustaining, fuel_budget)
+    if isinstance(req, LapResult):
+        return req
+    attempts: list[dict[str, Any]] = []
+    start_label = "qss_start" if warm_start is None else "given_start"
+    if req.energy and warm_start is None:
+        # the lap without a budget first (its racing line and gearing): from there the
+        # budgeted solve took 103 Ipopt iterations at 115 kJ on paper_800m with width,
+        # against 466 from the QSS start, and found the faster lap
+        base = solve(vehicle, req.track, free, req.transcription, width=True, ds=None,
+                     bounds=bounds, start=start, v0=v0, options=req.options,
+                     recover=recover)
+        attempts.extend({**a, "strategy": f"no_budget:{a['strategy']}"}
+                        for a in base.stats.get("attempts", []))
+        if base.success:
+            warm_start = base
+            start_label = "budget_from_no_budget"
+    strat = Strategy(req, PROBLEMS)
+    guess, label, t_qss = strat.start(warm_start)
+    if guess is None:
+        if label == "infeasible_bounds":
+            return _fail(label, "no ratio within the bounds gives a feasible QSS lap (the "
+                         "car cannot move or finish)", vehicle, req.track)
+        return _fail("infeasible_start", f"QSS warm start failed: "
+                     f"{label.split(': ', 1)[-1]}", vehicle, req.track)
+    if label != "qss_start":
+        label = start_label
+    strat.attempts = attempts
+    res = strat.run(guess, label, t_qss)
+    return _finish(req, res, strat, width)
+
+
+def _request(vehicle: Vehicle, track: Track, free: Any, transcription: Any, width: bool,
+             n: int | None, ds: float | None, bounds: Any, start: str, v0: float | None,
+             options: SolverOptions | None, verbose: bool, recover: bool,
+             battery_budget: float | None, charge_sustaining: bool,
+             fuel_budget: float | None) -> Request | LapResult:
+    """Check the arguments of :func:`solve` and mesh the track (or return the failure)."""
     free = tuple(free)
     energy = _check_budgets(vehicle, battery_budget, charge_sustaining, fuel_budget)
     budgets = {"battery_budget": battery_budget, "charge_sustaining": bool(charge_sustaining),
@@ -294,6 +313,9 @@ def solve(vehicle: Vehicle, track: Track, free: tuple[str, ...] | list[str] = ()
                          track.source or track.name, "start")
     if options is None:
         options = SolverOptions(verbose=verbose)
+    elif not isinstance(options, SolverOptions):
+        raise InputError(f"options must be a SolverOptions, got {type(options).__name__} "
+                         "(SolverOptions.from_dict reads a dict)", where="options")
     if start == "standing" and options.tol > 1e-10:
         # at a standing start the launch node's controls can stop at a spurious stationary
         # point under the default tolerance (engine off at v = 0); a tighter one avoids it
@@ -313,7 +335,6 @@ def solve(vehicle: Vehicle, track: Track, free: tuple[str, ...] | list[str] = ()
                      f"the car ({vehicle.width:.2f} m wide) is wider than the track "
                      f"({track.w_left[i] + track.w_right[i]:.2f} m at s = {track.s[i]:.1f} m)",
                      vehicle, track)
-    qstart = "flying" if track.closed else "standing"
     if energy:
         fixed = None if free else (vehicle.driveline.final_drive,
                                    vehicle.driveline.motor_ratio)
@@ -322,106 +343,49 @@ def solve(vehicle: Vehicle, track: Track, free: tuple[str, ...] | list[str] = ()
         if why is not None:
             return _fail(INFEASIBLE, why, vehicle, track, **_budget_stats(budgets),
                          screened=True)
-    attempts: list[dict[str, Any]] = []
-    start_label = "qss_start" if warm_start is None else "given_start"
-    if energy and warm_start is None:
-        # the lap without a budget first (its racing line and gearing): from there the
-        # budgeted solve took 103 Ipopt iterations at 115 kJ on paper_800m with width,
-        # against 466 from the QSS start, and found the faster lap (38.963 against 39.012 s)
-        base = solve(vehicle, track, free, transcription, width=True, ds=None, bounds=bounds,
-                     start=start, v0=v0, options=options, recover=recover)
-        attempts.extend({**a, "strategy": f"no_budget:{a['strategy']}"}
-                        for a in base.stats.get("attempts", []))
-        if base.success:
-            warm_start = base
-            start_label = "budget_from_no_budget"
-    # ---- warm start
-    if warm_start is None:
-        if free:
-            t_best, fd_g, mr_g = _coarse_grid_start(vehicle, track, free, bnd, qstart)
-            if not math.isfinite(t_best):
-                return _fail("infeasible_bounds", "no ratio within the bounds gives a "
-                             "feasible QSS lap (the car cannot move or finish)", vehicle, track)
-            guess_veh = vehicle.with_({"driveline.final_drive": fd_g,
-                                       "driveline.motor_ratio": mr_g})
-        else:
-            guess_veh = vehicle
-        warm_start = qss.solve(guess_veh, track, start=qstart, v0=v0 if v0 else None)
-        if not warm_start.success:
-            return _fail("infeasible_start", f"QSS warm start failed: {warm_start.message}",
-                         vehicle, track)
-    fd_arg: Any = bnd["driveline.final_drive"] if "driveline.final_drive" in free \
-        else vehicle.driveline.final_drive
-    mr_arg: Any = bnd["driveline.motor_ratio"] if "driveline.motor_ratio" in free \
-        else vehicle.driveline.motor_ratio
-    v_start = 0.0 if v0 is None else float(v0)
-    prob = get_problem(vehicle, track.n, track.closed, transcription, options, energy)
-    kw = dict(battery_budget=battery_budget, charge_sustaining=charge_sustaining,
-              fuel_budget=fuel_budget) if energy else {}
-    stage1 = None
-    if free and not energy:
-        # two stages: the lap at the start's ratios, then the ratios released from it; the
-        # converged lap is a far better start than QSS, and the joint solve can only be
-        # kept if it is no slower than it (the local-minimum trap of DESIGN.md)
-        p0 = warm_start.params
-        fd0 = p0.get("final_drive", vehicle.driveline.final_drive)
-        mr0 = p0.get("motor_ratio", vehicle.driveline.motor_ratio)
-        fd0 = float(np.clip(fd0, *np.atleast_1d(fd_arg)[[0, -1]]))
-        mr0 = float(np.clip(mr0, *np.atleast_1d(mr_arg)[[0, -1]]))
-        s1 = prob.solve(track, fd0, mr0, warm_start, v_start)
-        attempts.append({"strategy": "fixed_ratio_stage", "status": s1.status,
-                         "iterations": s1.stats.get("iterations")})
-        if s1.success:
-            stage1, warm_start = s1, s1
-    res = prob.solve(track, fd_arg, mr_arg, warm_start, v_start, **kw)
-    attempts.append({"strategy": start_label if stage1 is None else "joint_from_stage",
-                     "status": res.status, "iterations": res.stats.get("iterations")})
-    ipopt_infeasible = res.status == "Infeasible_Problem_Detected"
-    if not res.success and recover and not (energy and ipopt_infeasible):
-        res = _recover(prob, vehicle, track, fd_arg, mr_arg, warm_start, v_start, options,
-                       transcription, qstart, attempts, kw) or res
-    if stage1 is not None and (not res.success or res.lap_time > stage1.lap_time):
-        # keep the converged lap at the starting ratios, and say why
-        joint = res
-        res = stage1
-        res.status = "fixed_stage_kept"
-        res.message = (f"the joint solve ({joint.status}, {joint.lap_time:.3f} s) did not "
-                       f"improve on the lap at the start's ratios, which is returned")
-        res.stats["joint_status"] = joint.status
-    res.stats["attempts"] = attempts
-    res.stats["recovered"] = res.success and any(
-        a["strategy"].removeprefix("no_budget:") not in _PLAIN_STEPS for a in attempts)
-    res.stats["iterations_total"] = sum(int(a["iterations"] or 0) for a in attempts)
-    res.stats["build_time_s"] = prob.build_time
+    return Request(vehicle, track, free, bnd, make_transcription(transcription), options,
+                   0.0 if v0 is None else float(v0), v0,
+                   "flying" if track.closed else "standing", bool(recover), energy, budgets)
+
+
+def _finish(req: Request, res: LapResult, strat: Strategy, width: bool) -> LapResult:
+    """Apply the checks and stats every lap gets: the QSS comparison, attempts, budgets."""
+    attempts = strat.attempts
+    stats: dict[str, Any] = {
+        "attempts": attempts,
+        "recovered": res.success and any(
+            a["strategy"].removeprefix("no_budget:") not in _PLAIN_STEPS for a in attempts),
+        "iterations_total": sum(int(a["iterations"] or 0) for a in attempts),
+        "build_time_s": res.stats.get("build_time_s", 0.0),
+        "stages": req.options.stages if req.free and not req.energy else "one",
+        "free": ",".join(req.free), "width": bool(width),
+    }
+    changes: dict[str, Any] = {}
     if res.success:
-        fd, mr = res.params["final_drive"], res.params["motor_ratio"]
-        q = qss.solve(vehicle.with_({"driveline.final_drive": fd,
-                                     "driveline.motor_ratio": mr}), track, start=qstart,
-                      v0=v0 if v0 else None)
-        res.stats["qss_lap_time_s"] = q.lap_time
-        if not energy and q.success and res.lap_time > q.lap_time * (1 + SLOWER_THAN_QSS):
+        q = req.qss_lap(res.params["final_drive"], res.params["motor_ratio"])
+        stats["qss_lap_time_s"] = q.lap_time
+        if not req.energy and q.success and res.lap_time > q.lap_time * (1 + SLOWER_THAN_QSS):
             # the QSS centreline lap is feasible here, so a slower "optimum" is a spurious
             # stationary point (e.g. a crawling lap), not a lap time
-            res.success = False
-            res.message = (f"Ipopt stopped at a point {res.lap_time:.3f} s slower than the "
-                           f"QSS centreline lap at the same ratios ({q.lap_time:.3f} s): "
-                           "a spurious local optimum, not a lap time")
-            res.status = "slower_than_qss"
-            res.stats["spurious_lap_time_s"] = res.lap_time
-            res.lap_time = math.nan
-    res.stats["free"] = ",".join(free)
-    res.stats["width"] = bool(width)
-    if energy:
-        res.stats.update(_budget_stats(budgets))
-        if not res.success:
-            if ipopt_infeasible:
-                res.status = INFEASIBLE
-                res.message = (f"Ipopt found no lap that meets the budget "
-                               f"({_describe(budgets)}): Infeasible_Problem_Detected")
+            changes = dict(success=False, status="slower_than_qss", message=(
+                f"Ipopt stopped at a point {res.lap_time:.3f} s slower than the QSS "
+                f"centreline lap at the same ratios ({q.lap_time:.3f} s): a spurious local "
+                "optimum, not a lap time"))
+            stats["spurious_lap_time_s"] = res.lap_time
+    if req.energy:
+        budgets = req.budgets
+        stats.update(_budget_stats(budgets))
+        ok = changes.get("success", res.success)
+        if not ok:
+            if res.status == "Infeasible_Problem_Detected":
+                changes.update(status=INFEASIBLE, message=(
+                    f"Ipopt found no lap that meets the budget ({_describe(budgets)}): "
+                    "Infeasible_Problem_Detected"))
             else:
-                res.message = (f"{res.message} (with the budget {_describe(budgets)}, "
-                               "which may be infeasible)")
-    return res
+                msg = changes.get("message", res.message)
+                changes["message"] = (f"{msg} (with the budget {_describe(budgets)}, "
+                                      "which may be infeasible)")
+    return res.replace(stats=stats, **changes)
 
 
 def _budget_stats(budgets: dict[str, Any]) -> dict[str, Any]:
@@ -440,45 +404,3 @@ def _describe(budgets: dict[str, Any]) -> str:
     if budgets["fuel_budget"] is not None:
         parts.append(f"fuel {budgets['fuel_budget'] * 1e3:.2f} g")
     return ", ".join(parts)
-
-
-def _recover(prob: OCPProblem, vehicle: Vehicle, track: Track, fd_arg: Any, mr_arg: Any,
-             guess: LapResult, v_start: float, options: SolverOptions,
-             transcription: Any, qstart: str, attempts: list,
-             kw: dict[str, Any]) -> LapResult | None:
-    # 1. another barrier strategy
-    alt = replace(options, mu_strategy="monotone" if options.mu_strategy == "adaptive"
-                  else "adaptive")
-    prob.set_solver_options(alt)
-    try:
-        res = prob.solve(track, fd_arg, mr_arg, guess, v_start, **kw)
-    finally:
-        prob.set_solver_options(options)
-    attempts.append({"strategy": f"mu_strategy={alt.mu_strategy}", "status": res.status,
-                     "iterations": res.stats.get("iterations")})
-    if res.success:
-        return res
-    # 2. QSS at the vehicle's own gearing
-    own = qss.solve(vehicle, track, start=qstart)
-    if own.success and own.params != guess.params:
-        res = prob.solve(track, fd_arg, mr_arg, own, v_start, **kw)
-        attempts.append({"strategy": "qss_start_own_gearing", "status": res.status,
-                         "iterations": res.stats.get("iterations")})
-        if res.success:
-            return res
-    # 3. mesh continuation
-    m2 = max(10, track.n // 2)
-    coarse_tr = track.resample(track.length / (m2 if track.closed else m2 - 1))
-    coarse = get_problem(vehicle, coarse_tr.n, track.closed, transcription, options,
-                         bool(kw))
-    cres = coarse.solve(coarse_tr, fd_arg, mr_arg, guess, v_start, **kw)
-    if cres.success:
-        res = prob.solve(track, fd_arg, mr_arg, cres, v_start, **kw)
-        attempts.append({"strategy": "mesh_continuation", "status": res.status,
-                         "iterations": res.stats.get("iterations")})
-        if res.success:
-            return res
-    else:
-        attempts.append({"strategy": "mesh_continuation", "status": f"coarse: {cres.status}",
-                         "iterations": cres.stats.get("iterations")})
-    return None

@@ -357,3 +357,73 @@ def test_racing_line_stays_inside_the_track_edges():
     half = 0.5 * _veh().width
     # and uses the track: the line touches an edge somewhere
     assert np.max(r["n"] - (tr.w_left - half)) > -1e-3
+
+
+# ------------------------------------------------------------------ structure (issue 16)
+def test_lap_result_is_frozen_and_replace_keeps_the_nan_invariant():
+    import dataclasses
+
+    r = _qss("skidpad", 1.0)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        r.lap_time = 1.0  # type: ignore[misc]
+    bad = r.replace(success=False, status="x", stats={"extra": 1})
+    assert not bad.success and math.isnan(bad.lap_time)
+    assert bad.stats["extra"] == 1 and "extra" not in r.stats  # a new stats dict
+    assert r.success and r.lap_time > 0  # the original is unchanged
+
+
+def test_unknown_or_bad_solver_options_are_errors_naming_the_key():
+    with pytest.raises(TypeError, match="bogus"):
+        ocp.SolverOptions(bogus=1)  # type: ignore[call-arg]
+    with pytest.raises(hybridlap.InputError) as exc:
+        ocp.SolverOptions.from_dict({"max_iter": 10, "max_iters": 10})
+    assert "max_iters" in str(exc.value) and "max_iter," in str(exc.value)
+    with pytest.raises(hybridlap.InputError, match="extra.not_an_ipopt_option"):
+        ocp.SolverOptions(extra={"not_an_ipopt_option": 1})
+    for bad in ({"max_iter": 0}, {"tol": -1.0}, {"mu_strategy": "fast"},
+                {"linear_solver": "ma27"}, {"stages": "three"}, {"expand": "yes"}):
+        with pytest.raises(hybridlap.InputError, match=next(iter(bad))):
+            ocp.SolverOptions(**bad)
+    ok = ocp.SolverOptions.from_dict({"max_iter": 50, "extra": {"max_wall_time": 5.0}})
+    assert ok.casadi()["ipopt.max_wall_time"] == 5.0
+
+
+def test_problem_cache_key_is_the_structure_mesh_and_options():
+    cache = ocp.ProblemCache(maxsize=2)
+    veh = _veh()
+    a = cache.get(veh, 20, True)
+    b = cache.get(veh.with_({"driveline.final_drive": 9.0}), 20, True)  # ratios: no rebuild
+    assert a is b and cache.builds == 1 and len(cache) == 1
+    c = cache.get(veh, 20, True, options=ocp.SolverOptions(tol=1e-6))
+    assert c is not a and cache.builds == 2
+    # the strategy is not part of the built problem
+    assert cache.get(veh, 20, True, options=ocp.SolverOptions(stages="joint")) is a
+    k = ocp.ProblemKey.of(veh, 20, True)
+    assert k == ocp.ProblemKey.of(veh.with_({"driveline.motor_ratio": 4.0}), 20, True)
+    assert k != ocp.ProblemKey.of(veh.with_({"mass": veh.mass + 1}), 20, True)
+    assert k != ocp.ProblemKey.of(veh, 20, True, "radau")
+    cache.get(veh, 30, True)  # a third problem: the least recently used (tol) goes
+    assert len(cache) == 2 and k in cache
+    assert ocp.ProblemKey.of(veh, 20, True, options=ocp.SolverOptions(tol=1e-6)) not in cache
+
+
+def _documented_stats() -> list[str]:
+    import re
+
+    doc = hybridlap.LapResult.__doc__ or ""
+    return re.findall(r"``([a-z_*/]+)``", doc.split("stats : dict", 1)[1])
+
+
+def _is_documented(key: str, names: list[str]) -> bool:
+    import fnmatch
+
+    pats = [n.replace("*_budget_j/kg", "*_budget_*") for n in names]
+    return any(fnmatch.fnmatchcase(key, p) for p in pats)
+
+
+def test_every_stats_key_of_both_solvers_is_documented():
+    names = _documented_stats()
+    r = _ok(_ocp("skidpad", 1.0, free=BOTH))
+    q = _qss("skidpad", 1.0)
+    missing = [k for res in (r, q) for k in res.stats if not _is_documented(k, names)]
+    assert not missing, missing

@@ -13,6 +13,8 @@ import pytest
 from hybridlap.cli import app as cli
 from hybridlap.cli import ocp as ocp_cli
 
+import hybridlap
+
 KEYS = {"lap_time_s", "success", "status", "message", "iterations", "solve_time_s",
         "qss_lap_time_s", "final_drive", "motor_ratio", "top_speed_mps", "min_speed_mps",
         "n_points", "transcription", "attempts"}
@@ -52,7 +54,8 @@ def test_json_has_the_keys_and_a_real_lap(capsys):
     assert 0 < d["min_speed_mps"] <= d["top_speed_mps"]
     assert d["transcription"] == "Trapezoidal()"
     assert d["attempts"] and d["attempts"][0]["status"] == "Solve_Succeeded"
-    assert d["n_points"] == 57  # 57.3 m skidpad at the default 1 m
+    # the default 1 m mesh is the track as 'hybridlap qss --ds 1' loads it
+    assert d["n_points"] == hybridlap.load_track("skidpad", ds=1.0).n
 
 
 def test_flags_reach_the_solver(capsys):
@@ -248,3 +251,60 @@ def test_infeasible_budget_exits_1_without_a_lap(capsys):
     assert d["success"] is False and d["status"] == "budget_infeasible"
     assert d["lap_time_s"] is None and d["battery_net_j"] is None
     assert "ocp failed: budget_infeasible" in err
+
+
+# ------------------------------------------------------------------ one resampling (issue 17)
+def _qss_cli(capsys, *argv: str) -> dict:
+    rc = cli.main(["qss", *argv, "--json"])
+    out, err = capsys.readouterr()
+    assert rc == 0, err
+    return one_json(out)
+
+
+GEARING = ("--set", "driveline.final_drive=1.8", "--set", "driveline.motor_ratio=1")
+
+
+@pytest.mark.parametrize("ds", ["2", pytest.param("1", marks=pytest.mark.slow)])
+def test_zero_width_ocp_equals_hybridlap_qss_at_the_same_ds(capsys, ds):
+    args = ("--vehicle", "paper", "--track", "paper_800m", "--ds", ds, *GEARING)
+    q = _qss_cli(capsys, *args)
+    rc, out, err = run(capsys, *args, "--zero-width", "--json")
+    assert rc == 0, err
+    d = one_json(out)
+    assert d["n_points"] == q["n_points"]
+    # the printed comparison lap is the one 'hybridlap qss' gives with the same arguments
+    assert d["qss_lap_time_s"] == pytest.approx(q["lap_time_s"], rel=1e-9)
+    assert d["lap_time_s"] == pytest.approx(q["lap_time_s"], rel=1e-3)
+
+
+# ------------------------------------------------------------------ Ctrl-C (issue 17)
+def test_sigint_mid_solve_exits_130_without_a_lap(tmp_path):
+    import os
+    import signal
+
+    out = tmp_path / "out"
+    code = ("import sys; from hybridlap.cli import app; sys.exit(app.main(sys.argv[1:]))")
+    p = subprocess.Popen([sys.executable, "-u", "-c", code, "ocp", "--vehicle", "paper",
+                          "--track", "paper_800m", "--ds", "2", "--free",
+                          "final_drive,motor_ratio", "--verbose", "--out", str(out)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         env={**os.environ, "OMP_NUM_THREADS": "1"})
+    seen = []
+    try:
+        for line in p.stdout:  # Ipopt's iteration log: interrupt a few iterations in
+            seen.append(line)
+            parts = line.split()
+            if parts and parts[0].rstrip("r").isdigit() and int(parts[0].rstrip("r")) >= 3:
+                p.send_signal(signal.SIGINT)
+                break
+        rest, err = p.communicate(timeout=600)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    log = "".join(seen) + rest
+    assert p.returncode == 130, err
+    assert "interrupted" in err and "Traceback" not in err
+    # one Ipopt run only: no recovery or second stage after the Ctrl-C, and no lap
+    assert log.count("iter    objective") == 1, log[-2000:]
+    assert "lap time" not in log and "Solve_Succeeded" not in log
+    assert not (out / "summary.json").exists() and not (out / "channels.csv").exists()

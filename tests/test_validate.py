@@ -5,7 +5,6 @@ from __future__ import annotations
 import csv
 import math
 import re
-from collections import OrderedDict
 
 import numpy as np
 import pytest
@@ -128,7 +127,7 @@ def test_doubled_drag_on_the_qss_side_fails(tmp_path, monkeypatch):
 def test_doubled_drag_in_physics_fails_the_ocp_side(tmp_path, monkeypatch):
     real = ph.drag
     monkeypatch.setattr(ph, "drag", lambda v, veh: 2.0 * real(v, veh))
-    monkeypatch.setattr(ocp.solver, "_CACHE", OrderedDict())  # rebuild with the broken drag
+    monkeypatch.setattr(ocp.solver, "PROBLEMS", ocp.ProblemCache())  # rebuild: broken drag
     rc = validate.main(["--quick", "--only", "exact", "--out", str(tmp_path), "--quiet",
                         "--jobs", "1"])
     assert rc == 1

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -37,9 +37,14 @@ CHANNELS: dict[str, tuple[str, str]] = {
 }
 
 
-@dataclass
+@dataclass(frozen=True)
 class LapResult:
-    """The result of a lap simulation, by QSS or OCP.
+    """The result of a lap simulation, by QSS or OCP (immutable).
+
+    A result is never changed after it is made: a solver that revises one (a failed
+    check, a kept stage) makes a new one with :func:`dataclasses.replace`. The
+    ``channels`` and ``stats`` dicts are the result's own (filled while it is made, e.g.
+    by :func:`hybridlap.energy.add_energy`), not to be edited by callers.
 
     Attributes
     ----------
@@ -59,7 +64,49 @@ class LapResult:
     params : dict
         The gearing and any optimized parameters (``final_drive``, ``motor_ratio``, ...).
     stats : dict
-        Solver statistics (iterations, times, ...).
+        Solver statistics; the keys:
+
+        ========================= ====== =========================================== ======
+        key                       unit   meaning                                     set by
+        ========================= ====== =========================================== ======
+        ``solve_time_s``          s      wall time of the solve                      both
+        ``closed``                (-)    lap solved as a closed (periodic) lap       both
+        ``vtop_mps``              m/s    top speed at the gearing                    qss
+        ``start``                 (-)    start rule (flying, standing, paper, given) qss
+        ``strategy``, ``knob``    (-)    energy rule and its setting                 qss
+        ``budget_j``              J      battery budget of a rule                    qss
+        ``bisection_laps``        (-)    laps run to meet a budget                   qss
+        ``budget_binds``          (-)    whether the budget changed the lap          qss
+        ``iterations``            (-)    Ipopt iterations of the returned run        ocp
+        ``iterations_total``      (-)    Ipopt iterations over every attempt         ocp
+        ``ipopt_time_s``          s      Ipopt's wall time (with ``record_time``)    ocp
+        ``build_time_s``          s      time to build the problem used              ocp
+        ``n_points``              (-)    mesh nodes                                  ocp
+        ``transcription``         (-)    the transcription (e.g. ``Trapezoidal()``)  ocp
+        ``nlp_solver``            (-)    solver of the returned run (ipopt, fatrop)  ocp
+        ``linear_solver``         (-)    Ipopt's linear solver (mumps, spral)        ocp
+        ``objective``             s      lap time plus the regularisation            ocp
+        ``ratio_gradient``        s      d(objective)/d(ratio), final drive, motor   ocp
+        ``attempts``              (-)    list of {strategy, status, iterations}      ocp
+        ``recovered``             (-)    a recovery step gave the lap                ocp
+        ``stages``                (-)    the strategy: ``joint`` or ``two_stage``    ocp
+        ``free``, ``width``       (-)    freed ratios (comma list), width used       ocp
+        ``qss_lap_time_s``        s      QSS centreline lap at the OCP's ratios      ocp
+        ``spurious_lap_time_s``   s      a rejected lap slower than QSS              ocp
+        ``joint_status``          (-)    status of a joint solve not kept            ocp
+        ``lps_rho``, ``lps_*``    (-), J load-point-shifting penalty and its leak    ocp
+        ``*_budget_j/kg``         J, kg  the energy budgets asked for                ocp
+        ``ocp_battery_net_j``     J      the optimiser's own battery total           ocp
+        ``ocp_fuel_mass_kg``      kg     the optimiser's own fuel total              ocp
+        ``screened``              (-)    a budget refused before any solve           ocp
+        ``battery_*``, ``fuel_*`` J, kg  energy totals (:data:`energy.TOTALS`)       both
+        ``motor_energy_j``        J      net motor electrical energy                 both
+        ``aux_energy_j``          J      auxiliary electrical energy                 both
+        ``regen_clipped``         (-)    regeneration moved to the friction brakes   both
+        ``battery_within_limits`` (-)    discharge within the battery's limit        both
+        ========================= ====== =========================================== ======
+    track_name, vehicle_name : str
+        Names of the track and the car.
     """
 
     solver: str
@@ -74,12 +121,29 @@ class LapResult:
     vehicle_name: str = ""
 
     def __post_init__(self) -> None:
+        # frozen: the invariant "failure means a NaN lap" is set here, once
         if not self.success:
-            self.lap_time = math.nan
+            object.__setattr__(self, "lap_time", math.nan)
         elif not math.isfinite(self.lap_time) or self.lap_time <= 0:
-            self.success, self.status = False, "invalid_lap_time"
-            self.message = f"solver produced lap time {self.lap_time!r}; " + self.message
-            self.lap_time = math.nan
+            object.__setattr__(self, "success", False)
+            object.__setattr__(self, "status", "invalid_lap_time")
+            object.__setattr__(self, "message", f"solver produced lap time "
+                               f"{self.lap_time!r}; " + self.message)
+            object.__setattr__(self, "lap_time", math.nan)
+
+    def replace(self, stats: dict[str, Any] | None = None, **changes: Any) -> LapResult:
+        """Return a copy with ``changes`` and ``stats`` merged into a new stats dict.
+
+        Parameters
+        ----------
+        stats : dict, optional
+            Entries to add to (or replace in) a copy of :attr:`stats`.
+        **changes
+            Fields to change (as :func:`dataclasses.replace`).
+        """
+        new_stats = dict(self.stats)
+        new_stats.update(stats or {})
+        return replace(self, stats=new_stats, **changes)
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.channels[name]
