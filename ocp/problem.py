@@ -9,6 +9,7 @@ equal bounds fix them, distinct bounds free them.
 from __future__ import annotations
 
 import contextlib
+import itertools
 import math
 import signal
 import threading
@@ -69,7 +70,11 @@ class SolverOptions:
     ratios: ``"joint"`` solves the ratios with the lap in one Ipopt run, started from
     the refined QSS optimum of the ratios, and falls back to ``"two_stage"`` (a lap at
     fixed ratios first, then the joint solve from it) if that run fails or is slower than
-    the QSS check allows. ``extra`` passes further Ipopt options by name.
+    the QSS check allows. ``warm_start`` sets Ipopt's ``warm_start_init_point`` and starts a
+    solve from an earlier lap of the same problem (``stats["solution_id"]``: the second
+    stage, or a ``warm_start`` given to :func:`ocp.solve`) with its primal values and
+    constraint multipliers; other starts begin with zero multipliers. ``extra`` passes
+    further Ipopt options by name.
     """
 
     max_iter: int = 3000
@@ -84,6 +89,7 @@ class SolverOptions:
     simple_bounds: bool = False
     linear_solver: str = "mumps"
     stages: str = "two_stage"
+    warm_start: bool = False
     verbose: bool = False
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -103,7 +109,7 @@ class SolverOptions:
         if isinstance(self.smoothing, bool) or not isinstance(self.smoothing, int | float) \
                 or not (math.isfinite(self.smoothing) and self.smoothing >= 0):
             raise bad("smoothing", "a number >= 0")
-        for name in ("expand", "simple_bounds", "verbose"):
+        for name in ("expand", "simple_bounds", "verbose", "warm_start"):
             if not isinstance(getattr(self, name), bool):
                 raise bad(name, "true or false")
         if self.mumps_pivot_order is not None and (
@@ -186,6 +192,8 @@ class SolverOptions:
             "expand": bool(self.expand),
             "detect_simple_bounds": bool(self.simple_bounds),
         }
+        if self.warm_start:
+            opts["ipopt.warm_start_init_point"] = "yes"
         if self.linear_solver == "mumps":
             opts["ipopt.mumps_pivot_order"] = int(order)
         if glob is not None:
@@ -317,6 +325,8 @@ class OCPProblem:
         opti.minimize(T / self.P_tref + reg)
         opti.solver("ipopt", self.options.casadi(energy))
         self.build_time = time.perf_counter() - t0
+        #: the last converged solution: (solution id, track fingerprint, x, lam_g)
+        self._last: tuple[int, bytes, np.ndarray, np.ndarray] | None = None
 
     # ------------------------------------------------------------------ solving
     def set_solver_options(self, options: SolverOptions) -> None:
@@ -383,9 +393,19 @@ class OCPProblem:
         o.set_value(self.P_v0, float(v0))
         o.set_value(self.P_tref, float(tr.length / self.sx[0]))
 
+        fingerprint = _fingerprint(tr)
+
         def start_from(lap: LapResult) -> tuple[np.ndarray, np.ndarray]:
             xg, ug, pg = _guess_arrays(veh, tr, lap)
             self.dis.set_guess(o, xg, ug)
+            if self.options.warm_start:
+                last = self._last
+                if last is not None and lap.stats.get("solution_id") == last[0] \
+                        and last[1] == fingerprint:
+                    o.set_initial(o.x, last[2])  # the exact primal point and multipliers
+                    o.set_initial(o.lam_g, last[3])
+                else:
+                    o.set_initial(o.lam_g, np.zeros(o.ng))
             o.set_initial(self.p_var, np.clip(pg, lo, hi) / self.p_scale)
             return xg, ug
 
@@ -441,13 +461,15 @@ class OCPProblem:
         if interrupted:
             raise KeyboardInterrupt
         status = str(stats.get("return_status", "unknown"))
+        sid = next(_SOLUTION_IDS)
         success = ok and bool(stats.get("success", False))
         iters = int(stats.get("iter_count", -1))
         t_solve = time.perf_counter() - t0
         res_stats = {"iterations": iters, "solve_time_s": t_solve,
                      "ipopt_time_s": float(stats.get("t_wall_total", math.nan)),
                      "build_time_s": self.build_time, "n_points": self.m,
-                     "transcription": repr(self.transcription)}
+                     "transcription": repr(self.transcription), "solution_id": sid,
+                     "linear_solver": self.options.linear_solver}
         try:
             # d(objective)/d(ratio): the multiplier of the ratio bounds (equal bounds fix
             # the ratio); CasADi's sign convention makes it -lambda
@@ -466,6 +488,9 @@ class OCPProblem:
         msg = "optimal lap found" if success else (
             f"Ipopt did not converge: {status}; the lap time is not valid")
         res_stats["closed"] = self.closed
+        if success and self.options.warm_start:
+            self._last = (sid, _fingerprint(tr), np.asarray(getv(o.x)).ravel().copy(),
+                          np.asarray(getv(o.lam_g)).ravel().copy())
         res = LapResult("ocp", success, status, msg, lap if success else math.nan, ch,
                         params, res_stats, track_name=tr.name, vehicle_name=veh.name)
         res = add_energy(res, veh)  # battery and fuel channels and totals (made here)
@@ -506,6 +531,15 @@ class OCPProblem:
         ch["motor_share"] = np.divide(np.maximum(fm, 0.0), tot, out=np.zeros_like(fe),
                                       where=tot > 1e-9)
         return ch, {"final_drive": fd, "motor_ratio": mr}, lap
+
+
+_SOLUTION_IDS = itertools.count(1)
+
+
+def _fingerprint(tr: Track) -> bytes:
+    """Bytes that tell one meshed track from another (its spacing, curvature, widths)."""
+    return b"".join(np.ascontiguousarray(a, dtype=float).tobytes()
+                    for a in (tr.ds, tr.kappa, tr.w_left, tr.w_right))
 
 
 class _Interrupted:

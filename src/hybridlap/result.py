@@ -83,8 +83,8 @@ class LapResult:
         ``build_time_s``          s      time to build the problem used              ocp
         ``n_points``              (-)    mesh nodes                                  ocp
         ``transcription``         (-)    the transcription (e.g. ``Trapezoidal()``)  ocp
-        ``nlp_solver``            (-)    solver of the returned run (ipopt, fatrop)  ocp
         ``linear_solver``         (-)    Ipopt's linear solver (mumps, spral)        ocp
+        ``solution_id``           (-)    token of the Ipopt run (for a warm start)   ocp
         ``objective``             s      lap time plus the regularisation            ocp
         ``ratio_gradient``        s      d(objective)/d(ratio), final drive, motor   ocp
         ``attempts``              (-)    list of {strategy, status, iterations}      ocp

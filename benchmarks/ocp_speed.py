@@ -1,0 +1,137 @@
+"""OCP speed, variants against today's code path in one process (issue 15).
+
+    python benchmarks/ocp_speed.py                        # paper_800m, 1 m, every variant
+    python benchmarks/ocp_speed.py --variants today warm --json out.json
+
+Each variant is a :class:`ocp.SolverOptions`; ``today`` is the code path before issue 15
+(two stages, Ipopt + MUMPS, cold starts). Per variant, in this order, in one process:
+
+- ``free first``: ``ocp.solve`` with final drive and motor reduction free, its problem not
+  built yet (set-up, CasADi's derivative generation, every Ipopt run);
+- ``free again``: the same call again (the problem built; starts from QSS again);
+- ``fixed first`` / ``fixed again``: the same with the ratios fixed at FD 1.8 / MR 1;
+- ``fixed re-solve``: the fixed case again with ``warm_start`` the previous lap (the inner
+  solve of a sweep).
+
+Columns: CPU time of the process over the call (``time.process_time``, s), wall time
+(s), Ipopt iterations over every run, the lap (s), and the CPU ratio today / variant of
+the same case (> 1: faster). On a shared machine the CPU ratio is the figure to read; the
+load average is printed. BLAS threads are limited to one.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import datetime  # noqa: E402
+import json  # noqa: E402
+import math  # noqa: E402
+import subprocess  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+BOTH = ("driveline.final_drive", "driveline.motor_ratio")
+#: variant name -> SolverOptions keywords
+VARIANTS = {
+    "today": {},
+    "warm": {"warm_start": True},
+    "joint": {"stages": "joint", "warm_start": True},
+    "amd": {"warm_start": True, "mumps_pivot_order": 0},
+}
+FIXED = (1.8, 1.0)  #: final drive, motor reduction of the fixed case
+
+
+def _commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def _timed(fn):  # noqa: ANN001, ANN202
+    t0, c0 = time.perf_counter(), time.process_time()
+    res = fn()
+    return res, time.process_time() - c0, time.perf_counter() - t0
+
+
+def run_variant(name: str, track_name: str, ds: float) -> list[dict]:
+    """Run every case of one variant; return its rows."""
+    import hybridlap
+    from hybridlap import ocp
+
+    veh = hybridlap.load_vehicle("paper")
+    track = hybridlap.load_track(track_name, ds=ds)
+    opts = ocp.SolverOptions(**VARIANTS[name])
+    fixed = veh.with_({"driveline.final_drive": FIXED[0], "driveline.motor_ratio": FIXED[1]})
+    rows = []
+
+    def row(case: str, res, cpu: float, wall: float) -> None:  # noqa: ANN001
+        rows.append({"variant": name, "case": case, "cpu_s": cpu, "wall_s": wall,
+                     "iterations": res.stats.get("iterations_total"),
+                     "lap_time_s": res.lap_time if res.success else None,
+                     "status": res.status, "success": bool(res.success),
+                     "final_drive": res.params.get("final_drive"),
+                     "motor_ratio": res.params.get("motor_ratio"),
+                     "load": os.getloadavg()[0]})
+        print(f"  {name:<6} {case:<15} cpu {cpu:7.2f} s  wall {wall:7.2f} s  "
+              f"{res.stats.get('iterations_total')!s:>4} it  {res.lap_time:.5f} s  "
+              f"{res.status}", flush=True)
+
+    def free():  # noqa: ANN202
+        return ocp.solve(veh, track, free=BOTH, ds=None, options=opts, recover=False)
+
+    def fix(start=None):  # noqa: ANN001, ANN202
+        return ocp.solve(fixed, track, ds=None, options=opts, recover=False,
+                         warm_start=start)
+
+    row("free first", *_timed(free))
+    row("free again", *_timed(free))
+    row("fixed first", *_timed(fix))
+    last, c, w = _timed(fix)
+    row("fixed again", last, c, w)
+    row("fixed re-solve", *_timed(lambda: fix(last)))
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the variants; print the table (and write JSON with ``--json``)."""
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    p.add_argument("--track", default="paper_800m")
+    p.add_argument("--ds", type=float, default=1.0, help="mesh spacing (m)")
+    p.add_argument("--json", default=None, metavar="FILE")
+    args = p.parse_args(argv)
+    load0 = os.getloadavg()
+    head = {"date": datetime.datetime.now(datetime.UTC).isoformat(timespec="minutes"),
+            "commit": _commit(), "load_average_start": load0, "cores": os.cpu_count(),
+            "track": args.track, "ds_m": args.ds}
+    print(f"{head['date']} commit {head['commit']} load average {load0[0]:.2f} "
+          f"{load0[1]:.2f} {load0[2]:.2f} on {os.cpu_count()} cores")
+    rows = []
+    for v in args.variants:
+        rows.extend(run_variant(v, args.track, args.ds))
+    head["load_average_end"] = os.getloadavg()
+    base = {r["case"]: r for r in rows if r["variant"] == "today"}
+    print(f"\n{'variant':<7} {'case':<15} {'cpu':>7} {'wall':>7} {'iter':>5} {'lap':>9} "
+          f"{'cpu ratio':>9}")
+    for r in rows:
+        b = base.get(r["case"])
+        ratio = b["cpu_s"] / r["cpu_s"] if b and r["cpu_s"] > 0 else math.nan
+        r["cpu_ratio_vs_today"] = ratio
+        lap = "-" if r["lap_time_s"] is None else f"{r['lap_time_s']:.5f}"
+        print(f"{r['variant']:<7} {r['case']:<15} {r['cpu_s']:7.2f} {r['wall_s']:7.2f} "
+              f"{r['iterations']!s:>5} {lap:>9} {ratio:9.2f}")
+    print(f"load average at the end {head['load_average_end'][0]:.2f}")
+    if args.json:
+        Path(args.json).write_text(json.dumps({**head, "rows": rows}, indent=2,
+                                              default=str) + "\n", encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
