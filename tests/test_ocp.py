@@ -427,3 +427,28 @@ def test_every_stats_key_of_both_solvers_is_documented():
     q = _qss("skidpad", 1.0)
     missing = [k for res in (r, q) for k in res.stats if not _is_documented(k, names)]
     assert not missing, missing
+
+
+# ------------------------------------------------------------------ speed options (issue 15)
+def test_warm_re_solve_from_the_previous_lap_is_the_same_lap_in_fewer_iterations():
+    opts = ocp.SolverOptions(warm_start=True)
+    r1 = _ok(ocp.solve(_veh(), _oval(), ds=None, options=opts))
+    r2 = _ok(ocp.solve(_veh(), _oval(), ds=None, options=opts, warm_start=r1))
+    assert r2.lap_time == pytest.approx(r1.lap_time, rel=1e-6)
+    assert r2.stats["iterations"] < r1.stats["iterations"], (r1.stats["iterations"],
+                                                            r2.stats["iterations"])
+    # a start from another problem's lap has no multipliers here: a plain cold start
+    r3 = _ok(ocp.solve(_veh(), _oval(), ds=None, options=opts, warm_start=_qss("oval", 2.0)))
+    assert r3.lap_time == pytest.approx(r1.lap_time, rel=1e-4)
+
+
+@pytest.mark.parametrize("stages", ["joint", "two_stage"])
+def test_both_strategies_give_the_lap_on_skidpad(stages):
+    base = _ocp("skidpad", 1.0, free=BOTH)
+    r = _ok(ocp.solve(_veh(), _track("skidpad", 1.0), free=BOTH, ds=None,
+                      options=ocp.SolverOptions(stages=stages, warm_start=True)))
+    assert r.lap_time <= base.lap_time * (1 + 1e-4), (r.lap_time, base.lap_time)
+    assert r.lap_time <= r.stats["qss_lap_time_s"]
+    assert r.stats["stages"] == stages
+    assert r.stats["attempts"][0]["strategy"] == (
+        "joint_from_qss" if stages == "joint" else "fixed_ratio_stage")
