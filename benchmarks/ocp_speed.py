@@ -9,7 +9,7 @@ Each variant is a :class:`ocp.SolverOptions`; ``today`` is the code path before 
 - ``free first``: ``ocp.solve`` with final drive and motor reduction free, its problem not
   built yet (set-up, CasADi's derivative generation, every Ipopt run);
 - ``free again``: the same call again (the problem built; starts from QSS again);
-- ``fixed first`` / ``fixed again``: the same with the ratios fixed at FD 1.8 / MR 1;
+- ``fixed first``: the ratios fixed at FD 1.8 / MR 1 (the problem is the one built);
 - ``fixed re-solve``: the fixed case again with ``warm_start`` the previous lap (the inner
   solve of a sweep).
 
@@ -65,7 +65,8 @@ def run_variant(name: str, track_name: str, ds: float) -> list[dict]:
     from hybridlap import ocp
 
     veh = hybridlap.load_vehicle("paper")
-    track = hybridlap.load_track(track_name, ds=ds)
+    # the mesh of the measurements (and ocp_bench): the track as loaded, resampled
+    track = hybridlap.load_track(track_name).resample(ds)
     opts = ocp.SolverOptions(**VARIANTS[name])
     fixed = veh.with_({"driveline.final_drive": FIXED[0], "driveline.motor_ratio": FIXED[1]})
     rows = []
@@ -91,9 +92,8 @@ def run_variant(name: str, track_name: str, ds: float) -> list[dict]:
 
     row("free first", *_timed(free))
     row("free again", *_timed(free))
-    row("fixed first", *_timed(fix))
     last, c, w = _timed(fix)
-    row("fixed again", last, c, w)
+    row("fixed first", last, c, w)
     row("fixed re-solve", *_timed(lambda: fix(last)))
     return rows
 

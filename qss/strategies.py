@@ -47,7 +47,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -482,8 +482,9 @@ def solve_budget(vehicle: Vehicle, track: Track, budget_j: float | None,
     if not res_full.success:
         return res_full
     if _net(res_full) <= budget:
-        res_full.message = (f"QSS lap, strategy {strategy}: the budget does not bind "
-                            f"(net {_net(res_full) / 1e3:.2f} kJ)")
+        res_full = replace(res_full, message=(
+            f"QSS lap, strategy {strategy}: the budget does not bind "
+            f"(net {_net(res_full) / 1e3:.2f} kJ)"))
         res_full.stats.update(bisection_laps=laps[0], budget_binds=False,
                               solve_time_s=time.perf_counter() - t0)
         return res_full
@@ -518,8 +519,9 @@ def solve_budget(vehicle: Vehicle, track: Track, budget_j: float | None,
             b, res_b = m, r
         else:
             a, fa = m, _net(r)
-    res_b.message = (f"QSS lap, strategy {strategy}, knob {b:.6g}: net "
-                     f"{_net(res_b) / 1e3:.3f} kJ within the budget {budget / 1e3:.3f} kJ")
+    res_b = replace(res_b, message=(
+        f"QSS lap, strategy {strategy}, knob {b:.6g}: net "
+        f"{_net(res_b) / 1e3:.3f} kJ within the budget {budget / 1e3:.3f} kJ"))
     res_b.stats.update(bisection_laps=laps[0], budget_binds=True,
                        solve_time_s=time.perf_counter() - t0)
     return res_b

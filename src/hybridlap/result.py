@@ -77,6 +77,7 @@ class LapResult:
         ``budget_j``              J      battery budget of a rule                    qss
         ``bisection_laps``        (-)    laps run to meet a budget                   qss
         ``budget_binds``          (-)    whether the budget changed the lap          qss
+        ``min_net_j``             J      least net battery energy of a rule          qss
         ``iterations``            (-)    Ipopt iterations of the returned run        ocp
         ``iterations_total``      (-)    Ipopt iterations over every attempt         ocp
         ``ipopt_time_s``          s      Ipopt's wall time (with ``record_time``)    ocp
