@@ -421,9 +421,9 @@ def test_ocp_budget_lap_balance_and_strategies(p800):
 def test_ocp_lps_penalty_is_raised_until_exact(p800, monkeypatch):
     """A penalty weight too small to be exact leaks load-point shifting: the solve raises
     it tenfold until the leak is within tolerance, or fails if it may not."""
+    from hybridlap.ocp import problem as op
     from hybridlap.ocp.solver import get_problem
 
-    import ocp.problem as op
     from hybridlap import ocp
 
     veh = _car()
