@@ -217,7 +217,17 @@ METHODS: dict[str, type[Transcription]] = {"trapezoidal": Trapezoidal, "radau": 
 
 
 def make_transcription(spec: str | Transcription) -> Transcription:
-    """Return a transcription from a name (``"radau"``, ``"radau3"``) or an instance."""
+    """Return a transcription from a name (``"radau"``, ``"radau3"``) or an instance.
+
+    Parameters
+    ----------
+    spec : str or Transcription
+        A name in :data:`METHODS` (``"radauN"`` for degree N) or an instance.
+
+    Returns
+    -------
+    Transcription
+    """
     if isinstance(spec, Transcription):
         return spec
     name = str(spec).lower()
