@@ -71,7 +71,12 @@ def test_point_mass_laps_equal_commit_4119ef1(variant):
         elif variant == "helper":
             veh = axles.without_load_transfer(hybridlap.load_vehicle(case["vehicle"], ov))
         assert axles.is_point_mass(veh)
-        res = qss.solve(veh, hybridlap.load_track(case["track"]), start=case["start"])
+        # the tracks as 4119ef1 loaded them: its fixed 0.10 m smoothing of point formats
+        # (the default is now adaptive), so that only the physics is compared
+        tr = hybridlap.load_track(case["track"])
+        if "smoothing_m" in tr.meta:
+            tr = hybridlap.load_track(case["track"], smoothing=0.10)
+        res = qss.solve(veh, tr, start=case["start"])
         assert res.lap_time == pytest.approx(case["lap_time_s"], rel=1e-12, abs=0), case
 
 
