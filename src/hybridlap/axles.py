@@ -516,7 +516,7 @@ def backend(name: str) -> types.SimpleNamespace:
             # the formulas are inlined into their callers (no call overhead, no copy of
             # the parameter tuple per call); the solvers stay functions
             opts = {"inline": "always"} if k in FORMULAS + INLINE_SOLVERS else {}
-            g = njit(cache=True, error_model="numpy", **opts)(g)
+            g = njit(cache=True, error_model="numpy", **opts)(g)  # type: ignore[call-overload]
         out[k] = g
         ns[k] = g
     return types.SimpleNamespace(**out)

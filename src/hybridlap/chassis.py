@@ -157,8 +157,10 @@ class SingleTrack:
                                  f"({unit}); vehicle {vehicle.name!r} has none",
                                  where=f"chassis.{key}")
         self.m = vehicle.mass
-        self.lf, self.lr, self.iz = ch.lf, ch.lr, ch.yaw_inertia
-        self.cf, self.cr = ch.cf, ch.cr
+        self.lf, self.lr = ch.lf, ch.lr
+        self.iz: float = float(ch.yaw_inertia)  # type: ignore[arg-type]  # checked above
+        self.cf: float = float(ch.cf)  # type: ignore[arg-type]
+        self.cr: float = float(ch.cr)  # type: ignore[arg-type]
         self.wheelbase = ch.lf + ch.lr
         self.wf = ch.lr / self.wheelbase  # front share of the normal load
         self.wr = ch.lf / self.wheelbase
@@ -293,7 +295,7 @@ class SingleTrack:
             Apply the actuator envelopes and the tyre friction limits (the plant); False
             gives the linear tyre and open envelopes (the design model).
         """
-        return self._eval(_floats(x, 6), _floats(u, 4), saturate,  # type: ignore[return-value]
+        return self._eval(_floats(x, 6), _floats(u, 4), saturate,
                           want_forces=True)
 
     def rhs(self, x: Any, u: Any, saturate: bool = True, kappa: float | None = None
