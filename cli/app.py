@@ -38,10 +38,12 @@ from hybridlap.options import (
     UsageError as _UsageError,
 )
 from hybridlap.options import (
+    add_force,
     jsonable,
     nonneg_number,
     parse_sets,
     positive_number,
+    prepare_out,
 )
 
 PROG = "hybridlap"
@@ -50,6 +52,8 @@ PROG = "hybridlap"
 FORWARDED: dict[str, tuple[str, str]] = {
     "ocp": ("hybridlap.cli.ocp", "minimum-time optimal control lap (see 'hybridlap ocp --help')"),
     "batch": ("hybridlap.engine.runner", "run a batch of jobs (see 'hybridlap batch --help')"),
+    "view": ("hybridlap.view.cli", "interactive HTML page of runs: speed, delta, rpm, map, "
+             "GGV (see 'hybridlap view --help')"),
 }
 
 
@@ -119,19 +123,18 @@ def _speed_plot(result: Any, path: Path, title: str) -> None:
 
 
 def _write_out(result: Any, summary: dict[str, Any], out: Path, title: str) -> list[Path]:
-    from hybridlap.result import CHANNELS
+    from hybridlap.result import channels_frame
 
     try:
         out.mkdir(parents=True, exist_ok=True)
         paths = [out / "channels.csv", out / "speed.png", out / "summary.json"]
-        frame = result.to_frame()
+        frame = channels_frame(result)
         frame.to_csv(paths[0], index=False)
         if result.success and len(result.channels.get("s", [])):
             _speed_plot(result, paths[1], title)
         else:
             paths.pop(1)
-        units = {c: CHANNELS.get(c, ("", ""))[0] for c in frame.columns}
-        body = dict(summary, channel_units=units)
+        body = dict(summary, column_units=dict(frame.attrs["units"]))
         paths[-1].write_text(json.dumps(body, indent=2, allow_nan=False) + "\n",
                              encoding="utf-8")
     except OSError as exc:
@@ -147,6 +150,8 @@ def cmd_qss(args: argparse.Namespace) -> int:
     veh = load_vehicle(args.vehicle, overrides=parse_sets(args.set))
     track = _load_track(args.track, ds=args.ds)
     start = args.start or _default_start(track)
+    if args.out is not None:
+        prepare_out(args.out, args.force)
     result = qss.solve(veh, track, start=start, v0=args.v0)
     summary = qss_summary(result)
     summary.setdefault("start", start)
@@ -440,6 +445,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--json", action="store_true", help="print one JSON object")
     q.add_argument("--out", default=None, metavar="DIR",
                    help="write channels.csv, speed.png and summary.json to DIR")
+    add_force(q)
     q.set_defaults(func=cmd_qss)
 
     t = sub.add_parser("track", help="bundled circuits and track figures")

@@ -13,11 +13,11 @@ energy (kJ, negative: the lap must charge the battery), ``--charge-sustaining`` 
 
 ``--out DIR`` writes:
 
-- ``channels.csv``: every channel of the lap along ``s`` (SI units, see
-  :data:`hybridlap.result.CHANNELS`);
+- ``channels.csv``: every channel of the lap along ``s``, each header with its unit
+  (``s_m, v_mps, engine_speed_rpm, ...``: :data:`hybridlap.result.FILE_COLUMNS`);
 - ``reference.csv``: the servo's reference trajectory, columns ``s_m, t_s, x_m, y_m,
   v_mps, n_m, psi_rad``;
-- ``summary.json``: the ``--json`` object plus the channel units;
+- ``summary.json``: the ``--json`` object plus ``column_units`` (CSV column -> unit);
 - ``track_map.png``, ``speed.png``, ``torque_split.png`` (:mod:`ocp.plots`).
 
 Exit status: 0 on success; 1 if the solver did not find a lap (the JSON is still printed,
@@ -38,11 +38,13 @@ from hybridlap.errors import InputError
 from hybridlap.options import Parser as _Parser
 from hybridlap.options import UsageError as _UsageError
 from hybridlap.options import (
+    add_force,
     finite_number,
     jsonable,
     nonneg_number,
     parse_sets,
     positive_number,
+    prepare_out,
     whole_number,
 )
 from hybridlap.result import REFERENCE_COLUMNS, reference_frame
@@ -145,6 +147,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--out", default=None, metavar="DIR",
                    help="write channels.csv, reference.csv, summary.json and figures to DIR")
+    add_force(p)
     p.add_argument("--verbose", action="store_true", help="show Ipopt's iteration log")
     return p
 
@@ -252,15 +255,15 @@ def write_outputs(result: Any, qss_result: Any, track: Any, summary: dict[str, A
     """
     from hybridlap.ocp import plots
 
-    from hybridlap.result import CHANNELS
+    from hybridlap.result import channels_frame
 
     written: list[Path] = []
     try:
         out.mkdir(parents=True, exist_ok=True)
         units: dict[str, str] = {}
         if result.success and len(result.channels.get("s", [])):
-            frame = result.to_frame()
-            units = {c: CHANNELS.get(c, ("", ""))[0] for c in frame.columns}
+            frame = channels_frame(result)
+            units = dict(frame.attrs["units"])
             frame.to_csv(out / "channels.csv", index=False)
             written.append(out / "channels.csv")
             reference_frame(result).to_csv(out / "reference.csv", index=False)
@@ -268,7 +271,7 @@ def write_outputs(result: Any, qss_result: Any, track: Any, summary: dict[str, A
             written.append(plots.track_map(result, track, out / "track_map.png"))
             written.append(plots.speed_trace(result, qss_result, out / "speed.png"))
             written.append(plots.torque_split(result, out / "torque_split.png"))
-        body = dict(summary, channel_units=units)
+        body = dict(summary, column_units=units)
         (out / "summary.json").write_text(json.dumps(body, indent=2, allow_nan=False) + "\n",
                                           encoding="utf-8")
         written.append(out / "summary.json")
@@ -331,6 +334,8 @@ def run(args: argparse.Namespace) -> int:
                          "--charge-sustaining")
     battery = None if args.battery_budget_kj is None else args.battery_budget_kj * 1e3  # J
     fuel = None if args.fuel_budget_g is None else args.fuel_budget_g * 1e-3  # kg
+    if args.out is not None:
+        prepare_out(args.out, args.force)
     result = solve(veh, track, free=free, transcription=method, width=width, n=None, ds=None,
                    start=start, v0=args.v0, options=SolverOptions(verbose=args.verbose),
                    battery_budget=battery, charge_sustaining=args.charge_sustaining,

@@ -50,6 +50,43 @@ COLUMNS: dict[str, tuple[str, str]] = {
     "inputs": ("TEXT", "fully resolved inputs (JSON): vehicle, circuit, solver, options"),
 }
 
+#: SI units of the journal's numeric columns; the export (``results.csv``/``.parquet``)
+#: names them with :func:`hybridlap.result.file_column` (``lap_time_s``, ``top_speed_mps``)
+UNITS: dict[str, str] = {
+    "lap_time": "s", "final_drive": "-", "motor_ratio": "-", "top_speed": "m/s",
+    "min_speed": "m/s", "solve_time": "s", "wall_time": "s", "cpu_time": "s",
+    "started_at": "s", "finished_at": "s",
+}
+
+
+def export_frame(frame: Any) -> Any:
+    """Return a :meth:`Journal.frame` table with file columns (unit in every header).
+
+    Parameters
+    ----------
+    frame : pandas.DataFrame
+        The journal's table (SI values, journal column names).
+
+    Returns
+    -------
+    pandas.DataFrame
+        The same rows, numeric columns renamed and scaled by
+        :func:`hybridlap.result.file_column` (``lap_time`` -> ``lap_time_s``, ...); the
+        grid columns (dotted paths, in the job file's units) are unchanged.
+    """
+    from hybridlap.result import file_column
+
+    out = frame.copy()
+    names = {}
+    for col, unit in UNITS.items():
+        if col in out.columns:
+            name, _, scale = file_column(col, unit)
+            if scale != 1.0:
+                out[col] = out[col] * scale
+            names[col] = name
+    return out.rename(columns=names)
+
+
 _INSERT_COLS = [c for c in COLUMNS]
 _UPSERT = (
     f"INSERT INTO tasks ({', '.join(_INSERT_COLS)}) VALUES "

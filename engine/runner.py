@@ -51,7 +51,7 @@ import hybridlap
 from hybridlap import InputError
 
 from .job import Job, Task, load_job
-from .journal import Journal, journal_path
+from .journal import Journal, export_frame, journal_path
 from .worker import pin_threads_env, run_chunk, setup_worker
 
 PROG = "hybridlap batch"
@@ -494,9 +494,13 @@ def _backend_factory(dask: str | None) -> Any:
 
 
 def export_table(journal: Journal, job: Job | None, out_dir: Path, fmt: str) -> Path:
-    """Write the results table (the job's tasks, or all) as Parquet or CSV; return its path."""
+    """Write the results table (the job's tasks, or all) as Parquet or CSV; return its path.
+
+    Its headers carry their units (``lap_time_s``, ``top_speed_mps``, ...:
+    :func:`engine.journal.export_frame`).
+    """
     keys = {t.key for t in job.tasks} if job is not None else None
-    df = journal.frame(keys)
+    df = export_frame(journal.frame(keys))
     path = out_dir / f"results.{fmt}"
     if fmt == "parquet":
         try:

@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from hybridlap.engine import runner as batch
 from hybridlap.engine import worker as worker
@@ -234,6 +235,11 @@ def test_run_records_every_task_and_rerun_skips(small_run, capsys):
         assert r["final_drive"] == t.params["driveline.final_drive"]
     csv = __import__("pandas").read_csv(out / "results.csv")
     assert sorted(csv["key"]) == sorted(df["key"])
+    # the export's headers carry their units; the values are the journal's
+    assert {"lap_time_s", "top_speed_mps", "min_speed_mps", "wall_time_s"} <= set(csv)
+    assert "lap_time" not in csv and "top_speed" not in csv
+    exp = csv.set_index("key").loc[df["key"]]
+    np.testing.assert_array_equal(exp["lap_time_s"].to_numpy(), df["lap_time"].to_numpy())
     # a re-run without --resume refuses; with --resume runs nothing and duplicates nothing
     capsys.readouterr()
     assert run([str(job), "--out", str(out)]) == 2
@@ -268,9 +274,9 @@ def test_parquet_export_round_trips(small_run, tmp_path):
     finally:
         jr.close()
     back = pd.read_parquet(path)
-    assert list(back.columns) == list(df.columns)
+    assert len(back.columns) == len(df.columns) and "lap_time_s" in back
     assert list(back["key"]) == list(df["key"])
-    assert list(back["lap_time"]) == list(df["lap_time"])
+    assert list(back["lap_time_s"]) == list(df["lap_time"])
 
 
 def test_failed_task_is_recorded_with_its_message(tmp_path):
@@ -288,8 +294,8 @@ def test_failed_task_is_recorded_with_its_message(tmp_path):
     assert bad["status"] == "failed" and not bad["success"]
     assert bad["solver_status"] == "cannot_move"
     assert "rolling resistance" in bad["message"]
-    assert math.isnan(bad["lap_time"])
-    assert good["status"] == "ok" and good["lap_time"] > 0
+    assert math.isnan(bad["lap_time_s"])
+    assert good["status"] == "ok" and good["lap_time_s"] > 0
     # failed tasks count as finished; --retry-failed runs them again (same key, one row)
     assert run([str(job), "--out", str(out), "--resume", "--retry-failed"]) == 0
     df2 = table(out)

@@ -136,14 +136,43 @@ def test_out_writes_files(capsys, tmp_path):
     s = json.loads(stdout)
     frame = pd.read_csv(out / "channels.csv")
     assert len(frame) == s["n_points"]
-    assert {"s", "t", "v", "ax", "ay", "gear", "engine_force", "motor_force"} <= set(frame)
-    assert frame["v"].max() == pytest.approx(s["top_speed_mps"], rel=1e-9)
-    assert np.all(np.diff(frame["s"]) > 0)
+    # every header carries its unit; rotational speeds in rpm
+    assert {"s_m", "t_s", "v_mps", "ax_mps2", "ay_mps2", "gear", "engine_force_n",
+            "motor_force_n", "engine_speed_rpm", "motor_speed_rpm",
+            "battery_energy_j"} <= set(frame)
+    assert frame["v_mps"].max() == pytest.approx(s["top_speed_mps"], rel=1e-9)
+    assert np.all(np.diff(frame["s_m"]) > 0)
+    lap = qss.solve(load_vehicle("paper"), load_track("paper_800m"))
+    np.testing.assert_allclose(frame["engine_speed_rpm"],
+                               lap.channels["engine_speed"] * 60 / (2 * np.pi), rtol=1e-12)
+    from hybridlap.result import read_channels
+
+    back = read_channels(frame)
+    np.testing.assert_allclose(back["engine_speed"], lap.channels["engine_speed"], rtol=1e-12)
     png = (out / "speed.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
     saved = json.loads((out / "summary.json").read_text())
     assert saved["lap_time_s"] == s["lap_time_s"]
-    assert saved["channel_units"]["v"] == "m/s"
+    assert saved["column_units"]["v_mps"] == "m/s"
+    assert saved["column_units"]["engine_speed_rpm"] == "rpm"
+    assert set(saved["column_units"]) == set(frame.columns)
+    # every numeric JSON key names its unit, or is a count or a ratio
+    suffixes = ("_s", "_mps", "_j", "_w", "_a", "_kg", "_m")
+    plain = {"final_drive", "motor_ratio", "n_points"}
+    for k, v in saved.items():
+        if isinstance(v, int | float) and not isinstance(v, bool):
+            assert k.endswith(suffixes) or k in plain, k
+    # a second --out into the same folder refuses (one line, exit 2) unless --force
+    rc, _, err = run(capsys, "qss", "--vehicle", "paper", "--track", "paper_800m",
+                     "--out", str(out))
+    assert rc == 2 and len(err.strip().splitlines()) == 1
+    assert "--force" in err and str(out) in err
+    stale = out / "speed.png"
+    rc, _, err = run(capsys, "qss", "--vehicle", "paper", "--track", "paper_800m", "--json",
+                     "--set", "driveline.final_drive=0.01", "--out", str(out), "--force")
+    assert rc == 1  # this lap fails: the earlier run's figure must not stay beside it
+    assert not stale.exists()
+    assert json.loads((out / "summary.json").read_text())["success"] is False
 
 
 def test_human_summary(capsys):

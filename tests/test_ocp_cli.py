@@ -103,14 +103,15 @@ def test_out_writes_csvs_summary_and_figures(capsys, tmp_path):
     ref = pd.read_csv(out_dir / "reference.csv")
     assert list(ref.columns) == ["s_m", "t_s", "x_m", "y_m", "v_mps", "n_m", "psi_rad"]
     assert len(ref) == len(ch) == 29
-    for col, c in ocp_cli.REFERENCE_COLUMNS:
-        np.testing.assert_allclose(ref[col], ch[c], rtol=1e-12, atol=1e-12)
-    assert {"n", "xi", "x", "y", "psi", "engine_force", "motor_force", "brake_force"} \
-        <= set(ch.columns)
+    for col, _ in ocp_cli.REFERENCE_COLUMNS:  # one column convention in both files
+        np.testing.assert_allclose(ref[col], ch[col], rtol=1e-12, atol=1e-12)
+    assert {"n_m", "xi_rad", "x_m", "y_m", "psi_rad", "engine_force_n", "motor_force_n",
+            "brake_force_n", "engine_speed_rpm", "motor_speed_rpm"} <= set(ch.columns)
     assert np.all(np.diff(ref["t_s"]) > 0)
     summary = json.loads((out_dir / "summary.json").read_text())
     assert KEYS <= set(summary)
-    assert summary["channel_units"]["v"] == "m/s"
+    assert summary["column_units"]["v_mps"] == "m/s"
+    assert summary["column_units"]["motor_speed_rpm"] == "rpm"
     assert summary["lap_time_s"] == pytest.approx(ref["t_s"].iloc[-1], rel=0.1)
 
 
@@ -248,3 +249,11 @@ def test_infeasible_budget_exits_1_without_a_lap(capsys):
     assert d["success"] is False and d["status"] == "budget_infeasible"
     assert d["lap_time_s"] is None and d["battery_net_j"] is None
     assert "ocp failed: budget_infeasible" in err
+
+
+def test_out_holding_an_earlier_run_is_refused_before_solving(capsys, tmp_path):
+    (tmp_path / "summary.json").write_text("{}")
+    rc, out, err = run(capsys, "--vehicle", "paper", "--track", "skidpad", "--ds", "4",
+                       "--out", str(tmp_path))
+    assert_one_line_error(rc, err, "--force")
+    assert out == "" and (tmp_path / "summary.json").read_text() == "{}"

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import math
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 from .errors import InputError
@@ -114,6 +115,62 @@ def jsonable(value: Any) -> Any:
     except (TypeError, ValueError):
         return str(value)
     return f if math.isfinite(f) else None
+
+
+#: files that mark a folder as holding an earlier run (qss/ocp ``--out``, a study, a batch)
+RUN_FILES = ("summary.json", "channels.csv", "reference.csv", "speed.png", "track_map.png",
+             "torque_split.png", "report.md", "journal.sqlite")
+
+
+def prepare_out(path: str | Path, force: bool = False,
+                files: Sequence[str] = RUN_FILES) -> Path:
+    """Make ``path`` ready for a run's outputs, refusing to overwrite an earlier run.
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``--out`` folder (created, with its parents, if absent).
+    force : bool
+        Overwrite: remove the earlier run's ``files`` first (nothing else in the folder
+        is touched), so that no stale file is left beside the new ones.
+    files : sequence of str
+        File names that mark an earlier run (default :data:`RUN_FILES`; a study passes
+        its own list).
+
+    Returns
+    -------
+    Path
+        The folder.
+
+    Raises
+    ------
+    InputError
+        (``--out``) if the folder holds an earlier run and ``force`` is False, if
+        ``path`` is a file, or if the folder cannot be made.
+    """
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise InputError("exists and is not a folder", str(out), "--out")
+    found = [name for name in files if (out / name).exists()]
+    if found and not force:
+        raise InputError(f"holds an earlier run ({', '.join(found[:3])}"
+                         f"{', ...' if len(found) > 3 else ''}); pass --force to overwrite "
+                         "it or choose another --out", str(out), "--out")
+    try:
+        for name in found:
+            (out / name).unlink()
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"cannot write output: {exc.strerror or exc}", str(out),
+                         "--out") from None
+    return out
+
+
+def add_force(parser: argparse.ArgumentParser) -> None:
+    """Add ``--force`` (overwrite an earlier run in ``--out``) to ``parser``."""
+    parser.add_argument("--force", action="store_true",
+                        help="overwrite an earlier run in --out (its files are removed "
+                             "first); without it, --out into such a folder is refused")
 
 
 _UsageError = UsageError

@@ -31,6 +31,7 @@ CHANNELS: dict[str, tuple[str, str]] = {
     "y": ("m", "path position y"),
     "psi": ("rad", "path heading (yaw angle)"),
     "battery_power": ("W", "electrical power drawn from the battery (<0: charging)"),
+    "battery_current": ("A", "battery current (<0: charging)"),
     "fuel_power": ("W", "fuel power"),
     "battery_energy": ("J", "net battery energy used since the start"),
     "fuel_mass": ("kg", "fuel used since the start"),
@@ -136,9 +137,121 @@ class LapResult:
         return out
 
 
+# ---------------------------------------------------------------------------------
+# files: one column convention for every CSV and JSON hybridlap writes
+# ---------------------------------------------------------------------------------
+#: SI unit (as in :data:`CHANNELS`) -> (file unit, column suffix, scale); a file holds
+#: ``SI value * scale``. Rotational speeds go to files in rpm; everything else stays SI.
+#: A dimensionless quantity (unit ``-``: gear, shares, ellipse usage) has no suffix.
+FILE_UNITS: dict[str, tuple[str, str, float]] = {
+    "m": ("m", "m", 1.0),
+    "s": ("s", "s", 1.0),
+    "m/s": ("m/s", "mps", 1.0),
+    "m/s^2": ("m/s^2", "mps2", 1.0),
+    "1/m": ("1/m", "1pm", 1.0),
+    "rad": ("rad", "rad", 1.0),
+    "rad/s": ("rpm", "rpm", 60.0 / (2.0 * math.pi)),
+    "N": ("N", "n", 1.0),
+    "Nm": ("Nm", "nm", 1.0),
+    "W": ("W", "w", 1.0),
+    "J": ("J", "j", 1.0),
+    "A": ("A", "a", 1.0),
+    "kg": ("kg", "kg", 1.0),
+    "-": ("-", "", 1.0),
+}
+
+
+def file_column(name: str, unit: str | None = None) -> tuple[str, str, float]:
+    """Return the file column, file unit and scale of a quantity.
+
+    Parameters
+    ----------
+    name : str
+        The quantity's name in the code (a channel of :data:`CHANNELS`, a journal
+        column, ...).
+    unit : str, optional
+        Its SI unit; default: the unit of channel ``name`` in :data:`CHANNELS`.
+
+    Returns
+    -------
+    tuple
+        ``(column, file_unit, scale)``: e.g. ``("v_mps", "m/s", 1.0)``,
+        ``("engine_speed_rpm", "rpm", 9.549...)``; the file holds ``SI value * scale``.
+        A name without a known unit keeps its name (unit ``""``, scale 1).
+    """
+    if unit is None:
+        unit = CHANNELS.get(name, ("", ""))[0]
+    if unit not in FILE_UNITS:
+        return name, unit, 1.0
+    file_unit, suffix, scale = FILE_UNITS[unit]
+    return (f"{name}_{suffix}" if suffix else name), file_unit, scale
+
+
+#: channel -> (file column, file unit, scale), the columns of ``channels.csv``
+FILE_COLUMNS: dict[str, tuple[str, str, float]] = {ch: file_column(ch) for ch in CHANNELS}
+
+
+def channels_frame(result: Any) -> Any:
+    """Return a lap's channels as written to ``channels.csv`` (file columns and units).
+
+    Parameters
+    ----------
+    result : LapResult
+        Any lap.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One column per 1-D channel, named and scaled by :func:`file_column`
+        (``s_m``, ``v_mps``, ``engine_speed_rpm``, ``battery_energy_j``, ...); its
+        ``attrs["units"]`` maps each column to its file unit.
+    """
+    import pandas as pd
+
+    frame = result.to_frame()
+    cols: dict[str, Any] = {}
+    units: dict[str, str] = {}
+    for ch in frame.columns:
+        col, unit, scale = file_column(ch)
+        cols[col] = frame[ch].to_numpy() * scale if scale != 1.0 else frame[ch].to_numpy()
+        units[col] = unit
+    out = pd.DataFrame(cols)
+    out.attrs["units"] = units
+    return out
+
+
+def read_channels(frame: Any) -> dict[str, np.ndarray]:
+    """Return the channels (SI units) of a frame read from a ``channels.csv``.
+
+    The inverse of :func:`channels_frame`. Columns named after a bare channel (files
+    written before units were in the header) are taken as SI; unknown columns are kept
+    under their own name.
+
+    Parameters
+    ----------
+    frame : pandas.DataFrame
+        The file's table.
+
+    Returns
+    -------
+    dict of ndarray
+        Channel name -> values in SI units.
+    """
+    back = {col: (ch, scale) for ch, (col, _, scale) in FILE_COLUMNS.items()}
+    out: dict[str, np.ndarray] = {}
+    for col in frame.columns:
+        values = np.asarray(frame[col], dtype=float)
+        if col in back:
+            ch, scale = back[col]
+            out[ch] = values / scale if scale != 1.0 else values
+        elif col not in out:
+            out[str(col)] = values
+    return out
+
+
 #: the servo reference file's columns: (file column with unit, channel)
-REFERENCE_COLUMNS = (("s_m", "s"), ("t_s", "t"), ("x_m", "x"), ("y_m", "y"), ("v_mps", "v"),
-                     ("n_m", "n"), ("psi_rad", "psi"))
+REFERENCE_COLUMNS = tuple((FILE_COLUMNS[ch][0], ch) for ch in ("s", "t", "x", "y", "v", "n",
+                                                                "psi"))
 
 
 def reference_frame(result: Any) -> Any:
