@@ -49,7 +49,7 @@ from hybridlap.options import (
 )
 from hybridlap.result import REFERENCE_COLUMNS, reference_frame
 
-from .app import PROG, _one_line
+from .app import PROG, _one_line, run_inputs
 
 #: short names accepted by ``--free``
 FREE_ALIASES = {"final_drive": "driveline.final_drive", "motor_ratio": "driveline.motor_ratio"}
@@ -227,7 +227,7 @@ def ocp_summary(result: Any, transcription: str) -> dict[str, Any]:
 
 
 def write_outputs(result: Any, qss_result: Any, track: Any, summary: dict[str, Any],
-                  out: Path) -> list[Path]:
+                  out: Path, inputs: dict[str, Any] | None = None) -> list[Path]:
     """Write the CSVs, the summary and the figures of a lap into ``out``.
 
     Parameters
@@ -242,6 +242,9 @@ def write_outputs(result: Any, qss_result: Any, track: Any, summary: dict[str, A
         The ``--json`` object.
     out : Path
         Output directory (created).
+    inputs : dict, optional
+        More keys for ``summary.json`` (:func:`hybridlap.cli.app.run_inputs`: the car
+        and the track's source, for ``hybridlap view``).
 
     Returns
     -------
@@ -271,7 +274,7 @@ def write_outputs(result: Any, qss_result: Any, track: Any, summary: dict[str, A
             written.append(plots.track_map(result, track, out / "track_map.png"))
             written.append(plots.speed_trace(result, qss_result, out / "speed.png"))
             written.append(plots.torque_split(result, out / "torque_split.png"))
-        body = dict(summary, column_units=units)
+        body = dict(summary, column_units=units, **(inputs or {}))
         (out / "summary.json").write_text(json.dumps(body, indent=2, allow_nan=False) + "\n",
                                           encoding="utf-8")
         written.append(out / "summary.json")
@@ -351,7 +354,8 @@ def run(args: argparse.Namespace) -> int:
             at = veh.with_({"driveline.final_drive": result.params["final_drive"],
                             "driveline.motor_ratio": result.params["motor_ratio"]})
             qres = qss.solve(at, track, start=start, v0=args.v0 or None)
-        written = write_outputs(result, qres, track, summary, Path(args.out))
+        written = write_outputs(result, qres, track, summary, Path(args.out),
+                                run_inputs(veh, track))
     if args.json:
         print(json.dumps(summary, allow_nan=False))
     else:
