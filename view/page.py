@@ -56,19 +56,22 @@ def time_delta(base: Run, run: Run) -> np.ndarray | None:
     Parameters
     ----------
     base, run : Run
-        Laps with channels ``s`` and ``t``, on the same track (same name and a length
-        within 1 %).
+        Laps with channels ``s`` and ``t``, on the same track (same name, and last
+        points within 1 % of the length plus 1.5 mesh steps: meshes may differ).
     """
     a, b = base.channels, run.channels
     if "t" not in a or "t" not in b or base.track != run.track:
         return None
-    if abs(a["s"][-1] - b["s"][-1]) > 0.01 * max(a["s"][-1], 1e-9):
-        return None
+    step = max(float(np.max(np.diff(a["s"]))), float(np.max(np.diff(b["s"]))))
+    if abs(a["s"][-1] - b["s"][-1]) > 1.5 * step + 0.01 * max(a["s"][-1], 1e-9):
+        return None  # another track, or another lap length
     return np.interp(a["s"], b["s"], b["t"]) - a["t"]
 
 
 def channels_figure(runs: Sequence[Run]) -> Any:
-    """Return the channel figure (seven rows against distance, shared x zoom).
+    """Return the channel figure: rows of :data:`ROWS` against distance, one shared x zoom.
+
+    A row no run has data for is left out.
 
     Parameters
     ----------
@@ -77,50 +80,52 @@ def channels_figure(runs: Sequence[Run]) -> Any:
     """
     from plotly.subplots import make_subplots
 
-    fig = make_subplots(rows=len(ROWS), cols=1, shared_xaxes=True, vertical_spacing=0.025,
-                        subplot_titles=[r[0] for r in ROWS])
+    rows: dict[int, list[dict[str, Any]]] = {k: [] for k in range(len(ROWS))}
     base = runs[0]
     for i, run in enumerate(runs):
-        ch, col, grp = run.channels, _color(i), f"run{i}"
-        s = ch["s"]
+        ch = run.channels
 
-        def add(y: Any, row: int, name: str, hover: str, dash: str = "solid",
-                shape: str = "linear", custom: Any = None, first: bool = False,
-                ch: dict = ch, s: Any = s, col: str = col, grp: str = grp,
-                run: Run = run) -> None:
-            fig.add_scatter(
-                x=s, y=y, row=row, col=1, mode="lines", name=run.label, legendgroup=grp,
-                showlegend=first, line={"color": col, "dash": dash, "width": 1.4,
-                                        "shape": shape},
+        def add(y: Any, row: int, hover: str, dash: str = "solid", shape: str = "linear",
+                custom: Any = None, i: int = i, run: Run = run) -> None:
+            rows[row].append(dict(
+                x=run.channels["s"], y=y, mode="lines", name=run.label, legendgroup=f"run{i}",
+                line={"color": _color(i), "dash": dash, "width": 1.4, "shape": shape},
                 customdata=custom,
                 hovertemplate=f"<b>{html.escape(run.label)}</b><br>s %{{x:.1f}} m<br>"
-                              f"{hover}<extra></extra>")
+                              f"{hover}<extra></extra>"))
 
         v = ch["v"]
-        add(v, 1, "speed", "v %{y:.2f} m/s (%{customdata:.1f} km/h)",
-            custom=v * 3.6, first=True)
+        add(v, 0, "v %{y:.2f} m/s (%{customdata:.1f} km/h)", custom=v * 3.6)
         dt = time_delta(base, run)
         if dt is not None:
-            add(dt, 2, "delta", f"Δt %{{y:+.3f}} s against {html.escape(base.label)}")
+            add(dt, 1, f"Δt %{{y:+.3f}} s against {html.escape(base.label)}")
         if "gear" in ch:
-            add(ch["gear"], 3, "gear", "gear %{y:.0f}", shape="hv")
+            add(ch["gear"], 2, "gear %{y:.0f}", shape="hv")
         if "engine_speed" in ch:
-            add(ch["engine_speed"] * RPM, 4, "engine", "engine %{y:.0f} rpm")
+            add(ch["engine_speed"] * RPM, 3, "engine %{y:.0f} rpm")
         if "motor_speed" in ch:
-            add(ch["motor_speed"] * RPM, 4, "motor", "motor %{y:.0f} rpm", dash="dash")
+            add(ch["motor_speed"] * RPM, 3, "motor %{y:.0f} rpm", dash="dash")
         for name, dash in (("engine_force", "solid"), ("motor_force", "dash"),
                            ("brake_force", "dot")):
             if name in ch:
                 what = name.split("_")[0]
-                add(ch[name], 5, what, f"{what} force %{{y:.0f}} N", dash=dash)
+                add(ch[name], 4, f"{what} force %{{y:.0f}} N", dash=dash)
         if "ellipse" in ch:
-            add(ch["ellipse"], 6, "ellipse", "ellipse usage %{y:.3f}")
+            add(ch["ellipse"], 5, "ellipse usage %{y:.3f}")
         if "battery_energy" in ch:
-            add(ch["battery_energy"] / 1e3, 7, "battery", "battery energy used %{y:.2f} kJ")
-    for r, (_, label) in enumerate(ROWS, 1):
-        fig.update_yaxes(title_text=label, row=r, col=1)
-    fig.update_xaxes(title_text="distance s (m)", row=len(ROWS), col=1)
-    fig.update_layout(height=1500, hovermode="x unified", margin={"t": 110, "r": 20},
+            add(ch["battery_energy"] / 1e3, 6, "battery energy used %{y:.2f} kJ")
+    used = [k for k in range(len(ROWS)) if rows[k]]
+    fig = make_subplots(rows=len(used), cols=1, shared_xaxes=True, vertical_spacing=0.025,
+                        subplot_titles=[ROWS[k][0] for k in used])
+    legend: set[str] = set()
+    for r, k in enumerate(used, 1):
+        for tr in rows[k]:
+            fig.add_scatter(**tr, row=r, col=1, showlegend=tr["legendgroup"] not in legend)
+            legend.add(tr["legendgroup"])
+        fig.update_yaxes(title_text=ROWS[k][1], row=r, col=1)
+    fig.update_xaxes(title_text="distance s (m)", row=len(used), col=1)
+    fig.update_layout(height=180 + 200 * len(used), hovermode="x unified",
+                      margin={"t": 110, "r": 20},
                       legend={"orientation": "h", "y": 1.0, "yanchor": "bottom", "x": 0,
                               "xanchor": "left", "title": {"text": "click to hide: "}},
                       title_text="Channels against distance (engine solid, motor dashed, "
@@ -309,25 +314,41 @@ def ggv_figure(runs: Sequence[Run]) -> Any:
 def grid_figure(grid: Grid) -> Any:
     """Return a lap-time heatmap over final drive x motor reduction.
 
-    The colour scale is linear from the best lap to 50 % above it (slower points
-    saturate; the hover gives every value), and the best point is marked.
+    Two colour scales, switched by buttons: linear from the best lap to 50 % above it
+    (slower points saturate), and log over the whole grid. The hover gives every lap
+    time (s) and, for a batch, the task key; the best point is marked.
     """
     import plotly.graph_objects as go
 
     t = grid.lap_time
     best = grid.best()
-    zmin = best[2] if best else None
     finite = t[np.isfinite(t)]
-    zmax = min(float(finite.max()), 1.5 * zmin) if best and finite.size else None
-    text = (grid.keys if grid.keys is not None
+    keys = (grid.keys if grid.keys is not None
             else np.full(t.shape, "", dtype=object)).astype(str)
-    fig = go.Figure(go.Heatmap(
-        x=grid.motor_ratio, y=grid.final_drive, z=t, zmin=zmin, zmax=zmax,
-        colorscale="Viridis", colorbar={"title": {"text": "lap (s)"}},
-        text=np.vectorize(lambda k: f"<br>task {k[:12]}" if k else "")(text),
-        hovertemplate="final drive %{y:.4g}<br>motor reduction %{x:.4g}<br>"
-                      "lap %{z:.3f} s%{text}<extra></extra>", hoverongaps=False))
-    if best:
+    text = np.vectorize(lambda k: f"<br>task {k[:16]} (view DIR#{k[:10]})" if k else "",
+                        otypes=[str])(keys)
+    hover = ("final drive %{y:.4g}<br>motor reduction %{x:.4g}<br>lap %{customdata:.3f} s"
+             "%{text}<extra></extra>")
+    heat = dict(x=grid.motor_ratio, y=grid.final_drive, customdata=t, text=text,
+                hovertemplate=hover, hoverongaps=False, colorscale="Viridis")
+    fig = go.Figure()
+    menus = []
+    if best and finite.size:
+        lo, hi = best[2], float(finite.max())
+        zmax = min(hi, 1.5 * lo)
+        fig.add_heatmap(z=t, zmin=lo, zmax=zmax, colorbar={"title": {"text": "lap (s)"}},
+                        **heat)
+        ticks = np.unique(np.round(np.geomspace(lo, hi, 6), 3)) if hi > lo else np.array([lo])
+        log_bar = {"title": {"text": "lap (s)"}, "tickvals": np.log10(ticks).tolist(),
+                   "ticktext": [f"{v:.4g}" for v in ticks]}
+        menus = [{"type": "buttons", "direction": "right", "x": 0, "y": 1.1,
+                  "xanchor": "left", "buttons": [
+                      {"label": "linear, best to +50 %", "method": "restyle",
+                       "args": [{"z": [t.tolist()], "zmin": lo, "zmax": zmax,
+                                 "colorbar": {"title": {"text": "lap (s)"}}}, [0]]},
+                      {"label": "log, whole grid", "method": "restyle",
+                       "args": [{"z": [np.log10(t).tolist()], "zmin": math.log10(lo),
+                                 "zmax": math.log10(hi), "colorbar": log_bar}, [0]]}]}]
         fig.add_scatter(x=[best[1]], y=[best[0]], mode="markers+text", name="best",
                         marker={"symbol": "star", "size": 16, "color": "white",
                                 "line": {"color": "black", "width": 1.5}},
@@ -335,10 +356,12 @@ def grid_figure(grid: Grid) -> Any:
                         textfont={"color": "white", "size": 13},
                         hovertemplate=f"best: final drive {best[0]:.4g}, motor reduction "
                                       f"{best[1]:.4g}<br>lap {best[2]:.3f} s<extra></extra>")
+    else:
+        fig.add_heatmap(z=t, **heat)
     n_bad = int(np.sum(~np.isfinite(t)))
     fig.update_xaxes(title_text="motor reduction (-)")
     fig.update_yaxes(title_text="final drive (-)")
-    fig.update_layout(height=560, showlegend=False,
+    fig.update_layout(height=600, showlegend=False, updatemenus=menus, margin={"t": 110},
                       title_text=f"Lap-time map, {html.escape(grid.label)}"
                                  + (f" ({n_bad} point(s) failed, blank)" if n_bad else ""))
     return fig
