@@ -289,3 +289,24 @@ def test_page_in_chromium_has_data_in_every_plot_and_no_console_error(capsys, fo
         Path(SHOT_DIR).mkdir(parents=True, exist_ok=True)
         shutil.copy(shot, Path(SHOT_DIR) / "view.png")
     json.dumps(plots)  # plain data came back from the page
+
+
+def test_view_sits_below_the_cli_and_loads_light():
+    import ast
+    import subprocess
+    import sys
+
+    root = Path(view.__file__).parent
+    for f in root.glob("*.py"):
+        for node in ast.walk(ast.parse(f.read_text())):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                     [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            for n in names:
+                assert not n.startswith(("hybridlap.cli", "hybridlap.engine",
+                                         "hybridlap.studies")), (f.name, n)
+    code = ("import sys, hybridlap.view\n"
+            "bad = [m for m in ('hybridlap.cli', 'casadi', 'plotly', 'matplotlib') "
+            "if m in sys.modules]\nassert not bad, bad\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr
