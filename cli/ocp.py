@@ -201,7 +201,8 @@ def ocp_summary(result: Any, transcription: str) -> dict[str, Any]:
         ``top_speed_mps``, ``min_speed_mps`` (m/s), ``n_points``, ``transcription`` and
         ``attempts`` (the solver's recovery log), and the energy totals
         ``battery_net_j``, ``battery_used_j``, ``battery_regen_j`` (J) and
-        ``fuel_mass_kg`` (kg). Non-finite numbers are None.
+        ``fuel_mass_kg`` (kg), and ``objective_s`` (s, the scaled objective: lap time
+        plus the small regularisation). Non-finite numbers are None.
     """
     st = result.stats
     ok = bool(result.success)
@@ -223,6 +224,8 @@ def ocp_summary(result: Any, transcription: str) -> dict[str, Any]:
         "attempts": list(st.get("attempts", [])),
     })
     out.update({k: (st.get(k) if ok else None) for k in ENERGY_KEYS})
+    if "objective" in out:  # the solver's objective, in seconds: the key names its unit
+        out["objective_s"] = out.pop("objective")
     return jsonable(out)
 
 

@@ -111,6 +111,11 @@ def test_out_writes_csvs_summary_and_figures(capsys, tmp_path):
     summary = json.loads((out_dir / "summary.json").read_text())
     assert KEYS <= set(summary)
     assert summary["column_units"]["v_mps"] == "m/s"
+    # every numeric key names its unit, or is a count or a ratio
+    plain = {"final_drive", "motor_ratio", "n_points", "iterations", "iterations_total"}
+    for k, v in summary.items():
+        if isinstance(v, int | float) and not isinstance(v, bool):
+            assert k.endswith(("_s", "_mps", "_j", "_w", "_a", "_kg", "_m")) or k in plain, k
     assert summary["column_units"]["motor_speed_rpm"] == "rpm"
     assert summary["lap_time_s"] == pytest.approx(ref["t_s"].iloc[-1], rel=0.1)
 

@@ -310,3 +310,20 @@ def test_view_sits_below_the_cli_and_loads_light():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        timeout=300)
     assert r.returncode == 0, r.stderr
+
+
+def test_a_failed_lap_is_listed_not_plotted_and_keeps_colours(capsys, folders, tmp_path):
+    failed = tmp_path / "failed"
+    rc, _, _ = run(capsys, "qss", "--vehicle", "paper", "--track", "skidpad", "--set",
+                   "driveline.final_drive=0.01", "--out", str(failed))
+    assert rc == 1
+    bad, good = view.load_run(failed), view.load_run(folders["qss"])
+    assert not bad.success and not bad.has_lap and math.isnan(bad.lap_time)
+    assert bad.status == "cannot_move"
+    page = view.page([bad, good], tmp_path / "p.html")
+    text = page.read_text()
+    assert "cannot_move" in text and "1 run(s) without a lap" in text
+    # the table's swatch and the plotted lines use the run's own colour
+    assert bad.color != good.color
+    fig = channels_figure([good])
+    assert {tr.line.color for tr in fig.data} == {good.color}

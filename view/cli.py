@@ -99,6 +99,9 @@ def run(args: argparse.Namespace) -> int:
         views.append(View(runs=[solve_run(args.solver, args.vehicle, args.track,
                                           parse_sets(args.set), ds=args.ds)]))
     runs = [r for v in views for r in v.runs]
+    for r in runs:  # two folders both named 'out': label them by their source instead
+        if sum(q.label == r.label for q in runs) > 1:
+            r.label = r.source
     grids = [g for v in views for g in v.grids]
     title = args.title or "hybridlap view: " + ", ".join(args.runs or [
         f"{args.solver}:{args.vehicle}@{args.track}"])

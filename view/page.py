@@ -39,7 +39,9 @@ ROWS = (("speed", "v (m/s)"), ("time delta to the first run", "Δt (s)"), ("gear
         ("friction-ellipse usage", "usage (-)"), ("battery energy used", "E (kJ)"))
 
 
-def _color(i: int) -> str:
+def _color(i: int, run: Run | None = None) -> str:
+    if run is not None and run.color:
+        return run.color
     return COLORS[i % len(COLORS)]
 
 
@@ -89,7 +91,7 @@ def channels_figure(runs: Sequence[Run]) -> Any:
                 custom: Any = None, i: int = i, run: Run = run) -> None:
             rows[row].append(dict(
                 x=run.channels["s"], y=y, mode="lines", name=run.label, legendgroup=f"run{i}",
-                line={"color": _color(i), "dash": dash, "width": 1.4, "shape": shape},
+                line={"color": _color(i, run), "dash": dash, "width": 1.4, "shape": shape},
                 customdata=custom,
                 hovertemplate=f"<b>{html.escape(run.label)}</b><br>s %{{x:.1f}} m<br>"
                               f"{hover}<extra></extra>"))
@@ -195,7 +197,7 @@ def map_figure(runs: Sequence[Run]) -> Any:
         if "x" not in ch or "y" not in ch or not run.has_line:
             continue
         fig.add_scatter(x=ch["x"], y=ch["y"], mode="lines", name=f"{run.label}: racing line",
-                        line={"color": _color(i), "width": 1.2}, hoverinfo="skip")
+                        line={"color": _color(i, run), "width": 1.2}, hoverinfo="skip")
     shown = False
     for run in runs:
         ch = run.channels
@@ -297,7 +299,7 @@ def ggv_figure(runs: Sequence[Run]) -> Any:
             continue
         fig.add_scatter(
             x=ch["ay"], y=ch["ax"], mode="markers", name=run.label,
-            marker={"color": _color(i), "size": 4, "opacity": 0.6},
+            marker={"color": _color(i, run), "size": 4, "opacity": 0.6},
             customdata=np.column_stack([ch["s"], ch["v"]]),
             hovertemplate=f"<b>{html.escape(run.label)}</b><br>a_y %{{x:.2f}} m/s²<br>"
                           "a_x %{y:.2f} m/s²<br>v %{customdata[1]:.2f} m/s<br>"
@@ -379,7 +381,7 @@ def runs_table(runs: Sequence[Run]) -> str:
                  r.status + (f": {r.message}" if r.message and not r.success else ""),
                  r.note, r.source)
         tds = "".join(f"<td>{html.escape(str(c))}</td>" for c in cells)
-        rows.append(f'<tr><td><span class="swatch" style="background:{_color(i)}">'
+        rows.append(f'<tr><td><span class="swatch" style="background:{_color(i, r)}">'
                     f"</span></td>{tds}</tr>")
     ths = "".join(f"<th>{h}</th>" for h in head)
     return (f'<table id="view-runs"><thead><tr><th></th>{ths}</tr></thead><tbody>'
@@ -425,6 +427,8 @@ def page(runs: Sequence[Run], out_html: str | Path, grids: Sequence[Grid] = (),
     """
     import plotly.io as pio
 
+    for i, r in enumerate(runs):  # one colour per run, in the table and every figure
+        r.color = r.color or _color(i)
     laps = [r for r in runs if r.has_lap]
     if not runs and not grids:
         raise InputError("nothing to show: no run and no lap-time grid")

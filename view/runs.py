@@ -55,6 +55,8 @@ class Run:
         The track's name or file, when known: gives the centreline and edges.
     note : str
         Anything the reader should know (e.g. the lap was re-solved from a journal).
+    color : str
+        Its colour on the page (CSS); set by :func:`hybridlap.view.page` if empty.
     """
 
     label: str
@@ -72,6 +74,7 @@ class Run:
     vehicle_params: dict[str, Any] | None = None
     track_source: str | None = None
     note: str = ""
+    color: str = ""
 
     @property
     def has_lap(self) -> bool:
@@ -183,8 +186,13 @@ def load_run(path: str | Path, label: str | None = None) -> Run:
     channels: dict[str, np.ndarray] = {}
     ch_path = folder / "channels.csv"
     if ch_path.is_file():
-        channels = read_channels(_read_csv(ch_path))
-        if "s" not in channels or "v" not in channels:
+        try:
+            channels = read_channels(_read_csv(ch_path))
+        except InputError:
+            if ok:
+                raise
+            channels = {}  # a failed lap may leave an empty table: the summary says why
+        if ok and ("s" not in channels or "v" not in channels):
             raise InputError("expected the columns s_m and v_mps", str(ch_path))
     elif ok:
         raise InputError("the summary says the lap succeeded but channels.csv is missing",
