@@ -95,6 +95,7 @@ def test_batch_folder_gives_its_grid_and_a_task_solved_again(folders):
     assert len(v.runs) == 1 and v.runs[0].lap_time == best[1]
     key = v.runs[0].source.rpartition("#")[2]
     assert [t for k, t in jr if k.startswith(key)] == [best[1]]
+    assert view.load(str(folders["batch"]), task="best").runs[0].lap_time == best[1]
     slow = max(jr, key=lambda r: r[1])
     v = view.load(f"{folders['batch']}#{slow[0][:10]}")  # a key prefix
     assert v.runs[0].lap_time == slow[1] > best[1]
