@@ -9,8 +9,12 @@ Subcommands
     of curvature smoothing on the minimum radius and on the QSS lap time).
 ``vehicle``
     ``vehicle list`` and ``vehicle show NAME|PATH [--set k=v]``.
-``ocp``, ``batch``
-    Forwarded to ``ocp.cli.main(argv)`` and ``studies.batch.main(argv)``.
+``ocp``
+    The minimum-time optimal-control lap (:mod:`hybridlap.cli.ocp`).
+``batch``
+    A batch job by file or bundled name (:mod:`hybridlap.engine.runner`).
+``gear-opt``, ``validate``, ``energy``, ``servo``
+    The studies (``main(argv)`` of :mod:`hybridlap.studies`' packages).
 
 Bad input (a vehicle or track file, an option) prints one line
 ``hybridlap: error: <message>`` to stderr and exits with status 2; a lap the solver
@@ -31,30 +35,45 @@ from pathlib import Path
 from typing import Any
 
 from hybridlap.errors import InputError
-from hybridlap.options import (
-    Parser as _Parser,
-)
+from hybridlap.options import Parser as _Parser
 from hybridlap.options import (
     UsageError as _UsageError,
 )
 from hybridlap.options import (
+    add_car_options,
     add_force,
+    add_output_options,
+    add_track_options,
     jsonable,
     nonneg_number,
     parse_sets,
     positive_number,
     prepare_out,
 )
+from hybridlap.provenance import write_run_json
 
 PROG = "hybridlap"
 
 #: subcommands handed to another module's ``main(argv)``: name -> (module, help)
 FORWARDED: dict[str, tuple[str, str]] = {
     "ocp": ("hybridlap.cli.ocp", "minimum-time optimal control lap (see 'hybridlap ocp --help')"),
-    "batch": ("hybridlap.engine.runner", "run a batch of jobs (see 'hybridlap batch --help')"),
+    "batch": ("hybridlap.engine.runner",
+              "run a batch job, by file or bundled name (see 'hybridlap batch --help')"),
+    "gear-opt": ("hybridlap.studies.gear_opt.app", "the paper's gear-ratio study"),
+    "validate": ("hybridlap.studies.validate.app", "the validation report"),
+    "energy": ("hybridlap.studies.energy.app", "lap time against an energy budget"),
+    "servo": ("hybridlap.studies.servo.app", "the paper's servo in closed loop"),
     "view": ("hybridlap.view.cli", "interactive HTML page of runs: speed, delta, rpm, map, "
              "GGV (see 'hybridlap view --help')"),
 }
+
+
+def _track_record(track: Any) -> dict[str, Any]:
+    """Return what ``run.json`` keeps of a track: name, source, length, points, format."""
+    meta = {k: v for k, v in getattr(track, "meta", {}).items()
+            if isinstance(v, str | int | float | bool)}
+    return {"name": track.name, "length_m": float(track.length), "points": int(track.n),
+            "closed": bool(track.closed), "meta": meta}
 
 
 def _default_start(track: Any) -> str:
@@ -173,6 +192,8 @@ def cmd_qss(args: argparse.Namespace) -> int:
             f"{result.lap_time:.3f} s" if result.success else "failed")
         written = _write_out(result, summary, Path(args.out), title,
                              run_inputs(veh, track))
+        written.append(write_run_json(args.out, "hybridlap qss", args, {"vehicle": veh},
+                                      {"track": _track_record(track)}))
     else:
         written = []
     if args.json:
@@ -425,8 +446,12 @@ def _forward(command: str, argv: list[str]) -> int:
     if entry is None:
         raise InputError(f"the '{command}' command is not available "
                          f"({module} has no main(argv))")
-    rc = entry(argv)
+    try:
+        rc = entry(argv)
+    except SystemExit as exc:  # a study's argparse --help / --version
+        rc = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
     return 0 if rc is None else int(rc)
+
 
 
 # ---------------------------------------------------------------------------------
@@ -442,23 +467,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     q = sub.add_parser("qss", help="one quasi-steady-state lap",
                        description="Simulate one lap by the quasi-steady-state method.")
-    q.add_argument("--vehicle", required=True, metavar="NAME|PATH",
-                   help="bundled vehicle name (see 'vehicle list') or TOML file")
-    q.add_argument("--track", required=True, metavar="NAME|PATH",
-                   help="bundled circuit name (see 'track list') or track file")
-    q.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a vehicle parameter by dotted path, in file units "
-                        "(e.g. driveline.final_drive=12); repeatable")
+    add_car_options(q)
+    add_track_options(q)
     q.add_argument("--start", choices=("flying", "standing", "paper"), default=None,
                    help="flying lap (default on closed tracks), standing start (default "
                         "on open ones) or the paper's 1st-gear 3,500 rpm start")
     q.add_argument("--v0", type=nonneg_number, default=None, metavar="M_S",
                    help="start speed (m/s) of an open lap")
-    q.add_argument("--ds", type=positive_number, default=None, metavar="M",
-                   help="resample the track to this spacing (m)")
-    q.add_argument("--json", action="store_true", help="print one JSON object")
-    q.add_argument("--out", default=None, metavar="DIR",
-                   help="write channels.csv, speed.png and summary.json to DIR")
+    add_output_options(q, out_help="write channels.csv, speed.png, summary.json and "
+                                   "run.json to DIR")
     add_force(q)
     q.set_defaults(func=cmd_qss)
 

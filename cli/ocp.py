@@ -38,7 +38,9 @@ from hybridlap.errors import InputError
 from hybridlap.options import Parser as _Parser
 from hybridlap.options import UsageError as _UsageError
 from hybridlap.options import (
+    add_car_options,
     add_force,
+    add_output_options,
     finite_number,
     jsonable,
     nonneg_number,
@@ -47,9 +49,10 @@ from hybridlap.options import (
     prepare_out,
     whole_number,
 )
+from hybridlap.provenance import write_run_json
 from hybridlap.result import REFERENCE_COLUMNS, reference_frame
 
-from .app import PROG, _one_line, run_inputs
+from .app import PROG, _one_line, _track_record, run_inputs
 
 #: short names accepted by ``--free``
 FREE_ALIASES = {"final_drive": "driveline.final_drive", "motor_ratio": "driveline.motor_ratio"}
@@ -110,13 +113,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog=f"{PROG} ocp",
                 description="Minimum-lap-time optimal control (CasADi, Ipopt) of one lap, "
                             "with the racing line and optionally the gear ratios.")
-    p.add_argument("--vehicle", required=True, metavar="NAME|PATH",
-                   help="bundled vehicle name (see 'hybridlap vehicle list') or TOML file")
+    add_car_options(p)
     p.add_argument("--track", required=True, metavar="NAME|PATH",
                    help="bundled circuit name (see 'hybridlap track list') or track file")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a vehicle parameter by dotted path, in file units "
-                        "(e.g. driveline.final_drive=12, width=1.6); repeatable")
     p.add_argument("--free", default=None, metavar="K1,K2",
                    help="optimise these ratios with the lap: final_drive, motor_ratio "
                         "(or driveline.final_drive, driveline.motor_ratio)")
@@ -144,9 +143,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="net battery energy 0 over the lap (not with --battery-budget-kj)")
     p.add_argument("--fuel-budget-g", type=nonneg_number, default=None, metavar="G",
                    help="cap on the lap's fuel (g, >= 0)")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--out", default=None, metavar="DIR",
-                   help="write channels.csv, reference.csv, summary.json and figures to DIR")
+    add_output_options(p, out_help="write channels.csv, reference.csv, summary.json, "
+                                   "run.json and figures to DIR")
     add_force(p)
     p.add_argument("--verbose", action="store_true", help="show Ipopt's iteration log")
     return p
@@ -359,6 +357,8 @@ def run(args: argparse.Namespace) -> int:
             qres = qss.solve(at, track, start=start, v0=args.v0 or None)
         written = write_outputs(result, qres, track, summary, Path(args.out),
                                 run_inputs(veh, track))
+        written.append(write_run_json(args.out, "hybridlap ocp", args, {"vehicle": veh},
+                                      {"track": _track_record(track)}))
     if args.json:
         print(json.dumps(summary, allow_nan=False))
     else:

@@ -35,22 +35,13 @@ import numpy as np
 
 import hybridlap
 from hybridlap import InputError, LapResult, Track, Vehicle
+from hybridlap.options import Parser as _Parser
+from hybridlap.options import UsageError as _UsageError
+from hybridlap.provenance import write_run_json
 
 PROG = "python -m studies.servo"
 DEFAULT_OUT = "results/servo"
 REFERENCES = ("ocp", "qss")
-
-
-class _UsageError(Exception):
-    """A bad argument; :func:`main` prints it on one line and returns 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    """ArgumentParser that raises instead of printing the usage and exiting."""
-
-    def error(self, message: str) -> None:  # type: ignore[override]
-        """Raise :class:`_UsageError` with argparse's message."""
-        raise _UsageError(message)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -127,7 +118,7 @@ def _edges(track: Track, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def plot_tracking(out: Path, res: Any, ref: Any, track: Track, veh: Vehicle) -> Path:
     """Plot reference and achieved speed, lateral offset, yaw and yaw error along ``s``."""
-    from hybridlap.studies._plotting import figure, style_axes
+    from .._plotting import figure, style_axes
 
     ch = res.channels
     s = ch["s"]
@@ -157,7 +148,7 @@ def plot_tracking(out: Path, res: Any, ref: Any, track: Track, veh: Vehicle) -> 
 
 def plot_inputs(out: Path, res: Any) -> Path:
     """Plot the input traces ``T_e``, ``T_m``, ``F_b`` and ``delta_f`` along ``s``."""
-    from hybridlap.studies._plotting import figure, style_axes
+    from .._plotting import figure, style_axes
 
     ch = res.channels
     s = ch["s"]
@@ -179,7 +170,7 @@ def plot_inputs(out: Path, res: Any) -> Path:
 
 def plot_friction(out: Path, res: Any) -> Path:
     """Plot the friction-ellipse use of the front and rear axles along ``s``."""
-    from hybridlap.studies._plotting import figure, style_axes
+    from .._plotting import figure, style_axes
 
     ch = res.channels
     path = out / "friction.png"
@@ -193,7 +184,7 @@ def plot_friction(out: Path, res: Any) -> Path:
 
 def plot_path(out: Path, res: Any, ref: Any, track: Track) -> Path:
     """Plot the reference line and the line driven, on the track (x, y)."""
-    from hybridlap.studies._plotting import figure, style_axes
+    from .._plotting import figure, style_axes
 
     hd = track.heading
     nx, ny = -np.sin(hd), np.cos(hd)
@@ -396,6 +387,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     res = data["result"]
     wall["design"] = data["design_time_s"]
     out.mkdir(parents=True, exist_ok=True)
+    write_run_json(out, PROG, args, {"vehicle": veh}, {"track": track.name})
     figs = [plot_tracking(out, res, data["reference"], track, veh), plot_inputs(out, res),
             plot_friction(out, res), plot_path(out, res, data["reference"], track)]
     report = write_report(out, veh, track, reference, data, figs, wall, argv)

@@ -49,10 +49,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from hybridlap.options import Parser as _Parser
+from hybridlap.options import UsageError as _UsageError
+from hybridlap.provenance import write_run_json
 from hybridlap.sysinfo import cpu_model
 
-from ._validate_checks import CATEGORIES
-from ._validate_core import (
+from .checks import CATEGORIES
+from .core import (
     FAIL,
     FULL,
     INFO,
@@ -70,18 +73,6 @@ DEFAULT_OUT = "results/validate"
 CSV_COLUMNS = ("category", "name", "measured", "tolerance", "unit", "status", "detail")
 REPORT = "report.md"
 CHECKS = "checks.csv"
-
-
-class _UsageError(Exception):
-    """A bad argument; :func:`main` prints it on one line and returns 2."""
-
-
-class _Parser(argparse.ArgumentParser):
-    """ArgumentParser that raises instead of printing the usage and exiting."""
-
-    def error(self, message: str) -> None:  # type: ignore[override]
-        """Raise :class:`_UsageError` with argparse's message."""
-        raise _UsageError(message)
 
 
 def parse_only(values: Sequence[str] | None) -> list[str]:
@@ -165,7 +156,7 @@ def run(categories: Sequence[str], settings: Settings, out: Path, jobs: int = 1,
     Parameters
     ----------
     categories : sequence of str
-        Category names (keys of :data:`studies._validate_checks.CATEGORIES`).
+        Category names (keys of :data:`hybridlap.studies.validate.checks.CATEGORIES`).
     settings : Settings
         :data:`FULL` or :data:`QUICK` (or a custom one).
     out : Path
@@ -410,6 +401,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         write_checks_csv(r.checks, out / CHECKS)
         write_report(r, out, argv)
+        write_run_json(out, PROG, args)
     except OSError as exc:
         print(f"{PROG}: error: cannot write to {out}: {exc.strerror or exc}", file=sys.stderr)
         return 2
