@@ -141,20 +141,7 @@ def _speed_plot(result: Any, path: Path, title: str) -> None:
         plt.close(fig)
 
 
-def run_inputs(veh: Any, track: Any) -> dict[str, Any]:
-    """Return what ``summary.json`` records of a lap's inputs (for ``hybridlap view``).
-
-    ``vehicle_params``: the car as TOML-shaped dict (file units); ``track_source``: the
-    bundled name or the track file's absolute path.
-    """
-    src = str(track.source or track.name)
-    if Path(src).is_file():
-        src = str(Path(src).resolve())
-    return {"vehicle_params": veh.to_dict(), "track_source": src}
-
-
-def _write_out(result: Any, summary: dict[str, Any], out: Path, title: str,
-               inputs: dict[str, Any] | None = None) -> list[Path]:
+def _write_out(result: Any, summary: dict[str, Any], out: Path, title: str) -> list[Path]:
     from hybridlap.result import channels_frame
 
     try:
@@ -166,7 +153,7 @@ def _write_out(result: Any, summary: dict[str, Any], out: Path, title: str,
             _speed_plot(result, paths[1], title)
         else:
             paths.pop(1)
-        body = dict(summary, column_units=dict(frame.attrs["units"]), **(inputs or {}))
+        body = dict(summary, column_units=dict(frame.attrs["units"]))
         paths[-1].write_text(json.dumps(body, indent=2, allow_nan=False) + "\n",
                              encoding="utf-8")
     except OSError as exc:
@@ -190,8 +177,7 @@ def cmd_qss(args: argparse.Namespace) -> int:
     if args.out is not None:
         title = f"{veh.name} on {track.name}: " + (
             f"{result.lap_time:.3f} s" if result.success else "failed")
-        written = _write_out(result, summary, Path(args.out), title,
-                             run_inputs(veh, track))
+        written = _write_out(result, summary, Path(args.out), title)
         written.append(write_run_json(args.out, "hybridlap qss", args, {"vehicle": veh},
                                       {"track": _track_record(track)}))
     else:

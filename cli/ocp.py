@@ -52,7 +52,7 @@ from hybridlap.options import (
 from hybridlap.provenance import write_run_json
 from hybridlap.result import REFERENCE_COLUMNS, reference_frame
 
-from .app import PROG, _one_line, _track_record, run_inputs
+from .app import PROG, _one_line, _track_record
 
 #: short names accepted by ``--free``
 FREE_ALIASES = {"final_drive": "driveline.final_drive", "motor_ratio": "driveline.motor_ratio"}
@@ -228,7 +228,7 @@ def ocp_summary(result: Any, transcription: str) -> dict[str, Any]:
 
 
 def write_outputs(result: Any, qss_result: Any, track: Any, summary: dict[str, Any],
-                  out: Path, inputs: dict[str, Any] | None = None) -> list[Path]:
+                  out: Path) -> list[Path]:
     """Write the CSVs, the summary and the figures of a lap into ``out``.
 
     Parameters
@@ -243,9 +243,6 @@ def write_outputs(result: Any, qss_result: Any, track: Any, summary: dict[str, A
         The ``--json`` object.
     out : Path
         Output directory (created).
-    inputs : dict, optional
-        More keys for ``summary.json`` (:func:`hybridlap.cli.app.run_inputs`: the car
-        and the track's source, for ``hybridlap view``).
 
     Returns
     -------
@@ -275,7 +272,7 @@ def write_outputs(result: Any, qss_result: Any, track: Any, summary: dict[str, A
             written.append(plots.track_map(result, track, out / "track_map.png"))
             written.append(plots.speed_trace(result, qss_result, out / "speed.png"))
             written.append(plots.torque_split(result, out / "torque_split.png"))
-        body = dict(summary, column_units=units, **(inputs or {}))
+        body = dict(summary, column_units=units)
         (out / "summary.json").write_text(json.dumps(body, indent=2, allow_nan=False) + "\n",
                                           encoding="utf-8")
         written.append(out / "summary.json")
@@ -355,8 +352,7 @@ def run(args: argparse.Namespace) -> int:
             at = veh.with_({"driveline.final_drive": result.params["final_drive"],
                             "driveline.motor_ratio": result.params["motor_ratio"]})
             qres = qss.solve(at, track, start=start, v0=args.v0 or None)
-        written = write_outputs(result, qres, track, summary, Path(args.out),
-                                run_inputs(veh, track))
+        written = write_outputs(result, qres, track, summary, Path(args.out))
         written.append(write_run_json(args.out, "hybridlap ocp", args, {"vehicle": veh},
                                       {"track": _track_record(track)}))
     if args.json:

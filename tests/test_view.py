@@ -75,7 +75,9 @@ def test_load_run_reads_si_channels_back_through_the_mapping(folders):
                                rtol=1e-12)
     np.testing.assert_allclose(r.channels["v"], ref.channels["v"], rtol=1e-12)
     assert r.final_drive == ref.params["final_drive"] and r.vehicle == "paper"
+    # the car and the track come from the folder's run.json
     assert r.vehicle_params == hybridlap.load_vehicle("paper").to_dict()
+    assert r.track_source == "skidpad"
     assert not r.has_line  # QSS drives the centreline
     o = view.load_run(folders["ocp"])
     assert o.solver == "ocp" and o.has_line and {"x", "y", "n"} <= set(o.channels)

@@ -199,13 +199,51 @@ def load_run(path: str | Path, label: str | None = None) -> Run:
                          str(folder))
     lap = _num(s.get("lap_time_s"))
     solver = str(s.get("solver") or ("ocp" if (folder / "reference.csv").is_file() else "qss"))
+    vehicle_params, track_source = run_json_inputs(folder)
     return Run(label=label or folder.name, source=str(folder), solver=solver,
                success=ok and lap is not None, status=str(s.get("status", "")),
                message=str(s.get("message", "")), lap_time=lap if ok and lap else math.nan,
                vehicle=str(s.get("vehicle", "")), track=str(s.get("track", "")),
                final_drive=_num(s.get("final_drive")), motor_ratio=_num(s.get("motor_ratio")),
-               channels=channels, vehicle_params=s.get("vehicle_params"),
-               track_source=s.get("track_source") or s.get("track") or None)
+               channels=channels, vehicle_params=vehicle_params,
+               track_source=track_source or s.get("track") or None)
+
+
+def run_json_inputs(folder: str | Path) -> tuple[dict[str, Any] | None, str | None]:
+    """Return the car and the track source that a folder's ``run.json`` records.
+
+    Parameters
+    ----------
+    folder : str or Path
+        A results folder (:mod:`hybridlap.provenance` writes ``run.json`` in each).
+
+    Returns
+    -------
+    tuple
+        ``(vehicle, track)``: the first vehicle as loaded (TOML-shaped dict, file units)
+        and the ``--track`` argument (a bundled name, or a file: made absolute when it
+        is found beside the folder or from here); None for what is not recorded.
+    """
+    path = Path(folder) / "run.json"
+    try:
+        d = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None, None
+    if not isinstance(d, dict):
+        return None, None
+    vehicles = d.get("vehicles")
+    veh = next(iter(vehicles.values()), None) if isinstance(vehicles, dict) else None
+    args = d.get("arguments") if isinstance(d.get("arguments"), dict) else {}
+    track = args.get("track")
+    if isinstance(track, list):  # a study takes several
+        track = track[0] if track else None
+    if isinstance(track, str) and not Path(track).is_absolute():
+        for base in (Path(folder), Path(folder).parent):
+            if (base / track).is_file():
+                track = str((base / track).resolve())
+                break
+    return (veh if isinstance(veh, dict) else None), (track if isinstance(track, str)
+                                                       else None)
 
 
 # ------------------------------------------------------------------- solved now
@@ -516,6 +554,7 @@ def load_study(path: str | Path) -> View:
             view.grids.append(Grid(f"{p.name}: {circ}, QSS, {mode} lap".replace(", , ", ", "),
                                    str(p), fds, mrs, t))
     opt = _read_csv(p / "optimum.csv") if (p / "optimum.csv").is_file() else None
+    car, _ = run_json_inputs(p)
     for line in sorted(p.glob("racing_line_*.csv")):
         df = _read_csv(line)
         if "s_m" not in df.columns or "v_mps" not in df.columns:
@@ -534,10 +573,20 @@ def load_study(path: str | Path) -> View:
         view.runs.append(Run(label=f"{p.name}: {circ} OCP", source=str(line), solver="ocp",
                              success=math.isfinite(lap), status=status, message="",
                              lap_time=lap, track=circ, final_drive=fd, motor_ratio=mr,
-                             channels=ch, track_source=circ, note=note))
+                             vehicle=str((car or {}).get("name", "")),
+                             vehicle_params=_geared(car, fd, mr), channels=ch,
+                             track_source=circ, note=note))
     if not view.grids and not view.runs:
         raise InputError("nothing to show: no grid.csv or racing_line_<circuit>.csv", str(p))
     return view
+
+
+def _geared(car: dict[str, Any] | None, fd: float | None,
+            mr: float | None) -> dict[str, Any] | None:
+    """Return the car dict at the given ratios (for its GGV envelope), or None."""
+    if car is None or fd is None or mr is None or not isinstance(car.get("driveline"), dict):
+        return None
+    return {**car, "driveline": {**car["driveline"], "final_drive": fd, "motor_ratio": mr}}
 
 
 # ------------------------------------------------------------------- any RUN
