@@ -51,6 +51,8 @@ from hybridlap.options import (
     prepare_out,
 )
 from hybridlap.provenance import write_run_json
+from hybridlap.smoothing import OPTION_HELP as SMOOTHING_HELP
+from hybridlap.smoothing import parse_option
 
 PROG = "hybridlap"
 
@@ -80,7 +82,7 @@ def _default_start(track: Any) -> str:
     return "flying" if track.closed else "standing"
 
 
-def _load_track(name: str, ds: float | None = None, smoothing: float | None = None) -> Any:
+def _load_track(name: str, ds: float | None = None, smoothing: Any = None) -> Any:
     from hybridlap import load_track
 
     return load_track(name, ds=ds, smoothing=smoothing)
@@ -141,7 +143,8 @@ def _speed_plot(result: Any, path: Path, title: str) -> None:
         plt.close(fig)
 
 
-def _write_out(result: Any, summary: dict[str, Any], out: Path, title: str) -> list[Path]:
+def _write_out(result: Any, summary: dict[str, Any], out: Path, title: str,
+               track: Any = None) -> list[Path]:
     from hybridlap.result import channels_frame
 
     try:
@@ -153,6 +156,10 @@ def _write_out(result: Any, summary: dict[str, Any], out: Path, title: str) -> l
             _speed_plot(result, paths[1], title)
         else:
             paths.pop(1)
+        if track is not None and result.success and "x" in result.channels:
+            from hybridlap.plots import track_map
+
+            paths.insert(-1, track_map(result, track, out / "track_map.png"))
         body = dict(summary, column_units=dict(frame.attrs["units"]))
         paths[-1].write_text(json.dumps(body, indent=2, allow_nan=False) + "\n",
                              encoding="utf-8")
@@ -167,7 +174,8 @@ def cmd_qss(args: argparse.Namespace) -> int:
     from hybridlap import load_vehicle, qss
 
     veh = load_vehicle(args.vehicle, overrides=parse_sets(args.set))
-    track = _load_track(args.track, ds=args.ds)
+    smoothing = parse_option(args.smoothing, "--smoothing", None)
+    track = _load_track(args.track, ds=args.ds, smoothing=smoothing)
     start = args.start or _default_start(track)
     if args.out is not None:
         prepare_out(args.out, args.force)
@@ -177,7 +185,7 @@ def cmd_qss(args: argparse.Namespace) -> int:
     if args.out is not None:
         title = f"{veh.name} on {track.name}: " + (
             f"{result.lap_time:.3f} s" if result.success else "failed")
-        written = _write_out(result, summary, Path(args.out), title)
+        written = _write_out(result, summary, Path(args.out), title, track)
         written.append(write_run_json(args.out, "hybridlap qss", args, {"vehicle": veh},
                                       {"track": _track_record(track)}))
     else:
@@ -240,7 +248,7 @@ def _lap_time(track: Any) -> tuple[float, str]:
 
 
 def smoothing_effect(name: str, ds: float | None = None,
-                     smoothing: float | None = None) -> dict[str, Any]:
+                     smoothing: float | str | None = None) -> dict[str, Any]:
     """Measure how curvature smoothing changes a track's minimum radius and lap time.
 
     Parameters
@@ -249,24 +257,26 @@ def smoothing_effect(name: str, ds: float | None = None,
         Bundled track name or path.
     ds : float, optional
         Spacing (m) passed to the loader.
-    smoothing : float, optional
+    smoothing : float or str, optional
         An extra smoothing (m, RMS lateral deviation) to compare, besides none and the
-        loader's default.
+        loader's default (``"auto"``).
 
     Returns
     -------
     dict
-        ``applies`` (False for formats that carry curvature directly), ``default_m``,
+        ``applies`` (False for formats that carry curvature directly), ``default_m``
+        (the RMS shift the default smoothing gave, m), ``default`` (what it chose, text),
         and ``rows``: a list of dicts with ``smoothing_m``, ``min_radius_m`` (m),
         ``lap_time_s`` (s, the paper car's QSS lap, NaN if it fails) and
         ``change_pct`` (% against the default).
     """
     base = _load_track(name, ds=ds)
     if "smoothing_m" not in base.meta:
-        return {"applies": False, "default_m": None, "rows": []}
+        return {"applies": False, "default_m": None, "default": None, "rows": []}
     default = float(base.meta["smoothing_m"])
     levels: list[tuple[str, float | None]] = [("none", 0.0), ("default", None)]
-    if smoothing is not None and not math.isclose(smoothing, default) and smoothing != 0:
+    if (isinstance(smoothing, int | float) and not math.isclose(smoothing, default)
+            and smoothing != 0):
         levels.append(("given", smoothing))
     rows = []
     for label, sm in levels:
@@ -278,12 +288,14 @@ def smoothing_effect(name: str, ds: float | None = None,
     t_def = rows[1]["lap_time_s"]
     for r in rows:
         r["change_pct"] = 100.0 * (r["lap_time_s"] - t_def) / t_def if t_def > 0 else math.nan
-    return {"applies": True, "default_m": default, "rows": rows}
+    return {"applies": True, "default_m": default, "default": base.meta.get("smoothing_choice"),
+            "rows": rows}
 
 
 def cmd_track_info(args: argparse.Namespace) -> int:
     """Print a track's figures and the effect of curvature smoothing."""
-    track = _load_track(args.track, ds=args.ds, smoothing=args.smoothing)
+    smoothing = parse_option(args.smoothing, "--smoothing", None)
+    track = _load_track(args.track, ds=args.ds, smoothing=smoothing)
     info = track.info()
     lines = [
         ("name", info["name"], ""),
@@ -301,21 +313,20 @@ def cmd_track_info(args: argparse.Namespace) -> int:
     for k, v in info.items():
         if k not in known and isinstance(v, int | float | str | bool):
             label, _, unit = k.rpartition("_")
-            if unit not in ("m", "deg", "s", "mps") or not label:
+            if unit not in ("m", "deg", "s", "mps", "m3", "1pm") or not label:
                 label, unit = k, ""
             lines.append((label.replace("_", " "),
                           f"{v:g}" if isinstance(v, float) else str(v), unit))
     for label, value, unit in lines:
-        print(f"{label:<18}{value} {unit}".rstrip())
-    eff = smoothing_effect(args.track, ds=args.ds, smoothing=args.smoothing)
+        print(f"{label:<22}{value} {unit}".rstrip())
+    eff = smoothing_effect(args.track, ds=args.ds, smoothing=smoothing)
     print()
     if not eff["applies"]:
         fmt = track.meta.get("format", "this")
         print(f"curvature smoothing: not applicable (the {fmt} format gives curvature "
               "directly)")
         return 0
-    print(f"curvature smoothing (default {eff['default_m']:g} m RMS lateral deviation); "
-          "QSS lap of the 'paper' car:")
+    print(f"curvature smoothing (default: {eff['default']}); QSS lap of the 'paper' car:")
     print(f"  {'smoothing (m)':>13}  {'min radius (m)':>14}  {'lap time (s)':>12}  "
           f"{'change (%)':>10}")
     for r in eff["rows"]:
@@ -323,6 +334,32 @@ def cmd_track_info(args: argparse.Namespace) -> int:
         pct = "n/a" if not math.isfinite(r["change_pct"]) else f"{r['change_pct']:+.2f}"
         print(f"  {r['smoothing_m']:>13g}  {r['min_radius_m']:>14.2f}  {t:>12}  {pct:>10}"
               f"  ({r['label']})")
+    return 0
+
+
+def cmd_track_plot(args: argparse.Namespace) -> int:
+    """Draw a track coloured by the QSS speed of a car (default the bundled ``paper``)."""
+    from hybridlap import load_vehicle, qss
+    from hybridlap.plots import track_map
+
+    track = _load_track(args.track, ds=args.ds)
+    veh = load_vehicle(args.vehicle, overrides=parse_sets(args.set))
+    start = _default_start(track)
+    result = qss.solve(veh, track, start=start)
+    if not result.success:
+        print(f"{PROG}: the lap failed ({result.status}: {result.message}); no map drawn",
+              file=sys.stderr)
+        return 1
+    out = Path(args.out if args.out is not None else f"{track.name}_track_map.png")
+    try:
+        if out.parent != Path(""):
+            out.parent.mkdir(parents=True, exist_ok=True)
+        track_map(result, track, out)
+    except OSError as exc:
+        raise InputError(f"cannot write the map: {exc.strerror or exc}", str(out),
+                         "--out") from None
+    print(f"{out}: {track.name} coloured by the speed of {veh.name} ({start} lap "
+          f"{result.lap_time:.3f} s)")
     return 0
 
 
@@ -469,13 +506,19 @@ def build_parser() -> argparse.ArgumentParser:
     tsub = t.add_subparsers(dest="track_command", metavar="ACTION", required=True)
     tl = tsub.add_parser("list", help="list the bundled circuits")
     tl.set_defaults(func=cmd_track_list)
+    tp = tsub.add_parser("plot", help="the track coloured by a car's QSS speed (PNG)")
+    tp.add_argument("track", metavar="TRACK", help="bundled circuit name or track file")
+    add_car_options(tp, required=False, default="paper")
+    tp.add_argument("--ds", type=positive_number, default=None, metavar="M",
+                    help="resample the track to this spacing (m)")
+    tp.add_argument("--out", default=None, metavar="FILE",
+                    help="the image file (default TRACK_track_map.png here)")
+    tp.set_defaults(func=cmd_track_plot)
     ti = tsub.add_parser("info", help="a track's figures and the effect of smoothing")
     ti.add_argument("track", metavar="TRACK", help="bundled circuit name or track file")
     ti.add_argument("--ds", type=positive_number, default=None, metavar="M",
                     help="spacing (m)")
-    ti.add_argument("--smoothing", type=nonneg_number, default=None, metavar="M",
-                    help="curvature smoothing (m, RMS lateral deviation of the spline) "
-                         "for point-based formats; default: the loader's")
+    ti.add_argument("--smoothing", default=None, metavar="M|auto", help=SMOOTHING_HELP)
     ti.set_defaults(func=cmd_track_info)
 
     v = sub.add_parser("vehicle", help="bundled vehicles and their parameters")

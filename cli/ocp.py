@@ -51,6 +51,8 @@ from hybridlap.options import (
 )
 from hybridlap.provenance import write_run_json
 from hybridlap.result import REFERENCE_COLUMNS, reference_frame
+from hybridlap.smoothing import OPTION_HELP as SMOOTHING_HELP
+from hybridlap.smoothing import parse_option
 
 from .app import PROG, _one_line, _track_record
 
@@ -147,6 +149,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "run.json and figures to DIR")
     add_force(p)
     p.add_argument("--verbose", action="store_true", help="show Ipopt's iteration log")
+    p.add_argument("--smoothing", default=None, metavar="M|auto", help=SMOOTHING_HELP)
     return p
 
 
@@ -256,6 +259,7 @@ def write_outputs(result: Any, qss_result: Any, track: Any, summary: dict[str, A
     """
     from hybridlap.ocp import plots
 
+    from hybridlap.plots import track_map
     from hybridlap.result import channels_frame
 
     written: list[Path] = []
@@ -269,7 +273,7 @@ def write_outputs(result: Any, qss_result: Any, track: Any, summary: dict[str, A
             written.append(out / "channels.csv")
             reference_frame(result).to_csv(out / "reference.csv", index=False)
             written.append(out / "reference.csv")
-            written.append(plots.track_map(result, track, out / "track_map.png"))
+            written.append(track_map(result, track, out / "track_map.png"))
             written.append(plots.speed_trace(result, qss_result, out / "speed.png"))
             written.append(plots.torque_split(result, out / "torque_split.png"))
         body = dict(summary, column_units=units)
@@ -322,7 +326,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--degree applies to --transcription radau only", "--degree")
     method = Radau(args.degree or 3) if args.transcription == "radau" else Trapezoidal()
     veh = load_vehicle(args.vehicle, overrides=parse_sets(args.set))
-    track = _mesh(load_track(args.track), args.n, args.ds)
+    smoothing = parse_option(args.smoothing, "--smoothing", None)
+    track = _mesh(load_track(args.track, smoothing=smoothing), args.n, args.ds)
     start = args.start or ("flying" if track.closed else "standing")
     if args.v0 is not None and start == "flying":
         raise InputError("--v0 applies to a standing start (a flying lap is periodic)",

@@ -20,6 +20,19 @@ from typing import Any
 
 SCHEMA_VERSION = 1
 
+
+def _input_error() -> type:
+    from hybridlap import InputError
+
+    return InputError
+
+
+def damaged(path: str | Path, detail: str) -> Exception:
+    """Return the one-line error for a journal SQLite cannot read or finds corrupted."""
+    return _input_error()(
+        f"the journal is damaged ({detail}); it cannot be trusted to resume or export. "
+        "Move it aside and run again into a new --out, or restore a copy", str(path))
+
 #: the ``tasks`` table: column -> (SQL type, meaning)
 COLUMNS: dict[str, tuple[str, str]] = {
     "key": ("TEXT PRIMARY KEY", "SHA-256 of the task's fully resolved inputs"),
@@ -112,25 +125,55 @@ class Journal:
         The SQLite file (``journal.sqlite`` in the output directory).
     readonly : bool
         Open an existing journal for reading only (``status``).
+    check : bool
+        Run SQLite's ``quick_check`` on an existing journal and raise the one-line
+        :func:`damaged` error if it fails.
     """
 
-    def __init__(self, path: str | Path, readonly: bool = False):
+    def __init__(self, path: str | Path, readonly: bool = False, check: bool = True):
         self.path = Path(path)
         if readonly:
-            if not self.path.is_file():
-                from hybridlap import InputError
-
-                raise InputError("no such journal file", str(self.path))
+            if self.path.is_dir() or not self.path.exists():
+                raise _input_error()("no such journal file", str(self.path))
             self.conn = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True, timeout=30.0)
             try:
                 self.conn.execute("SELECT count(*) FROM tasks").fetchone()
             except sqlite3.DatabaseError as exc:
-                from hybridlap import InputError
-
-                raise InputError(f"not a batch journal ({exc})", str(self.path)) from None
+                self.close()
+                if "no such table" in str(exc):
+                    raise _input_error()(f"not a batch journal ({exc})", str(self.path)) \
+                        from None
+                raise damaged(self.path, str(exc)) from None
+            if check:
+                self._check()
             return
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        existed = self.path.exists() and self.path.stat().st_size > 0
         self.conn = sqlite3.connect(str(self.path), timeout=30.0, isolation_level=None)
+        if existed and check:
+            self._check()
+        self._create()
+
+    def _check(self) -> None:
+        """Raise the one-line :func:`damaged` error unless SQLite's quick_check passes."""
+        try:
+            rows = self.conn.execute("PRAGMA quick_check(5)").fetchall()
+            bad = [str(r[0]) for r in rows if r and r[0] != "ok"]
+            tables = {r[0] for r in self.conn.execute(
+                "SELECT name FROM sqlite_master WHERE type = 'table'")} if not bad else set()
+        except sqlite3.DatabaseError as exc:
+            bad = [str(exc)]
+        if bad:
+            self.close()
+            text = " ".join("; ".join(bad).split())  # one line
+            raise damaged(self.path, f"SQLite quick_check: {text[:200]}")
+        if tables and "tasks" not in tables:  # none: a journal whose creation failed
+            self.close()
+            raise _input_error()("not a batch journal (an SQLite file without a tasks "
+                                 "table)", str(self.path))
+
+    def _create(self) -> None:
+        """Set WAL mode and create the tables if absent."""
         self.conn.execute("PRAGMA journal_mode=WAL")
         self.conn.execute("PRAGMA synchronous=NORMAL")
         cols = ",\n  ".join(f"{c} {t}" for c, (t, _) in COLUMNS.items())
@@ -178,7 +221,25 @@ class Journal:
 
     def start_run(self, job: str, job_file: str, job_sha: str, version: str, executor: str,
                   tasks: int, skipped: int) -> int:
-        """Log the start of a run; return its id."""
+        """Log the start of a run; return its id.
+
+        Parameters
+        ----------
+        job : str
+            Job name.
+        job_file : str
+            Path of the job file.
+        job_sha : str
+            SHA-256 (hex) of the job file's text.
+        version : str
+            ``hybridlap.__version__``.
+        executor : str
+            What runs the tasks, e.g. ``"process-pool(2)"`` or ``"dask"``.
+        tasks : int
+            Tasks of the job.
+        skipped : int
+            Tasks skipped as already in the journal.
+        """
         with self.conn:
             cur = self.conn.execute(
                 "INSERT INTO runs (job, job_file, job_sha, version, executor, started_at, "
@@ -187,14 +248,30 @@ class Journal:
         return int(cur.lastrowid)
 
     def end_run(self, run_id: int, done: int, state: str) -> None:
-        """Log the end of a run (``state``: complete or interrupted)."""
+        """Log the end of a run.
+
+        Parameters
+        ----------
+        run_id : int
+            The id :meth:`start_run` returned.
+        done : int
+            Tasks finished in this run.
+        state : str
+            ``"complete"``, ``"interrupted"`` or ``"failed"``.
+        """
         with self.conn:
             self.conn.execute("UPDATE runs SET finished_at = ?, done = ?, state = ? "
                               "WHERE id = ?", (time.time(), done, state, run_id))
 
     # ------------------------------------------------------------------ reading
     def finished_keys(self, statuses: tuple[str, ...] | None = None) -> set[str]:
-        """Keys already in the journal (optionally only those with the given statuses)."""
+        """Return the task keys already in the journal.
+
+        Parameters
+        ----------
+        statuses : tuple of str, optional
+            Only keys with one of these statuses (e.g. ``("ok",)``); all keys if None.
+        """
         if statuses is None:
             rows = self.conn.execute("SELECT key FROM tasks")
         else:
@@ -273,7 +350,13 @@ class Journal:
 
 
 def journal_path(out_dir: str | Path) -> Path:
-    """Return the journal file of an output directory."""
+    """Return the journal file of an output directory.
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        The batch output directory.
+    """
     return Path(out_dir) / "journal.sqlite"
 
 

@@ -6,12 +6,13 @@ Usage::
                             [--out DIR] [--export parquet|csv] [--retry-failed]
     hybridlap batch status JOURNAL_OR_DIR [--json]
 
-(also ``hybridlap batch ...``). The job file is described in :mod:`studies._batch_job`;
+(also ``hybridlap batch ...``). The job file is described in :mod:`hybridlap.engine.job`;
 examples are in ``engine/jobs/``.
 
 - **Journal.** Results go to ``DIR/journal.sqlite`` (SQLite, WAL), one transaction per
-  finished task, keyed by a SHA-256 of the task's fully resolved inputs and the
-  hybridlap version. A re-run with ``--resume`` skips every key already there, so a run
+  finished task, keyed by a SHA-256 of the task's fully resolved inputs, its labels, the
+  hybridlap version and a hash of the model's and solvers' code. A re-run with
+  ``--resume`` skips every key already there, so a run
   killed at any moment (even ``kill -9``) resumes with nothing lost or duplicated.
 - **Execution.** By default a ``ProcessPoolExecutor`` (spawn, BLAS/OpenMP threads pinned
   to 1, Ipopt quiet) of ``--workers`` processes; QSS laps are sent in chunks that share a
@@ -24,18 +25,33 @@ examples are in ``engine/jobs/``.
   every finished result and waits for the running tasks; a second Ctrl-C stops them now.
   Workers exit when the parent dies.
 
+- **One run per folder.** A run holds ``fcntl.flock`` on ``DIR/batch.lock``
+  (:mod:`hybridlap.engine.lock`) from before it reads the journal to its end; a second run
+  on the same ``--out`` refuses, naming the holder's pid and host. The kernel drops the
+  lock of a killed run, so the next run takes it over.
+- **Limits.** A job of more than ``MAX_TASKS`` tasks (``--max-tasks``), a QSS lap of more
+  than ``MAX_TRACK_POINTS`` points or an OCP mesh of more than ``MAX_OCP_POINTS`` is
+  refused at ``--check`` and before any work (:mod:`hybridlap.engine.job`).
+- **Errors.** A damaged journal (SQLite ``quick_check``), a read-only or full disk: one
+  line, exit 2; every committed task stays in the journal for ``--resume``.
+
 Exit status: 0 when every task of the job is in the journal, 130 when interrupted,
-2 for bad input (job file, options).
+2 for bad input (job file, options), a locked output folder, a damaged journal or a
+failed write.
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import math
 import multiprocessing as mp
 import os
+import re
+import shutil
 import signal
+import sqlite3
 import sys
 import threading
 import time
@@ -49,9 +65,12 @@ from typing import Any
 
 import hybridlap
 from hybridlap import InputError
+from hybridlap.progress import Progress
+from hybridlap.provenance import write_run_json
 
-from .job import Job, Task, load_job
-from .journal import Journal, export_frame, journal_path
+from .job import MAX_TASKS, Job, Task, code_version, load_job
+from .journal import Journal, damaged, export_frame, journal_path
+from .lock import OutputLock
 from .worker import pin_threads_env, run_chunk, setup_worker
 
 PROG = "hybridlap batch"
@@ -66,7 +85,7 @@ class Chunk:
     tasks: list[Task]
 
     def payload(self) -> dict[str, Any]:
-        """Return the picklable work for :func:`studies._batch_worker.run_chunk`."""
+        """Return the picklable work for :func:`hybridlap.engine.worker.run_chunk`."""
         t0 = self.tasks[0]
         return {"solver": t0.solver, "options": t0.options, "track": t0.circuit.track,
                 "digest": t0.circuit.digest,
@@ -95,7 +114,13 @@ def chunk_size(n_qss: int, capacity: int, job_chunk: int) -> int:
 
 # ------------------------------------------------------------------------------ backends
 class PoolBackend:
-    """A spawn ``ProcessPoolExecutor`` whose workers report each task they start."""
+    """A spawn ``ProcessPoolExecutor`` whose workers report each task they start.
+
+    Parameters
+    ----------
+    workers : int
+        Worker processes.
+    """
 
     name = "process-pool"
 
@@ -116,7 +141,13 @@ class PoolBackend:
         return f"process-pool({self.workers})"
 
     def submit(self, payload: dict[str, Any]) -> Future:
-        """Submit a chunk."""
+        """Submit a chunk; return its future (a list of journal rows).
+
+        Parameters
+        ----------
+        payload : dict
+            The chunk's work, from :meth:`Chunk.payload`.
+        """
         return self.pool.submit(run_chunk, payload)
 
     def drain(self) -> list[tuple[int, str]]:
@@ -153,7 +184,17 @@ class PoolBackend:
 
 
 class DaskBackend:
-    """A Dask ``Client.get_executor()``: a scheduler address or a new LocalCluster."""
+    """A Dask ``Client.get_executor()``: a scheduler address or a new LocalCluster.
+
+    Parameters
+    ----------
+    address : str
+        Scheduler address (e.g. ``"tcp://host:8786"``), or ``"local"`` to start a
+        ``LocalCluster``.
+    workers : int
+        Worker processes of a ``LocalCluster`` (one thread each); otherwise the capacity
+        assumed when the scheduler reports no threads.
+    """
 
     name = "dask"
 
@@ -187,7 +228,13 @@ class DaskBackend:
         return f"dask({self.address}, {self.capacity} threads)"
 
     def submit(self, payload: dict[str, Any]) -> Future:
-        """Submit a chunk."""
+        """Submit a chunk; return its future (a list of journal rows).
+
+        Parameters
+        ----------
+        payload : dict
+            The chunk's work, from :meth:`Chunk.payload`.
+        """
         return self.executor.submit(run_chunk, payload)
 
     def drain(self) -> list[tuple[int, str]]:
@@ -215,7 +262,27 @@ class DaskBackend:
 # ------------------------------------------------------------------------------ runner
 @dataclass
 class RunStats:
-    """What a run did."""
+    """What a run did.
+
+    Attributes
+    ----------
+    total : int
+        Tasks of the job.
+    skipped : int
+        Tasks already in the journal, not run.
+    ok : int
+        Tasks finished with a lap.
+    failed : int
+        Tasks that raised or whose solver reported failure.
+    crashed : int
+        Tasks that crashed a worker, also when retried alone.
+    interrupted : bool
+        Whether a signal stopped the run before every task finished.
+    wall_time : float
+        Duration of :meth:`Runner.run` (s).
+    counts : dict of str to int
+        Extra counters by name (the runner itself leaves it empty).
+    """
 
     total: int = 0
     skipped: int = 0
@@ -247,16 +314,20 @@ class Runner:
     workers : int
         Worker processes.
     progress : bool
-        Show a progress bar on stderr.
+        Report progress on stderr (:class:`hybridlap.progress.Progress`: a bar on a
+        terminal, a plain line every few seconds otherwise).
+    interval : float
+        Seconds between plain progress lines (s).
     """
 
     def __init__(self, job: Job, journal: Journal, backend_factory: Any, workers: int,
-                 progress: bool = True):
+                 progress: bool = True, interval: float = 5.0):
         self.job = job
         self.journal = journal
         self.factory = backend_factory
         self.workers = workers
         self.progress = progress
+        self.interval = interval
         self.stop_level = 0
         self.crashes: dict[str, int] = {}
         self.stats = RunStats()
@@ -272,7 +343,7 @@ class Runner:
 
     def _say(self, text: str) -> None:
         if self.bar is not None:
-            self.bar.write(text, file=sys.stderr)
+            self.bar.write(text)
         else:
             print(text, file=sys.stderr, flush=True)
 
@@ -280,12 +351,19 @@ class Runner:
     def _record(self, task: Task, row: dict[str, Any]) -> None:
         full = dict(row)
         ver = full.pop("version", hybridlap.__version__)
+        code = full.pop("code", None)
         if ver != hybridlap.__version__:  # a cluster worker with other code: not valid
             full.update(status="failed", success=False, lap_time=None,
                         solver_status="version_mismatch",
                         message=f"the worker runs hybridlap {ver}, this client "
                         f"{hybridlap.__version__}; install the same version on the workers "
                         "and rerun with --resume --retry-failed")
+        elif code is not None and code != code_version():
+            full.update(status="failed", success=False, lap_time=None,
+                        solver_status="version_mismatch",
+                        message=f"the worker's model/solver code ({code[:12]}) differs from "
+                        f"this client's ({code_version()[:12]}); install the same code on "
+                        "the workers and rerun with --resume --retry-failed")
         full.update(key=task.key, job=self.job.name, solver=task.solver,
                     vehicle=task.vehicle_label, circuit=task.circuit.label,
                     params=json.dumps(task.params, sort_keys=True), inputs=task.inputs_json,
@@ -300,9 +378,8 @@ class Runner:
             self.stats.failed += 1
         if self.bar is not None:
             left = self.stats.total - self.stats.skipped - self.stats.done
-            self.bar.set_postfix_str(f"ok={self.stats.ok} failed="
-                                     f"{self.stats.failed + self.stats.crashed} left={left}",
-                                     refresh=False)
+            self.bar.set_postfix(f"ok={self.stats.ok} failed="
+                                 f"{self.stats.failed + self.stats.crashed} left={left}")
             self.bar.update(1)
 
     def _record_chunk(self, chunk: Chunk, rows: list[dict[str, Any]]) -> None:
@@ -318,7 +395,13 @@ class Runner:
 
     # --------------------------------------------------------------- running
     def run(self, tasks: list[Task]) -> RunStats:
-        """Run ``tasks`` (those not yet in the journal) to completion or interruption."""
+        """Run ``tasks`` to completion or interruption; return the run's statistics.
+
+        Parameters
+        ----------
+        tasks : list of Task
+            The job's tasks not yet in the journal.
+        """
         self.stats.total = len(self.job.tasks)
         self.stats.skipped = self.stats.total - len(tasks)
         t0 = time.perf_counter()
@@ -331,15 +414,15 @@ class Runner:
         try:
             if tasks:
                 if self.progress:
-                    from tqdm import tqdm
-
-                    self.bar = tqdm(total=self.stats.total, initial=self.stats.skipped,
-                                    unit="task", file=sys.stderr, dynamic_ncols=True,
-                                    mininterval=0.5, smoothing=0.1)
+                    self.bar = Progress(self.stats.total, desc=self.job.name, unit="task",
+                                        initial=self.stats.skipped, interval=self.interval)
                 backend = self.factory(self.workers)
                 n_qss = sum(t.solver == "qss" for t in tasks)
                 size = chunk_size(n_qss, backend.capacity, self.job.chunk)
                 self._execute(backend, deque(make_chunks(tasks, size)), size)
+        except BaseException:  # e.g. the journal cannot be written: stop the workers now
+            self.stop_level = max(self.stop_level, 2)
+            raise
         finally:
             if backend is not None:
                 if self.stop_level >= 2:
@@ -520,7 +603,9 @@ def _run_parser() -> argparse.ArgumentParser:
         description="Run a batch job (a TOML job file) into a resumable SQLite journal; "
         "'status JOURNAL' summarizes a journal.",
         epilog="Example jobs: engine/jobs/. Exit status: 0 when every task is in the "
-        "journal (failed tasks included), 130 when interrupted, 2 for bad input.")
+        "journal (failed tasks included), 130 when interrupted, 2 for bad input, an output "
+        "folder in use by another run, a damaged journal, or a folder that cannot be "
+        "written (read-only, full: continue with --resume).")
     p.add_argument("job", help="the job file (TOML); see engine/jobs/")
     p.add_argument("--workers", type=int, default=None,
                    help="worker processes (default: the CPUs available)")
@@ -532,12 +617,17 @@ def _run_parser() -> argparse.ArgumentParser:
     p.add_argument("--retry-failed", action="store_true",
                    help="with --resume, run failed and crashed tasks again")
     p.add_argument("--out", default=None,
-                   help="output directory (default: batch_out/<job name>)")
+                   help="output directory (default: batch_out/<job name> under the current "
+                   "folder, the name made a safe folder name); one run at a time")
     p.add_argument("--export", choices=EXPORTS, default=None,
                    help="also write DIR/results.parquet or .csv (pandas)")
     p.add_argument("--chunk", type=int, default=None,
                    help="QSS laps per submission (default: the job's chunk, 50)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-progress", "--quiet", dest="no_progress", action="store_true",
+                   help="no progress report (by default a bar on a terminal, else a line "
+                   "every 5 s)")
+    p.add_argument("--max-tasks", type=int, default=None, metavar="N",
+                   help=f"refuse a job of more than N tasks (default {MAX_TASKS:,})")
     p.add_argument("--check", action="store_true",
                    help="validate the job and print its task count, run nothing")
     return p
@@ -559,9 +649,76 @@ def _default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def default_out(name: str, cwd: str | Path | None = None) -> Path:
+    """Return the default output folder of a job: ``batch_out/<name>`` in ``cwd``.
+
+    The name becomes one safe folder name (letters, digits, ``.``, ``_``, ``-``), so a
+    job named ``../../x`` or ``/abs/path`` writes under ``batch_out/``, never outside.
+
+    Raises
+    ------
+    InputError
+        If the folder would still lie outside ``cwd`` (not expected after sanitising).
+    """
+    safe = re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("._-") or "job"
+    base = Path(cwd) if cwd is not None else Path.cwd()
+    out = base / "batch_out" / safe
+    norm = Path(os.path.normpath(out.absolute()))
+    if not norm.is_relative_to(Path(os.path.normpath(base.absolute()))):
+        raise InputError(f"the default output folder {out} is outside {base}; give --out",
+                         where="--out")
+    return Path("batch_out") / safe if cwd is None else out
+
+
+def write_error(exc: BaseException, path: Path) -> InputError:
+    """Return the one-line error for a failed write into the output folder at ``path``.
+
+    A full disk (``ENOSPC``, SQLite's "database or disk is full"), a read-only or
+    forbidden folder, or a journal that SQLite finds damaged. The journal keeps every task
+    committed before the failure, so the message says how to continue.
+    """
+    text = str(exc)
+    errno_ = getattr(exc, "errno", None)
+    if errno_ in (errno.ENOSPC, errno.EDQUOT) or "disk is full" in text \
+            or "disk quota" in text.lower() or ("disk I/O error" in text and _full(path)):
+        return InputError("cannot write: the disk is full; every finished task is kept in "
+                          "the journal: free some space and continue with --resume",
+                          str(path))
+    if errno_ in (errno.EROFS, errno.EACCES, errno.EPERM) or "readonly" in text \
+            or "read-only" in text or "unable to open database" in text:
+        why = getattr(exc, "strerror", None) or text
+        return InputError(f"cannot write the output folder ({why}); choose a writable "
+                          "--out", str(path), "--out")
+    if isinstance(exc, sqlite3.DatabaseError) and not isinstance(exc, sqlite3.OperationalError):
+        return damaged(path, text)
+    why = getattr(exc, "strerror", None) or text
+    return InputError(f"cannot write ({type(exc).__name__}: {why}); every finished task is "
+                      "kept in the journal: fix the cause and continue with --resume",
+                      str(path))
+
+
+def _full(path: Path, room: int = 1 << 20) -> bool:
+    """Whether the file system of ``path`` has less than ``room`` bytes free.
+
+    SQLite reports a write that ran out of space in its WAL as "disk I/O error".
+    """
+    for p in (path, *path.parents):
+        try:
+            return shutil.disk_usage(p).free < room
+        except OSError:
+            continue
+    return False
+
+
 def run_command(args: argparse.Namespace) -> int:
     """Run a job (the run form of the command); return the exit status."""
-    job = load_job(args.job)
+    max_tasks = MAX_TASKS if args.max_tasks is None else args.max_tasks
+    if max_tasks < 1:
+        raise InputError(f"expected a number of tasks >= 1, got {max_tasks}",
+                         where="--max-tasks")
+    job = load_job(args.job, max_tasks=max_tasks)
+    for note in job.notes:
+        print(f"{PROG}: {note}", file=sys.stderr)
     if args.chunk is not None:
         if args.chunk < 1:
             raise InputError(f"expected a number of laps >= 1, got {args.chunk}",
@@ -573,14 +730,36 @@ def run_command(args: argparse.Namespace) -> int:
                          where="--workers")
     if args.retry_failed and not args.resume:
         raise InputError("--retry-failed needs --resume", where="--retry-failed")
-    out = Path(args.out) if args.out else Path("batch_out") / job.name
+    out = Path(args.out) if args.out else default_out(job.name)
     if args.check:
         n_qss = sum(t.solver == "qss" for t in job.tasks)
         print(f"{job.path}: job {job.name!r}: {len(job.tasks)} tasks ({n_qss} QSS, "
               f"{len(job.tasks) - n_qss} OCP) on {len(job.circuits)} circuit(s), "
-              f"{len(job.vehicles)} vehicle(s)")
+              f"{len(job.vehicles)} vehicle(s); output folder {out}")
         return 0
     jpath = journal_path(out)
+    if out.exists() and not out.is_dir():
+        raise InputError("is not a folder; expected an output folder", str(out), "--out")
+    lock = OutputLock(out)
+    try:
+        lock.acquire()
+    except OSError as exc:
+        raise write_error(exc, out) from None
+    try:
+        note = lock.took_over_note()
+        if note:
+            print(f"{PROG}: {note}", file=sys.stderr)
+        try:
+            return _run_locked(args, job, out, jpath, workers)
+        except (OSError, sqlite3.Error) as exc:
+            raise write_error(exc, jpath) from None
+    finally:
+        lock.release()
+
+
+def _run_locked(args: argparse.Namespace, job: Job, out: Path, jpath: Path,
+                workers: int) -> int:
+    """Run the job while holding the output folder's lock."""
     if jpath.exists() and not args.resume:
         jr = Journal(jpath, readonly=True)
         n = jr.count()
@@ -591,7 +770,17 @@ def run_command(args: argparse.Namespace) -> int:
                              "--out", str(jpath), "--out")
     journal = Journal(jpath)
     try:
+        write_run_json(out, "hybridlap batch", args, dict(job.vehicles),
+                       {"job": str(job.path), "job_sha256": job.text_sha,
+                        "circuits": [c.describe() for c in job.circuits],
+                        "tasks": len(job.tasks)})
         skip = journal.finished_keys(("ok",) if args.retry_failed else None)
+        keys = {t.key for t in job.tasks}
+        other = len(journal.finished_keys() - keys)
+        if args.resume and other:
+            print(f"{PROG}: note: {other} result(s) in the journal are not tasks of this job "
+                  "(other inputs, or older model/solver code); they are kept but not "
+                  "reused or exported", file=sys.stderr)
         pending = [t for t in job.tasks if t.key not in skip]
         runner = Runner(job, journal, _backend_factory(args.dask), workers,
                         progress=not args.no_progress)
@@ -603,8 +792,15 @@ def run_command(args: argparse.Namespace) -> int:
         try:
             st = runner.run(pending)
             state = "interrupted" if st.interrupted else "complete"
+        except BaseException:
+            state = "failed"
+            raise
         finally:
-            journal.end_run(run_id, runner.stats.done, state)
+            try:
+                journal.end_run(run_id, runner.stats.done, state)
+            except (sqlite3.Error, OSError):  # the disk is full: the run log is not vital
+                if state != "failed":
+                    raise
         rate = st.done / st.wall_time if st.wall_time > 0 else 0.0
         print(f"{job.name}: {st.total} tasks: {st.skipped} already in the journal, "
               f"{st.done} run ({st.ok} ok, {st.failed} failed, {st.crashed} crashed) in "
@@ -634,6 +830,8 @@ def status_command(args: argparse.Namespace) -> int:
     jr = Journal(p, readonly=True)
     try:
         s = jr.summary()
+    except sqlite3.DatabaseError as exc:
+        raise damaged(p, str(exc)) from None
     finally:
         jr.close()
     if args.json:
@@ -677,6 +875,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return run_command(_run_parser().parse_args(argv))
     except InputError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    except sqlite3.DatabaseError as exc:  # a journal read outside the commands' own checks
+        print(f"{PROG}: error: journal: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     except SystemExit as exc:  # argparse: --help or a usage error
         return exc.code if isinstance(exc.code, int) else 2

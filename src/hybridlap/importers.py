@@ -37,49 +37,77 @@ ignored. Every error is an :class:`~hybridlap.InputError` naming the file, the l
 (1-based) or field, and what was expected.
 
 Point formats (TUM, FS, GPS, GPX) are smoothed by :func:`smooth_xy`, a penalised
-(Whittaker, discrete cubic smoothing spline) smoother whose ``smoothing`` argument is the
-RMS distance (m) the points may move, then interpolated by ``Track.from_xy(...,
-smoothing=0)``. Defaults in ``DEFAULT_SMOOTHING_BY_FORMAT``: 0.10 m for TUM and FS,
-``GPS_SMOOTHING`` = 0.5 m for GPS and GPX. ``Track.from_xy`` uses the same smoother (a
-knot-reducing FITPACK smoothing fit would leave a curvature ripple of about 6 % RMS on an
-exact 20 m circle at 0.10 m).
+(Whittaker, discrete cubic smoothing spline) smoother (:mod:`hybridlap.smoothing`), then
+interpolated by ``Track.from_xy(..., smoothing=0)``. Its ``smoothing`` argument is
+``"auto"`` (the default for every point format, ``DEFAULT_SMOOTHING_BY_FORMAT``: the
+weight chosen from the data by generalised cross-validation, so clean points are kept and
+noisy ones smoothed as their noise needs), an RMS distance (m) the points may move, or 0
+(off). ``track.meta`` records what was chosen and why. ``Track.from_xy`` uses the same
+smoother (a knot-reducing FITPACK smoothing fit would leave a curvature ripple of about
+6 % RMS on an exact 20 m circle at 0.10 m).
 
 GPS points are projected to local metres by an equirectangular projection about the
 mean position with the WGS-84 meridional and prime-vertical radii at the mean latitude
 (a local tangent plane to first order; the scale error is about ``tan(lat0) * dlat``,
 under 0.02 % across a 1 km track). Points closer than 0.1 m to the previous one are
-dropped, and a closed trace that runs past its start is cut at its closest return.
+dropped, and a closed trace that runs past its start (heading the way it started, and
+retracing its first metres) is cut at its closest return; a figure of eight that passes
+its start crosswise is kept whole. Numbers are read as GPS only where they are plausible
+degrees spanning under ``MAX_GPS_SPAN_DEG``; otherwise the error says what the file looks
+like (a TUM file with a mistyped header, an FS file without one). A closed GPS or GPX
+trace may cross itself (a bridge); a closed lap of any other format may not.
+
+Limits checked on load (``hybridlap.track``): at most ``MAX_POINTS`` rows and points,
+spacing at least ``MIN_DS``, length ``MIN_LENGTH`` to ``MAX_LENGTH``, curvature at most
+``MAX_CURVATURE``, closure gap at most ``CLOSURE_GAP_MAX``, and for segment lists and
+curvature tables a net heading within ``HEADING_CLOSURE_TOL_DEG`` of +-360 deg. See
+``docs/reliability.md``.
 """
 
 from __future__ import annotations
 
 import math
 import re
+from collections.abc import Mapping
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .errors import InputError
-from .track import DEFAULT_SMOOTHING, Track, _segments_intersect
+from . import smoothing as _smoothing
+from .errors import InputError, read_input
+from .track import (
+    CLOSURE_GAP_MAX,
+    MAX_COORD,
+    MAX_CURVATURE,
+    MAX_LENGTH,
+    MAX_POINTS,
+    MIN_DS,
+    MIN_LENGTH,
+    Track,
+    _segments_intersect,
+    check_mesh,
+)
 
 CIRCUIT_DIR = Path(__file__).resolve().parent.parent.parent / "circuits"
 TRACK_SUFFIXES = (".csv", ".txt", ".gpx")
 
-GPS_SMOOTHING = 0.5  #: m RMS, default smoothing of GPS traces (metre-level noise)
-#: Default smoothing (m RMS shift of the points) by point-based format. TUM centrelines
-#: are already smooth; Formula Student centrelines are cone midpoints about 4 m apart.
-DEFAULT_SMOOTHING_BY_FORMAT: dict[str, float] = {
-    "tum": DEFAULT_SMOOTHING,
-    "fs": DEFAULT_SMOOTHING,
-    "gps": GPS_SMOOTHING,
-    "gpx": GPS_SMOOTHING,
+#: Default smoothing by point-based format: ``"auto"`` (weight chosen from the data, see
+#: :mod:`hybridlap.smoothing`) or an RMS shift of the points (m).
+DEFAULT_SMOOTHING_BY_FORMAT: dict[str, float | str] = {
+    "tum": _smoothing.AUTO,
+    "fs": _smoothing.AUTO,
+    "gps": _smoothing.AUTO,
+    "gpx": _smoothing.AUTO,
 }
 GPS_MIN_STEP = 0.1  #: m, GPS points closer than this to the previous kept point are dropped
 SEGMENT_STEP = 0.5  #: m, largest sampling step of a segment list (every boundary is a point)
 LOGGED_STEP = 1.0  #: m, default spacing of an OpenLAP logged lap (OpenLAP's mesh size)
 LOGGED_FILTER_S = 0.1  #: s, moving-average filter of logged speed and yaw rate (OpenLAP's)
+LOGGED_MAX_FREQ = 10_000.0  #: Hz, highest Export Frequency of a logged lap
+MAX_GPS_SPAN_DEG = 1.0  #: deg, widest latitude or longitude span of a GPS trace
+HEADING_CLOSURE_TOL_DEG = 5.0  #: deg, net heading of a closed curvature lap: +-360 within it
 WGS84_A = 6378137.0  #: m, WGS-84 semi-major axis
 WGS84_F = 1.0 / 298.257223563  #: WGS-84 flattening
 
@@ -90,6 +118,7 @@ _META_KEYS = ("name", "closed", "w_left_m", "w_right_m", "length_m")
 _META_RE = re.compile(r"^\s*#\s*([A-Za-z_][A-Za-z0-9_ ]*?)\s*:\s*(.*?)\s*$")
 _TRUE = ("true", "yes", "1", "closed", "on")
 _FALSE = ("false", "no", "0", "open", "off")
+_TUM_COLUMNS = ("x_m", "y_m", "w_tr_right_m", "w_tr_left_m")
 _OPENLAP_INFO = ("format", "name", "country", "city", "type", "config", "direction",
                  "mirror", "export frequency")
 
@@ -122,7 +151,7 @@ def bundled_tracks() -> dict[str, Path]:
 
 
 def load_track(name_or_path: str | Path, ds: float | None = None,
-               smoothing: float | None = None, *, fmt: str | None = None) -> Track:
+               smoothing: float | str | None = None, *, fmt: str | None = None) -> Track:
     """Load a track by bundled name or path, picking the format from the content.
 
     Parameters
@@ -134,10 +163,11 @@ def load_track(name_or_path: str | Path, ds: float | None = None,
         lists are sampled with steps of at most ``ds``, curvature formats are resampled.
         Default: the format's own (1 m or the input spacing for points, 0.5 m for
         segments, 1 m for logged laps, the file's for curvature tables).
-    smoothing : float, optional
-        Smoothing for point formats (TUM, FS, GPS, GPX): the RMS distance (m) the
-        points may move (see :func:`smooth_xy`), overriding
-        ``DEFAULT_SMOOTHING_BY_FORMAT``; 0 interpolates the points. Ignored by
+    smoothing : float or str, optional
+        Smoothing for point formats (TUM, FS, GPS, GPX), overriding
+        ``DEFAULT_SMOOTHING_BY_FORMAT`` (``"auto"``): ``"auto"`` chooses the weight from
+        the data (generalised cross-validation), a number is the RMS distance (m) the
+        points may move (see :func:`smooth_xy`), 0 interpolates the points. Ignored by
         curvature formats (segments, logged, curvature table), used as given.
     fmt : str, optional
         Force a format (one of ``FORMATS``) instead of sniffing it.
@@ -145,8 +175,12 @@ def load_track(name_or_path: str | Path, ds: float | None = None,
     Returns
     -------
     Track
-        With ``meta["format"]`` and, for point formats, ``meta["smoothing_m"]`` and
-        ``meta["smoothing_max_shift_m"]`` (the largest distance a point moved).
+        With ``meta["format"]`` and, for point formats, the ``smoothing_*`` entries of
+        :meth:`hybridlap.smoothing.SmoothingReport.meta`: ``smoothing_choice`` (what was
+        chosen and why, one line), ``smoothing_method``, ``smoothing_m`` and
+        ``smoothing_max_shift_m`` (RMS and largest distance the points moved, m),
+        ``smoothing_lambda_m3`` (the weight) and ``smoothing_noise_m`` (estimated
+        lateral noise of the points, m; NaN unless chosen from the data).
 
     Raises
     ------
@@ -157,10 +191,8 @@ def load_track(name_or_path: str | Path, ds: float | None = None,
     path, label = _resolve(name_or_path)
     if ds is not None and not (isinstance(ds, int | float) and math.isfinite(ds) and ds > 0):
         raise InputError(f"spacing must be a number > 0 m, got {ds!r}", label, "ds")
-    if smoothing is not None and not (isinstance(smoothing, int | float)
-                                      and math.isfinite(smoothing) and smoothing >= 0):
-        raise InputError(f"smoothing must be a number >= 0 m (RMS), got {smoothing!r}",
-                         label, "smoothing")
+    if smoothing is not None:
+        smoothing = _smoothing.parse_option(smoothing, label, "smoothing")
     f = _File(path, label)
     kind = fmt if fmt is not None else detect_format(f)
     if kind not in FORMATS:
@@ -168,11 +200,12 @@ def load_track(name_or_path: str | Path, ds: float | None = None,
                          label, "fmt")
     loader = _LOADERS[kind]
     if kind in POINT_FORMATS:
-        sm = DEFAULT_SMOOTHING_BY_FORMAT[kind] if smoothing is None else float(smoothing)
+        sm = DEFAULT_SMOOTHING_BY_FORMAT[kind] if smoothing is None else smoothing
         track = loader(f, ds=ds, smoothing=sm)
     else:
         track = loader(f, ds=ds)
     track.meta["format"] = kind
+    _check_track(f, track, kind)
     return track
 
 
@@ -199,30 +232,35 @@ def detect_format(f: _File | str | Path) -> str:
     if f.path.suffix.lower() == ".gpx" or f.text.lstrip().startswith("<"):
         return "gpx"
     first: tuple[int, str] | None = None
+    comment: tuple[int, str] | None = None  # the last comment that is not '# key: value'
     for i, (lineno, raw) in enumerate(f.lines[:60]):
         line = raw.strip()
         if not line:
             continue
         if line.startswith("#"):
             cells = _norm_cells(line.lstrip("#").split(","))
-            if "x_m" in cells or "y_m" in cells:
+            if any(c in _TUM_COLUMNS for c in cells):  # a header naming any TUM column
                 return "tum"
+            if not _META_RE.match(raw) and first is None:
+                comment = (lineno, line)
             continue
         cells = _norm_cells(_split_csv(line))
         if first is None:
             first = (lineno, raw)
             if cells[0] == "format":
                 return "logged"
-            if "x_m" in cells and "y_m" in cells:
+            if any(c in _TUM_COLUMNS for c in cells):
                 return "tum"
-            if "x" in cells and "y" in cells:
+            if "x" in cells or "y" in cells or "right_width" in cells or "left_width" in cells:
                 return "fs"
-            if "s_m" in cells and "kappa_1pm" in cells:
+            if "s_m" in cells or "kappa_1pm" in cells:
                 return "curvature"
             if _lonlat_header(_split_gps(line)) is not None:
                 return "gps"
             if _numeric_lonlat(_split_gps(line)):
                 return "gps"
+            if _all_numeric(_split_gps(line)):
+                raise _not_gps_error(f, lineno, comment, "the first row is not")
         if cells[0] == "distance" and i + 1 < len(f.lines):
             return "logged"
         if "type" in cells and any(c.startswith("section length") or c == "length"
@@ -278,12 +316,7 @@ class _File:
     def __init__(self, path: Path, label: str):
         self.path = path
         self.label = label
-        try:
-            self.text = path.read_text(encoding="utf-8-sig")
-        except UnicodeDecodeError:
-            raise InputError("not a UTF-8 text file; expected a track file", label) from None
-        except OSError as exc:
-            raise InputError(f"cannot read the file: {exc.strerror}", label) from None
+        self.text = read_input(path, "track file", label=label)
         self.lines = [(i + 1, ln) for i, ln in enumerate(self.text.splitlines())]
         self.meta: dict[str, tuple[int, str]] = {}
         for lineno, raw in self.lines:
@@ -343,6 +376,8 @@ def _resolve(name_or_path: str | Path) -> tuple[Path, str]:
         return p, text
     if text in bundled:
         return bundled[text], text
+    if p.exists() or p.is_symlink():  # a directory, device, pipe: read_input says which
+        read_input(p, "track file", label=text)
     raise InputError(f"no such track file or bundled circuit; bundled: "
                      f"{', '.join(bundled)}", text)
 
@@ -376,7 +411,7 @@ def _strip_unit(cell: str) -> tuple[str, str | None]:
     return cell.strip().lower(), None
 
 
-def _columns(f: _File, lineno: int, cells: list[str], want: dict[str, tuple[str, ...]],
+def _columns(f: _File, lineno: int, cells: list[str], want: Mapping[str, tuple[str, ...]],
              required: tuple[str, ...], expected: str) -> dict[str, int]:
     """Map canonical column names to indices; raise naming the missing ones."""
     norm = _norm_cells(cells)
@@ -397,7 +432,13 @@ def _rows(f: _File, lines: list[tuple[int, str]], cols: dict[str, int], ncols: i
           units: dict[str, str], names: dict[str, str],
           split: Any = _split_csv) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """Parse numeric columns of data lines; returns arrays and the line numbers."""
-    out: dict[str, list[float]] = {k: [] for k in cols}
+    if len(lines) > MAX_POINTS:
+        raise f.err(f"{len(lines):,} data rows; expected at most {MAX_POINTS:,} points",
+                    field="data rows")
+    fast = _rows_fast(lines, cols, ncols, split)
+    if fast is not None:
+        return fast
+    out: dict[str, list[float]] = {k: [] for k in cols}  # slow path: names the bad line
     linenos: list[int] = []
     for lineno, raw in lines:
         cells = split(raw)
@@ -408,6 +449,38 @@ def _rows(f: _File, lines: list[tuple[int, str]], cols: dict[str, int], ncols: i
             out[k].append(f.number(cells[i], lineno, names[k], units[k]))
         linenos.append(lineno)
     return {k: np.asarray(v, dtype=float) for k, v in out.items()}, np.asarray(linenos)
+
+
+def _rows_fast(lines: list[tuple[int, str]], cols: dict[str, int], ncols: int,
+               split: Any) -> tuple[dict[str, np.ndarray], np.ndarray] | None:
+    """Parse all rows at once when they are regular and finite, else return None."""
+    if not lines:
+        return None
+    texts = [raw for _, raw in lines]
+    if split is _split_csv:
+        widths = {t.count(",") for t in texts}
+        if len(widths) != 1:
+            return None
+        width = widths.pop() + 1
+        flat: Any = ",".join(texts).split(",")
+    else:
+        rows = [split(t) for t in texts]
+        widths = {len(r) for r in rows}
+        if len(widths) != 1:
+            return None
+        width = widths.pop()
+        flat = [c for r in rows for c in r]
+    if width < ncols:
+        return None
+    table = np.array(flat, dtype=object).reshape(len(texts), width)
+    try:
+        values = table[:, list(cols.values())].astype(float)
+    except (ValueError, TypeError):
+        return None
+    if not np.all(np.isfinite(values)):
+        return None
+    linenos = np.fromiter((n for n, _ in lines), dtype=np.int64, count=len(lines))
+    return {k: values[:, j] for j, k in enumerate(cols)}, linenos
 
 
 def _check_widths_lines(f: _File, w: np.ndarray, linenos: np.ndarray, column: str) -> None:
@@ -423,28 +496,74 @@ def _need_points(f: _File, n: int, what: str = "points") -> None:
 
 
 def _closure_tol(spacing: float, length: float) -> float:
-    """Largest end-to-start gap (m) still taken as a closed loop (as Track.from_xy)."""
-    return max(5.0 * spacing, 0.02 * length)
+    """Largest end-to-start gap (m) still taken as a closed loop (as Track.from_xy).
+
+    5 median spacings or 2 % of the length, and never more than ``CLOSURE_GAP_MAX``.
+    """
+    return min(max(5.0 * spacing, 0.02 * length), CLOSURE_GAP_MAX)
+
+
+def _check_track(f: _File, track: Track, kind: str) -> None:
+    """Physical sanity of a loaded track: finite, long enough, no corner under 1 m."""
+    for name in ("s", "kappa", "w_left", "w_right", "x", "y"):
+        a = getattr(track, name)
+        if not np.all(np.isfinite(a)):
+            i = int(np.nonzero(~np.isfinite(a))[0][0])
+            raise f.err(f"the loaded track has a non-finite {name} at point {i + 1}; "
+                        "expected finite geometry", field="geometry")
+    if not track.length >= MIN_LENGTH:
+        raise f.err(f"the track is {track.length:.3g} m long; expected at least "
+                    f"{MIN_LENGTH:g} m", field="length")
+    if not track.length <= MAX_LENGTH:
+        raise f.err(f"the track is {track.length / 1000:.4g} km long; expected at most "
+                    f"{MAX_LENGTH / 1000:g} km (check the units: metres)", field="length")
+    k = np.abs(track.kappa)
+    i = int(np.argmax(k))
+    if k[i] > MAX_CURVATURE:
+        hint = (" (raise the smoothing, or check the units: metres)"
+                if kind in POINT_FORMATS else " (check the units: metres)")
+        raise f.err(f"the curvature reaches {track.kappa[i]:.4g} 1/m (radius {1 / k[i]:.3g} m) "
+                    f"at s = {track.s[i]:.1f} m; expected |curvature| <= {MAX_CURVATURE:g} "
+                    f"1/m (radius >= {1 / MAX_CURVATURE:g} m){hint}", field="curvature")
 
 
 # ---------------------------------------------------------------------- point formats
 def _from_points(f: _File, x: np.ndarray, y: np.ndarray, wr: np.ndarray, wl: np.ndarray,
-                 linenos: np.ndarray, *, closed: bool | None, smoothing: float,
-                 ds: float | None, min_step: float = 1e-9, trim: bool = False) -> Track:
-    """Validate points with file lines named, decide open/closed, fit the spline."""
+                 linenos: np.ndarray, *, closed: bool | None, smoothing: float | str,
+                 ds: float | None, min_step: float = 1e-9, trim: bool = False,
+                 may_cross: bool = False) -> Track:
+    """Validate points with file lines named, decide open/closed, fit the spline.
+
+    ``may_cross``: the format allows a closed trace to cross itself (GPS traces of
+    tracks with a bridge); otherwise a crossing closed loop is an error.
+    """
     _need_points(f, len(x))
+    far = np.nonzero(np.maximum(np.abs(x), np.abs(y)) > MAX_COORD)[0]
+    if far.size:
+        i = int(far[0])
+        raise f.err(f"the point ({x[i]:.4g}, {y[i]:.4g}) m is over {MAX_COORD:g} m from the "
+                    "origin; expected a track's coordinates in metres", int(linenos[i]))
     # drop points (nearly) repeating the previous kept one
-    keep = [0]
-    for i in range(1, len(x)):
-        j = keep[-1]
-        if math.hypot(x[i] - x[j], y[i] - y[j]) > min_step:
-            keep.append(i)
-    idx = np.asarray(keep)
+    if np.all(np.hypot(np.diff(x), np.diff(y)) > min_step):
+        idx = np.arange(len(x))
+    else:
+        keep = [0]
+        for i in range(1, len(x)):
+            j = keep[-1]
+            if math.hypot(x[i] - x[j], y[i] - y[j]) > min_step:
+                keep.append(i)
+        idx = np.asarray(keep)
     x, y, wr, wl, linenos = x[idx], y[idx], wr[idx], wl[idx], linenos[idx]
     _need_points(f, len(x), "distinct points")
     step = np.hypot(np.diff(x), np.diff(y))
     spacing = float(np.median(step))
     total = float(step.sum())
+    # before smoothing and fitting: a track too long or a mesh too fine is refused first
+    if ds is None:
+        check_mesh(total, max(min(spacing, 1.0), MIN_DS), f.label,
+                   "ds (default: the median point spacing, at most 1 m)")
+    else:
+        check_mesh(total, float(ds), f.label)
     if trim and closed is not False:
         x, y, wr, wl, linenos = _trim_overlap(x, y, wr, wl, linenos, spacing)
         _need_points(f, len(x), "distinct points")
@@ -457,16 +576,14 @@ def _from_points(f: _File, x: np.ndarray, y: np.ndarray, wr: np.ndarray, wl: np.
     elif closed and gap > tol:
         raise f.err(f"declared closed, but the last point (line {linenos[-1]}) is {gap:.1f} m "
                     f"from the first (line {linenos[0]}); expected at most {tol:.1f} m "
-                    "(5 median spacings or 2 % of the length), or declare it open "
+                    f"(5 median spacings or 2 % of the length, at most {CLOSURE_GAP_MAX:g} "
+                    "m), or declare it open "
                     "('# closed: false')", field="closed")
     if closed and gap < 1e-3 * spacing:  # the first point repeated at the end
         x, y, wr, wl, linenos = x[:-1], y[:-1], wr[:-1], wl[:-1], linenos[:-1]
         _need_points(f, len(x), "distinct points")
-    if smoothing > 0:
-        x, y, shift = smooth_xy(x, y, closed, smoothing, source=f.label)
-    else:
-        shift = 0.0
-    if closed:
+    x, y, report = _smoothing.smooth(x, y, closed, smoothing, source=f.label)
+    if closed and not may_cross:
         hit = _segments_intersect(x, y, True)
         if hit is not None:
             n = len(x)
@@ -479,21 +596,23 @@ def _from_points(f: _File, x: np.ndarray, y: np.ndarray, wr: np.ndarray, wl: np.
         raise f.err(f"spacing {ds:g} m is not smaller than the track ({total:.1f} m)",
                     field="ds")
     track = Track.from_xy(x, y, wr, wl, closed=closed, name=f.name(), source=f.label,
-                          smoothing=0.0, ds=ds)
-    track.meta.update({"smoothing_m": smoothing, "smoothing_max_shift_m": shift})
+                          smoothing=0.0, ds=ds, check_crossing=False)
+    track.meta.update(report.meta())
     return track
 
 
-def smooth_xy(x: np.ndarray, y: np.ndarray, closed: bool, smoothing: float,
+def smooth_xy(x: np.ndarray, y: np.ndarray, closed: bool, smoothing: float | str,
               source: str = "") -> tuple[np.ndarray, np.ndarray, float]:
-    """Smooth centreline points by a penalised (Whittaker) smoother with a given RMS shift.
+    """Smooth centreline points by a penalised (Whittaker) smoother.
 
     Minimises ``sum |z_i - p_i|^2 + lam * sum_i w_i |z''_i|^2`` over the smoothed points
     ``z`` (``z''`` the second divided difference along chord length, ``w_i`` the local
-    spacing: the discrete cubic smoothing spline), with ``lam`` chosen so that the RMS
-    distance between smoothed and given points equals ``smoothing``. Unlike a
-    knot-reducing spline fit it leaves no curvature ripple: a sampled circle shrinks
-    uniformly by ``smoothing``, and its curvature stays constant.
+    spacing: the discrete cubic smoothing spline). ``lam`` is chosen so that the RMS
+    distance between smoothed and given points equals ``smoothing``, or, for ``"auto"``,
+    by generalised cross-validation (:func:`hybridlap.smoothing.smooth`, which also
+    reports the weight and the noise estimate). Unlike a knot-reducing spline fit it
+    leaves no curvature ripple: a sampled circle shrinks uniformly by ``smoothing``, and
+    its curvature stays constant.
 
     Parameters
     ----------
@@ -501,8 +620,9 @@ def smooth_xy(x: np.ndarray, y: np.ndarray, closed: bool, smoothing: float,
         Points (m), no repeats.
     closed : bool
         Whether the points form a loop (the penalty wraps round).
-    smoothing : float
-        RMS distance (m) between the given and smoothed points; > 0.
+    smoothing : float or str
+        RMS distance (m) between the given and smoothed points (0 keeps them), or
+        ``"auto"``.
     source : str
         File named in errors.
 
@@ -516,54 +636,10 @@ def smooth_xy(x: np.ndarray, y: np.ndarray, closed: bool, smoothing: float,
     Raises
     ------
     InputError
-        If ``smoothing`` exceeds what the track's size allows.
+        If ``smoothing`` is bad or exceeds what the track's size allows.
     """
-    import scipy.sparse as sp
-    from scipy.sparse.linalg import splu
-
-    x = np.asarray(x, dtype=float)
-    y = np.asarray(y, dtype=float)
-    n = len(x)
-    u = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x), np.diff(y)))])
-    if closed:
-        h = np.append(np.diff(u), math.hypot(x[0] - x[-1], y[0] - y[-1]))
-        i = np.arange(n)
-        im, ip = (i - 1) % n, (i + 1) % n
-        h1, h2 = h[im], h[i]
-    else:
-        i = np.arange(1, n - 1)
-        im, ip = i - 1, i + 1
-        h = np.diff(u)
-        h1, h2 = h[im], h[i]
-    h1 = np.maximum(h1, 1e-9)
-    h2 = np.maximum(h2, 1e-9)
-    wgt = np.sqrt(0.5 * (h1 + h2))
-    a = 2.0 / (h1 * (h1 + h2))
-    c = 2.0 / (h2 * (h1 + h2))
-    vals = (np.stack([a, -(a + c), c], axis=1) * wgt[:, None]).ravel()
-    rows = np.repeat(np.arange(len(i)), 3)
-    cols = np.stack([im, i, ip], axis=1).ravel()
-    d2 = sp.csr_matrix((vals, (rows, cols)), shape=(len(i), n))
-    pen = (d2.T @ d2).tocsc()
-    eye = sp.identity(n, format="csc")
-
-    def fit(loglam: float) -> tuple[np.ndarray, np.ndarray, float]:
-        lu = splu((eye + 10.0**loglam * pen).tocsc())
-        xs, ys = lu.solve(x), lu.solve(y)
-        return xs, ys, math.sqrt(float(np.mean((xs - x) ** 2 + (ys - y) ** 2)))
-
-    lo, hi = -8.0, 16.0
-    if fit(hi)[2] < smoothing:
-        raise InputError(f"smoothing {smoothing:g} m (RMS) is too large for this track; "
-                         "expected a shift well below its size", source, "smoothing")
-    while hi - lo > 0.005:
-        mid = 0.5 * (lo + hi)
-        if fit(mid)[2] > smoothing:
-            hi = mid
-        else:
-            lo = mid
-    xs, ys, _ = fit(lo)
-    return xs, ys, float(np.max(np.hypot(xs - x, ys - y)))
+    xs, ys, report = _smoothing.smooth(x, y, closed, smoothing, source=source)
+    return xs, ys, report.max_shift_m
 
 
 def _trim_overlap(x: np.ndarray, y: np.ndarray, wr: np.ndarray, wl: np.ndarray,
@@ -574,9 +650,26 @@ def _trim_overlap(x: np.ndarray, y: np.ndarray, wr: np.ndarray, wl: np.ndarray,
     if late.size == 0:
         return x, y, wr, wl, linenos
     d = np.hypot(x[late] - x[0], y[late] - y[0])
+    # a return to the start counts only heading the way the trace started (a figure of
+    # eight passes its start crosswise half way, and is kept whole)
+    k0 = min(3, len(x) - 1)  # directions over 3 steps: GPS noise turns single steps
+    h0 = np.array([x[k0] - x[0], y[k0] - y[0]])
+    nxt = np.minimum(late + k0, len(x) - 1)
+    hx, hy = x[nxt] - x[late], y[nxt] - y[late]
+    along = (hx * h0[0] + hy * h0[1]) > 0.7 * np.hypot(hx, hy) * math.hypot(*h0)
+    d = np.where(along | (late == len(x) - 1), d, np.inf)
     j = int(late[int(np.argmin(d))])
     dj = float(np.min(d))
     if j == len(x) - 1 or dj > 2.0 * spacing:
+        return x, y, wr, wl, linenos
+    # and the part past the return must retrace the start
+    from scipy.spatial import cKDTree
+
+    tail_len = cum[-1] - cum[j]
+    head = np.nonzero(cum <= tail_len + 2.0 * spacing)[0]
+    dist, _ = cKDTree(np.column_stack([x[head], y[head]])).query(
+        np.column_stack([x[j:], y[j:]]))
+    if float(np.max(dist)) > 3.0 * spacing:
         return x, y, wr, wl, linenos
     end = j if dj < 0.5 * spacing else j + 1  # drop a point that repeats the start
     return x[:end], y[:end], wr[:end], wl[:end], linenos[:end]
@@ -597,7 +690,7 @@ def _header_index(f: _File, test: Any) -> tuple[int, int, list[str]]:
 def _load_tum(f: _File, ds: float | None, smoothing: float) -> Track:
     expected = "'# x_m,y_m,w_tr_right_m,w_tr_left_m'"
     i, lineno, cells = _header_index(
-        f, lambda c, line: "x_m" in c or "y_m" in c or not line.startswith("#"))
+        f, lambda c, line: any(k in c for k in _TUM_COLUMNS) or not line.startswith("#"))
     cells = _split_csv(f.lines[i][1].strip().lstrip("#"))
     want = {"x": ("x_m",), "y": ("y_m",), "wr": ("w_tr_right_m",), "wl": ("w_tr_left_m",)}
     cols = _columns(f, lineno, cells, want, ("x", "y"), expected)
@@ -646,6 +739,42 @@ def _lonlat_header(cells: list[str]) -> tuple[int, int] | None:
     return None
 
 
+def _all_numeric(cells: list[str]) -> bool:
+    if len(cells) < 2:
+        return False
+    try:
+        [float(c) for c in cells]
+    except ValueError:
+        return False
+    return True
+
+
+def _not_gps_error(f: _File, lineno: int | None, comment: tuple[int, str] | None,
+                   what: str) -> InputError:
+    """Return the error for numbers that are not a GPS trace, saying what they look like."""
+    gps = (f"{what} longitude latitude in degrees (|lon| <= 180, |lat| <= 90, spanning "
+           f"under {MAX_GPS_SPAN_DEG:g} deg)")
+    if comment is not None:
+        return f.err(f"{gps}; with the comment {comment[1][:40]!r} above the numbers it "
+                     "looks like a TUM centreline whose header names no known column: "
+                     "expected '# x_m,y_m,w_tr_right_m,w_tr_left_m' (m)", comment[0])
+    return f.err(f"{gps}; numbers without a header look like x, y in metres: expected the "
+                 "FS header 'x,y,right_width,left_width' or the TUM header "
+                 "'# x_m,y_m,w_tr_right_m,w_tr_left_m' (m) above them", lineno)
+
+
+def _comment_before(f: _File, lineno: int) -> tuple[int, str] | None:
+    """Return the last comment line before line ``lineno`` that is not "# key: value"."""
+    out = None
+    for n, raw in f.lines:
+        if n >= lineno:
+            break
+        line = raw.strip()
+        if line.startswith("#") and not _META_RE.match(raw):
+            out = (n, line)
+    return out
+
+
 def _numeric_lonlat(cells: list[str]) -> bool:
     if len(cells) < 2:
         return False
@@ -668,6 +797,11 @@ def _project(f: _File, lon: np.ndarray, lat: np.ndarray,
     lat0 = float(np.mean(lat))
     lon0 = float(np.degrees(np.angle(np.mean(np.exp(1j * np.radians(lon))))))
     dlon = (lon - lon0 + 180.0) % 360.0 - 180.0
+    span = max(float(np.ptp(lat)), float(np.ptp(dlon)))
+    if span > MAX_GPS_SPAN_DEG:
+        first = int(linenos[0])
+        comment = None if f.path.suffix.lower() == ".gpx" else _comment_before(f, first)
+        raise _not_gps_error(f, first, comment, f"the points span {span:.3g} deg; expected")
     phi = math.radians(lat0)
     e2 = WGS84_F * (2.0 - WGS84_F)
     w = math.sqrt(1.0 - e2 * math.sin(phi) ** 2)
@@ -686,7 +820,9 @@ def _load_gps(f: _File, ds: float | None, smoothing: float) -> Track:
     if cols is not None:
         lines = lines[1:]
     else:
-        cols = (0, 1)
+        comment = _comment_before(f, lines[0][0])  # a header may be a comment: '# lat,lon'
+        cols = _lonlat_header(_split_gps(comment[1].lstrip("#"))) if comment else None
+        cols = (0, 1) if cols is None else cols
     icol = {"lon": cols[0], "lat": cols[1]}
     d, ln = _rows(f, lines, icol, max(cols) + 1, {"lon": "deg", "lat": "deg"},
                   {"lon": "longitude", "lat": "latitude"}, split=_split_gps)
@@ -700,7 +836,8 @@ def _gps_track(f: _File, x: np.ndarray, y: np.ndarray, ln: np.ndarray,
     wl = np.full(len(x), f.meta_float("w_left_m", "m") or 0.0)
     wr = np.full(len(x), f.meta_float("w_right_m", "m") or 0.0)
     track = _from_points(f, x, y, wr, wl, ln, closed=f.meta_bool("closed"),
-                         smoothing=smoothing, ds=ds, min_step=GPS_MIN_STEP, trim=True)
+                         smoothing=smoothing, ds=ds, min_step=GPS_MIN_STEP, trim=True,
+                         may_cross=True)
     track.meta.update(origin)
     track.meta["projection"] = "equirectangular, WGS-84 radii at the mean latitude"
     return track
@@ -724,7 +861,8 @@ def _load_gpx(f: _File, ds: float | None, smoothing: float) -> Track:
         raise f.err("no <trkpt>, <rtept> or <wpt> points; expected a GPX track",
                     field="gpx")
     linenos = _gpx_lines(f.text, kind, len(pts[kind]))
-    lon, lat = [], []
+    lon: list[float] = []
+    lat: list[float] = []
     for el, lineno in zip(pts[kind], linenos, strict=True):
         for attr, out in (("lon", lon), ("lat", lat)):
             if attr not in el.attrib:
@@ -757,15 +895,15 @@ def _check_closure(f: _File, track: Track, closed_declared: bool | None, what: s
     tol = _closure_tol(spacing, track.length)
     turns = round(heading_net / (2.0 * math.pi))
     herr = math.degrees(abs(heading_net - 2.0 * math.pi * turns))
-    loop = gap <= tol and abs(turns) == 1
+    loop = gap <= tol and abs(turns) == 1 and herr <= HEADING_CLOSURE_TOL_DEG
     if closed_declared is None:
         return loop
     if closed_declared and not loop:
         raise f.err(f"declared closed, but the {what} end {gap:.2f} m from the start with a "
                     f"net heading of {math.degrees(heading_net):.1f} deg; expected a loop "
-                    f"(gap at most {tol:.1f} m, net heading +-360 deg, here off by "
-                    f"{herr:.1f} deg), or declare it open ('# closed: false')",
-                    field="closed")
+                    f"(gap at most {tol:.1f} m, net heading +-360 deg within "
+                    f"{HEADING_CLOSURE_TOL_DEG:g} deg, here off by {herr:.1f} deg), or "
+                    "declare it open ('# closed: false')", field="closed")
     return closed_declared
 
 
@@ -778,12 +916,10 @@ def _check_simple(f: _File, track: Track, s_rows: np.ndarray | None = None,
     """
     if not track.closed:
         return
-    step = max(1, track.n // 1500)
-    x, y = track.x[::step], track.y[::step]
-    hit = _segments_intersect(x, y, True)
+    hit = _segments_intersect(track.x, track.y, True)
     if hit is None:
         return
-    s1, s2 = track.s[hit[0] * step], track.s[hit[1] * step]
+    s1, s2 = track.s[hit[0]], track.s[hit[1]]
     where = ""
     if s_rows is not None and line_rows is not None and len(s_rows):
         i1, i2 = (int(np.clip(np.searchsorted(s_rows, v, side="right") - 1, 0,
@@ -832,27 +968,33 @@ def _load_segments(f: _File, ds: float | None) -> Track:
     want = {"type": ("type",), "length": ("section length", "length"),
             "radius": ("corner radius", "radius")}
     cols = _columns(f, hline, norm, want, ("type", "length", "radius"), expected)
-    kinds, lengths, radii, linenos = [], [], [], []
+    kinds: list[int] = []
+    lengths: list[float] = []
+    radii: list[float] = []
+    linenos: list[int] = []
     for lineno, raw in f.data_lines(i + 1):
-        c = _split_csv(raw)
-        if len(c) <= max(cols.values()):
-            raise f.err(f"{len(c)} value(s); expected Type, Section Length [m], "
+        row = _split_csv(raw)
+        if len(row) <= max(cols.values()):
+            raise f.err(f"{len(row)} value(s); expected Type, Section Length [m], "
                         "Corner Radius [m]", lineno)
-        t = c[cols["type"]].strip().lower()
+        t = row[cols["type"]].strip().lower()
         sign = {"straight": 0, "left": 1, "right": -1}.get(t)
         if sign is None:
-            raise f.err(f"Type is {c[cols['type']]!r}; expected Straight, Left or Right",
+            raise f.err(f"Type is {row[cols['type']]!r}; expected Straight, Left or Right",
                         lineno)
-        length = f.number(c[cols["length"]], lineno, "Section Length", "m")
+        length = f.number(row[cols["length"]], lineno, "Section Length", "m")
         if length < 0:
             raise f.err(f"Section Length is {length:g}; expected a length >= 0 m", lineno)
         if sign == 0:
             radius = math.inf
         else:
-            radius = f.number(c[cols["radius"]], lineno, "Corner Radius", "m")
+            radius = f.number(row[cols["radius"]], lineno, "Corner Radius", "m")
             if radius <= 0:
                 raise f.err(f"Corner Radius is {radius:g} for a {t} corner; expected a "
                             "radius > 0 m", lineno)
+            if radius < 1.0 / MAX_CURVATURE:
+                raise f.err(f"Corner Radius is {radius:g} m for a {t} corner; expected a "
+                            f"radius >= {1.0 / MAX_CURVATURE:g} m", lineno)
         if length == 0:  # OpenLAP drops zero-length segments
             continue
         kinds.append(sign)
@@ -879,10 +1021,17 @@ def _load_segments(f: _File, ds: float | None) -> Track:
         ln_, v = info["config"]
         closed = _parse_bool(f, v, ln_, "Config")
     total = float(lengths_a.sum())
+    if not total >= MIN_LENGTH:
+        raise f.err(f"the segments add up to {total:.3g} m; expected a track of at least "
+                    f"{MIN_LENGTH:g} m", field="data rows")
     step = SEGMENT_STEP if ds is None else float(ds)
     if step >= total:
         raise f.err(f"spacing {step:g} m is not smaller than the track ({total:.1f} m)",
                     field="ds")
+    check_mesh(total, step, f.label)
+    if len(kinds) > MAX_POINTS:
+        raise f.err(f"{len(kinds):,} segments; expected at most {MAX_POINTS:,}",
+                    field="data rows")
     wl = f.meta_float("w_left_m", "m") or 0.0
     wr = f.meta_float("w_right_m", "m") or 0.0
     geo = _sample_segments(kappa_seg, lengths_a, step, closed=True)
@@ -890,16 +1039,16 @@ def _load_segments(f: _File, ds: float | None) -> Track:
     gap = math.hypot(geo["x_end"], geo["y_end"])
     turns = round(heading / (2.0 * math.pi))
     tol = _closure_tol(step, total)
-    loop = gap <= tol and abs(turns) == 1
+    herr = math.degrees(abs(heading - 2.0 * math.pi * turns))
+    loop = gap <= tol and abs(turns) == 1 and herr <= HEADING_CLOSURE_TOL_DEG
     if closed is None:
         closed = loop
     elif closed and not loop:
-        herr = math.degrees(abs(heading - 2.0 * math.pi * turns))
         raise f.err(f"declared closed, but the segments end {gap:.2f} m from the start with "
                     f"a net heading of {math.degrees(heading):.1f} deg; expected a loop (gap "
-                    f"at most {tol:.1f} m, net heading +-360 deg, here off by {herr:.1f} "
-                    "deg), or declare it open ('# closed: false' or 'Config,Open')",
-                    field="closed")
+                    f"at most {tol:.1f} m, net heading +-360 deg within "
+                    f"{HEADING_CLOSURE_TOL_DEG:g} deg, here off by {herr:.1f} deg), or "
+                    "declare it open ('# closed: false' or 'Config,Open')", field="closed")
     if not closed:
         geo = _sample_segments(kappa_seg, lengths_a, step, closed=False)
     name = f.name() if "name" in f.meta or "name" not in info else info["name"][1]
@@ -970,6 +1119,11 @@ def _load_curvature(f: _File, ds: float | None) -> Track:
     d, ln = _rows(f, f.data_lines(i + 1), cols, max(cols.values()) + 1, units, names)
     _need_points(f, len(ln))
     s, k = d["s"], d["k"]
+    tight = np.nonzero(np.abs(k) > MAX_CURVATURE)[0]
+    if tight.size:
+        j = int(tight[0])
+        raise f.err(f"kappa_1pm is {k[j]:g}; expected |curvature| <= {MAX_CURVATURE:g} 1/m "
+                    f"(radius >= {1.0 / MAX_CURVATURE:g} m)", int(ln[j]))
     bad = np.nonzero(np.diff(s) <= 0)[0]
     if bad.size:
         j = int(bad[0]) + 1
@@ -1075,9 +1229,10 @@ def _load_logged(f: _File, ds: float | None) -> Track:
     if "export frequency" in info:
         fl, fc = info["export frequency"]
         freq = f.number(fc[0] if fc else "", fl, "Export Frequency", "Hz")
-        if freq <= 0:
-            raise f.err(f"Export Frequency is {freq:g}; expected > 0 Hz", fl)
-    win = max(1, round((freq or 0.0) * LOGGED_FILTER_S))
+        if not 0 < freq <= LOGGED_MAX_FREQ:
+            raise f.err(f"Export Frequency is {freq:g}; expected > 0 and at most "
+                        f"{LOGGED_MAX_FREQ:g} Hz", fl)
+    win = min(max(1, round((freq or 0.0) * LOGGED_FILTER_S)), len(dist))
     closed_decl: bool | None = None
     if "config" in info:
         cl, cc = info["config"]
@@ -1109,6 +1264,13 @@ def _load_logged(f: _File, ds: float | None) -> Track:
     if h >= length:
         raise f.err(f"spacing {h:g} m is not smaller than the track ({length:.1f} m)",
                     field="ds")
+    check_mesh(length, h, f.label)
+    tight = np.nonzero(np.abs(kappa) > MAX_CURVATURE)[0]
+    if tight.size:
+        j = int(tight[0])
+        raise f.err(f"Yaw Velocity / Speed gives a curvature of {kappa[j]:.4g} 1/m; expected "
+                    f"|curvature| <= {MAX_CURVATURE:g} 1/m (radius >= "
+                    f"{1.0 / MAX_CURVATURE:g} m)", int(ln[j]))
     closed = bool(closed_decl)
     m = max(3, int(round(length / h)))
     if closed:  # the last row is the finish line, which is the start

@@ -202,7 +202,7 @@ def add_car_options(p: argparse.ArgumentParser, *, required: bool = True,
 
 def add_track_options(p: argparse.ArgumentParser, *, required: bool = True,
                       ds_help: str = "resample the track to this spacing (m)") -> None:
-    """Add ``--track`` and ``--ds`` (the circuit and its sampling) to ``p``.
+    """Add ``--track``, ``--ds`` and ``--smoothing`` (the circuit as loaded) to ``p``.
 
     Parameters
     ----------
@@ -213,9 +213,12 @@ def add_track_options(p: argparse.ArgumentParser, *, required: bool = True,
     ds_help : str
         Help text of ``--ds``.
     """
+    from .smoothing import OPTION_HELP
+
     p.add_argument("--track", required=required, metavar="NAME|PATH",
                    help="bundled circuit name (see 'hybridlap track list') or track file")
     p.add_argument("--ds", type=positive_number, default=None, metavar="M", help=ds_help)
+    p.add_argument("--smoothing", default=None, metavar="M|auto", help=OPTION_HELP)
 
 
 def add_output_options(p: argparse.ArgumentParser, *, out_help: str) -> None:
