@@ -185,6 +185,11 @@ def map_figure(runs: Sequence[Run]) -> Any:
     The first run is shown, the others are a legend click away (on a shared colour
     scale); every OCP racing line is also drawn as a thin line. OCP laps draw their
     racing line (``x, y`` of the line, ``n`` in the hover); QSS laps drive the centreline.
+
+    Parameters
+    ----------
+    runs : sequence of Run
+        Laps with channels; the first is the reference.
     """
     from plotly.subplots import make_subplots
 
@@ -230,6 +235,11 @@ def delta_map_figure(runs: Sequence[Run]) -> Any | None:
 
     The difference is taken at equal distance ``s`` and drawn on the first run's line;
     runs on another track are left out.
+
+    Parameters
+    ----------
+    runs : sequence of Run
+        Laps with channels; the first is the reference.
     """
     from plotly.subplots import make_subplots
 
@@ -266,6 +276,11 @@ def ggv_figure(runs: Sequence[Run]) -> Any:
 
     The envelope (:func:`hybridlap.qss.ggv`) is drawn at four speeds for the first run
     whose car is known.
+
+    Parameters
+    ----------
+    runs : sequence of Run
+        Laps with channels; the first is the reference.
     """
     import plotly.graph_objects as go
 
@@ -319,6 +334,11 @@ def grid_figure(grid: Grid) -> Any:
     Two colour scales, switched by buttons: linear from the best lap to 50 % above it
     (slower points saturate), and log over the whole grid. The hover gives every lap
     time (s) and, for a batch, the task key; the best point is marked.
+
+    Parameters
+    ----------
+    grid : Grid
+        The lap times over final drive x motor reduction.
     """
     import plotly.graph_objects as go
 
@@ -371,7 +391,13 @@ def grid_figure(grid: Grid) -> Any:
 
 # ------------------------------------------------------------------- table
 def runs_table(runs: Sequence[Run]) -> str:
-    """Return the HTML table of the runs (car, gearing, lap time, solver, status)."""
+    """Return the HTML table of the runs (car, gearing, lap time, solver, status).
+
+    Parameters
+    ----------
+    runs : sequence of Run
+        All runs, failed ones included.
+    """
     head = ("run", "solver", "car", "track", "final drive (-)", "motor reduction (-)",
             "lap time (s)", "status", "note", "source")
     rows = []

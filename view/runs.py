@@ -128,7 +128,15 @@ class Grid:
 
 @dataclass
 class View:
-    """Everything one RUN argument gave: laps and lap-time grids."""
+    """Everything one RUN argument gave: laps and lap-time grids.
+
+    Attributes
+    ----------
+    runs : list of Run
+        The laps.
+    grids : list of Grid
+        The lap-time maps (batch and study folders).
+    """
 
     runs: list[Run] = field(default_factory=list)
     grids: list[Grid] = field(default_factory=list)
