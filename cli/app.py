@@ -41,12 +41,14 @@ from hybridlap.options import (
 )
 from hybridlap.options import (
     add_car_options,
+    add_force,
     add_output_options,
     add_track_options,
     jsonable,
     nonneg_number,
     parse_sets,
     positive_number,
+    prepare_out,
 )
 from hybridlap.provenance import write_run_json
 from hybridlap.smoothing import OPTION_HELP as SMOOTHING_HELP
@@ -63,6 +65,8 @@ FORWARDED: dict[str, tuple[str, str]] = {
     "validate": ("hybridlap.studies.validate.app", "the validation report"),
     "energy": ("hybridlap.studies.energy.app", "lap time against an energy budget"),
     "servo": ("hybridlap.studies.servo.app", "the paper's servo in closed loop"),
+    "view": ("hybridlap.view.cli", "interactive HTML page of runs: speed, delta, rpm, map, "
+             "GGV (see 'hybridlap view --help')"),
 }
 
 
@@ -141,12 +145,12 @@ def _speed_plot(result: Any, path: Path, title: str) -> None:
 
 def _write_out(result: Any, summary: dict[str, Any], out: Path, title: str,
                track: Any = None) -> list[Path]:
-    from hybridlap.result import CHANNELS
+    from hybridlap.result import channels_frame
 
     try:
         out.mkdir(parents=True, exist_ok=True)
         paths = [out / "channels.csv", out / "speed.png", out / "summary.json"]
-        frame = result.to_frame()
+        frame = channels_frame(result)
         frame.to_csv(paths[0], index=False)
         if result.success and len(result.channels.get("s", [])):
             _speed_plot(result, paths[1], title)
@@ -156,8 +160,7 @@ def _write_out(result: Any, summary: dict[str, Any], out: Path, title: str,
             from hybridlap.plots import track_map
 
             paths.insert(-1, track_map(result, track, out / "track_map.png"))
-        units = {c: CHANNELS.get(c, ("", ""))[0] for c in frame.columns}
-        body = dict(summary, channel_units=units)
+        body = dict(summary, column_units=dict(frame.attrs["units"]))
         paths[-1].write_text(json.dumps(body, indent=2, allow_nan=False) + "\n",
                              encoding="utf-8")
     except OSError as exc:
@@ -174,6 +177,8 @@ def cmd_qss(args: argparse.Namespace) -> int:
     smoothing = parse_option(args.smoothing, "--smoothing", None)
     track = _load_track(args.track, ds=args.ds, smoothing=smoothing)
     start = args.start or _default_start(track)
+    if args.out is not None:
+        prepare_out(args.out, args.force)
     result = qss.solve(veh, track, start=start, v0=args.v0)
     summary = qss_summary(result)
     summary.setdefault("start", start)
@@ -494,6 +499,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="start speed (m/s) of an open lap")
     add_output_options(q, out_help="write channels.csv, speed.png, summary.json and "
                                    "run.json to DIR")
+    add_force(q)
     q.set_defaults(func=cmd_qss)
 
     t = sub.add_parser("track", help="bundled circuits and track figures")

@@ -13,11 +13,11 @@ energy (kJ, negative: the lap must charge the battery), ``--charge-sustaining`` 
 
 ``--out DIR`` writes:
 
-- ``channels.csv``: every channel of the lap along ``s`` (SI units, see
-  :data:`hybridlap.result.CHANNELS`);
+- ``channels.csv``: every channel of the lap along ``s``, each header with its unit
+  (``s_m, v_mps, engine_speed_rpm, ...``: :data:`hybridlap.result.FILE_COLUMNS`);
 - ``reference.csv``: the servo's reference trajectory, columns ``s_m, t_s, x_m, y_m,
   v_mps, n_m, psi_rad``;
-- ``summary.json``: the ``--json`` object plus the channel units;
+- ``summary.json``: the ``--json`` object plus ``column_units`` (CSV column -> unit);
 - ``track_map.png``, ``speed.png``, ``torque_split.png`` (:mod:`ocp.plots`).
 
 Exit status: 0 on success; 1 if the solver did not find a lap (the JSON is still printed,
@@ -40,12 +40,14 @@ from hybridlap.options import Parser as _Parser
 from hybridlap.options import UsageError as _UsageError
 from hybridlap.options import (
     add_car_options,
+    add_force,
     add_output_options,
     finite_number,
     jsonable,
     nonneg_number,
     parse_sets,
     positive_number,
+    prepare_out,
     whole_number,
 )
 from hybridlap.provenance import write_run_json
@@ -147,6 +149,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="cap on the lap's fuel (g, >= 0)")
     add_output_options(p, out_help="write channels.csv, reference.csv, summary.json, "
                                    "run.json and figures to DIR")
+    add_force(p)
     p.add_argument("--verbose", action="store_true", help="show Ipopt's iteration log")
     p.add_argument("--smoothing", default=None, metavar="M|auto", help=SMOOTHING_HELP)
     return p
@@ -216,7 +219,8 @@ def ocp_summary(result: Any, transcription: str) -> dict[str, Any]:
         ``top_speed_mps``, ``min_speed_mps`` (m/s), ``n_points``, ``transcription`` and
         ``attempts`` (the solver's recovery log), and the energy totals
         ``battery_net_j``, ``battery_used_j``, ``battery_regen_j`` (J) and
-        ``fuel_mass_kg`` (kg). Non-finite numbers are None.
+        ``fuel_mass_kg`` (kg), and ``objective_s`` (s, the scaled objective: lap time
+        plus the small regularisation). Non-finite numbers are None.
     """
     st = result.stats
     ok = bool(result.success)
@@ -238,6 +242,8 @@ def ocp_summary(result: Any, transcription: str) -> dict[str, Any]:
         "attempts": list(st.get("attempts", [])),
     })
     out.update({k: (st.get(k) if ok else None) for k in ENERGY_KEYS})
+    if "objective" in out:  # the solver's objective, in seconds: the key names its unit
+        out["objective_s"] = out.pop("objective")
     return jsonable(out)
 
 
@@ -271,15 +277,15 @@ def write_outputs(result: Any, qss_result: Any, track: Any, summary: dict[str, A
     from hybridlap.ocp import plots
 
     from hybridlap.plots import track_map
-    from hybridlap.result import CHANNELS
+    from hybridlap.result import channels_frame
 
     written: list[Path] = []
     try:
         out.mkdir(parents=True, exist_ok=True)
         units: dict[str, str] = {}
         if result.success and len(result.channels.get("s", [])):
-            frame = result.to_frame()
-            units = {c: CHANNELS.get(c, ("", ""))[0] for c in frame.columns}
+            frame = channels_frame(result)
+            units = dict(frame.attrs["units"])
             frame.to_csv(out / "channels.csv", index=False)
             written.append(out / "channels.csv")
             reference_frame(result).to_csv(out / "reference.csv", index=False)
@@ -287,7 +293,7 @@ def write_outputs(result: Any, qss_result: Any, track: Any, summary: dict[str, A
             written.append(track_map(result, track, out / "track_map.png"))
             written.append(plots.speed_trace(result, qss_result, out / "speed.png"))
             written.append(plots.torque_split(result, out / "torque_split.png"))
-        body = dict(summary, channel_units=units)
+        body = dict(summary, column_units=units)
         (out / "summary.json").write_text(json.dumps(body, indent=2, allow_nan=False) + "\n",
                                           encoding="utf-8")
         written.append(out / "summary.json")
@@ -351,6 +357,8 @@ def run(args: argparse.Namespace) -> int:
                          "--charge-sustaining")
     battery = None if args.battery_budget_kj is None else args.battery_budget_kj * 1e3  # J
     fuel = None if args.fuel_budget_g is None else args.fuel_budget_g * 1e-3  # kg
+    if args.out is not None:
+        prepare_out(args.out, args.force)
     result = solve(veh, track, free=free, transcription=method, width=width, n=None, ds=None,
                    start=start, v0=args.v0, options=SolverOptions(verbose=args.verbose),
                    battery_budget=battery, charge_sustaining=args.charge_sustaining,

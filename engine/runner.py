@@ -69,7 +69,7 @@ from hybridlap.progress import Progress
 from hybridlap.provenance import write_run_json
 
 from .job import MAX_TASKS, Job, Task, code_version, load_job
-from .journal import Journal, damaged, journal_path
+from .journal import Journal, damaged, export_frame, journal_path
 from .lock import OutputLock
 from .worker import pin_threads_env, run_chunk, setup_worker
 
@@ -577,9 +577,13 @@ def _backend_factory(dask: str | None) -> Any:
 
 
 def export_table(journal: Journal, job: Job | None, out_dir: Path, fmt: str) -> Path:
-    """Write the results table (the job's tasks, or all) as Parquet or CSV; return its path."""
+    """Write the results table (the job's tasks, or all) as Parquet or CSV; return its path.
+
+    Its headers carry their units (``lap_time_s``, ``top_speed_mps``, ...:
+    :func:`engine.journal.export_frame`).
+    """
     keys = {t.key for t in job.tasks} if job is not None else None
-    df = journal.frame(keys)
+    df = export_frame(journal.frame(keys))
     path = out_dir / f"results.{fmt}"
     if fmt == "parquet":
         try:
