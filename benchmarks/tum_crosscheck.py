@@ -235,7 +235,7 @@ def main(argv: list[str] | None = None) -> int:
     if not args.tum:
         p.error("--tum PATH (a checkout of TUMFTM/laptime-simulation) is required")
     from hybridlap import load_vehicle, vehicle_from_dict
-    from hybridlap.cli import parse_sets
+    from hybridlap.options import parse_sets
 
     veh = load_vehicle(args.vehicle, overrides=parse_sets(args.set))
     if args.no_motor:

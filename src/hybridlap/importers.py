@@ -41,8 +41,9 @@ Point formats (TUM, FS, GPS, GPX) are smoothed by :func:`smooth_xy`, a penalised
 interpolated by ``Track.from_xy(..., smoothing=0)``. Its ``smoothing`` argument is
 ``"auto"`` (the default for every point format, ``DEFAULT_SMOOTHING_BY_FORMAT``: the
 weight chosen from the points' estimated noise, so clean points are kept and noisy ones
-smoothed as their noise needs), an RMS distance (m) the points may move, or 0 (off). ``track.meta`` records what was chosen and why. ``Track.from_xy`` uses the same
-smoother (a knot-reducing FITPACK smoothing fit would leave a curvature ripple of about
+smoothed as their noise needs), an RMS distance (m) the points may move, or 0 (off).
+``track.meta`` records what was chosen and why. ``Track.from_xy`` uses the same smoother
+(a knot-reducing FITPACK smoothing fit would leave a curvature ripple of about
 6 % RMS on an exact 20 m circle at 0.10 m).
 
 GPS points are projected to local metres by an equirectangular projection about the
