@@ -157,7 +157,7 @@ def test_out_writes_files(capsys, tmp_path):
     assert saved["column_units"]["engine_speed_rpm"] == "rpm"
     assert set(saved["column_units"]) == set(frame.columns)
     # every numeric JSON key names its unit, or is a count or a ratio
-    suffixes = ("_s", "_mps", "_j", "_w", "_a", "_kg", "_m")
+    suffixes = ("_s", "_mps", "_j", "_w", "_a", "_kg", "_m", "_share")  # share: a fraction
     plain = {"final_drive", "motor_ratio", "n_points"}
     for k, v in saved.items():
         if isinstance(v, int | float) and not isinstance(v, bool):
