@@ -66,6 +66,28 @@ def racing(quick):
     return _read(quick[1] / go.OCP_TABLES["racing_line"])
 
 
+def test_load_transfer_side_by_side(quick):
+    """The optimum and gain with and without load transfer, side by side, as real laps."""
+    from hybridlap import axles
+
+    rows = _read(quick[1] / "load_transfer.csv")
+    paper = hybridlap.load_vehicle("paper")
+    by = {(r["circuit"], r["model"].split()[0]): r for r in rows}
+    assert {m for _, m in by} == {"point", "load"}
+    for (circuit, model), r in by.items():
+        car = (axles.without_load_transfer(paper) if model == "point"
+               else axles.with_load_transfer(paper, 0.30, "rear"))
+        track = hybridlap.load_track(circuit)
+        lap = qss.solve(go.geared(car, _f(r["hybrid_final_drive"]),
+                                  _f(r["hybrid_motor_ratio"])), track, start=r["mode"])
+        assert lap.lap_time == pytest.approx(_f(r["hybrid_lap_time_s"]), rel=1e-9)
+        # rear drive with load transfer can only be slower than the all-grip point mass
+        if model == "load":
+            assert _f(r["hybrid_lap_time_s"]) >= _f(by[(circuit, "point")][
+                "hybrid_lap_time_s"]) * (1 - 1e-9)
+    assert "## With and without load transfer" in (quick[1] / go.REPORT).read_text()
+
+
 def test_quick_run_writes_every_file(quick):
     rc, out = quick
     assert rc == 0

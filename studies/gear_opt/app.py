@@ -8,6 +8,7 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -55,6 +56,8 @@ from .report import _f, findings, report_md
 from .study import OCPCase, OCPRunner, Study, _count, geared, load_circuit, n_laps, run
 from .tables import (
     GAIN_COLUMNS,
+    LT_COG_HEIGHT,
+    LT_COLUMNS,
     OPTIMUM_COLUMNS,
     RACING_COLUMNS,
     TRAJECTORY_COLUMNS,
@@ -62,6 +65,7 @@ from .tables import (
     _write_csv,
     gain_rows,
     grid_rows,
+    load_transfer_rows,
     optimum_rows,
     racing_line_files,
     racing_rows,
@@ -206,9 +210,40 @@ def write_all(study: Study, out: Path,
                 paths[f"trajectory:{oc.track.name}"] = out / traj
                 _write_csv(out / traj, TRAJECTORY_COLUMNS, trajectory_rows(oc.line))
     study.timings["outputs_s"] = time.perf_counter() - t0 - wait
+    lt = load_transfer_rows(study)
+    paths["load_transfer"] = out / LT_TABLE
+    _write_csv(paths["load_transfer"], LT_COLUMNS, lt)
     facts = findings(study, traces14, traces15, curves16)
-    paths["report"].write_text(report_md(study, facts), encoding="utf-8")
+    paths["report"].write_text(report_md(study, facts) + _load_transfer_section(lt),
+                               encoding="utf-8")
     return paths
+
+
+#: the load-transfer side-by-side table, relative to ``--out``
+LT_TABLE = "load_transfer.csv"
+
+
+def _load_transfer_section(rows: Sequence[tuple[Any, ...]]) -> str:
+    """Return the report's section on the optimum and gain with and without load transfer."""
+    def f(x: Any, spec: str) -> str:
+        try:
+            v = float(x)
+        except (TypeError, ValueError):
+            return "-"
+        return format(v, spec) if math.isfinite(v) else "-"
+
+    lines = ["", "## With and without load transfer", "",
+             "The QSS optimum of each circuit in its own mode, for the point mass of this "
+             "study and for the same car with quasi-steady load transfer (centre of gravity "
+             f"{LT_COG_HEIGHT:g} m high, rear drive, an ellipse per axle; "
+             "`hybridlap.axles.with_load_transfer`). Table: `load_transfer.csv`.", "",
+             "| circuit | mode | model | hybrid FD | hybrid MR | hybrid lap (s) | "
+             "engine-only FD | engine-only lap (s) | hybrid gain (%) |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for c, m, model, hfd, hmr, ht, efd, et, g in rows:
+        lines.append(f"| {c} | {m} | {model} | {f(hfd, '.3f')} | {f(hmr, '.3f')} | "
+                     f"{f(ht, '.3f')} | {f(efd, '.3f')} | {f(et, '.3f')} | {f(g, '.2f')} |")
+    return "\n".join(lines) + "\n"
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -10,12 +10,13 @@ from typing import Any
 
 import numpy as np
 from hybridlap.qss.optimize import RatioOptimum as Optimum
+from hybridlap.qss.optimize import optimize_ratios
 
 import hybridlap
 from hybridlap import qss
 
 from .config import RACING_LINE_FIGURE, RACING_LINE_TRAJECTORY
-from .study import OCPCase, Study, geared, gearing_limits
+from .study import SINGLE_MOTOR_RATIO, OCPCase, Study, geared, gearing_limits, modes_for
 
 
 def _num(x: Any) -> Any:
@@ -229,4 +230,50 @@ def gain_rows(study: Study) -> list[tuple[Any, ...]]:
                      m.motor_ratio, m.final_drive * m.motor_ratio, m.lap_time, m.at_bound,
                      ge[0], ge[1], gm[0], gm[1], x.final_drive, x.motor_ratio, x.lap_time,
                      xe[0], xe[1], xm[0], xm[1]))
+    return rows
+
+
+#: the load-transfer side-by-side: the bundled car's estimate (vehicles/paper.toml)
+LT_COG_HEIGHT = 0.30
+LT_COLUMNS = ("circuit", "mode", "model", "hybrid_final_drive", "hybrid_motor_ratio",
+              "hybrid_lap_time_s", "engine_only_final_drive", "engine_only_lap_time_s",
+              "hybrid_gain_pct")
+
+
+def load_transfer_rows(study: Study) -> list[tuple[Any, ...]]:
+    """Return the optimum and the hybrid gain with and without load transfer, side by side.
+
+    For each circuit in its own mode (flying lap, or standing start on an open circuit),
+    the QSS optimum of the hybrid (both ratios refined) and of the engine-only car (final
+    drive), first as the point mass of the study, then with quasi-steady load transfer
+    at :data:`LT_COG_HEIGHT` and rear drive (:func:`hybridlap.axles.with_load_transfer`).
+
+    Parameters
+    ----------
+    study : Study
+        The computed study (its grid axes and cars).
+
+    Returns
+    -------
+    list of tuple
+        Rows of :data:`LT_COLUMNS`; gain in % of the engine-only lap.
+    """
+    from hybridlap import axles
+
+    rows: list[tuple[Any, ...]] = []
+    fds, mrs = study.final_drives, study.motor_ratios
+    for track in study.tracks:
+        mode = modes_for(track)[1]
+        for model, f in (("point mass", axles.without_load_transfer),
+                         (f"load transfer h={LT_COG_HEIGHT:g} m, rear drive",
+                          lambda v: axles.with_load_transfer(v, LT_COG_HEIGHT, "rear"))):
+            hyb = optimize_ratios(f(study.vehicle), track, fds, mrs, start=mode)
+            eng_car = study.cars.get("engine_only")
+            eng = (optimize_ratios(f(eng_car), track, fds, [SINGLE_MOTOR_RATIO], start=mode)
+                   if eng_car is not None else Optimum(False))
+            gain = (100.0 * (eng.lap_time - hyb.lap_time) / eng.lap_time
+                    if hyb.success and eng.success else math.nan)
+            rows.append((track.name, mode, model, _num(hyb.final_drive),
+                         _num(hyb.motor_ratio), _num(hyb.lap_time), _num(eng.final_drive),
+                         _num(eng.lap_time), _num(gain)))
     return rows
