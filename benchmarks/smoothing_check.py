@@ -39,8 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--seeds", type=int, default=3, help="noise seeds for the noisy ellipse")
     args = p.parse_args(argv)
-    import qss
-    from hybridlap import InputError, load_track, load_vehicle
+    from hybridlap import InputError, load_track, load_vehicle, qss
 
     car = load_vehicle("paper").with_({"driveline.final_drive": 2.0,
                                        "driveline.motor_ratio": 1.0})

@@ -185,8 +185,7 @@ def matched_car(veh: Any) -> dict[str, Any]:
 def hybridlap_lap(veh: Any, tum: dict[str, Any], blend_rpm: float, tmp: Path,
                   name: str) -> float:
     """hybridlap's QSS flying lap (s) on TUM's curvature with the given shift blend."""
-    import qss
-    from hybridlap import load_track
+    from hybridlap import load_track, qss
 
     table = tmp / f"{name}_kappa.csv"
     rows = [f"{s:.6f},{k:.9e}" for s, k in zip(tum["s_m"], tum["kappa_1pm"], strict=True)]

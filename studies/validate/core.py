@@ -380,11 +380,11 @@ class Context:
                 self.log(f"  OCP {i}/{len(os_)}: {r.label} "
                          f"({self.laps[r.key].wall_s:.1f} s, {self.laps[r.key].result.status})")
         else:
-            import multiprocessing as mp
-            from concurrent.futures import ProcessPoolExecutor, as_completed
+            from concurrent.futures import as_completed
 
-            with ProcessPoolExecutor(max_workers=min(self.jobs, len(os_)),
-                                     mp_context=mp.get_context("spawn")) as pool:
+            from hybridlap.engine import CallPool
+
+            with CallPool(min(self.jobs, len(os_))) as pool:
                 futs = {pool.submit(solve_request, r): r for r in os_}
                 for i, f in enumerate(as_completed(futs), 1):
                     r = futs[f]
