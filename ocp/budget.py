@@ -14,9 +14,8 @@ Formulation (SI inside, scaled to order one):
   ``r`` above ``max(-F_m, 0) / m g`` only overstates the energy, so the budget is met
   conservatively, and a binding budget (or the tiny cost on ``r`` in the objective) puts
   it at ``max(-F_m, 0)``: the reported totals (:func:`hybridlap.energy.add_energy`,
-  exact) are at most the optimiser's own. (Smoothing ``|p|`` as ``sqrt(p^2 + eps^2)``
-  instead, as before, took 1,796 Ipopt iterations against 202 at a 115 kJ budget on
-  ``paper_800m`` with width: the optimum sits on the kink at many nodes.) The terminal
+  exact) are at most the optimiser's own; a smoothed ``|p|`` would put the optimum on its
+  kink at many nodes (docs/decisions/0005). The terminal
   power ``P_t = P_e + P_aux`` stays within the battery's limits
   (:func:`hybridlap.energy.terminal_limits`), and the store delivers
   ``P_b = V I(P_t)`` (:func:`hybridlap.energy.battery_power`).
@@ -33,12 +32,8 @@ Formulation (SI inside, scaled to order one):
   nodes, the optimiser shifted load by odd-even chatter, engine at node k and
   regeneration at node k+1, ~100 kJ per lap on ``paper_800m`` at a 0 kJ budget). It is
   an exact penalty in the objective, ``rho * mean_k(mean(e) mean(p_r)) / P_REF`` (both
-  factors >= 0), not a constraint: the relaxed constraint ``mean(e) mean(p_r) <= delta``
-  used before has no interior where both vanish, and Ipopt crawled there at a barrier of
-  1e-10 (at 115, 0 and 230 kJ on ``paper_800m`` with width, FD 1.951 / MR 1, 1 m, from the
-  lap without budget, with the energy problem's Ipopt options: 792 iterations in all
-  against 287 with the penalty, whose laps were 11 and 28 ms faster at 115 and 0 kJ and
-  1.3 ms slower at 230 kJ). A finite ``rho`` is exact only if it exceeds the
+  factors >= 0), not a constraint: a relaxed constraint ``mean(e) mean(p_r) <= delta``
+  has no interior where both vanish (docs/decisions/0003). A finite ``rho`` is exact only if it exceeds the
   complementarity's multiplier, so :meth:`OCPProblem.solve
   <ocp.problem.OCPProblem.solve>` checks the leak (:func:`lps_energy`) against
   :data:`LPS_TOL_J` and re-solves with ``rho`` ten times larger (up to :data:`RHO_MAX`)

@@ -258,9 +258,8 @@ def solve(vehicle: Vehicle, track: Track, free: tuple[str, ...] | list[str] = ()
     attempts: list[dict[str, Any]] = []
     start_label = "qss_start" if warm_start is None else "given_start"
     if req.energy and warm_start is None:
-        # the lap without a budget first (its racing line and gearing): from there the
-        # budgeted solve took 103 Ipopt iterations at 115 kJ on paper_800m with width,
-        # against 466 from the QSS start, and found the faster lap
+        # the lap without a budget first (its racing line and gearing): a far better
+        # start than QSS for the budgeted solve (docs/decisions/0005)
         base = solve(vehicle, req.track, free, req.transcription, width=True, ds=None,
                      bounds=bounds, start=start, v0=v0, options=req.options,
                      recover=recover)

@@ -43,8 +43,7 @@ interpolated by ``Track.from_xy(..., smoothing=0)``. Its ``smoothing`` argument 
 weight chosen from the points' estimated noise, so clean points are kept and noisy ones
 smoothed as their noise needs), an RMS distance (m) the points may move, or 0 (off).
 ``track.meta`` records what was chosen and why. ``Track.from_xy`` uses the same smoother
-(a knot-reducing FITPACK smoothing fit would leave a curvature ripple of about
-6 % RMS on an exact 20 m circle at 0.10 m).
+(a knot-reducing spline fit would leave a curvature ripple: docs/decisions/0004).
 
 GPS points are projected to local metres by an equirectangular projection about the
 mean position with the WGS-84 meridional and prime-vertical radii at the mean latitude

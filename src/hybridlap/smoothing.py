@@ -30,12 +30,7 @@ The weight is chosen in one of two ways (:func:`smooth`):
     A cleanly sampled track is thus loaded as it is, and noisy GPS or survey points are
     smoothed as much as their noise needs.
 
-Measured (``docs/smoothing.md``): generalised cross-validation chooses the weight that
-best recovers the *points*; on an ellipse with 5 cm noise it left a curvature noise that
-made the QSS lap 33 % slow, and on two of three noise seeds it fell into its degenerate
-minimum (no smoothing). A plug-in curvature-risk estimate was unstable; a tolerance
-relative to the track's curvature read the noise as curvature. The absolute tolerance
-kept the noisy ellipse's lap within 0.1 % of the clean one.
+Why not generalised cross-validation, and the measurements: ``docs/smoothing.md``.
 """
 
 from __future__ import annotations

@@ -325,8 +325,8 @@ def _ocp_lap(study: Study, car: Vehicle, track: Track, b: float, width: bool) ->
     """Solve the OCP at budget ``b`` from two starts and keep the faster lap.
 
     The energy NLP has local minima (where to boost is combinatorial): the OCP is solved
-    from the best rule's lap and from the OCP lap without budget (which found the faster
-    lap at 115 kJ: 47.847 against 47.894 s), and, if both are slower than that rule, from
+    from the best rule's lap and from the OCP lap without budget, and, if both are slower
+    than that rule, from
     the plain QSS start; ``stats["ocp_start"]`` says which start gave the lap kept and
     ``stats["ocp_starts"]`` lists all.
     """
