@@ -33,8 +33,8 @@ Formulation (SI inside, scaled to order one):
   regeneration at node k+1, ~100 kJ per lap on ``paper_800m`` at a 0 kJ budget). It is
   an exact penalty in the objective, ``rho * mean_k(mean(e) mean(p_r)) / P_REF`` (both
   factors >= 0), not a constraint: a relaxed constraint ``mean(e) mean(p_r) <= delta``
-  has no interior where both vanish (docs/decisions/0003). A finite ``rho`` is exact only if it exceeds the
-  complementarity's multiplier, so :meth:`OCPProblem.solve
+  has no interior where both vanish (docs/decisions/0003). A finite ``rho`` is exact only
+  if it exceeds the complementarity's multiplier, so :meth:`OCPProblem.solve
   <ocp.problem.OCPProblem.solve>` checks the leak (:func:`lps_energy`) against
   :data:`LPS_TOL_J` and re-solves with ``rho`` ten times larger (up to :data:`RHO_MAX`)
   until it is met; a leak still above it is a failed solve, never a lap time.
