@@ -104,3 +104,18 @@ def test_wheel_holds_every_source_package(wheel):
             if mod not in names:
                 missing.append(mod)
     assert missing == []
+
+
+def test_study_out_with_an_earlier_run_refuses_unless_force(tmp_path, capsys):
+    from hybridlap.studies.gear_opt import app
+
+    argv = ["--track", "skidpad", "--fd-range", "2", "--mr-range", "1", "--no-ocp",
+            "--quiet", "--out", str(tmp_path)]
+    assert app.main(argv) == 0
+    before = (tmp_path / "run.json").read_text()
+    capsys.readouterr()
+    assert app.main(argv) == 2
+    err = capsys.readouterr().err
+    assert "--force" in err and len(err.strip().splitlines()) == 1
+    assert (tmp_path / "run.json").read_text() == before
+    assert app.main([*argv, "--force"]) == 0

@@ -122,6 +122,10 @@ RUN_FILES = ("summary.json", "run.json", "channels.csv", "reference.csv", "speed
              "track_map.png", "torque_split.png", "report.md", "journal.sqlite")
 
 
+#: files that mark an earlier run of a study in its --out folder
+STUDY_RUN_FILES = ("run.json", "report.md")
+
+
 def prepare_out(path: str | Path, force: bool = False,
                 files: Sequence[str] = RUN_FILES) -> Path:
     """Make ``path`` ready for a run's outputs, refusing to overwrite an earlier run.

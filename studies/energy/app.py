@@ -48,9 +48,15 @@ from hybridlap.qss import strategies as st
 import hybridlap
 from hybridlap import InputError, LapResult, Track, Vehicle, qss
 from hybridlap import energy as en
+from hybridlap.options import (
+    STUDY_RUN_FILES,
+    add_force,
+    finite_number,
+    positive_number,
+    prepare_out,
+)
 from hybridlap.options import Parser as _Parser
 from hybridlap.options import UsageError as _UsageError
-from hybridlap.options import finite_number, positive_number
 from hybridlap.progress import Progress
 from hybridlap.provenance import write_run_json
 
@@ -122,6 +128,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true",
                    help="fewer budgets and a coarser OCP mesh (a smoke run)")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
+    add_force(p)
     return p
 
 
@@ -756,6 +763,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
+        prepare_out(args.out, args.force, STUDY_RUN_FILES)
         veh = hybridlap.load_vehicle(args.vehicle)
         track = hybridlap.load_track(args.track)
     except (_UsageError, InputError) as exc:

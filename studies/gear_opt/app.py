@@ -14,9 +14,9 @@ import numpy as np
 
 import hybridlap
 from hybridlap import InputError
+from hybridlap.options import STUDY_RUN_FILES, add_force, positive_number, prepare_out
 from hybridlap.options import Parser as _Parser
 from hybridlap.options import UsageError as _UsageError
-from hybridlap.options import positive_number
 from hybridlap.progress import Progress
 from hybridlap.provenance import write_run_json
 
@@ -149,6 +149,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"worker processes for the OCP solves (default {DEFAULT_JOBS}; 1: "
                         "in this process, after the figures)")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
+    add_force(p)
     return p
 
 
@@ -257,6 +258,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
+        prepare_out(args.out, args.force, STUDY_RUN_FILES)
         fds = args.fd_range if args.fd_range is not None else parse_range(
             QUICK_FD_RANGE if args.quick else DEFAULT_FD_RANGE)
         mrs = args.mr_range if args.mr_range is not None else parse_range(

@@ -35,6 +35,7 @@ import numpy as np
 
 import hybridlap
 from hybridlap import InputError, LapResult, Track, Vehicle
+from hybridlap.options import STUDY_RUN_FILES, add_force, prepare_out
 from hybridlap.options import Parser as _Parser
 from hybridlap.options import UsageError as _UsageError
 from hybridlap.provenance import write_run_json
@@ -61,6 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="coarser OCP mesh (2 m), 4 gain speeds, no run without integral "
                         "action")
     p.add_argument("--quiet", action="store_true", help="no summary on stdout")
+    add_force(p)
     return p
 
 
@@ -369,6 +371,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
+        prepare_out(args.out, args.force, STUDY_RUN_FILES)
         veh = hybridlap.load_vehicle(args.vehicle)
         track = hybridlap.load_track(args.track)
     except (_UsageError, InputError) as exc:

@@ -49,6 +49,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from hybridlap.errors import InputError
+from hybridlap.options import STUDY_RUN_FILES, add_force, prepare_out
 from hybridlap.options import Parser as _Parser
 from hybridlap.options import UsageError as _UsageError
 from hybridlap.provenance import write_run_json
@@ -122,6 +124,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=_jobs, default=min(2, os.cpu_count() or 1), metavar="N",
                    help="worker processes for the OCP solves (default: 2, or 1 on one core)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    add_force(p)
     return p
 
 
@@ -388,7 +391,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
         cats = parse_only(args.only)
-    except _UsageError as exc:
+        prepare_out(args.out, args.force, STUDY_RUN_FILES)
+    except (_UsageError, InputError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
     out = Path(args.out)
