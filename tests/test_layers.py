@@ -9,6 +9,7 @@ read from its source (also those inside functions), so a lazy import cannot hide
 from __future__ import annotations
 
 import ast
+import sys
 from pathlib import Path
 
 import pytest
@@ -119,26 +120,27 @@ def test_every_import_goes_down_the_layers():
 
 
 def test_the_check_sees_a_lazy_upward_import(tmp_path, monkeypatch):
-    bad = ROOT / "src" / "hybridlap" / "_layer_probe.py"
-    monkeypatch.setitem(FOLDERS, "hybridlap", ROOT / "src" / "hybridlap")
-    bad.write_text("def f():\n    from hybridlap.ocp import solve\n    import qss\n")
-    try:
-        found = _violations()
-    finally:
-        bad.unlink()
+    # a probe package outside the source tree (other test workers read the real one)
+    pkg = tmp_path / "hybridlap"
+    pkg.mkdir()
+    (pkg / "_layer_probe.py").write_text("def f():\n    from hybridlap.ocp import solve\n"
+                                         "    import qss\n")
+    monkeypatch.setattr(sys.modules[__name__], "FOLDERS", {"hybridlap": pkg})
+    monkeypatch.setattr(sys.modules[__name__], "ROOT", tmp_path)
+    found = _violations()
     assert any("_layer_probe.py:2 imports hybridlap.ocp" in v for v in found), found
     assert any("_layer_probe.py:3 imports qss" in v for v in found), found
 
 
 @pytest.mark.parametrize("source, target", [("from .physics import drag", "hybridlap.physics"),
                                             ("from hybridlap import qss", "hybridlap.qss")])
-def test_relative_and_subpackage_imports_resolve(tmp_path, source, target):
-    probe = ROOT / "src" / "hybridlap" / "_layer_probe2.py"
+def test_relative_and_subpackage_imports_resolve(tmp_path, monkeypatch, source, target):
+    pkg = tmp_path / "hybridlap"
+    pkg.mkdir()
+    probe = pkg / "_layer_probe2.py"
     probe.write_text(source + "\n")
-    try:
-        assert target in {t for _, t in _imports(probe)}
-    finally:
-        probe.unlink()
+    monkeypatch.setattr(sys.modules[__name__], "FOLDERS", {"hybridlap": pkg})
+    assert target in {t for _, t in _imports(probe)}
 
 
 def test_tests_and_benchmarks_use_the_namespace():
