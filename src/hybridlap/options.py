@@ -127,7 +127,7 @@ STUDY_RUN_FILES = ("run.json", "report.md")
 
 
 def prepare_out(path: str | Path, force: bool = False,
-                files: Sequence[str] = RUN_FILES) -> Path:
+                files: Sequence[str] = RUN_FILES, create: bool = True) -> Path:
     """Make ``path`` ready for a run's outputs, refusing to overwrite an earlier run.
 
     Parameters
@@ -140,6 +140,9 @@ def prepare_out(path: str | Path, force: bool = False,
     files : sequence of str
         File names that mark an earlier run (default :data:`RUN_FILES`; a study passes
         its own list).
+    create : bool
+        Create the folder now (False: only check, and remove with ``force``; the run makes
+        the folder when it writes, so that bad input later on leaves nothing behind).
 
     Returns
     -------
@@ -163,7 +166,8 @@ def prepare_out(path: str | Path, force: bool = False,
     try:
         for name in found:
             (out / name).unlink()
-        out.mkdir(parents=True, exist_ok=True)
+        if create:
+            out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise InputError(f"cannot write output: {exc.strerror or exc}", str(out),
                          "--out") from None

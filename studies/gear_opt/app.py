@@ -258,7 +258,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
-        prepare_out(args.out, args.force, STUDY_RUN_FILES)
+        prepare_out(args.out, args.force, STUDY_RUN_FILES, create=False)
         fds = args.fd_range if args.fd_range is not None else parse_range(
             QUICK_FD_RANGE if args.quick else DEFAULT_FD_RANGE)
         mrs = args.mr_range if args.mr_range is not None else parse_range(

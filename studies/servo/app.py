@@ -371,7 +371,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
-        prepare_out(args.out, args.force, STUDY_RUN_FILES)
+        prepare_out(args.out, args.force, STUDY_RUN_FILES, create=False)
         veh = hybridlap.load_vehicle(args.vehicle)
         track = hybridlap.load_track(args.track)
     except (_UsageError, InputError) as exc:

@@ -391,7 +391,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
         cats = parse_only(args.only)
-        prepare_out(args.out, args.force, STUDY_RUN_FILES)
+        prepare_out(args.out, args.force, STUDY_RUN_FILES, create=False)
     except (_UsageError, InputError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
