@@ -19,7 +19,7 @@ A job file is TOML::
 
     [qss]                             # options of qss.solve
     start = "auto"                    # "auto" (flying if closed, else standing), ...
-    ds = 1.0                          # m, resample the track first
+    ds = 1.0                          # m, load the track at this spacing (as qss --ds)
 
     [ocp]                             # options of the OCP solver
     transcription = "trapezoidal"
@@ -93,13 +93,18 @@ class Circuit:
     label: str
     track: Track
     digest: str  #: SHA-256 of the track's name, closed flag, length, s, kappa, widths
+    src: str = ""  #: what it was loaded from: a bundled name or a path
+    mesh_ds: float | None = None  #: the spacing it was loaded at (m), None: as loaded
 
     def describe(self) -> dict[str, Any]:
         """Return the JSON-ready description stored with each task's inputs."""
         tr = self.track
-        return {"label": self.label, "name": tr.name, "source": str(tr.source),
-                "closed": bool(tr.closed), "length_m": float(tr.length), "points": int(tr.n),
-                "digest": self.digest}
+        out = {"label": self.label, "name": tr.name, "source": str(tr.source),
+               "closed": bool(tr.closed), "length_m": float(tr.length), "points": int(tr.n),
+               "digest": self.digest}
+        if self.mesh_ds is not None:
+            out["mesh_ds_m"] = self.mesh_ds
+        return out
 
 
 @dataclass
@@ -553,7 +558,7 @@ def _read_circuits(ctx: _Ctx, data: dict) -> list[Circuit]:
                 tr = _load_track(ctx, where, bname)
                 if src == "bundled:all" or (src == "bundled:closed") == bool(tr.closed):
                     if bname not in seen:
-                        out.append(Circuit(bname, tr, track_digest(tr)))
+                        out.append(Circuit(bname, tr, track_digest(tr), bname))
                         seen[bname] = where
                     found += 1
             if not found:
@@ -566,8 +571,9 @@ def _read_circuits(ctx: _Ctx, data: dict) -> list[Circuit]:
         if label in seen:
             raise ctx.error(where, f"circuit {label!r} is listed twice (also {seen[label]}); "
                             "give a unique label", "circuits")
-        tr = _load_track(ctx, where, _local(ctx, src, bundled))
-        out.append(Circuit(label, tr, track_digest(tr)))
+        loc = _local(ctx, src, bundled)
+        tr = _load_track(ctx, where, loc)
+        out.append(Circuit(label, tr, track_digest(tr), loc))
         seen[label] = where
     return out
 
@@ -582,14 +588,29 @@ def _guard_file(ctx: _Ctx, where: str, what: str, src: str, loc: str, bundled: A
         raise InputError(f"{what} {src!r}: {loc} {why}", str(ctx.path), where)
 
 
-def _load_track(ctx: _Ctx, where: str, src: str) -> Track:
+def _meshed(ctx: _Ctx, circ: Circuit, ds: float, section: str,
+            cache: dict[tuple[str, float], Circuit]) -> Circuit:
+    """Return ``circ`` loaded at spacing ``ds`` as ``hybridlap qss --ds`` loads it.
+
+    ``load_track(src, ds=ds)`` samples a segment list segment by segment, each corner
+    whole, so a batch task's mesh is the one the CLI gives with the same spacing (a
+    resampled track would cut constant-radius corners short).
+    """
+    k = (circ.label, ds)
+    if k not in cache:
+        tr = _load_track(ctx, section, circ.src or circ.track.name, ds=ds)
+        cache[k] = Circuit(circ.label, tr, track_digest(tr), circ.src, ds)
+    return cache[k]
+
+
+def _load_track(ctx: _Ctx, where: str, src: str, ds: float | None = None) -> Track:
     try:
         bundled = hybridlap.bundled_tracks()
     except Exception:  # noqa: BLE001 - see _read_circuits
         bundled = {}
     _guard_file(ctx, where, "circuit", src, src, bundled, limit=MAX_INPUT_BYTES)
     try:
-        return hybridlap.load_track(src)
+        return hybridlap.load_track(src, ds=ds)
     except InputError as exc:
         raise InputError(f"circuit {src!r}: {exc}", str(ctx.path), where) from None
     except (OSError, UnicodeError, MemoryError) as exc:  # until the model's reader guards
@@ -935,6 +956,7 @@ def _resolve(ctx: _Ctx, job: Job) -> list[Task]:
     same: dict[str, tuple[str, str]] = {}  # content (no labels) -> first (vehicle, circuit)
     twins: dict[tuple, int] = {}  # (first labels, these labels) -> tasks in common
     code = code_version()
+    meshed: dict[tuple[str, float], Circuit] = {}
     for solver in job.solvers:
         for circ in job.circuits:
             opts = dict(job.options[solver])
@@ -956,6 +978,9 @@ def _resolve(ctx: _Ctx, job: Job) -> list[Task]:
                     raise ctx.error("[ocp] start", f"a flying lap needs a closed circuit; "
                                     f"{circ.label!r} is open (use \"auto\" or "
                                     "\"standing\")", "start")
+            ds = opts.get("ds") if solver == "qss" or opts.get("n") is None else None
+            if ds is not None:
+                circ = _meshed(ctx, circ, float(ds), f"[{solver}] ds", meshed)
             opts_json = _canon(opts)
             circ_json = _canon(circ.describe())
             for label, rows in built:

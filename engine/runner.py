@@ -88,7 +88,7 @@ class Chunk:
         """Return the picklable work for :func:`hybridlap.engine.worker.run_chunk`."""
         t0 = self.tasks[0]
         return {"solver": t0.solver, "options": t0.options, "track": t0.circuit.track,
-                "digest": t0.circuit.digest,
+                "digest": t0.circuit.digest, "mesh_ds": t0.circuit.mesh_ds,
                 "items": [(t.key, t.vehicle) for t in self.tasks]}
 
 

@@ -39,7 +39,6 @@ THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
 DELAY_VAR = "HYBRIDLAP_BATCH_TASK_DELAY"
 
 _STATE: dict[str, Any] = {"ready": False, "notify": None, "ident": ""}
-_TRACKS: dict[tuple, Any] = {}
 
 
 def pin_threads_env(env: dict[str, str] | None = None) -> dict[str, str | None]:
@@ -161,18 +160,6 @@ def _error_outputs(exc: BaseException) -> dict[str, Any]:
             "error": traceback.format_exc()}
 
 
-def _resampled(track: Any, digest: str, ds: float | None) -> Any:
-    if ds is None:
-        return track
-    k = (digest, ds)
-    tr = _TRACKS.get(k)
-    if tr is None:
-        if len(_TRACKS) > 64:
-            _TRACKS.clear()
-        tr = _TRACKS[k] = track.resample(ds)
-    return tr
-
-
 def _delay() -> None:
     d = os.environ.get(DELAY_VAR)
     if d:
@@ -188,8 +175,8 @@ def run_chunk(chunk: dict[str, Any]) -> list[dict[str, Any]]:
     Parameters
     ----------
     chunk : dict
-        ``solver``, ``options``, ``track``, ``digest`` and ``items``, a list of
-        ``(key, vehicle)``.
+        ``solver``, ``options``, ``track`` (on its mesh if ``mesh_ds`` is set), ``digest``
+        and ``items``, a list of ``(key, vehicle)``.
 
     Returns
     -------
@@ -211,15 +198,14 @@ def run_chunk(chunk: dict[str, Any]) -> list[dict[str, Any]]:
     notify = _STATE["notify"]
     pid = os.getpid()
     out = []
-    track = None
+    track = chunk["track"]  # already on its mesh when the job gives a spacing
+    if chunk.get("mesh_ds") is not None and solver == "ocp":
+        opts = {**opts, "ds": None}
     for key, vehicle in chunk["items"]:
         if notify is not None:
             notify.put((pid, key))
         t0, w0, c0 = time.time(), time.perf_counter(), time.process_time()
         try:
-            if track is None:
-                ds = opts.get("ds") if solver == "qss" else None
-                track = _resampled(chunk["track"], chunk["digest"], ds)
             _delay()
             if solver == "qss":
                 row = _outputs(_solve_qss(vehicle, track, opts), vehicle)

@@ -544,5 +544,47 @@ ds = 2.0
 
     t = next(t for t in load_job(job).tasks if t.solver == "ocp"
              and t.params["driveline.final_drive"] == 4.0)
-    ref = ocp.solve(t.vehicle, hybridlap.load_track("skidpad"), ds=2.0)
+    ref = ocp.solve(t.vehicle, hybridlap.load_track("skidpad", ds=2.0), ds=None)
     assert o["lap_time"].iloc[1] == pytest.approx(ref.lap_time, rel=1e-8)
+
+
+def test_a_job_spacing_loads_the_track_as_the_cli_does(tmp_path):
+    """[qss] ds and [ocp] ds give the mesh of ``hybridlap qss --ds`` (each corner whole)."""
+    from hybridlap import qss
+    from hybridlap.engine import worker
+
+    text = """
+name = "mesh"
+solver = ["qss", "ocp"]
+circuits = ["paper_800m"]
+vehicles = ["paper"]
+[grid]
+driveline.final_drive = [1.8]
+[qss]
+ds = 2.0
+[ocp]
+ds = 2.0
+width = false
+"""
+    job = load_job(write(tmp_path, text))
+    cli = hybridlap.load_track("paper_800m", ds=2.0)
+    resampled = hybridlap.load_track("paper_800m").resample(2.0)
+    for t in job.tasks:
+        tr = t.circuit.track
+        assert tr.n == cli.n and np.array_equal(tr.s, cli.s)
+        assert np.array_equal(tr.kappa, cli.kappa)
+        assert t.circuit.describe()["mesh_ds_m"] == 2.0
+    # the resampled track is another mesh (corners cut short): the check can fail
+    assert resampled.n != cli.n or not np.allclose(resampled.kappa, cli.kappa)
+    qt = next(t for t in job.tasks if t.solver == "qss")
+    (row,) = worker.run_chunk({"solver": "qss", "options": qt.options,
+                               "track": qt.circuit.track, "digest": qt.circuit.digest,
+                               "mesh_ds": qt.circuit.mesh_ds,
+                               "items": [(qt.key, qt.vehicle)]})
+    ref = qss.solve(qt.vehicle, cli)
+    assert row["lap_time"] == pytest.approx(ref.lap_time, rel=1e-12)
+    # a job without a spacing keeps the track as loaded (n = ... resamples in ocp.solve)
+    plain = load_job(write(tmp_path, text.replace("ds = 2.0\n", ""), "plain.toml"))
+    q = next(t for t in plain.tasks if t.solver == "qss")
+    assert q.circuit.mesh_ds is None and q.circuit.track.n == hybridlap.load_track(
+        "paper_800m").n
