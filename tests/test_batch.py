@@ -550,8 +550,9 @@ ds = 2.0
 
 def test_a_job_spacing_loads_the_track_as_the_cli_does(tmp_path):
     """[qss] ds and [ocp] ds give the mesh of ``hybridlap qss --ds`` (each corner whole)."""
-    from hybridlap import qss
     from hybridlap.engine import worker
+
+    from hybridlap import qss
 
     text = """
 name = "mesh"
