@@ -193,3 +193,21 @@ def test_coarse_points_move_no_more_than_their_noise() -> None:
     _, _, rep = smooth(x, y, True, "auto")
     assert rep.rms_shift_m < math.sqrt(2.0) * rep.noise_m
     assert rep.kappa_noise == pytest.approx(KAPPA_NOISE_TOL, rel=0.01)
+
+
+def test_track_from_xy_adapts_its_smoothing_by_default():
+    """``Track.from_xy`` smooths as the loaders do: a clean ellipse keeps its radius."""
+    t = np.linspace(0.0, 2 * np.pi, 1200, endpoint=False)
+    x, y = 60.0 * np.cos(t), 25.0 * np.sin(t)
+    exact = 25.0 ** 2 / 60.0
+    auto = Track.from_xy(x, y, closed=True)
+    fixed = Track.from_xy(x, y, closed=True, smoothing=0.10)
+    assert 1.0 / np.abs(auto.kappa).max() == pytest.approx(exact, rel=0.01)
+    assert 1.0 / np.abs(fixed.kappa).max() > 1.05 * exact  # the old fixed default
+
+
+@pytest.mark.parametrize("bad", ["lots", -0.1, float("nan"), True])
+def test_track_from_xy_bad_smoothing_is_one_error(bad):
+    t = np.linspace(0.0, 2 * np.pi, 200, endpoint=False)
+    with pytest.raises(InputError, match="smoothing must be 'auto' or a distance >= 0 m"):
+        Track.from_xy(30 * np.cos(t), 30 * np.sin(t), closed=True, smoothing=bad)

@@ -23,7 +23,7 @@ import numpy as np
 
 from .errors import InputError
 
-DEFAULT_SMOOTHING = 0.10  #: m, RMS distance the smoother may move the points
+DEFAULT_SMOOTHING = 0.10  #: m, an RMS shift of the points (for ``smoothing=DEFAULT_SMOOTHING``)
 
 
 MAX_POINTS = 1_000_000  #: most points a track may have, read or after resampling
@@ -254,7 +254,7 @@ class Track:
     @classmethod
     def from_xy(cls, x: np.ndarray, y: np.ndarray, w_right: Any = 0.0, w_left: Any = 0.0, *,
                 closed: bool, name: str = "track", source: str = "",
-                smoothing: float = DEFAULT_SMOOTHING, ds: float | None = None,
+                smoothing: float | str = "auto", ds: float | None = None,
                 check_crossing: bool = True) -> Track:
         """Build a track from centreline points, smoothed, with curvature from a spline.
 
@@ -270,8 +270,10 @@ class Track:
             Track name.
         source : str
             File or origin, named in error messages.
-        smoothing : float
-            RMS distance (m) the points may move under the smoother; 0 keeps them.
+        smoothing : float or str
+            ``"auto"`` (default: the weight chosen from the points' noise by generalised
+            cross-validation, as the point-format loaders do), or the RMS distance (m) the
+            points may move under the smoother; 0 keeps them.
         ds : float, optional
             Output spacing (m); default: the median input spacing, at most 1 m and at
             least ``MIN_DS``.
@@ -300,8 +302,11 @@ class Track:
         wr = np.broadcast_to(np.asarray(w_right, dtype=float), x.shape).copy()
         wl = np.broadcast_to(np.asarray(w_left, dtype=float), x.shape).copy()
         _check_widths(wl, wr, source)
-        if smoothing < 0 or not math.isfinite(smoothing):
-            raise InputError(f"smoothing must be >= 0 m, got {smoothing!r}", source)
+        if smoothing != "auto" and (isinstance(smoothing, str | bool)
+                                    or not isinstance(smoothing, int | float)
+                                    or smoothing < 0 or not math.isfinite(smoothing)):
+            raise InputError(f"smoothing must be 'auto' or a distance >= 0 m, got "
+                             f"{smoothing!r}", source)
         # drop repeated points
         step = np.hypot(np.diff(x), np.diff(y))
         keep = np.concatenate([[True], step > 1e-9])
@@ -326,7 +331,7 @@ class Track:
             raise InputError(f"the centreline crosses itself (segments {hit[0] + 1} and "
                              f"{hit[1] + 1}); expected a simple curve", source)
         shift = 0.0
-        if smoothing > 0:
+        if smoothing == "auto" or smoothing > 0:
             from .importers import smooth_xy  # the one smoother, shared with the loaders
 
             x, y, shift = smooth_xy(x, y, closed, smoothing, source=source)
