@@ -88,12 +88,13 @@ OCP_DS_LIMITS = (2.0, 10.0)
 QUICK_OCP_DS = 4.0
 
 
-#: caps on each Ipopt call (iterations, wall time in s): a solve that hits one is reported
+#: caps on each Ipopt call (iterations, CPU time in s, so that a loaded machine does not
+#: fail a solve an idle one finishes): a solve that hits one is reported
 #: as failed with Ipopt's status, so a hard case cannot hold the study up
 OCP_MAX_ITER = 500
 
 
-OCP_MAX_WALL_S = 60.0
+OCP_MAX_CPU_S = 60.0
 
 
 DEFAULT_JOBS = 2

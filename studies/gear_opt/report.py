@@ -19,8 +19,8 @@ from .config import (
     FIGURES,
     MAIN_FIGURE,
     OCP_DS_LIMITS,
+    OCP_MAX_CPU_S,
     OCP_MAX_ITER,
-    OCP_MAX_WALL_S,
     OCP_TABLES,
     OCP_TARGET_POINTS,
     PAPER_FINAL_DRIVES,
@@ -477,7 +477,8 @@ def _ocp_section(study: Study, w: Callable[[str], None]) -> None:
       f"length / {OCP_TARGET_POINTS} clipped to {OCP_DS_LIMITS[0]:g}-"
       f"{OCP_DS_LIMITS[1]:g} m (`--ocp-ds` sets it"
       + (f"; `--quick`: {QUICK_OCP_DS:g} m, main circuit only" if study.quick else "")
-      + f"). Each Ipopt call stops at {OCP_MAX_ITER} iterations or {OCP_MAX_WALL_S:g} s, "
+      + f"). Each Ipopt call stops at {OCP_MAX_ITER} iterations or {OCP_MAX_CPU_S:g} s of "
+      "CPU time, "
       "without `ocp.solve`'s own recovery, to bound the study's time; instead, if the "
       "fixed-ratio solve beats every joint solve (or none converged), the joint solve "
       "runs again from that racing line. A solve that does not converge is listed with "

@@ -23,8 +23,8 @@ from .config import (
     DEFAULT_JOBS,
     OCP_DS_LIMITS,
     OCP_FREE,
+    OCP_MAX_CPU_S,
     OCP_MAX_ITER,
-    OCP_MAX_WALL_S,
     OCP_TARGET_POINTS,
     QUICK_OCP_DS,
 )
@@ -273,7 +273,7 @@ def ocp_spacing(track: Track, override: float | None = None, quick: bool = False
 def _ocp_options() -> Any:
     from hybridlap import ocp
 
-    return ocp.SolverOptions(max_iter=OCP_MAX_ITER, extra={"max_wall_time": OCP_MAX_WALL_S})
+    return ocp.SolverOptions(max_iter=OCP_MAX_ITER, extra={"max_cpu_time": OCP_MAX_CPU_S})
 
 
 def _ocp_solve(veh: Vehicle, track: Track, mode: str, ds: float, fd: float, mr: float,
