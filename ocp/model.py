@@ -18,10 +18,12 @@ the same update as the QSS kernel's Heun step at zero track width.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Any
 
 import casadi as ca
+import numpy as np
 
 from hybridlap import axles
 from hybridlap import physics as ph
@@ -57,8 +59,81 @@ class LapModel:
     force_scale: float
 
 
-def build_model(veh: Vehicle) -> LapModel:
-    """Build the CasADi model of ``veh`` from the shared physics functions."""
+def engine_force_max(v: Any, fd: Any, veh: Vehicle, pieces: bool = True) -> Any:
+    """Full-load engine force at the wheels (N): :func:`hybridlap.physics.engine_force_max`.
+
+    The same cubic spline, evaluated in SX as its local polynomial: the piece's offset and
+    coefficients come from a table looked up at ``floor`` of the shaft speed over the
+    knot spacing (a derivative of zero), so the NLP's derivatives are SX arithmetic. The
+    physics' B-spline call node would instead be called once per point and derivative
+    direction (19,076 calls per Hessian at 800 points, most of its time: docs/ocp_speed.md).
+    Knots off a uniform grid fall back to the physics' B-spline call.
+
+    Parameters
+    ----------
+    v : SX
+        Speed (m/s).
+    fd : SX
+        Final drive (-).
+    veh : Vehicle
+        The car.
+    pieces : bool
+        False: the physics' B-spline call node (the code path before issue 15).
+    """
+    if veh.engine is None:
+        return 0.0 * v
+    et = ph.engine_tables(veh)
+    table = _spline_table(et.spline.t.tobytes(), et.spline.c.tobytes()) if pieces else None
+    if table is None:
+        return ph.engine_force_max(v, fd, veh, ph.CA)
+    lookup, x0, dx, n_cells = table
+    u = ca.fmin(ca.fmax(v * fd, 0.0), et.u_end)
+    cell = ca.fmin(ca.fmax(ca.floor((u - x0) / dx), 0.0), n_cells - 1.0)
+    c = lookup(cell)
+    w = u - c[0]
+    g = ((c[1] * w + c[2]) * w + c[3]) * w + c[4]
+    return fd * ca.fmax(g, 0.0)
+
+
+@functools.lru_cache(maxsize=16)
+def _spline_table(t_bytes: bytes, c_bytes: bytes) -> tuple[Any, float, float, int] | None:
+    """Per knot cell: the piece's left end and cubic coefficients; None if irregular."""
+    from scipy.interpolate import BSpline, PPoly
+
+    t = np.frombuffer(t_bytes)
+    pp = PPoly.from_spline(BSpline(t, np.frombuffer(c_bytes), 3, extrapolate=True))
+    x = pp.x
+    d = np.diff(x)
+    if not np.any(d > 0):
+        return None
+    dx = float(d[d > 0].min())
+    k = (x - x[0]) / dx
+    if np.max(np.abs(k - np.round(k))) > 1e-6:
+        return None
+    n_cells = int(round(float(k[-1])))
+    mid = x[0] + (np.arange(n_cells) + 0.5) * dx
+    piece = np.clip(np.searchsorted(x, mid, side="right") - 1, 0, pp.c.shape[1] - 1)
+    rows = np.column_stack([x[piece], pp.c[:, piece].T])  # (n_cells, 5)
+    lookup = ca.interpolant("engine_G_pieces", "linear", [np.arange(n_cells, dtype=float)],
+                            rows.ravel().tolist())
+    return lookup, float(x[0]), dx, n_cells
+
+
+def build_model(veh: Vehicle, spline_pieces: bool = True) -> LapModel:
+    """Build the CasADi model of ``veh`` from the shared physics functions.
+
+    Parameters
+    ----------
+    veh : Vehicle
+        The car.
+    spline_pieces : bool
+        The engine envelope as SX polynomial pieces (:func:`engine_force_max`); False:
+        the physics' B-spline call node.
+
+    Returns
+    -------
+    LapModel
+    """
     # SX: the engine envelope's B-spline enters as a call node (physics.EngineTables.casadi)
     x = ca.SX.sym("x", 3)
     u = ca.SX.sym("u", 4)
@@ -69,7 +144,7 @@ def build_model(veh: Vehicle) -> LapModel:
     fd, mr = p[0], p[1]
     mg = veh.mass * G
 
-    fe = e * ph.engine_force_max(v, fd, veh, ph.CA)
+    fe = e * engine_force_max(v, fd, veh, spline_pieces)
     fx = fe + fm - fb  # tyre longitudinal force
     fy = veh.mass * v**2 * c
     ax = (fx - ph.resistance(v, veh)) / veh.mass

@@ -88,6 +88,11 @@ class SolverOptions:
     warm_start : bool
         Start a re-solve from an earlier lap's primal values and constraint multipliers
         (Ipopt's ``warm_start_init_point``).
+    spline_pieces : bool
+        Evaluate the engine envelope's spline in the NLP as SX polynomial pieces (a table
+        lookup with zero derivative), so its derivatives are plain arithmetic; False keeps
+        the B-spline call node of :func:`hybridlap.physics.engine_force_max` (the code
+        path before issue 15). The same spline either way (equal to 1e-12 relative).
     verbose : bool
         Print Ipopt's iteration log.
     extra : dict
@@ -107,6 +112,7 @@ class SolverOptions:
     linear_solver: str = "mumps"
     stages: str = "two_stage"
     warm_start: bool = False
+    spline_pieces: bool = True
     verbose: bool = False
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -126,7 +132,7 @@ class SolverOptions:
         if isinstance(self.smoothing, bool) or not isinstance(self.smoothing, int | float) \
                 or not (math.isfinite(self.smoothing) and self.smoothing >= 0):
             raise bad("smoothing", "a number >= 0")
-        for name in ("expand", "simple_bounds", "verbose", "warm_start"):
+        for name in ("expand", "simple_bounds", "verbose", "warm_start", "spline_pieces"):
             if not isinstance(getattr(self, name), bool):
                 raise bad(name, "true or false")
         if self.mumps_pivot_order is not None and (
@@ -271,7 +277,7 @@ class OCPProblem:
         self.n = self.m if self.closed else self.m - 1
         self.transcription = make_transcription(transcription)
         self.options = options or SolverOptions()
-        self.model = build_model(vehicle)
+        self.model = build_model(vehicle, self.options.spline_pieces)
         veh, mg = vehicle, vehicle.mass * G
         opti = ca.Opti()
         self.opti = opti
