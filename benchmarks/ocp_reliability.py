@@ -4,6 +4,7 @@
     python benchmarks/ocp_reliability.py --circuits skidpad fsds_competition_1 --cars paper
     python benchmarks/ocp_reliability.py --ds 2                # one mesh for every circuit
     python benchmarks/ocp_reliability.py --json out.json       # also write the rows as JSON
+    python benchmarks/ocp_reliability.py --option spline_pieces=false   # the path before issue 15
 
 For every bundled circuit (``hybridlap.bundled_tracks()``) and each car (``paper``, the
 paper's hybrid, and ``fs_combustion``, the engine-only example car), one
@@ -111,7 +112,8 @@ def plausibility(success: bool, lap: float, qss_lap: float | None, width: bool) 
 
 
 def run_case(circuit: str, car: str, ds: float | None = None, max_points: int = MAX_POINTS,
-             recover: bool = True, verbose: bool = False) -> dict[str, Any]:
+             recover: bool = True, verbose: bool = False,
+             solver_options: dict[str, Any] | None = None) -> dict[str, Any]:
     """Solve one (circuit, car) case as ``ocp.solve`` is called by a user; return its row."""
     import hybridlap
     from hybridlap import ocp
@@ -122,7 +124,7 @@ def run_case(circuit: str, car: str, ds: float | None = None, max_points: int = 
     track = raw.resample(h)
     has_width = bool(min(track.w_left + track.w_right) >= veh.width)
     start = "flying" if track.closed else "standing"
-    options = ocp.SolverOptions(verbose=verbose)
+    options = ocp.SolverOptions(verbose=verbose, **(solver_options or {}))
     if start == "standing":  # as ocp.solve tightens it (same key for the problem cache)
         from dataclasses import replace
 
@@ -206,7 +208,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-recover", action="store_true", help="one Ipopt run per case")
     p.add_argument("--verbose", action="store_true", help="Ipopt log")
     p.add_argument("--json", default=None, metavar="FILE", help="write the rows as JSON")
+    p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                   help="a SolverOptions field (VALUE as JSON), e.g. spline_pieces=false")
     args = p.parse_args(argv)
+    solver_options = {}
+    for item in args.option:
+        key, sep, val = item.partition("=")
+        if not sep:
+            p.error(f"--option {item!r}: expected KEY=VALUE")
+        try:
+            solver_options[key] = json.loads(val)
+        except json.JSONDecodeError:
+            solver_options[key] = val
     load = os.getloadavg()
     print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on {os.cpu_count()} cores; "
           f"ocp.solve with width, free ratios, recovery {'off' if args.no_recover else 'on'}",
@@ -216,7 +229,7 @@ def main(argv: list[str] | None = None) -> int:
     for circuit in args.circuits:
         for car in args.cars:
             row = run_case(circuit, car, args.ds, args.max_points, not args.no_recover,
-                           args.verbose)
+                           args.verbose, solver_options)
             rows.append(row)
             print(f"  {circuit} / {car}: {row['status']} in {row['solve_wall_s']:.1f} s",
                   flush=True)
@@ -229,6 +242,7 @@ def main(argv: list[str] | None = None) -> int:
           f"load average at the end {load_end[0]:.2f} {load_end[1]:.2f} {load_end[2]:.2f}")
     if args.json:
         body = {"rows": rows, "load_average_start": load, "load_average_end": load_end,
+                "solver_options": solver_options,
                 "total_wall_s": total, "date": time.strftime("%Y-%m-%d")}
         Path(args.json).write_text(json.dumps(body, indent=2, default=str) + "\n",
                                    encoding="utf-8")

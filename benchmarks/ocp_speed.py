@@ -1,10 +1,13 @@
-"""OCP speed, variants against today's code path in one process (issue 15).
+"""OCP speed, variants against the code path before issue 15 in one process.
 
     python benchmarks/ocp_speed.py                        # paper_800m, 1 m, every variant
-    python benchmarks/ocp_speed.py --variants today warm --json out.json
+    python benchmarks/ocp_speed.py --variants today new --json out.json
 
 Each variant is a :class:`ocp.SolverOptions`; ``today`` is the code path before issue 15
-(two stages, Ipopt + MUMPS, cold starts). Per variant, in this order, in one process:
+(``spline_pieces=False``: the engine B-spline as a call node; two stages, Ipopt + MUMPS,
+cold starts), ``new`` the current defaults. The variants run interleaved, case by case
+(each case once per variant before the next case), after one untimed QSS lap that pays
+numba's and the tables' warm-up. Cases, in this order:
 
 - ``free first``: ``ocp.solve`` with final drive and motor reduction free, its problem not
   built yet (set-up, CasADi's derivative generation, every Ipopt run);
@@ -37,11 +40,16 @@ from pathlib import Path  # noqa: E402
 BOTH = ("driveline.final_drive", "driveline.motor_ratio")
 #: variant name -> SolverOptions keywords
 VARIANTS = {
-    "today": {},
+    "today": {"spline_pieces": False},
+    "new": {},
     "warm": {"warm_start": True},
     "joint": {"stages": "joint", "warm_start": True},
     "amd": {"warm_start": True, "mumps_pivot_order": 0},
+    # a sweep's inner solve: warm multipliers, a small initial barrier, tight pushes
+    "resolve": {"warm_start": True, "extra": {"mu_init": 1e-6, "warm_start_bound_push": 1e-9,
+                                              "warm_start_mult_bound_push": 1e-9}},
 }
+CASES = ("free first", "free again", "fixed first", "fixed re-solve")
 FIXED = (1.8, 1.0)  #: final drive, motor reduction of the fixed case
 
 
@@ -59,19 +67,21 @@ def _timed(fn):  # noqa: ANN001, ANN202
     return res, time.process_time() - c0, time.perf_counter() - t0
 
 
-def run_variant(name: str, track_name: str, ds: float) -> list[dict]:
-    """Run every case of one variant; return its rows."""
+def run_all(names: list[str], track_name: str, ds: float) -> list[dict]:
+    """Run every case for every variant, interleaved case by case; return the rows."""
     import hybridlap
-    from hybridlap import ocp
+    from hybridlap import ocp, qss
 
     veh = hybridlap.load_vehicle("paper")
     # the mesh of the issue's measurements (and ocp_bench): the track as loaded, resampled
     track = hybridlap.load_track(track_name).resample(ds)
-    opts = ocp.SolverOptions(**VARIANTS[name])
     fixed = veh.with_({"driveline.final_drive": FIXED[0], "driveline.motor_ratio": FIXED[1]})
+    qss.solve(fixed, track)  # warm-up (numba, tables): not timed
+    opts = {name: ocp.SolverOptions(**VARIANTS[name]) for name in names}
+    last: dict[str, object] = {}
     rows = []
 
-    def row(case: str, res, cpu: float, wall: float) -> None:  # noqa: ANN001
+    def row(name: str, case: str, res, cpu: float, wall: float) -> None:  # noqa: ANN001
         rows.append({"variant": name, "case": case, "cpu_s": cpu, "wall_s": wall,
                      "iterations": res.stats.get("iterations_total"),
                      "lap_time_s": res.lap_time if res.success else None,
@@ -83,18 +93,19 @@ def run_variant(name: str, track_name: str, ds: float) -> list[dict]:
               f"{res.stats.get('iterations_total')!s:>4} it  {res.lap_time:.5f} s  "
               f"{res.status}", flush=True)
 
-    def free():  # noqa: ANN202
-        return ocp.solve(veh, track, free=BOTH, ds=None, options=opts, recover=False)
+    def call(name: str, case: str):  # noqa: ANN202
+        o = opts[name]
+        if case.startswith("free"):
+            return ocp.solve(veh, track, free=BOTH, ds=None, options=o, recover=False)
+        start = last.get(name) if case == "fixed re-solve" else None
+        return ocp.solve(fixed, track, ds=None, options=o, recover=False, warm_start=start)
 
-    def fix(start=None):  # noqa: ANN001, ANN202
-        return ocp.solve(fixed, track, ds=None, options=opts, recover=False,
-                         warm_start=start)
-
-    row("free first", *_timed(free))
-    row("free again", *_timed(free))
-    last, c, w = _timed(fix)
-    row("fixed first", last, c, w)
-    row("fixed re-solve", *_timed(lambda: fix(last)))
+    for case in CASES:
+        for name in names:
+            res, c, w = _timed(lambda: call(name, case))  # noqa: B023
+            if case == "fixed first":
+                last[name] = res
+            row(name, case, res, c, w)
     return rows
 
 
@@ -112,9 +123,7 @@ def main(argv: list[str] | None = None) -> int:
             "track": args.track, "ds_m": args.ds}
     print(f"{head['date']} commit {head['commit']} load average {load0[0]:.2f} "
           f"{load0[1]:.2f} {load0[2]:.2f} on {os.cpu_count()} cores")
-    rows = []
-    for v in args.variants:
-        rows.extend(run_variant(v, args.track, args.ds))
+    rows = run_all(list(args.variants), args.track, args.ds)
     head["load_average_end"] = os.getloadavg()
     base = {r["case"]: r for r in rows if r["variant"] == "today"}
     print(f"\n{'variant':<7} {'case':<15} {'cpu':>7} {'wall':>7} {'iter':>5} {'lap':>9} "
