@@ -4,7 +4,7 @@
     python benchmarks/ocp_reliability.py --circuits skidpad fsds_competition_1 --cars paper
     python benchmarks/ocp_reliability.py --ds 2                # one mesh for every circuit
     python benchmarks/ocp_reliability.py --json out.json       # also write the rows as JSON
-    python benchmarks/ocp_reliability.py --option spline_pieces=false   # the path before issue 15
+    python benchmarks/ocp_reliability.py --option spline_pieces=true    # an option set
 
 For every bundled circuit (``hybridlap.bundled_tracks()``) and each car (``paper``, the
 paper's hybrid, and ``fs_combustion``, the engine-only example car), one
@@ -209,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--verbose", action="store_true", help="Ipopt log")
     p.add_argument("--json", default=None, metavar="FILE", help="write the rows as JSON")
     p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
-                   help="a SolverOptions field (VALUE as JSON), e.g. spline_pieces=false")
+                   help="a SolverOptions field (VALUE as JSON), e.g. spline_pieces=true")
     args = p.parse_args(argv)
     solver_options = {}
     for item in args.option:

@@ -3,11 +3,11 @@
     python benchmarks/ocp_speed.py                        # paper_800m, 1 m, every variant
     python benchmarks/ocp_speed.py --variants today new --json out.json
 
-Each variant is a :class:`ocp.SolverOptions`; ``today`` is the code path before issue 15
-(``spline_pieces=False``: the engine B-spline as a call node; two stages, Ipopt + MUMPS,
-cold starts), ``new`` the current defaults. The variants run interleaved, case by case
-(each case once per variant before the next case), after one untimed QSS lap that pays
-numba's and the tables' warm-up. Cases, in this order:
+Each variant is a :class:`ocp.SolverOptions`; ``today`` is the default code path (the
+engine B-spline as a call node, two stages, Ipopt + MUMPS, cold starts), ``new`` the
+engine spline as SX pieces (``spline_pieces=True``). The variants run interleaved, case
+by case (each case once per variant before the next case), after one untimed QSS lap
+that pays numba's and the tables' warm-up. Cases, in this order:
 
 - ``free first``: ``ocp.solve`` with final drive and motor reduction free, its problem not
   built yet (set-up, CasADi's derivative generation, every Ipopt run);
@@ -40,8 +40,8 @@ from pathlib import Path  # noqa: E402
 BOTH = ("driveline.final_drive", "driveline.motor_ratio")
 #: variant name -> SolverOptions keywords
 VARIANTS = {
-    "today": {"spline_pieces": False},
-    "new": {},
+    "today": {},
+    "new": {"spline_pieces": True},
     "warm": {"warm_start": True},
     "joint": {"stages": "joint", "warm_start": True},
     "amd": {"warm_start": True, "mumps_pivot_order": 0},

@@ -59,15 +59,15 @@ class LapModel:
     force_scale: float
 
 
-def engine_force_max(v: Any, fd: Any, veh: Vehicle, pieces: bool = True) -> Any:
+def engine_force_max(v: Any, fd: Any, veh: Vehicle, pieces: bool = False) -> Any:
     """Full-load engine force at the wheels (N): :func:`hybridlap.physics.engine_force_max`.
 
-    The same cubic spline, evaluated in SX as its local polynomial: the piece's offset and
-    coefficients come from a table looked up at ``floor`` of the shaft speed over the
-    knot spacing (a derivative of zero), so the NLP's derivatives are SX arithmetic. The
-    physics' B-spline call node would instead be called once per point and derivative
-    direction (19,076 calls per Hessian at 800 points, most of its time: docs/ocp_speed.md).
-    Knots off a uniform grid fall back to the physics' B-spline call.
+    With ``pieces``, the same cubic spline evaluated in SX as its local polynomial: the
+    piece's offset and coefficients come from a table looked up at ``floor`` of the shaft
+    speed over the knot spacing (a derivative of zero), so the spline's derivatives are
+    SX arithmetic instead of B-spline derivative calls (the lookup is still a call node;
+    at 800 points the Hessian makes 10,674 calls instead of 19,076 and is 1.6x faster:
+    docs/ocp_speed.md). Knots off a uniform grid fall back to the physics' B-spline.
 
     Parameters
     ----------
@@ -78,7 +78,7 @@ def engine_force_max(v: Any, fd: Any, veh: Vehicle, pieces: bool = True) -> Any:
     veh : Vehicle
         The car.
     pieces : bool
-        False: the physics' B-spline call node (the code path before issue 15).
+        The polynomial pieces; False (default): the physics' B-spline call node.
     """
     if veh.engine is None:
         return 0.0 * v
@@ -119,7 +119,7 @@ def _spline_table(t_bytes: bytes, c_bytes: bytes) -> tuple[Any, float, float, in
     return lookup, float(x[0]), dx, n_cells
 
 
-def build_model(veh: Vehicle, spline_pieces: bool = True) -> LapModel:
+def build_model(veh: Vehicle, spline_pieces: bool = False) -> LapModel:
     """Build the CasADi model of ``veh`` from the shared physics functions.
 
     Parameters
@@ -127,8 +127,8 @@ def build_model(veh: Vehicle, spline_pieces: bool = True) -> LapModel:
     veh : Vehicle
         The car.
     spline_pieces : bool
-        The engine envelope as SX polynomial pieces (:func:`engine_force_max`); False:
-        the physics' B-spline call node.
+        The engine envelope as SX polynomial pieces (:func:`engine_force_max`); False
+        (default): the physics' B-spline call node.
 
     Returns
     -------

@@ -90,9 +90,11 @@ class SolverOptions:
         (Ipopt's ``warm_start_init_point``).
     spline_pieces : bool
         Evaluate the engine envelope's spline in the NLP as SX polynomial pieces (a table
-        lookup with zero derivative), so its derivatives are plain arithmetic; False keeps
-        the B-spline call node of :func:`hybridlap.physics.engine_force_max` (the code
-        path before issue 15). The same spline either way (equal to 1e-12 relative).
+        lookup at ``floor`` of the shaft speed, zero derivative) instead of the B-spline
+        call node of :func:`hybridlap.physics.engine_force_max`. The same spline (equal
+        to 1e-12 relative); the Hessian evaluation is 1.6x faster, the solver's creation
+        2.5 s slower, and the rounding differences change Ipopt's path, so it is an
+        option, not the default (docs/ocp_speed.md).
     verbose : bool
         Print Ipopt's iteration log.
     extra : dict
@@ -112,7 +114,7 @@ class SolverOptions:
     linear_solver: str = "mumps"
     stages: str = "two_stage"
     warm_start: bool = False
-    spline_pieces: bool = True
+    spline_pieces: bool = False
     verbose: bool = False
     extra: dict[str, Any] = field(default_factory=dict)
 

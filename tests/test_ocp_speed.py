@@ -1,10 +1,10 @@
-"""The faster OCP path of issue 15 gives the laps of the path before it.
+"""The OCP speed options of issue 15 give the laps of the default path.
 
-- the engine envelope evaluated as SX polynomial pieces (``SolverOptions.spline_pieces``,
-  the default) is the physics' B-spline, in value and in its first two derivatives;
-- a real solve with the default and with ``spline_pieces=False`` (the path before issue
-  15) end on the same lap within 1e-4;
-- the option is validated; a failure under the new path is still a failure.
+- the engine envelope evaluated as SX polynomial pieces (``SolverOptions.spline_pieces``)
+  is the physics' B-spline, in value and in its first two derivatives;
+- a real solve with ``spline_pieces=True`` and with the default end on the same lap
+  within 1e-4;
+- the option is validated; a failure under it is still a failure.
 """
 
 from __future__ import annotations
@@ -57,10 +57,10 @@ def test_spline_pieces_option_is_validated_and_in_the_problem_key():
     assert "spline_pieces" in str(exc.value)
     with pytest.raises(InputError):
         ocp.SolverOptions.from_dict({"spline_pieces": 1})
-    assert ocp.SolverOptions().spline_pieces is True
+    assert ocp.SolverOptions().spline_pieces is False
     veh = hybridlap.load_vehicle("paper")
     a = ocp.ProblemKey.of(veh, 50, True)
-    b = ocp.ProblemKey.of(veh, 50, True, options=ocp.SolverOptions(spline_pieces=False))
+    b = ocp.ProblemKey.of(veh, 50, True, options=ocp.SolverOptions(spline_pieces=True))
     assert a != b
 
 
@@ -71,34 +71,35 @@ def _solve(veh: hybridlap.Vehicle, tr: hybridlap.Track, **kw: object) -> hybridl
     return ocp.OCPProblem(veh, tr.n, tr.closed, "trapezoidal", opts).solve(tr, fd, mr, g)
 
 
-def test_new_default_path_gives_the_lap_of_the_path_before_issue_15():
+def test_spline_pieces_give_the_lap_of_the_default_path():
     veh = hybridlap.load_vehicle("paper")  # with load transfer: the per-axle ellipses
     tr = hybridlap.load_track("paper_800m").resample(8.0)
-    new = _solve(veh, tr)
-    old = _solve(veh, tr, spline_pieces=False)
+    new = _solve(veh, tr, spline_pieces=True)
+    old = _solve(veh, tr)
     assert new.success and old.success, (new.status, old.status)
     assert new.lap_time == pytest.approx(old.lap_time, rel=SAME_LAP)
     centre = qss.solve(veh, tr)
     assert new.lap_time <= centre.lap_time * (1 + 1e-9)
 
 
-def test_new_path_on_the_oval_with_free_ratios_matches_the_old_path():
+def test_spline_pieces_on_the_oval_with_free_ratios_match_the_default_path():
     veh = hybridlap.load_vehicle("paper")
     tr = oval(ds=4.0)
     both = ("driveline.final_drive", "driveline.motor_ratio")
     kw = dict(free=both, ds=None, recover=False)
-    new = ocp.solve(veh, tr, **kw)
-    old = ocp.solve(veh, tr, options=ocp.SolverOptions(spline_pieces=False), **kw)
+    new = ocp.solve(veh, tr, options=ocp.SolverOptions(spline_pieces=True), **kw)
+    old = ocp.solve(veh, tr, **kw)
     assert new.success and old.success, (new.status, old.status)
     assert new.lap_time == pytest.approx(old.lap_time, rel=SAME_LAP)
 
 
-def test_a_failure_under_the_new_path_is_a_failure_with_no_lap():
+def test_a_failure_with_spline_pieces_is_a_failure_with_no_lap():
     veh = hybridlap.load_vehicle("paper")
     tr = hybridlap.load_track("paper_800m").resample(8.0)
-    r = _solve(veh, tr, max_iter=3)
+    r = _solve(veh, tr, max_iter=3, spline_pieces=True)
     assert r.success is False
     assert math.isnan(r.lap_time)
     assert "not converge" in r.message
-    r2 = ocp.solve(veh, tr, ds=None, recover=False, options=ocp.SolverOptions(max_iter=3))
+    r2 = ocp.solve(veh, tr, ds=None, recover=False,
+                   options=ocp.SolverOptions(max_iter=3, spline_pieces=True))
     assert r2.success is False and math.isnan(r2.lap_time)
