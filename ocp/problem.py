@@ -88,6 +88,13 @@ class SolverOptions:
     warm_start : bool
         Start a re-solve from an earlier lap's primal values and constraint multipliers
         (Ipopt's ``warm_start_init_point``).
+    spline_pieces : bool
+        Evaluate the engine envelope's spline in the NLP as SX polynomial pieces (a table
+        lookup at ``floor`` of the shaft speed, zero derivative) instead of the B-spline
+        call node of :func:`hybridlap.physics.engine_force_max`. The same spline (equal
+        to 1e-12 relative); the Hessian evaluation is 1.6x faster, the solver's creation
+        2.5 s slower, and the rounding differences change Ipopt's path, so it is an
+        option, not the default (docs/ocp_speed.md).
     verbose : bool
         Print Ipopt's iteration log.
     extra : dict
@@ -107,6 +114,7 @@ class SolverOptions:
     linear_solver: str = "mumps"
     stages: str = "two_stage"
     warm_start: bool = False
+    spline_pieces: bool = False
     verbose: bool = False
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -126,7 +134,7 @@ class SolverOptions:
         if isinstance(self.smoothing, bool) or not isinstance(self.smoothing, int | float) \
                 or not (math.isfinite(self.smoothing) and self.smoothing >= 0):
             raise bad("smoothing", "a number >= 0")
-        for name in ("expand", "simple_bounds", "verbose", "warm_start"):
+        for name in ("expand", "simple_bounds", "verbose", "warm_start", "spline_pieces"):
             if not isinstance(getattr(self, name), bool):
                 raise bad(name, "true or false")
         if self.mumps_pivot_order is not None and (
@@ -271,7 +279,7 @@ class OCPProblem:
         self.n = self.m if self.closed else self.m - 1
         self.transcription = make_transcription(transcription)
         self.options = options or SolverOptions()
-        self.model = build_model(vehicle)
+        self.model = build_model(vehicle, self.options.spline_pieces)
         veh, mg = vehicle, vehicle.mass * G
         opti = ca.Opti()
         self.opti = opti
