@@ -81,6 +81,7 @@ lap = laptimesim.src.lap.Lap(driverobj=driver, trackobj=track, pars_solver=solve
 lap.simulate_lap()
 print(json.dumps({"lap_time": float(lap.t_cl[-1]), "stepsize": float(track.stepsize),
                   "kappa": [float(k) for k in track.kappa],
+                  "vel": [float(v) for v in lap.vel_cl],
                   "length": float(track.dists_cl[-1])}))
 '''
 
@@ -117,8 +118,19 @@ def hybridlap_vehicle(cog: float, topology: str) -> hybridlap.Vehicle:
 
 
 def run_tum(tum: Path, python: str, track: str, step: float, cog: float,
-            topology: str) -> dict:
-    """Run TUM's solver in its own interpreter; return its lap time and curvature."""
+            topology: str, cache: Path | None = None) -> dict:
+    """Run TUM's solver in its own interpreter; return its lap time, curvature and speeds.
+
+    With ``cache`` (a folder), the result is kept there as JSON (keyed by TUM's commit,
+    track, step, cog height and drive) and reused: TUM's lap does not depend on hybridlap.
+    """
+    key = None
+    if cache is not None:
+        rev = subprocess.run(["git", "-C", str(tum), "rev-parse", "--short", "HEAD"],
+                             capture_output=True, text=True).stdout.strip() or "unknown"
+        key = cache / f"tum-{rev}-{track}-{step:g}-{cog:g}-{topology}.json"
+        if key.exists():
+            return json.loads(key.read_text())
     with tempfile.TemporaryDirectory() as tmp:
         drv = Path(tmp) / "driver.py"
         drv.write_text(_DRIVER)
@@ -128,7 +140,11 @@ def run_tum(tum: Path, python: str, track: str, step: float, cog: float,
                              capture_output=True, text=True, cwd=tmp)
         if out.returncode != 0:
             raise RuntimeError(f"TUM failed on {track}: {out.stderr.strip()[-2000:]}")
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    if key is not None:
+        key.parent.mkdir(parents=True, exist_ok=True)
+        key.write_text(json.dumps(res))
+    return res
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -138,13 +154,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tracks", nargs="+", default=["Catalunya", "Monza", "Spielberg"])
     ap.add_argument("--step", type=float, default=1.0, help="TUM's step (m)")
     ap.add_argument("--cog", type=float, default=0.30, help="cog height (m)")
+    ap.add_argument("--drives", nargs="+", default=["RWD", "AWD"], choices=["RWD", "AWD"])
+    ap.add_argument("--cache", type=Path, default=None,
+                    help="folder keeping TUM's laps (reused on the next run)")
     a = ap.parse_args(argv)
     python = a.tum_python or str(a.tum / ".venv" / "bin" / "python")
     print("| track | drive | TUM (s) | hybridlap QSS (s) | difference |")
     print("|---|---|---|---|---|")
     for name in a.tracks:
-        for topo in ("RWD", "AWD"):
-            t = run_tum(a.tum, python, name, a.step, a.cog, topo)
+        for topo in a.drives:
+            t = run_tum(a.tum, python, name, a.step, a.cog, topo, a.cache)
             kappa = np.asarray(t["kappa"])
             s = np.arange(kappa.size) * t["stepsize"]
             tr = Track.from_curvature(s, kappa, 5.0, 5.0, closed=True, name=name,

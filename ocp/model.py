@@ -5,9 +5,14 @@ backend; this module only arranges it as ODEs in arc length ``s`` (DESIGN.md):
 
 * states ``x = (v, n, xi)``: speed (m/s), lateral offset (m, left positive), heading
   relative to the centreline (rad);
-* controls ``u = (e, F_m, F_b, c)``: engine force as a fraction of its full-load envelope
-  (-), motor force at the wheels (N, negative when regenerating), friction brake force
-  (N, >= 0), and the curvature of the car's path (1/m);
+* controls ``u = (e, F_m, F_b, c[, w])``: engine force as a fraction of its full-load
+  envelope (-), motor force at the wheels (N, negative when regenerating), friction brake
+  force (N, >= 0), the curvature of the car's path (1/m), and, where a side of the axle
+  split is free (all-wheel drive, the ideal brake balance:
+  :func:`hybridlap.axles.has_free_split`), the front axle's share ``w`` of the
+  longitudinal force (-, 0..1; :func:`hybridlap.axles.controlled_split`). With ``w``
+  chosen by the optimiser the per-axle ellipses allow exactly the QSS's limit, the sum of
+  the axles' remaining capacities, as smooth rows;
 * parameters ``p = (fd, mr)``: final drive and motor reduction (-).
 
 ``dt/ds = (1 - n kappa) / (v cos xi)``. The speed equation is also given in energy form,
@@ -28,12 +33,13 @@ from hybridlap import physics as ph
 from hybridlap.params import G, Vehicle
 
 STATE_NAMES = ("v", "n", "xi")
-CONTROL_NAMES = ("e", "fm", "fb", "c")
+CONTROL_NAMES = ("e", "fm", "fb", "c", "w")  # w only with a free split (n_controls)
 #: path constraints returned by the model, each feasible when <= 0: the friction ellipse
-#: of each axle (one row for the point mass, where the two coincide), the motor's drive
-#: and regeneration limits as one row per smooth piece of its envelope, its speed limit
-PATH_NAMES = ("ellipse_front", "ellipse_rear", "motor_drive...", "motor_regen...",
-              "motor_speed")
+#: of each axle (one row for the point mass, where the two coincide), the split's bounds
+#: 0 <= w <= 1 (only with a free split), the motor's drive and regeneration limits as one
+#: row per smooth piece of its envelope, its speed limit
+PATH_NAMES = ("ellipse_front", "ellipse_rear", "split_low", "split_high", "motor_drive...",
+              "motor_regen...", "motor_speed")
 
 
 @dataclass(frozen=True, eq=False)
@@ -49,19 +55,51 @@ class LapModel:
         force (N), for the energy block where the ODE is evaluated at the nodes.
     outputs : casadi.Function
         ``(x, u, p, kappa) -> (F_e, F_x, F_y, ellipse, ax)`` for reporting.
+    force_scale : float
+        ``m g`` (N).
+    n_controls : int
+        4, or 5 with the split control ``w`` (:func:`hybridlap.axles.has_free_split`).
     """
 
     vehicle: Vehicle
     ode: Any
     outputs: Any
     force_scale: float
+    n_controls: int = 4
+
+
+def n_controls(veh: Vehicle) -> int:
+    """Number of controls of the model of ``veh`` (-): 5 with a free axle split, else 4."""
+    return 5 if axles.has_free_split(veh) else 4
+
+
+def split_guess(veh: Vehicle, v: Any, fx: Any, fy: Any) -> Any:
+    """Front share (-) of the capacity split at ``v`` (m/s), ``fx``, ``fy`` (N), as a start.
+
+    The QSS's split (:func:`hybridlap.axles.longitudinal_split`) on the free side; 0.5
+    where the force is 0 (the share is then free).
+    """
+    import numpy as np
+
+    ab = axles.backend("numpy")
+    P = axles.pack(veh)
+    v2 = np.asarray(v, dtype=float) ** 2
+    fx = np.asarray(fx, dtype=float)
+    fzf, fzr = ab.axle_loads(v2, (fx - ab.resistance(v2, P)) / P[axles.M], P)
+    fyf, fyr = ab.lateral_split(np.asarray(fy, dtype=float), P)
+    pxf, pyf = ab.axle_potentials(fzf, fyf, P)
+    pxr, pyr = ab.axle_potentials(fzr, fyr, P)
+    w = ab.capacity_front_share(ab.axle_fx_capacity(fyf, pxf, pyf),
+                                ab.axle_fx_capacity(fyr, pxr, pyr))
+    return np.where(np.abs(fx) > 1e-9, np.clip(w, 0.0, 1.0), 0.5)
 
 
 def build_model(veh: Vehicle) -> LapModel:
     """Build the CasADi model of ``veh`` from the shared physics functions."""
     # SX: the engine envelope's B-spline enters as a call node (physics.EngineTables.casadi)
     x = ca.SX.sym("x", 3)
-    u = ca.SX.sym("u", 4)
+    nu = n_controls(veh)
+    u = ca.SX.sym("u", nu)
     p = ca.SX.sym("p", 2)
     kappa = ca.SX.sym("kappa")
     v, n, xi = x[0], x[1], x[2]
@@ -83,11 +121,17 @@ def build_model(veh: Vehicle) -> LapModel:
     dx = ca.vertcat(dv, dn, dxi)
     # per-axle ellipses (hybridlap.axles): the loads follow a_x = (F_x - R) / m, which the
     # controls give directly, so there is no fixed point to solve here
-    use_f, use_r = ph.axle_usages(fx, fy, v, veh, ph.CA)
+    if nu == 5:  # the free side of the split is the optimiser's (hybridlap.axles)
+        w = u[4]
+        use_f, use_r = ph.axle_usages(fx, fy, v, veh, ph.CA, front_share=w)
+    else:
+        use_f, use_r = ph.axle_usages(fx, fy, v, veh, ph.CA)
     ellipse = ca.fmax(use_f, use_r)
     # the point mass: both rows are the same ellipse; one row keeps the constraints
     # independent (two equal rows would violate LICQ)
     g_ell = use_f - 1 if axles.is_point_mass(veh) else ca.vertcat(use_f - 1, use_r - 1)
+    if nu == 5:
+        g_ell = ca.vertcat(g_ell, -w, w - 1)
     if veh.motor is not None:
         mot = veh.motor
         w = ph.motor_speed(v, fd, mr, veh)
@@ -112,4 +156,4 @@ def build_model(veh: Vehicle) -> LapModel:
                       ["x", "u", "p", "kappa"], ["dx", "dphi", "sdot", "g", "fe"])
     outputs = ca.Function("lap_out", [x, u, p, kappa], [fe, fx, fy, ellipse, ax],
                           ["x", "u", "p", "kappa"], ["fe", "fx", "fy", "ellipse", "ax"])
-    return LapModel(veh, ode, outputs, mg)
+    return LapModel(veh, ode, outputs, mg, nu)

@@ -29,7 +29,7 @@ from hybridlap.result import LapResult
 from hybridlap.track import Track
 
 from .budget import LPS_TOL_J, RHO_0, RHO_MAX, EnergyBlock, lps_energy
-from .model import build_model
+from .model import build_model, n_controls, split_guess
 from .transcription import Transcription, make_transcription
 
 RATIO_PATHS = ("driveline.final_drive", "driveline.motor_ratio")
@@ -286,7 +286,7 @@ class OCPProblem:
         self.P_tref = opti.parameter()
         # scales: fixed, independent of the ratios, so one built problem serves any gearing
         self.sx = np.array([V_SCALE, 1.0, 0.2])
-        self.su = np.array([1.0, mg, mg, 0.05])
+        self.su = np.array([1.0, mg, mg, 0.05, 1.0][:self.model.n_controls])
         self.p_scale = np.array(RATIO_SCALE)
         ps = opti.variable(2)
         self.p_var = ps
@@ -327,6 +327,8 @@ class OCPProblem:
         reg = w * (ca.sumsqr(du[0, :]) + ca.sumsqr(du[1, :] / mg) + ca.sumsqr(du[2, :] / mg)
                    + ca.sumsqr(du[3, :] / 0.05)) / self.n + 1e-4 * ca.sum2(
             dis.u_nodes[2, :] / mg) / self.n
+        if self.model.n_controls == 5:  # the axle split (-), where it is free
+            reg = reg + w * ca.sumsqr(du[4, :]) / self.n
         if veh.motor is not None and not veh.driveline.load_point_shifting and not energy:
             # where the split does not change the lap (e.g. held at a speed limit), prefer
             # the motor idle while the engine drives: no charging through the engine
@@ -532,7 +534,7 @@ class OCPProblem:
             raise ValueError("non-finite solution values")
         fd, mr = float(p[0]), float(p[1])
         v, n, xi = x
-        e, fm, fb, c = u
+        e, fm, fb, c = u[:4]
         out = self.model.outputs.map(self.m)(x, u, ca.repmat(ca.DM(p), 1, self.m),
                                              tr.kappa.reshape(1, -1))
         fe, fx, fy, ell, ax = (np.asarray(a).ravel() for a in out)
@@ -652,4 +654,7 @@ def _guess_arrays(veh: Vehicle, tr: Track, guess: LapResult) -> tuple[np.ndarray
     c = at("kappa") if "kappa" in ch else tr.kappa
     xg = np.vstack([v, n, xi])
     ug = np.vstack([e, at("motor_force"), np.maximum(at("brake_force"), 0.0), c])
+    if n_controls(veh) == 5:  # the axle split: the capacity split of the guess's forces
+        fx = e * fe_max + ug[1] - ug[2]
+        ug = np.vstack([ug, split_guess(veh, v, fx, veh.mass * v**2 * c)])
     return xg, ug, np.array([fd, mr], dtype=float)

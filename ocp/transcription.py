@@ -26,16 +26,16 @@ class Discretised:
     """
 
     x_nodes: Any  # (3, M) states at mesh nodes
-    u_nodes: Any  # (4, M) controls reported at mesh nodes
+    u_nodes: Any  # (nu, M) controls reported at mesh nodes (nu = len(su): 4 or 5)
     x_path: Any  # (3, P) states where path constraints hold
-    u_path: Any  # (4, P) controls where path constraints hold
+    u_path: Any  # (nu, P) controls where path constraints hold
     g_path: Any  # (G, P) model path constraints (<= 0)
     kappa_path: Any  # (1, P)
     wl_path: Any  # (1, P) left half width at those points
     wr_path: Any  # (1, P)
     dt: Any  # (1, N) time per interval (s)
     variables: list[tuple[Any, str]] = field(default_factory=list)  # (var, kind)
-    set_guess: Any = None  # callable(opti, x_nodes (3,M), u_nodes (4,M)) in scaled units
+    set_guess: Any = None  # callable(opti, x_nodes (3,M), u_nodes (nu,M)) in scaled units
     fe_nodes: Any = None  # (1, M) engine force at the nodes, if the ODE is evaluated there
 
 
@@ -102,7 +102,7 @@ class Trapezoidal(Transcription):
                     wr: Any) -> Discretised:
         m = n if closed else n + 1
         xs = opti.variable(3, m)
-        us = opti.variable(4, m)
+        us = opti.variable(su.size, m)
         x = ca.diag(sx) @ xs
         u = ca.diag(su) @ us
         f = ode.map(m)
@@ -164,7 +164,7 @@ class Radau(Transcription):
         m = n if closed else n + 1
         xs = opti.variable(3, m)
         xcs = [opti.variable(3, n) for _ in range(d)]
-        ucs = [opti.variable(4, n) for _ in range(d)]
+        ucs = [opti.variable(su.size, n) for _ in range(d)]
         x = ca.diag(sx) @ xs
         xc = [ca.diag(sx) @ v for v in xcs]
         uc = [ca.diag(su) @ v for v in ucs]

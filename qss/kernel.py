@@ -80,7 +80,7 @@ def _pcoef(pt: np.ndarray) -> tuple[float, float, float, float]:
 @njit(**_JIT)
 def _ccoef(c: np.ndarray) -> tuple:
     return (c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8], c[9], c[10], c[11], c[12],
-            c[13], c[14], c[15], c[16])
+            c[13], c[14], c[15], c[16], c[17])
 
 
 @njit(**_JIT)

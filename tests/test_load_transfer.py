@@ -90,12 +90,19 @@ def test_is_point_mass():
 
 
 # ------------------------------------------------------------------ one source, all backends
+AWD = {**LT, "driveline.driven_axle": "all"}
+
+
 def _params_all_options() -> list[tuple]:
     out = []
     for ov in ({}, LT, {**LT, "driveline.driven_axle": "all", "chassis.brake_balance": 0.62},
                {**LT, "chassis.track_width": 1.2, "chassis.lateral_load_transfer": True,
                 "tyre.dmu_x_dfz": -2e-4, "tyre.dmu_y_dfz": -2.5e-4, "tyre.nominal_load": 900.0,
-                "aero.cl_a": 2.0, "aero.front_share": 0.4}):
+                "aero.cl_a": 2.0, "aero.front_share": 0.4},
+               # the capacity split: all-wheel drive and the ideal balance with load
+               # transfer, and without it but with an aero balance off the static share
+               AWD, {"driveline.driven_axle": "all", "aero.cl_a": 2.0,
+                     "aero.front_share": 0.3}):
         out.append(axles.pack(_paper(**ov)))
     return out
 
@@ -108,24 +115,30 @@ def test_every_formula_is_the_same_in_numba_python_numpy_and_casadi():
     axv = rng.uniform(-12.0, 12.0, n)
     fy = rng.uniform(-6000.0, 6000.0, n)
     fx = rng.uniform(-6000.0, 6000.0, n)
+    w = rng.uniform(0.0, 1.0, n)
     nb, py, npb, cab = (axles.backend(k) for k in ("numba", "python", "numpy", "casadi"))
     a, b, c = ca.SX.sym("a"), ca.SX.sym("b"), ca.SX.sym("c")
     for P in _params_all_options():
-        def chain(bk, v2_, ax_, fy_, fx_, P=P):
+        def chain(bk, v2_, ax_, fy_, fx_, w_, P=P):
             fzf, fzr = bk.axle_loads(v2_, ax_, P)
             fyf, fyr = bk.lateral_split(fy_, P)
-            fxf, fxr = bk.longitudinal_split(fx_, fzf, fzr, P)
             pxf, pyf = bk.axle_potentials(fzf, fyf, P)
             pxr, pyr = bk.axle_potentials(fzr, fyr, P)
+            cf, cr = bk.axle_fx_capacity(fyf, pxf, pyf), bk.axle_fx_capacity(fyr, pxr, pyr)
+            fxf, fxr = bk.longitudinal_split(fx_, fzf, fzr, cf, cr, P)
+            gf, gr = bk.controlled_split(fx_, w_, P)
             return (bk.resistance(v2_, P), fzf, fzr, fxf, fxr, pxf, pyf, pxr, pyr,
                     bk.axle_usage(fxf, fyf, pxf, pyf), bk.axle_usage(fxr, fyr, pxr, pyr),
-                    bk.axle_fx_capacity(fyr, pxr, pyr))
-        ref = np.array([chain(py, *q) for q in zip(v2, axv, fy, fx, strict=True)]).T
-        numba_ = np.array([chain(nb, *q) for q in zip(v2, axv, fy, fx, strict=True)]).T
-        nump = np.array(chain(npb, v2, axv, fy, fx))
-        d = ca.SX.sym("d")
-        f = ca.Function("f", [a, b, c, d], [ca.vertcat(*chain(cab, a, b, c, d))])
-        cas = np.array(f.map(n)(v2, axv, fy, fx))
+                    cf, cr, bk.capacity_front_share(cf, cr),
+                    bk.drive_front_share(fzf, fzr, cf, cr, P),
+                    bk.brake_front_share(fzf, fzr, cf, cr, P), gf, gr)
+        q = (v2, axv, fy, fx, w)
+        ref = np.array([chain(py, *r) for r in zip(*q, strict=True)]).T
+        numba_ = np.array([chain(nb, *r) for r in zip(*q, strict=True)]).T
+        nump = np.array(chain(npb, *q))
+        d, e = ca.SX.sym("d"), ca.SX.sym("e")
+        f = ca.Function("f", [a, b, c, d, e], [ca.vertcat(*chain(cab, a, b, c, d, e))])
+        cas = np.array(f.map(n)(*q))
         for other in (numba_, nump, cas):
             np.testing.assert_allclose(other, ref, rtol=1e-12, atol=1e-9)
 

@@ -10,9 +10,12 @@ The car is a point mass with two axles (DESIGN.md, docs/load_transfer.md):
   potentials ``P = sum over its two tyres of mu(F_z,i) F_z,i``; ``mu`` falls linearly with
   the tyre load (``tyre.dmu_x_dfz``, ``dmu_y_dfz``) and the tyre loads differ by the
   lateral load transfer ``|F_y,a| h / track_width`` when it is switched on;
-* longitudinal force split: drive on the driven axle (``driveline.driven_axle``; ``"all"``
-  shares it in proportion to the axle loads), braking on both by ``chassis.brake_balance``
-  (a fixed front share, or ``"ideal"``: in proportion to the axle loads);
+* longitudinal force split: drive on the driven axle (``driveline.driven_axle``), braking on
+  both by ``chassis.brake_balance`` (a fixed front share, or ``"ideal"``). All-wheel drive
+  (an ideal centre differential) and the ideal balance use both axles' remaining
+  capacity ``C_a = P_x,a sqrt(1 - (F_y,a / P_y,a)^2)``: the force is shared in proportion
+  to ``C_f : C_r`` (:func:`capacity_front_share`), so its limit is ``C_f + C_r`` (the
+  largest total force with each axle inside its own ellipse);
 * resistance: drag plus rolling resistance ``c_rr F_z`` on the total load.
 
 With ``cog_height`` 0, ``driven_axle = "all"``, the ideal brake balance and the default
@@ -60,9 +63,10 @@ FIELDS = (
     ("fz0", "N", "nominal tyre load"),
     ("rwd", "-", "1 if only the rear axle is driven, 0 for all"),
     ("brake_front", "-", "fixed front brake share, or -1 for the ideal balance"),
+    ("point_mass", "-", "1 if the model is the point mass's single ellipse, else 0"),
 )
 (M, GRAV, LF, LR, H, INV_TW, AERO_F, LIFT, DRAG, CRR, MUX, MUY, DMUX, DMUY, FZ0, RWD,
- BRAKE_F) = range(len(FIELDS))
+ BRAKE_F, PM) = range(len(FIELDS))
 
 
 @functools.lru_cache(maxsize=256)
@@ -84,18 +88,31 @@ def pack(veh: Vehicle) -> tuple[float, ...]:
     share = lr / (lf + lr) if a.front_share is None else a.front_share
     inv_tw = 1.0 / ch.track_width if ch.lateral_load_transfer and ch.track_width else 0.0
     bal = -1.0 if ch.brake_balance == "ideal" else float(ch.brake_balance)
+    rwd = 1.0 if veh.driveline.driven_axle == "rear" else 0.0
+    # the point mass: both axles' ellipses are the one ellipse scaled by the static share
+    # (no load transfer, no load sensitivity, the static aero balance, both sides split
+    # ideally); its load-proportional split is then the capacity split, written as today
+    pm = (float(ch.cog_height) == 0.0 and rwd == 0.0 and bal < 0.0 and t.dmu_x_dfz == 0.0
+          and t.dmu_y_dfz == 0.0 and share == lr / (lf + lr))
     return (float(veh.mass), G, float(lf), float(lr), float(ch.cog_height), inv_tw,
             float(share), 0.5 * a.air_density * a.cl_a, 0.5 * a.air_density * a.cd_a,
             float(t.rolling_resistance), float(t.mu_x), float(t.mu_y), float(t.dmu_x_dfz),
-            float(t.dmu_y_dfz), float(t.nominal_load),
-            1.0 if veh.driveline.driven_axle == "rear" else 0.0, bal)
+            float(t.dmu_y_dfz), float(t.nominal_load), rwd, bal, 1.0 if pm else 0.0)
 
 
 def is_point_mass(veh: Vehicle) -> bool:
     """Whether the axle model of ``veh`` reduces to the single point-mass ellipse."""
+    return pack(veh)[PM] == 1.0
+
+
+def has_free_split(veh: Vehicle) -> bool:
+    """Whether a side of the force split is free (all-wheel drive or the ideal balance).
+
+    True unless ``veh`` is the point mass (whose split is fixed by its loads) or has
+    rear drive with a fixed brake balance. The OCP then has the front share as a control.
+    """
     P = pack(veh)
-    return (P[H] == 0.0 and P[RWD] == 0.0 and P[BRAKE_F] < 0.0 and P[DMUX] == 0.0
-            and P[DMUY] == 0.0 and P[AERO_F] == P[LR] / (P[LF] + P[LR]))
+    return P[PM] == 0.0 and (P[RWD] == 0.0 or P[BRAKE_F] < 0.0)
 
 
 def without_load_transfer(veh: Vehicle) -> Vehicle:
@@ -203,26 +220,75 @@ def axle_potentials(fz: Any, fy: Any, P: tuple) -> tuple[Any, Any]:
     return px, py
 
 
-def drive_front_share(fzf: Any, fzr: Any, P: tuple) -> Any:
-    """Front axle's share (-) of a drive force: 0 (rear drive) or ``F_zf / F_z`` (all)."""
+def capacity_front_share(cf: Any, cr: Any) -> Any:
+    """Front share (-) of a force split by the axles' remaining capacities (N).
+
+    ``C_f / (C_f + C_r)`` (0 if both are 0): every axle then carries the same fraction
+    ``|F_x| / (C_f + C_r)`` of its capacity, so both reach their ellipse together at
+    ``|F_x| = C_f + C_r``, the largest total any split allows.
+    """
+    return cf / fmax(cf + cr, 1e-300)
+
+
+def drive_front_share(fzf: Any, fzr: Any, cf: Any, cr: Any, P: tuple) -> Any:
+    """Front axle's share (-) of a drive force.
+
+    0 for rear drive; for all-wheel drive the capacity split (:func:`capacity_front_share`
+    of the capacities ``cf``, ``cr``, N), which for the point mass is ``F_zf / F_z``
+    (the loads ``fzf``, ``fzr``, N), written so.
+    """
     if P[15] > 0.5:
         return 0.0 * fzf
-    return fzf / (fzf + fzr)
+    if P[17] > 0.5:
+        return fzf / (fzf + fzr)
+    return capacity_front_share(cf, cr)
 
 
-def brake_front_share(fzf: Any, fzr: Any, P: tuple) -> Any:
-    """Front axle's share (-) of a braking force: the fixed balance or ``F_zf / F_z``."""
+def brake_front_share(fzf: Any, fzr: Any, cf: Any, cr: Any, P: tuple) -> Any:
+    """Front axle's share (-) of a braking force.
+
+    The fixed balance, or for the ideal balance the capacity split (as
+    :func:`drive_front_share`; ``F_zf / F_z`` for the point mass and in straight-line
+    braking without load sensitivity).
+    """
     if P[16] >= 0.0:
         return P[16] + 0.0 * fzf
-    return fzf / (fzf + fzr)
+    if P[17] > 0.5:
+        return fzf / (fzf + fzr)
+    return capacity_front_share(cf, cr)
 
 
-def longitudinal_split(fx: Any, fzf: Any, fzr: Any, P: tuple) -> tuple[Any, Any]:
-    """Front and rear longitudinal tyre forces (N) of a total ``fx`` (N; < 0 braking)."""
+def split_forces(fx: Any, wd: Any, wb: Any) -> tuple[Any, Any]:
+    """Front and rear tyre forces (N) of ``fx`` (N) with front shares ``wd`` (drive,
+    ``fx > 0``) and ``wb`` (braking) (-)."""
     pos = fmax(fx, 0.0)
     neg = fmin(fx, 0.0)
-    fxf = drive_front_share(fzf, fzr, P) * pos + brake_front_share(fzf, fzr, P) * neg
+    fxf = wd * pos + wb * neg
     return fxf, fx - fxf
+
+
+def longitudinal_split(fx: Any, fzf: Any, fzr: Any, cf: Any, cr: Any,
+                       P: tuple) -> tuple[Any, Any]:
+    """Front and rear longitudinal tyre forces (N) of a total ``fx`` (N; < 0 braking).
+
+    ``fzf``, ``fzr``: axle loads (N); ``cf``, ``cr``: the axles' remaining capacities
+    (N, :func:`axle_fx_capacity`).
+    """
+    return split_forces(fx, drive_front_share(fzf, fzr, cf, cr, P),
+                        brake_front_share(fzf, fzr, cf, cr, P))
+
+
+def controlled_split(fx: Any, w: Any, P: tuple) -> tuple[Any, Any]:
+    """Front and rear tyre forces (N) of ``fx`` (N) with a chosen front share ``w`` (-).
+
+    ``w`` (in [0, 1]; the OCP's control) splits the free side(s) (:func:`has_free_split`):
+    the drive of an all-wheel-driven car, the braking with the ideal balance; rear drive
+    stays on the rear and a fixed balance stays fixed. The largest ``|fx|`` some ``w``
+    allows within both ellipses is :func:`fx_limit`'s.
+    """
+    wd = 0.0 * w if P[15] > 0.5 else w
+    wb = P[16] + 0.0 * w if P[16] >= 0.0 else w
+    return split_forces(fx, wd, wb)
 
 
 def axle_usage(fx: Any, fy: Any, px: Any, py: Any) -> Any:
@@ -252,16 +318,18 @@ def fx_map(v2: float, fy: float, x: float, sign: float, P: tuple) -> float:
     fyf, fyr = lateral_split(fy, P)
     pxf, pyf = axle_potentials(fzf, fyf, P)
     pxr, pyr = axle_potentials(fzr, fyr, P)
+    cf = axle_fx_capacity(fyf, pxf, pyf)
+    cr = axle_fx_capacity(fyr, pxr, pyr)
     if sign > 0.0:
-        wf = drive_front_share(fzf, fzr, P)
+        wf = drive_front_share(fzf, fzr, cf, cr, P)
     else:
-        wf = brake_front_share(fzf, fzr, P)
+        wf = brake_front_share(fzf, fzr, cf, cr, P)
     wr = 1.0 - wf
     lim = math.inf
     if wf > 1e-12:
-        lim = fmin(lim, axle_fx_capacity(fyf, pxf, pyf) / wf)
+        lim = fmin(lim, cf / wf)
     if wr > 1e-12:
-        lim = fmin(lim, axle_fx_capacity(fyr, pxr, pyr) / wr)
+        lim = fmin(lim, cr / wr)
     return fmax(lim, 0.0)
 
 
@@ -271,16 +339,18 @@ def idle_axle_usage(v2: float, fy: float, x: float, sign: float, P: tuple) -> fl
     ax = (sign * x - r) / P[0]
     fzf, fzr = axle_loads(v2, ax, P)
     fyf, fyr = lateral_split(fy, P)
+    pxf, pyf = axle_potentials(fzf, fyf, P)
+    pxr, pyr = axle_potentials(fzr, fyr, P)
+    cf = axle_fx_capacity(fyf, pxf, pyf)
+    cr = axle_fx_capacity(fyr, pxr, pyr)
     if sign > 0.0:
-        wf = drive_front_share(fzf, fzr, P)
+        wf = drive_front_share(fzf, fzr, cf, cr, P)
     else:
-        wf = brake_front_share(fzf, fzr, P)
+        wf = brake_front_share(fzf, fzr, cf, cr, P)
     u = 0.0
     if wf <= 1e-12:
-        pxf, pyf = axle_potentials(fzf, fyf, P)
         u = fmax(u, axle_usage(0.0, fyf, pxf, pyf) if pyf > 0.0 else math.inf)
     if wf >= 1.0 - 1e-12:
-        pxr, pyr = axle_potentials(fzr, fyr, P)
         u = fmax(u, axle_usage(0.0, fyr, pxr, pyr) if pyr > 0.0 else math.inf)
     return u
 
@@ -296,11 +366,12 @@ def usage_at(v2: float, fy: float, x: float, sign: float, P: tuple) -> float:
     if fzf <= 0.0 or fzr <= 0.0:
         return math.inf
     fyf, fyr = lateral_split(fy, P)
-    fxf, fxr = longitudinal_split(fx, fzf, fzr, P)
     pxf, pyf = axle_potentials(fzf, fyf, P)
     pxr, pyr = axle_potentials(fzr, fyr, P)
     if pxf <= 0.0 or pyf <= 0.0 or pxr <= 0.0 or pyr <= 0.0:
         return math.inf
+    fxf, fxr = longitudinal_split(fx, fzf, fzr, axle_fx_capacity(fyf, pxf, pyf),
+                                  axle_fx_capacity(fyr, pxr, pyr), P)
     return fmax(axle_usage(fxf, fyf, pxf, pyf), axle_usage(fxr, fyr, pxr, pyr))
 
 
@@ -319,7 +390,9 @@ def fx_limit(v2: float, fy: float, xmax: float, sign: float, P: tuple) -> float:
     """
     if P[4] == 0.0:  # no load transfer: the loads do not depend on the force
         x = fmin(xmax, fx_map(v2, fy, 0.0, sign, P))
-        idle = P[15] > 0.5 if sign > 0.0 else P[16] == 0.0 or P[16] == 1.0
+        # an axle carrying none of the force (rear drive, a balance of 0 or 1, or no
+        # capacity left for the capacity split) must still hold its lateral force
+        idle = P[17] < 0.5
         if idle and idle_axle_usage(v2, fy, x, sign, P) > 1.0:
             return 0.0
         return x
@@ -389,7 +462,8 @@ def steady_usage(q: float, kappa: float, P: tuple) -> float:
     pxr, pyr = axle_potentials(fzr, fyr, P)
     if pxf <= 0.0 or pyf <= 0.0 or pxr <= 0.0 or pyr <= 0.0:
         return math.inf
-    wf = drive_front_share(fzf, fzr, P)
+    wf = drive_front_share(fzf, fzr, axle_fx_capacity(fyf, pxf, pyf),
+                           axle_fx_capacity(fyr, pxr, pyr), P)
     return fmax(axle_usage(wf * r, fyf, pxf, pyf), axle_usage((1.0 - wf) * r, fyr, pxr, pyr))
 
 
@@ -456,8 +530,9 @@ def fx_limits(v2: Any, fy: Any, xmax: Any, sign: float, P: tuple) -> Any:
 
 
 FORMULAS = ("total_load", "drag_force", "resistance", "axle_loads", "lateral_split",
-            "axle_potentials", "drive_front_share", "brake_front_share",
-            "longitudinal_split", "axle_usage", "axle_fx_capacity")
+            "axle_potentials", "capacity_front_share", "drive_front_share",
+            "brake_front_share", "split_forces", "longitudinal_split", "controlled_split",
+            "axle_usage", "axle_fx_capacity")
 #: solvers without loops, inlined into their callers by numba
 INLINE_SOLVERS = ("fx_map", "idle_axle_usage", "usage_at", "steady_usage")
 #: the iterative limit solvers (numba and plain Python backends only)

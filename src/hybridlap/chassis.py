@@ -347,7 +347,7 @@ class SingleTrack:
         # axle loads with the quasi-steady longitudinal load transfer of the force the
         # tyres are asked for (hybridlap.axles; static for the point mass)
         fzf, fzr = self.axle_loads(vx, (f_e + f_m - fb - res) / self.m)
-        wbf = self._ax.brake_front_share(fzf, fzr, self._P)
+        wbf = self._ax.brake_front_share(fzf, fzr, fzf, fzr, self._P)  # by load (see below)
         fb_f = min(fb, wbf * total_brake) if fb > 0.0 else 0.0
         fb_r = fb - fb_f
         fxf = -fb_f
@@ -393,8 +393,13 @@ class SingleTrack:
         return self._ax.axle_loads(vx * vx, ax, self._P)
 
     def brake_front_share(self, vx: float, ax: float) -> float:
-        """Front axle's share (-) of the braking at ``vx`` and ``ax`` (the brake balance)."""
-        return self._ax.brake_front_share(*self.axle_loads(vx, ax), self._P)
+        """Front axle's share (-) of the braking at ``vx`` and ``ax`` (the brake balance).
+
+        The ideal balance shares by axle load here (the loads stand in for the
+        capacities: the plant's lateral forces come from its slip angles, after the split).
+        """
+        fzf, fzr = self.axle_loads(vx, ax)
+        return self._ax.brake_front_share(fzf, fzr, fzf, fzr, self._P)
 
     def lateral_speed(self, x: Any) -> float:
         """Body lateral speed ``vy`` (m/s) from the state."""

@@ -115,7 +115,8 @@ def axle_normal_loads(v: Any, ax: Any, veh: Vehicle) -> tuple[Any, Any]:
     return axles.axle_loads(v**2, ax, axles.pack(veh))
 
 
-def axle_usages(fx: Any, fy: Any, v: Any, veh: Vehicle, xp: Any = NP) -> tuple[Any, Any]:
+def axle_usages(fx: Any, fy: Any, v: Any, veh: Vehicle, xp: Any = NP,
+                front_share: Any = None) -> tuple[Any, Any]:
     """Friction-ellipse use (-) of the front and rear axle; each feasible when <= 1.
 
     Parameters
@@ -130,6 +131,11 @@ def axle_usages(fx: Any, fy: Any, v: Any, veh: Vehicle, xp: Any = NP) -> tuple[A
         The car.
     xp : backend
         :data:`NP` or :data:`CA`.
+    front_share : array_like or casadi symbol, optional
+        Front share (-, 0..1) of the free side(s) of the split (all-wheel drive, the
+        ideal brake balance: :func:`hybridlap.axles.controlled_split`), as the OCP
+        chooses it; default the capacity split (:func:`hybridlap.axles.
+        longitudinal_split`), which is feasible whenever some split is.
 
     Returns
     -------
@@ -143,9 +149,13 @@ def axle_usages(fx: Any, fy: Any, v: Any, veh: Vehicle, xp: Any = NP) -> tuple[A
     ax = (fx - ab.resistance(v2, P)) / P[axles.M]
     fzf, fzr = ab.axle_loads(v2, ax, P)
     fyf, fyr = ab.lateral_split(fy, P)
-    fxf, fxr = ab.longitudinal_split(fx, fzf, fzr, P)
     pxf, pyf = ab.axle_potentials(fzf, fyf, P)
     pxr, pyr = ab.axle_potentials(fzr, fyr, P)
+    if front_share is None:
+        fxf, fxr = ab.longitudinal_split(fx, fzf, fzr, ab.axle_fx_capacity(fyf, pxf, pyf),
+                                         ab.axle_fx_capacity(fyr, pxr, pyr), P)
+    else:
+        fxf, fxr = ab.controlled_split(fx, front_share, P)
     return ab.axle_usage(fxf, fyf, pxf, pyf), ab.axle_usage(fxr, fyr, pxr, pyr)
 
 
