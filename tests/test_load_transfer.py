@@ -381,6 +381,177 @@ def test_straight_from_rest_rear_traction_limit_matches_solve_ivp():
     assert pm.lap_time < t_ref
 
 
+# ------------------------------------------------------------------ the capacity split
+SENS = {"tyre.dmu_x_dfz": -2e-4, "tyre.dmu_y_dfz": -2e-4, "tyre.nominal_load": 900.0}
+
+
+def _tyre_pots(veh: hybridlap.Vehicle, fz_axle: float) -> tuple[float, float]:
+    """Axle potentials (N): two tyres at half the axle load, ``mu`` linear in the load."""
+    t = veh.tyre
+    half = 0.5 * fz_axle
+    return (2 * (t.mu_x + t.dmu_x_dfz * (half - t.nominal_load)) * half,
+            2 * (t.mu_y + t.dmu_y_dfz * (half - t.nominal_load)) * half)
+
+
+def _loads(veh: hybridlap.Vehicle, v: float, a: float) -> tuple[float, float]:
+    """Axle loads (N) at ``v`` and acceleration ``a``, written out (no downforce here)."""
+    m, ch = veh.mass, veh.chassis
+    l_ = ch.lf + ch.lr
+    return m * G * ch.lr / l_ - m * a * ch.cog_height / l_, \
+        m * G * ch.lf / l_ + m * a * ch.cog_height / l_
+
+
+def _res(veh: hybridlap.Vehicle, v: float) -> float:
+    return 0.5 * veh.aero.air_density * veh.aero.cd_a * v * v + \
+        veh.tyre.rolling_resistance * veh.mass * G
+
+
+def _traction(veh: hybridlap.Vehicle, v: float, sign: float, split: str = "capacity") -> float:
+    """Largest straight-line force (N) of both axles with the loads at the acceleration it
+    gives, ``a = (sign F - R)/m``: the fixed point by brentq. ``split="capacity"``: the
+    sum of the axle potentials; ``"load"``: shared by load (the earlier "ideal")."""
+    def gap(f):
+        fzf, fzr = _loads(veh, v, (sign * f - _res(veh, v)) / veh.mass)
+        pf, pr = _tyre_pots(veh, fzf)[0], _tyre_pots(veh, fzr)[0]
+        lim = pf + pr if split == "capacity" else min(pf / fzf, pr / fzr) * (fzf + fzr)
+        return lim - f
+    return brentq(gap, 0.0, 10 * veh.mass * G, xtol=1e-12, rtol=1e-15)
+
+
+def test_capacity_split_limit_is_the_sum_of_the_axle_capacities():
+    """AWD drive and ideal braking: the limit is C_f + C_r at the fixed-point loads, and
+    with load sensitivity more than the load-proportional split gave."""
+    veh = _paper(**AWD, **SENS)
+    for v in (5.0, 15.0):
+        for sign in (1.0, -1.0):
+            exact = _traction(veh, v, sign)
+            assert float(ph.tyre_fx_max(v, 0.0, veh, sign=sign)) == pytest.approx(
+                exact, rel=1e-11)
+            assert exact > _traction(veh, v, sign, "load") * (1 + 1e-4)
+    # in a corner (python = numba): each axle exactly at its own ellipse at the limit
+    py = axles.backend("python")
+    P = axles.pack(veh)
+    for v2, fyv, sign in ((150.0, 2500.0, 1.0), (150.0, 2500.0, -1.0), (60.0, 3000.0, -1.0)):
+        x = py.fx_limit(v2, fyv, math.inf, sign, P)
+        assert x == axles.backend("numba").fx_limit(v2, fyv, math.inf, sign, P)
+        fzf, fzr = py.axle_loads(v2, (sign * x - py.resistance(v2, P)) / P[axles.M], P)
+        fyf, fyr = py.lateral_split(fyv, P)
+        pf, pr = py.axle_potentials(fzf, fyf, P), py.axle_potentials(fzr, fyr, P)
+        cf, cr = py.axle_fx_capacity(fyf, *pf), py.axle_fx_capacity(fyr, *pr)
+        assert x == pytest.approx(cf + cr, rel=1e-12)
+        fxf, fxr = py.longitudinal_split(sign * x, fzf, fzr, cf, cr, P)
+        assert py.axle_usage(fxf, fyf, *pf) == pytest.approx(1.0, abs=1e-11)
+        assert py.axle_usage(fxr, fyr, *pr) == pytest.approx(1.0, abs=1e-11)
+
+
+def _straight_reference(veh, dist, fd, mr, v_end=None, v_start=None):
+    """solve_ivp in s of ``v dv/ds = a(v)``: from rest under full drive (``v_end`` None,
+    the time to ``dist``), or braking back from ``v_end`` at ``dist`` (speed at s)."""
+    vtop = qss.qss_top_speed(veh, fd, mr)
+
+    def acc(v):
+        if v_end is not None:  # braking: a = -(X + R)/m
+            return -(_traction(veh, v, -1.0) + _res(veh, v)) / veh.mass
+        f = min(float(ph.drive_force_max(np.array(v), fd, mr, veh)), _traction(veh, v, 1.0))
+        return (f - _res(veh, v)) / veh.mass
+
+    if v_end is not None:
+        return solve_ivp(lambda s, y: [acc(y[0]) / y[0]], (dist, 0.0), [v_end],
+                         method="DOP853", rtol=1e-11, atol=1e-11, dense_output=True).sol
+
+    def rhs(_t, y):
+        return [y[1], acc(y[1]) if y[1] < vtop else 0.0]
+
+    def reach(_t, y):
+        return y[0] - dist
+
+    reach.terminal = True
+    sol = solve_ivp(rhs, (0.0, 100.0), [0.0, 0.0], method="DOP853", rtol=1e-11,
+                    atol=1e-11, events=[reach], max_step=0.01)
+    return float(sol.t_events[0][0])
+
+
+def test_awd_traction_limited_straight_from_rest_matches_solve_ivp():
+    fd, mr = 3.0, 2.0  # traction limited up to 7.5 m/s, the motor's cap at 11.2 m/s
+    veh = _paper(**AWD, **SENS, **{"driveline.final_drive": fd, "driveline.motor_ratio": mr})
+    assert float(ph.drive_force_max(np.array(1.0), fd, mr, veh)) > _traction(veh, 1.0, 1.0)
+    t_ref = _straight_reference(veh, 40.0, fd, mr)
+    res = qss.solve(veh, straight(40.0, ds=0.25), start="standing")
+    assert abs(res.lap_time - t_ref) / t_ref < 1e-3
+    # the rear-driven car is slower: its limit is the rear capacity alone
+    rwd = qss.solve(veh.with_({"driveline.driven_axle": "rear"}), straight(40.0, ds=0.25),
+                    start="standing")
+    assert rwd.lap_time > res.lap_time * (1 + 5e-3), (rwd.lap_time, res.lap_time)
+
+
+@pytest.mark.parametrize("drive", ["all", "rear"])
+def test_braking_from_speed_with_the_ideal_balance_matches_solve_ivp(drive):
+    """Straight-line braking into a corner, ideal balance: ``m a = -(C_f + C_r) - R`` at
+    the fixed-point loads (with constant mu this is ``mu_x m g + R``, whatever h)."""
+    veh = _paper(**CORNER_GEARING, **SENS, **{"chassis.cog_height": 0.30,
+                                              "driveline.driven_axle": drive})
+    ls, ds, radius = 15.0, 0.25, 15.0
+    n = int(round((ls + 20.0) / ds)) + 1
+    s = np.linspace(0.0, ls + 20.0, n)
+    tr = hybridlap.Track.from_curvature(s, np.where(s < ls - 1e-9, 0.0, 1.0 / radius), 3.0,
+                                        3.0, closed=False, name="brake")
+    # the reference from the QSS's speed 2 m before the corner, where every step upstream
+    # lies on the straight (the step into the corner is the mesh's, not the law's)
+    v_c = float(ph.cornering_speed(np.array([1.0 / radius]), veh)[0])
+    k = int(round((ls - 2.0) / ds))
+    ref0 = _straight_reference(veh, ls, 1.951, 1.0, v_end=v_c)
+    res = qss.solve(veh, tr, v0=float(ref0(0.0)[0]))
+    v = res.channels["v"]
+    ref = _straight_reference(veh, s[k], 1.951, 1.0, v_end=float(v[k]))
+    br = (s < s[k]) & (res.channels["ax"] < 0) & (s > 1.0)
+    assert br.sum() > 30  # a real braking zone
+    np.testing.assert_allclose(v[br], ref(s[br])[0], rtol=2e-4)
+    # with constant mu the deceleration is mu_x m g + R at any cog height
+    c = veh.with_({"tyre.dmu_x_dfz": 0.0, "tyre.dmu_y_dfz": 0.0})
+    for vv in (5.0, 20.0):
+        assert float(ph.tyre_fx_max(vv, 0.0, c, sign=-1.0)) == pytest.approx(
+            c.tyre.mu_x * c.mass * G, rel=1e-12)
+
+
+def _circle_limit_capacity(veh: hybridlap.Vehicle, radius: float) -> float:
+    """Steady speed on a circle with the capacity split (all-wheel drive): the first q
+    where an axle cannot hold its lateral share or C_f + C_r < R, by brentq."""
+    m, ch, a = veh.mass, veh.chassis, veh.aero
+    l_ = ch.lf + ch.lr
+    lift = 0.5 * a.air_density * a.cl_a
+    share = ch.lr / l_ if a.front_share is None else a.front_share
+
+    def margin(q):
+        fy = m * q / radius
+        out = []
+        cap = 0.0
+        for st, sa, ls in ((ch.lr / l_, share, ch.lr / l_), (ch.lf / l_, 1 - share, ch.lf / l_)):
+            fz = m * G * st + sa * lift * q
+            px, py_ = _tyre_pots(veh, fz)
+            lam = (fy * ls / py_) ** 2
+            out.append(1.0 - lam)
+            cap += px * math.sqrt(max(1.0 - lam, 0.0))
+        res = 0.5 * a.air_density * a.cd_a * q + veh.tyre.rolling_resistance * (m * G + lift * q)
+        return min(out[0], out[1], (cap - res) / (m * G))
+
+    return math.sqrt(brentq(margin, 1.0, 3000.0, xtol=1e-13, rtol=1e-15))
+
+
+@pytest.mark.parametrize("front_share", [0.3, 0.6])
+def test_circle_awd_with_axle_limits_is_the_numeric_root(front_share):
+    """An aero balance off the static share: one axle's lateral limit comes first, and
+    the other axle supplies the resistance alone."""
+    veh = _paper(**AWD, **CORNER_GEARING, **SENS, **{"aero.cl_a": 3.0,
+                                                      "aero.front_share": front_share})
+    for radius in (9.125, 20.0, 60.0):
+        v_exact = _circle_limit_capacity(veh, radius)
+        v = float(ph.cornering_speed(np.array([1 / radius]), veh)[0])
+        assert v == pytest.approx(v_exact, rel=1e-10), radius
+    tr = circle(20.0, ds=0.5)
+    v_exact = min(_circle_limit_capacity(veh, 20.0), qss.qss_top_speed(veh, 1.951, 1.0))
+    assert qss.solve(veh, tr).lap_time == pytest.approx(tr.length / v_exact, rel=1e-9)
+
+
 # ------------------------------------------------------------------ QSS = OCP at zero width
 @pytest.mark.parametrize("extra", [LT, {**LT, "driveline.driven_axle": "all"},
                                    {**LT, "chassis.brake_balance": 0.6}],
