@@ -553,9 +553,18 @@ def test_circle_awd_with_axle_limits_is_the_numeric_root(front_share):
 
 
 # ------------------------------------------------------------------ QSS = OCP at zero width
-@pytest.mark.parametrize("extra", [LT, {**LT, "driveline.driven_axle": "all"},
-                                   {**LT, "chassis.brake_balance": 0.6}],
-                         ids=["rwd", "awd", "rwd-fixed-balance"])
+def test_the_ocp_has_a_split_control_only_where_the_split_is_free():
+    from hybridlap.ocp.model import build_model, n_controls
+    assert n_controls(_paper()) == 4  # the point mass: today's problem
+    assert n_controls(_paper(**LT, **{"chassis.brake_balance": 0.6})) == 4
+    assert n_controls(_paper(**LT)) == 5  # rear drive, ideal brakes
+    assert n_controls(_paper(**AWD, **{"chassis.brake_balance": 0.6})) == 5
+    assert build_model(_paper(**AWD)).ode.size1_in(1) == 5
+
+
+@pytest.mark.parametrize("extra", [LT, AWD, {**LT, "chassis.brake_balance": 0.6},
+                                   {**AWD, **SENS, "aero.cl_a": 3.0, "aero.front_share": 0.3}],
+                         ids=["rwd", "awd", "rwd-fixed-balance", "awd-aero-balance"])
 def test_zero_width_ocp_equals_qss_on_a_circle(extra):
     from hybridlap import ocp
     veh = _paper(**CORNER_GEARING, **extra)
@@ -567,9 +576,10 @@ def test_zero_width_ocp_equals_qss_on_a_circle(extra):
     assert np.max(r.channels["ellipse"]) <= 1 + 1e-6
 
 
-def test_zero_width_ocp_agrees_with_qss_on_paper_800m_with_load_transfer():
+@pytest.mark.parametrize("extra", [LT, AWD], ids=["rwd", "awd"])
+def test_zero_width_ocp_agrees_with_qss_on_paper_800m_with_load_transfer(extra):
     from hybridlap import ocp
-    veh = _paper(**CORNER_GEARING, **LT)
+    veh = _paper(**CORNER_GEARING, **extra)
     gap = {}
     for ds in (4.0, 2.0):
         tr = hybridlap.load_track("paper_800m").resample(ds)
