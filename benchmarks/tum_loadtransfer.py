@@ -3,7 +3,12 @@
 Usage::
 
     python benchmarks/tum_loadtransfer.py /tmp/tumls [--tum-python /tmp/tumls/.venv/bin/python]
-        [--tracks Catalunya Monza Spielberg] [--step 1.0] [--cog 0.30]
+        [--tracks Catalunya Monza Spielberg] [--step 1.0] [--cog 0.30] [--drives RWD AWD]
+        [--cache DIR]
+
+``--cache DIR`` keeps TUM's laps (lap time, curvature, speed profile) as JSON in ``DIR`` and
+reuses them: a TUM lap takes minutes, hybridlap's seconds, and TUM's does not depend on
+hybridlap. ``benchmarks/tum_scheme.py`` reads that cache.
 
 The TUM repository (a clone of TUMFTM/laptime-simulation) runs in its own interpreter
 (``--tum-python``, default ``<path>/.venv/bin/python``): a small driver, written to a

@@ -69,15 +69,39 @@ class LapModel:
 
 
 def n_controls(veh: Vehicle) -> int:
-    """Number of controls of the model of ``veh`` (-): 5 with a free axle split, else 4."""
+    """Return the number of controls of the model of ``veh``: 5 with a free split, else 4.
+
+    Parameters
+    ----------
+    veh : Vehicle
+        The car (:func:`hybridlap.axles.has_free_split`).
+
+    Returns
+    -------
+    int
+    """
     return 5 if axles.has_free_split(veh) else 4
 
 
 def split_guess(veh: Vehicle, v: Any, fx: Any, fy: Any) -> Any:
-    """Front share (-) of the capacity split at ``v`` (m/s), ``fx``, ``fy`` (N), as a start.
+    """Return the front share (-) of the capacity split, the OCP's initial guess for ``w``.
 
     The QSS's split (:func:`hybridlap.axles.longitudinal_split`) on the free side; 0.5
     where the force is 0 (the share is then free).
+
+    Parameters
+    ----------
+    veh : Vehicle
+        The car.
+    v : array_like
+        Speed (m/s).
+    fx, fy : array_like
+        Total longitudinal (< 0 braking) and lateral tyre force (N).
+
+    Returns
+    -------
+    ndarray
+        Front share in [0, 1] (-).
     """
     import numpy as np
 

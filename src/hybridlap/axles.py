@@ -110,6 +110,15 @@ def has_free_split(veh: Vehicle) -> bool:
 
     True unless ``veh`` is the point mass (whose split is fixed by its loads) or has
     rear drive with a fixed brake balance. The OCP then has the front share as a control.
+
+    Parameters
+    ----------
+    veh : Vehicle
+        The car.
+
+    Returns
+    -------
+    bool
     """
     P = pack(veh)
     return P[PM] == 0.0 and (P[RWD] == 0.0 or P[BRAKE_F] < 0.0)
@@ -259,8 +268,10 @@ def brake_front_share(fzf: Any, fzr: Any, cf: Any, cr: Any, P: tuple) -> Any:
 
 
 def split_forces(fx: Any, wd: Any, wb: Any) -> tuple[Any, Any]:
-    """Front and rear tyre forces (N) of ``fx`` (N) with front shares ``wd`` (drive,
-    ``fx > 0``) and ``wb`` (braking) (-)."""
+    """Front and rear tyre forces (N) of ``fx`` (N) split by front shares (-).
+
+    ``wd`` applies to a drive force (``fx > 0``), ``wb`` to a braking force.
+    """
     pos = fmax(fx, 0.0)
     neg = fmin(fx, 0.0)
     fxf = wd * pos + wb * neg
