@@ -131,10 +131,12 @@ def tum_scheme(veh, kappa: np.ndarray, ds: float, grid: bool = True,
     for _ in range(8):
         vel[:] = 0.0
         vel[0] = v_start
-        i, ax = 0, 0.0
+        i, ax, at_corner = 0, 0.0, -1
         while i < n:
             ay = vel[i] ** 2 * kap[i]
-            if lat_ok(vel[i], 0.0, ay):
+            # a point just set to its cornering speed goes on (the exact limit may sit on
+            # the lateral limit to rounding)
+            if i == at_corner or lat_ok(vel[i], 0.0, ay):
                 if explicit_loads:
                     amax = grid_search(a_grid, lambda a, v=vel[i], ay=ay: lat_ok(v, a, ay))
                     a_load = min(ax, amax) if ax > 0.0 else amax
@@ -146,6 +148,7 @@ def tum_scheme(veh, kappa: np.ndarray, ds: float, grid: bool = True,
                 i += 1
                 continue
             vel[i] = v_corner(abs(kap[i]))
+            at_corner = i
             j, ax = 0, 0.0
             while i - j - 1 >= 0:
                 vd = vel[i - j]

@@ -35,8 +35,6 @@ from .transcription import Transcription, make_transcription
 RATIO_PATHS = ("driveline.final_drive", "driveline.motor_ratio")
 V_SCALE = 20.0  #: m/s, speed scale (order one for 5-40 m/s)
 RATIO_SCALE = (5.0, 3.0)  #: scales of final drive and motor reduction (-)
-#: weight of the axle split's smoothing relative to ``SolverOptions.smoothing`` (-)
-_SPLIT_SMOOTHING = 1.0
 
 
 #: allowed values of the string options of :class:`SolverOptions`
@@ -330,7 +328,7 @@ class OCPProblem:
                    + ca.sumsqr(du[3, :] / 0.05)) / self.n + 1e-4 * ca.sum2(
             dis.u_nodes[2, :] / mg) / self.n
         if self.model.n_controls == 5:  # the axle split (-), where it is free
-            reg = reg + _SPLIT_SMOOTHING * w * ca.sumsqr(du[4, :]) / self.n
+            reg = reg + w * ca.sumsqr(du[4, :]) / self.n
         if veh.motor is not None and not veh.driveline.load_point_shifting and not energy:
             # where the split does not change the lap (e.g. held at a speed limit), prefer
             # the motor idle while the engine drives: no charging through the engine
