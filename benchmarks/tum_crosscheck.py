@@ -158,6 +158,7 @@ def matched_car(veh: Any) -> dict[str, Any]:
     import numpy as np
 
     from hybridlap import physics
+    from hybridlap.params import G
 
     if veh.engine is None or veh.motor is not None:
         raise SystemExit(f"{veh.name}: the cross-check needs an engine-only car")
@@ -175,7 +176,7 @@ def matched_car(veh: Any) -> dict[str, Any]:
         n_shift.append(min(v_up * ratios[k - 1] / r, e.rev_limit) * 60 / (2 * math.pi))
     n_shift.append(e.rev_limit * 60 / (2 * math.pi))
     return {"mass": veh.mass, "crr": veh.tyre.rolling_resistance, "cd_a": veh.aero.cd_a,
-            "cl_a": veh.aero.cl_a, "rho": veh.aero.air_density, "g": physics.GRAVITY,
+            "cl_a": veh.aero.cl_a, "rho": veh.aero.air_density, "g": G,
             "mu_x": veh.tyre.mu_x, "mu_y": veh.tyre.mu_y, "r": r, "eta": dl.efficiency,
             "i_trans": (1.0 / ratios).tolist(), "n_shift_rpm": n_shift,
             "speed_rad_s": list(e.speed), "torque_nm": list(e.torque),

@@ -253,3 +253,98 @@ def test_full_run_passes(tmp_path):
     failed = [(r["category"], r["name"]) for r in _rows(tmp_path) if r["status"] == "fail"]
     assert failed == []
     assert rc == 0
+
+
+# ---------------------------------------------------------------------------------
+# the corner-limited regime (issue 14, item 6)
+# ---------------------------------------------------------------------------------
+def test_corner_gearing_is_the_qss_optimum_and_corner_limited():
+    cg = vc.corner_gearing(vc.QUICK)
+    paper = hybridlap.load_vehicle("paper")
+    track = hybridlap.load_track(vc.QUICK.corner_track)
+    # the QSS optimum: no gearing around it is faster
+    for dfd, dmr in ((0.05, 0.0), (-0.05, 0.0), (0.0, 0.05)):
+        other = paper.with_({"driveline.final_drive": cg.final_drive + dfd,
+                             "driveline.motor_ratio": cg.motor_ratio + dmr})
+        assert qss.solve(other, track).lap_time >= cg.lap_time - 1e-9
+    assert cg.method.startswith("qss.optimize_ratios") and cg.evaluations > 0
+    # the own gearing is mostly at the motor's speed cap, the chosen one is not
+    assert cg.own_capped_share > 0.5 > cg.capped_share
+    assert cg.lap_time < cg.own_lap_time and cg.top_speed > 2.0 * cg.own_top_speed
+    corner = paper.with_({"driveline.final_drive": cg.final_drive,
+                          "driveline.motor_ratio": cg.motor_ratio})
+    for r in vc.QUICK.circle_radii:
+        assert vc.circle_speed_exact(r, corner)[1] == "friction ellipse"
+    assert vc.circle_speed_exact(15.0, paper)[1] == "top speed"
+
+
+def test_corner_gearing_can_be_fixed():
+    import dataclasses
+
+    cg = vc.corner_gearing(dataclasses.replace(vc.QUICK, corner_fixed=(2.0, 1.0)))
+    assert (cg.final_drive, cg.motor_ratio, cg.method, cg.evaluations) == (2.0, 1.0, "fixed", 0)
+    assert cg.to_dict()["final_drive"] == 2.0
+
+
+def test_a_tyre_error_fails_the_corner_limited_circles_only(tmp_path, monkeypatch):
+    """At the own gearing a 2 % lateral-grip error is hidden by the speed cap."""
+    import dataclasses
+
+    real = qss.solve
+
+    def broken(vehicle, track, **kw):
+        return real(vehicle.with_({"tyre.mu_y": 1.02 * vehicle.tyre.mu_y}), track, **kw)
+
+    def ocp_as_qss(vehicle, track, **kw):  # an OCP stand-in: the unbroken QSS
+        return real(vehicle, track, start=kw.get("start", "flying"))
+
+    monkeypatch.setattr(qss, "solve", broken)
+    monkeypatch.setattr(ocp, "solve", ocp_as_qss)
+    settings = dataclasses.replace(vc.QUICK, circle_radii=(3.0, 15.0),
+                                   qss_ds_study=(0.5, 0.05), corner_fixed=(2.0, 1.0))
+    r = validate.run(["exact"], settings, tmp_path, jobs=1, log=False)
+    st = {c.name: c.status for c in r.checks}
+    assert st["circle R=15 m, paper: QSS lap time"] == "pass"  # held at 10.66 m/s
+    assert st["circle R=15 m, paper_corner: QSS lap time"] == "fail"
+    assert st["circle R=3 m, paper_corner: QSS lap time"] == "fail"
+    assert st["circle R=15 m, paper_corner: OCP lap time"] == "pass"
+    assert st["circles, paper_corner: every radius limited by the friction ellipse, not the "
+              "top speed"] == "pass"
+
+
+def test_quick_run_reports_both_regimes(quick):
+    import json
+
+    _, out = quick
+    rows = {r["name"]: r for r in _rows(out)}
+    text = (out / "report.md").read_text(encoding="utf-8")
+    rec = json.loads((out / "run.json").read_text(encoding="utf-8"))
+    cg = rec["extra"]["corner_gearing"]
+    assert 1.0 <= cg["final_drive"] <= 30.0 and cg["capped_share"] < 0.5
+    assert "## Two regimes" in text and f"{cg['final_drive']:.4g}" in text
+    # every kind of check runs in both regimes
+    for what in ("circle R=15 m, paper_corner: OCP lap time",
+                 "straight 75 m from rest, paper_corner: OCP time",
+                 "time to top speed, paper_corner: OCP",
+                 "zero width, paper_800m (N=400), paper_corner: |OCP - QSS| / QSS",
+                 "mesh convergence, paper_corner, OCP lap change N=200 -> 400",
+                 "QSS along the OCP path, skidpad, paper_corner: |QSS - OCP| / OCP",
+                 "mesh convergence, OCP lap change N=200 -> 400"):
+        assert rows[what]["status"] == "pass", (what, rows.get(what))
+    share = [r for n, r in rows.items() if "share of paper_800m at the top speed" in n]
+    assert {r["status"] for r in share} == {"pass", "info"}
+
+
+def test_a_capped_lap_says_so(capsys):
+    from hybridlap.cli import app as cli
+
+    paper = hybridlap.load_vehicle("paper")
+    track = hybridlap.load_track("paper_800m")
+    res = qss.solve(paper, track)
+    assert res.success and res.stats["top_speed_share"] > 0.5
+    assert "held at its top speed 10.66 m/s (the motor's speed limit)" in res.message
+    fast = qss.solve(paper.with_({"driveline.final_drive": 2.0,
+                                  "driveline.motor_ratio": 1.0}), track)
+    assert fast.stats["top_speed_share"] < 0.5 and "held at" not in fast.message
+    assert cli.main(["qss", "--vehicle", "paper", "--track", "paper_800m"]) == 0
+    assert "held at its top speed" in capsys.readouterr().out

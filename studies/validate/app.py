@@ -58,6 +58,7 @@ from hybridlap.sysinfo import cpu_model
 
 from .checks import CATEGORIES
 from .core import (
+    CORNER_CAR,
     FAIL,
     FULL,
     INFO,
@@ -323,6 +324,38 @@ def summary_table(r: Run) -> list[str]:
     return lines
 
 
+def regime_lines(r: Run) -> list[str]:
+    """Return the report's *Two regimes* section (markdown), or none if not used.
+
+    The paper car at its own gearing (held at the motor's speed cap on most of each
+    circuit) next to the corner-limited gearing the exact, mesh and path checks also run
+    at (:func:`studies.validate.core.corner_gearing`).
+    """
+    cg = r.context.corner_chosen
+    if cg is None:
+        return []
+    return [
+        "## Two regimes", "",
+        "At its own gearing the paper car is held at its motor's speed cap on most of every "
+        "circuit, so checks there mostly test the cap. The circles, straights, mesh "
+        "convergence, zero-width and path checks therefore also run at a corner-limited "
+        f"gearing, `{CORNER_CAR}`: {cg.method} on `{cg.track}` (QSS, flying laps"
+        + ("" if cg.method == "fixed" else
+           f", from a {r.context.settings.corner_fd_grid[2]} x "
+           f"{r.context.settings.corner_mr_grid[2]} log-spaced grid over final drive "
+           f"{r.context.settings.corner_fd_grid[0]:g}-{r.context.settings.corner_fd_grid[1]:g}"
+           f" and motor ratio {r.context.settings.corner_mr_grid[0]:g}-"
+           f"{r.context.settings.corner_mr_grid[1]:g}, {cg.evaluations} laps")
+        + "); recorded in `run.json` (`corner_gearing`).", "",
+        f"| gearing | final drive | motor ratio | top speed (m/s) | {cg.track} QSS lap (s) | "
+        "share of the lap at the top speed |", "|---|---|---|---|---|---|",
+        f"| own (`paper`) | {r.context.cars['paper'].driveline.final_drive:.4g} | "
+        f"{r.context.cars['paper'].driveline.motor_ratio:.4g} | {cg.own_top_speed:.2f} | "
+        f"{cg.own_lap_time:.3f} | {cg.own_capped_share:.0%} |",
+        f"| corner-limited (`{CORNER_CAR}`) | {cg.final_drive:.4g} | {cg.motor_ratio:.4g} | "
+        f"{cg.top_speed:.2f} | {cg.lap_time:.3f} | {cg.capped_share:.0%} |", ""]
+
+
 def write_report(r: Run, out: Path, argv: Sequence[str]) -> Path:
     """Write ``report.md``: summary table, one section per category, timings."""
     cmd = " ".join([PROG, *argv])
@@ -345,6 +378,7 @@ def write_report(r: Run, out: Path, argv: Sequence[str]) -> Path:
         "*information* rows are reported against public figures and are not pass/fail; "
         "*skipped* rows are not passes.", "",
         "## Summary", "", *summary_table(r), "",
+        *regime_lines(r),
         "## All checks", "",
         "| category | check | measured | tolerance | status |", "|---|---|---|---|---|",
     ]
@@ -405,7 +439,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         write_checks_csv(r.checks, out / CHECKS)
         write_report(r, out, argv)
-        write_run_json(out, PROG, args)
+        cg = r.context.corner_chosen
+        write_run_json(out, PROG, args,
+                       extra=None if cg is None else {"corner_gearing": cg.to_dict()})
     except OSError as exc:
         print(f"{PROG}: error: cannot write to {out}: {exc.strerror or exc}", file=sys.stderr)
         return 2

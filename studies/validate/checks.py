@@ -22,6 +22,7 @@ import numpy as np
 from hybridlap import LapResult, Track, Vehicle
 from hybridlap import physics as ph
 from hybridlap.params import G
+from hybridlap.result import CAPPED_SHARE
 
 from .._plotting import figure as _figure
 from .._plotting import style_axes
@@ -33,6 +34,7 @@ from .core import (
     check_ge,
     check_gt,
     check_le,
+    check_true,
     info,
     ocp_request,
     qss_request,
@@ -93,6 +95,8 @@ FS_ACCEL_HYBRID = 5.857  #: s, Formula Hybrid acceleration win (hybrid class)
 
 #: fraction of the straight-line top speed that defines "time to top speed"
 TOP_FRACTION = 0.99
+#: straight (m) on which the distance to that speed is found when 75 m is not enough
+L_TOP_PROBE = 2000.0
 
 #: resolution of the report's figures (dots per inch): small PNGs for the repository
 FIG_DPI = 100
@@ -130,8 +134,8 @@ def _status(res: LapResult | None) -> str:
 def _circle_cases(ctx: Context) -> list[tuple[str, float, Track, LapRequest, LapRequest]]:
     def build() -> list:
         out = []
-        for car in ("paper", "paper_aero"):
-            veh = ctx.cars[car]
+        for car in ("paper", "paper_aero", vc.CORNER_CAR):
+            veh = ctx.car(car)
             for r in ctx.settings.circle_radii:
                 tr = vc.circle(r, ctx.settings.circle_n, 0.5 * veh.width)
                 key = f"exact/circle/{car}/R={r:g}"
@@ -146,13 +150,16 @@ def _straight_refs(ctx: Context) -> dict[str, Any]:
     def build() -> dict[str, Any]:
         S = ctx.settings
         out = {}
-        for car in ("paper", "paper_engine_only"):
-            veh = ctx.cars[car]
+        for car in ("paper", "paper_engine_only", vc.CORNER_CAR):
+            veh = ctx.car(car)
             vtop = vc.top_speed_ref(veh)
             ref = vc.straight_line_ode(veh, length=75.0, v_target=TOP_FRACTION * vtop)
+            x99 = ref.x_target
+            if not math.isfinite(x99):  # not reached within 75 m: where is it reached?
+                x99 = vc.straight_line_ode(veh, length=L_TOP_PROBE,
+                                           v_target=TOP_FRACTION * vtop).x_target
             # the 75 m run covers the time to top speed if 99 % comes early enough
-            l_top = 75.0 if ref.x_target <= 60.0 else float(math.ceil(1.3 * ref.x_target
-                                                                       + 10.0))
+            l_top = 75.0 if x99 <= 60.0 else float(math.ceil(1.3 * x99 + 10.0))
             ref_top = ref if l_top == 75.0 else vc.straight_line_ode(
                 veh, length=l_top, v_target=TOP_FRACTION * vtop)
             tq, to = vc.straight(75.0, S.straight_ds_qss), vc.straight(75.0, S.straight_ds_ocp)
@@ -214,6 +221,15 @@ def check_exact(ctx: Context) -> list[Check]:
                      f"{to:.4f} |")
         circ_plot.setdefault(car, []).append((r, v_ex, 2 * math.pi * r / tq if tq else math.nan,
                                               2 * math.pi * r / to if to else math.nan))
+    # the corner-limited regime's circles must be limited by the tyres, not the top speed
+    corner = ctx.car(vc.CORNER_CAR)
+    lims = [(r, *vc.circle_speed_exact(r, corner)) for r in ctx.settings.circle_radii]
+    capped = [f"R={r:g} m" for r, _v, lim in lims if lim != "friction ellipse"]
+    rows.append(check_true(cat, f"circles, {vc.CORNER_CAR}: every radius limited by the "
+                           "friction ellipse, not the top speed", not capped,
+                           f"top speed {vc.top_speed_ref(corner):.3f} m/s; circle speeds "
+                           + ", ".join(f"R={r:g} m {v:.3f} m/s" for r, v, _ in lims)
+                           + (f"; capped: {', '.join(capped)}" if capped else "")))
     # straights
     sl = ["| car | top speed (m/s) | exact 75 m (s) | QSS (s) | OCP (s) | exact t99 (s) "
           "| QSS t99 (s) | OCP t99 (s) | OCP 75 m iterations | OCP 75 m solve (s) |",
@@ -346,7 +362,7 @@ def _circuit_mesh(ctx: Context, name: str) -> Track:
 
 
 def _zero_width(ctx: Context, tr: Track, car: str = "paper") -> tuple[LapRequest, LapRequest]:
-    veh = ctx.cars[car]
+    veh = ctx.car(car)
     key = f"circuit/{car}/{tr.name}/N={tr.n}"
     return (qss_request(key, veh, tr, start="flying"),
             ocp_request(key, veh, tr, start="flying", width=False))
@@ -359,17 +375,25 @@ def _mesh_cases(ctx: Context) -> list[tuple[int, Track]]:
             for n in S.mesh_n]
 
 
-def _width_cases(ctx: Context) -> list[tuple[str, Track, LapRequest, LapRequest, LapRequest]]:
+#: the two regimes of the mesh and path checks: the paper car at its own gearing (held
+#: at the motor's speed cap on most of each circuit) and at the corner-limited gearing
+REGIMES = ("paper", vc.CORNER_CAR)
+
+
+def _width_cases(ctx: Context, cars: tuple[str, ...] = ("paper",)
+                 ) -> list[tuple[str, str, Track, LapRequest, LapRequest, LapRequest]]:
+    """``(circuit, car, track, zero-width QSS, zero-width OCP, OCP with width)``."""
     S = ctx.settings
     out = []
     for name in S.width_circuits:
         tr0 = ctx.track(name)
         ds = vc.spacing(tr0.length, S.width_ds, S.width_max_points)
         tr = ctx.memo(f"mesh/{name}/ds={ds:g}", lambda tr0=tr0, ds=ds: vc.mesh(tr0, ds=ds))
-        q0, o0 = _zero_width(ctx, tr)
-        ow = ocp_request(f"width/paper/{tr.name}/N={tr.n}", ctx.cars["paper"], tr,
-                         start="flying", width=True)
-        out.append((name, tr, q0, o0, ow))
+        for car in cars:
+            q0, o0 = _zero_width(ctx, tr, car)
+            ow = ocp_request(f"width/{car}/{tr.name}/N={tr.n}", ctx.car(car), tr,
+                             start="flying", width=True)
+            out.append((name, car, tr, q0, o0, ow))
     return out
 
 
@@ -380,9 +404,12 @@ def plan_qss_ocp(ctx: Context) -> list[LapRequest]:
         reqs += list(_zero_width(ctx, _circuit_mesh(ctx, name)))
     for name in ctx.settings.engine_only_circuits:
         reqs += list(_zero_width(ctx, _circuit_mesh(ctx, name), "paper_engine_only"))
+    for name in ctx.settings.corner_circuits:
+        reqs += list(_zero_width(ctx, _circuit_mesh(ctx, name), vc.CORNER_CAR))
     for _, tr in _mesh_cases(ctx):
-        reqs += list(_zero_width(ctx, tr))
-    for *_, q0, o0, ow in _width_cases(ctx):
+        for car in REGIMES:
+            reqs += list(_zero_width(ctx, tr, car))
+    for *_, q0, o0, ow in _width_cases(ctx, REGIMES):
         reqs += [q0, o0, ow]
     return reqs
 
@@ -396,7 +423,8 @@ def check_qss_ocp(ctx: Context) -> list[Check]:
              "(OCP-QSS)/QSS | OCP iterations | OCP solve (s) |",
              "|---|---|---|---|---|---|---|---|---|"]
     cases = [(n, "paper") for n in _circuit_names(ctx)] + \
-        [(n, "paper_engine_only") for n in ctx.settings.engine_only_circuits]
+        [(n, "paper_engine_only") for n in ctx.settings.engine_only_circuits] + \
+        [(n, vc.CORNER_CAR) for n in ctx.settings.corner_circuits]
     for name, car in cases:
         tr = _circuit_mesh(ctx, name)
         q, o = _zero_width(ctx, tr, car)
@@ -411,53 +439,80 @@ def check_qss_ocp(ctx: Context) -> list[Check]:
         rec = ctx.record(o.key)
         lines.append(f"| {name} | {car} | {tr.length:.1f} | {tr.n} | {tq:.4f} | {to:.4f} | "
                      f"{g:+.2e} | {ro.stats.get('iterations', '-')} | {rec.wall_s:.1f} |")
-    # mesh convergence
-    mesh_rows = []
-    ml = [f"Mesh convergence on `{ctx.settings.mesh_track}` (zero width):", "",
-          "| N | ds (m) | QSS lap (s) | OCP lap (s) | gap (OCP-QSS)/QSS | OCP iterations "
-          "| OCP solve (s) |", "|---|---|---|---|---|---|---|"]
-    for n, tr in _mesh_cases(ctx):
-        q, o = _zero_width(ctx, tr)
-        rq, ro = ctx.lap(q), ctx.lap(o)
-        tq, to = _lt(rq), _lt(ro)
-        mesh_rows.append((n, float(np.mean(tr.ds)), tq, to, (to - tq) / tq))
-        ml.append(f"| {n} | {np.mean(tr.ds):.3f} | {tq:.4f} | {to:.4f} | {(to - tq) / tq:+.2e} "
-                  f"| {ro.stats.get('iterations', '-')} | {ctx.record(o.key).wall_s:.1f} |")
-    ctx.tables["mesh"] = mesh_rows
-    if len(mesh_rows) >= 2:
-        (n1, _, q1, o1, _), (n2, _, q2, o2, g2) = mesh_rows[-2], mesh_rows[-1]
-        rows.append(check_le(cat, f"mesh convergence, QSS lap change N={n1} -> {n2}",
-                             rel(q1, q2), TOL_MESH, "-", f"{q1:.4f} s -> {q2:.4f} s"))
-        rows.append(check_le(cat, f"mesh convergence, OCP lap change N={n1} -> {n2}",
-                             rel(o1, o2), TOL_MESH, "-", f"{o1:.4f} s -> {o2:.4f} s"))
-        rows.append(check_le(cat, f"mesh convergence, |OCP - QSS| / QSS at N={n2}", abs(g2),
-                             TOL_GAP, "-", f"QSS {q2:.4f} s, OCP {o2:.4f} s"))
+    # the two regimes: the own gearing is mostly at the speed cap, the corner one is not
+    cg = ctx.corner()
+    rows.append(check_le(cat, f"{vc.CORNER_CAR} (final drive {cg.final_drive:.4g}, motor "
+                         f"ratio {cg.motor_ratio:.4g}): share of {cg.track} at the top speed",
+                         cg.capped_share, CAPPED_SHARE, "-",
+                         f"QSS lap {cg.lap_time:.3f} s, top speed {cg.top_speed:.2f} m/s; "
+                         f"chosen by {cg.method}"))
+    rows.append(info(cat, f"paper at its own gearing: share of {cg.track} at the top speed",
+                     cg.own_capped_share, f"info: above {CAPPED_SHARE:g} the lap mostly "
+                     "tests the speed cap", "-",
+                     f"QSS lap {cg.own_lap_time:.3f} s, top speed {cg.own_top_speed:.2f} m/s"))
+    # mesh convergence, in both regimes side by side
+    mesh_by_car: dict[str, list] = {}
+    for car in REGIMES:
+        mesh_rows = mesh_by_car.setdefault(car, [])
+        for n, tr in _mesh_cases(ctx):
+            q, o = _zero_width(ctx, tr, car)
+            rq, ro = ctx.lap(q), ctx.lap(o)
+            tq, to = _lt(rq), _lt(ro)
+            mesh_rows.append((n, float(np.mean(tr.ds)), tq, to, (to - tq) / tq,
+                              ro.stats.get("iterations", "-"), ctx.record(o.key).wall_s,
+                              float(rq.stats.get("top_speed_share", math.nan))))
+        who = "" if car == "paper" else f", {car}"
+        if len(mesh_rows) >= 2:
+            (n1, _, q1, o1, *_), (n2, _, q2, o2, g2, *_) = mesh_rows[-2], mesh_rows[-1]
+            rows.append(check_le(cat, f"mesh convergence{who}, QSS lap change N={n1} -> {n2}",
+                                 rel(q1, q2), TOL_MESH, "-", f"{q1:.4f} s -> {q2:.4f} s"))
+            rows.append(check_le(cat, f"mesh convergence{who}, OCP lap change N={n1} -> {n2}",
+                                 rel(o1, o2), TOL_MESH, "-", f"{o1:.4f} s -> {o2:.4f} s"))
+            rows.append(check_le(cat, f"mesh convergence{who}, |OCP - QSS| / QSS at N={n2}",
+                                 abs(g2), TOL_GAP, "-", f"QSS {q2:.4f} s, OCP {o2:.4f} s"))
+    mesh_rows = mesh_by_car["paper"]
+    ctx.tables["mesh"] = mesh_by_car
+    head = " | ".join(f"{c}: QSS lap (s) | {c}: OCP lap (s) | {c}: gap | {c}: at top speed"
+                      for c in REGIMES)
+    ml = [f"Mesh convergence on `{ctx.settings.mesh_track}` (zero width), the two regimes "
+          "side by side (*at top speed*: the QSS lap's share of the distance at its top "
+          "speed):", "", f"| N | ds (m) | {head} |", "|---|---|" + "---|" * 4 * len(REGIMES)]
+    for i, (n, ds_m, *_) in enumerate(mesh_rows):
+        cells = []
+        for car in REGIMES:
+            _n, _d, tq, to, g, _it, _w, sh = mesh_by_car[car][i]
+            cells.append(f"{tq:.4f} | {to:.4f} | {g:+.2e} | {sh:.0%}")
+        ml.append(f"| {n} | {ds_m:.3f} | " + " | ".join(cells) + " |")
     # racing line and QSS along the OCP path
-    wl = ["| circuit | N | centreline OCP (s) | racing line OCP (s) | gain | QSS along the "
-          "OCP path (s) | (QSS path - OCP)/OCP |", "|---|---|---|---|---|---|---|"]
-    for name, tr, _q0, o0, ow in _width_cases(ctx):
+    wl = ["| circuit | car | N | centreline OCP (s) | racing line OCP (s) | gain | QSS along "
+          "the OCP path (s) | (QSS path - OCP)/OCP | racing line's top speed (m/s) |",
+          "|---|---|---|---|---|---|---|---|---|"]
+    for name, car, tr, _q0, o0, ow in _width_cases(ctx, REGIMES):
+        who = "" if car == "paper" else f", {car}"
         r0, rw = ctx.lap(o0), ctx.lap(ow)
         t0, tw = _lt(r0), _lt(rw)
         gain = (t0 - tw) / t0
-        rows.append(check_ge(cat, f"racing line, {name}: gain over the centreline",
+        rows.append(check_ge(cat, f"racing line, {name}{who}: gain over the centreline",
                              gain, -TOL_GAIN, "-",
                              f"centreline {t0:.4f} s, racing line {tw:.4f} s "
                              f"[{_status(rw)}]; gain {gain:.2%}"))
         tp = math.nan
         if _ok(rw):
             ptr = vc.path_track(rw, tr, closed=True)
-            rp = ctx.lap(qss_request(f"path/paper/{tr.name}/N={tr.n}", ctx.cars["paper"], ptr,
+            rp = ctx.lap(qss_request(f"path/{car}/{tr.name}/N={tr.n}", ctx.car(car), ptr,
                                      start="flying"))
             tp = _lt(rp)
-            ctx.tables.setdefault("path", {})[name] = (tr, rw, rp, ptr)
+            if car == "paper":
+                ctx.tables.setdefault("path", {})[name] = (tr, rw, rp, ptr)
         d = (tp - tw) / tw
-        rows.append(check_le(cat, f"QSS along the OCP path, {name}: |QSS - OCP| / OCP",
+        rows.append(check_le(cat, f"QSS along the OCP path, {name}{who}: |QSS - OCP| / OCP",
                              abs(d), TOL_PATH, "-",
                              f"OCP {tw:.4f} s, QSS on the OCP path {tp:.4f} s (path length "
                              f"from ds (1 - n kappa)/cos xi, the OCP's own path curvature)"))
-        wl.append(f"| {name} | {tr.n} | {t0:.4f} | {tw:.4f} | {gain:.2%} | {tp:.4f} | "
-                  f"{d:+.2e} |")
-    _plot_qss_ocp(ctx, gaps, mesh_rows)
+        vmax = float(np.max(rw.v)) if _ok(rw) else math.nan
+        wl.append(f"| {name} | {car} | {tr.n} | {t0:.4f} | {tw:.4f} | {gain:.2%} | {tp:.4f} | "
+                  f"{d:+.2e} | {vmax:.2f} |")
+    _plot_qss_ocp(ctx, gaps, mesh_by_car)
     ctx.add_section(cat, "\n".join([
         "At zero width the OCP is pinned to the centreline and must give the QSS lap. "
         "Every circuit is meshed with the same points for both (flying laps, the paper "
@@ -465,7 +520,10 @@ def check_qss_ocp(ctx: Context) -> list[Check]:
         f"{vc.top_speed_ref(ctx.cars['paper']):.2f} m/s, which it holds on much of each "
         "circuit; `paper_engine_only` (no motor: gear shifts, "
         f"{vc.top_speed_ref(ctx.cars['paper_engine_only']):.2f} m/s top speed) repeats the "
-        "comparison on some circuits where the engine's torque curve and shifts matter.", "",
+        "comparison on some circuits where the engine's torque curve and shifts matter, "
+        f"and `{vc.CORNER_CAR}` (the paper car at the corner-limited gearing, "
+        f"{vc.top_speed_ref(ctx.car(vc.CORNER_CAR)):.2f} m/s top speed; see *Two regimes*) "
+        "where the corners limit it.", "",
         *lines, "", _img("qss_vs_ocp.png", "gap"), "",
         *ml, "", _img("mesh_convergence.png", "mesh convergence"), "",
         "With the track's width the OCP finds a racing line; the centreline is one of its "
@@ -476,7 +534,7 @@ def check_qss_ocp(ctx: Context) -> list[Check]:
     return rows
 
 
-def _plot_qss_ocp(ctx: Context, gaps: list, mesh_rows: list) -> None:
+def _plot_qss_ocp(ctx: Context, gaps: list, mesh_by_car: dict[str, list]) -> None:
     with figure(_fig(ctx, "qss_vs_ocp.png")) as (fig, ax):
         names = [g[0] for g in gaps]
         vals = [max(abs(g[1]), 1e-12) if math.isfinite(g[1]) else 1.0 for g in gaps]
@@ -486,15 +544,18 @@ def _plot_qss_ocp(ctx: Context, gaps: list, mesh_rows: list) -> None:
         ax.axhline(TOL_GAP, color="k", lw=0.8, ls=":", label="tolerance")
         style_axes(ax, "circuit", "|T_OCP - T_QSS| / T_QSS (-)",
                    "Zero width: OCP against QSS")
-    if mesh_rows:
+    if any(mesh_by_car.values()):
         with figure(_fig(ctx, "mesh_convergence.png"), 1, 2, figsize=(11, 4.2)) as (fig, axes):
-            n = [r[0] for r in mesh_rows]
-            axes[0].plot(n, [r[2] for r in mesh_rows], "o-", label="QSS")
-            axes[0].plot(n, [r[3] for r in mesh_rows], "s--", label="OCP")
+            for car, mesh_rows in mesh_by_car.items():
+                n = [r[0] for r in mesh_rows]
+                ref = mesh_rows[-1][2]
+                axes[0].plot(n, [r[2] / ref for r in mesh_rows], "o-", label=f"QSS, {car}")
+                axes[0].plot(n, [r[3] / ref for r in mesh_rows], "s--", label=f"OCP, {car}")
+                axes[1].loglog(n, [max(abs(r[4]), 1e-12) for r in mesh_rows], "o-",
+                               label=car)
             axes[0].set_xscale("log")
-            style_axes(axes[0], "mesh points N (-)", "lap time (s)",
+            style_axes(axes[0], "mesh points N (-)", "lap time / finest QSS lap (-)",
                        f"{ctx.settings.mesh_track}, zero width")
-            axes[1].loglog(n, [max(abs(r[4]), 1e-12) for r in mesh_rows], "o-")
             axes[1].axhline(TOL_GAP, color="k", lw=0.8, ls=":", label="tolerance")
             style_axes(axes[1], "mesh points N (-)", "|T_OCP - T_QSS| / T_QSS (-)",
                        "gap against mesh")
@@ -1051,7 +1112,7 @@ def _reference_frame(res: LapResult) -> Any:
 
 def _reference_laps(ctx: Context) -> list[tuple[str, Track, LapRequest]]:
     if "qss_ocp" in ctx.selected:
-        return [(name, tr, ow) for name, tr, _q, _o, ow in _width_cases(ctx)]
+        return [(name, tr, ow) for name, _car, tr, _q, _o, ow in _width_cases(ctx)]
     tr = ctx.memo("base_track", lambda: vc.mesh(ctx.track("fsds_competition_1"),
                                                  n=ctx.settings.base_n))
     return [("fsds_competition_1", tr, ocp_request(f"width/paper/{tr.name}/N={tr.n}",

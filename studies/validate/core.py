@@ -158,6 +158,16 @@ class Settings:
     base_n: int  #: mesh of the laps a category solves when it runs alone
     #: zero-width circuits also driven by ``paper_engine_only`` (gears, higher top speed)
     engine_only_circuits: tuple[str, ...] = ()
+    #: the corner-limited regime (:func:`corner_gearing`): the circuit whose QSS optimum
+    #: gives the gearing of :data:`CORNER_CAR` ...
+    corner_track: str = "paper_800m"
+    #: ... its grid (from, to, points, log-spaced) of final drives and motor reductions ...
+    corner_fd_grid: tuple[float, float, int] = (1.0, 30.0, 12)
+    corner_mr_grid: tuple[float, float, int] = (1.0, 15.0, 8)
+    #: ... or a fixed (final drive, motor reduction) instead of the optimum
+    corner_fixed: tuple[float, float] | None = None
+    #: zero-width circuits also driven at the corner-limited gearing
+    corner_circuits: tuple[str, ...] = ()
 
 
 FULL = Settings(quick=False, circle_radii=(3.0, 5.0, 7.0, 15.0, 40.0), circle_n=80,
@@ -168,7 +178,8 @@ FULL = Settings(quick=False, circle_radii=(3.0, 5.0, 7.0, 15.0, 40.0), circle_n=
                 width_circuits=("paper_800m", "fsds_competition_1", "skidpad", "norisring"),
                 width_ds=1.0,
                 width_max_points=1500, fs_ds_qss=0.05, fs_ds_ocp=0.25, base_n=400,
-                engine_only_circuits=("fsds_competition_1", "paper_800m", "skidpad"))
+                engine_only_circuits=("fsds_competition_1", "paper_800m", "skidpad"),
+                corner_circuits=("fsds_competition_1", "paper_800m", "skidpad"))
 
 QUICK = Settings(quick=True, circle_radii=(3.0, 7.0, 15.0), circle_n=40,
                  straight_ds_qss=0.05, straight_ds_ocp=0.25,
@@ -177,7 +188,8 @@ QUICK = Settings(quick=True, circle_radii=(3.0, 7.0, 15.0), circle_n=40,
                  circuit_max_points=500, mesh_track="paper_800m", mesh_n=(100, 200, 400),
                  circuit_mesh_n=400, width_circuits=("fsds_competition_1", "skidpad"),
                  width_ds=2.0, width_max_points=500, fs_ds_qss=0.05, fs_ds_ocp=0.25,
-                 base_n=200, engine_only_circuits=("skidpad",))
+                 base_n=200, engine_only_circuits=("skidpad",),
+                 corner_circuits=("skidpad", "paper_800m"))
 
 
 def spacing(length: float, ds: float, max_points: int, min_points: int = 100) -> float:
@@ -235,6 +247,95 @@ def mesh(track: Track, n: int | None = None, ds: float | None = None) -> Track:
         ds = track.length / (n if track.closed else n - 1)
     assert ds is not None
     return track.resample(ds)
+
+
+#: the paper car at a corner-limited gearing (:func:`corner_gearing`)
+CORNER_CAR = "paper_corner"
+
+
+@dataclass(frozen=True)
+class CornerGearing:
+    """The gearing of the corner-limited regime and how it was chosen.
+
+    Attributes
+    ----------
+    final_drive, motor_ratio : float
+        The gearing (-).
+    track : str
+        The circuit it was chosen on.
+    method : str
+        ``qss.optimize_ratios (<stage>)`` or ``fixed``.
+    lap_time : float
+        QSS flying lap (s) on ``track`` at this gearing.
+    own_lap_time : float
+        The same at the car's own gearing (s).
+    top_speed, own_top_speed : float
+        Straight-line top speed (m/s) at this and at the own gearing.
+    capped_share, own_capped_share : float
+        Share of ``track``'s distance (-) the QSS lap drives at its top speed.
+    evaluations : int
+        QSS laps the choice took (0 when fixed).
+    """
+
+    final_drive: float
+    motor_ratio: float
+    track: str
+    method: str
+    lap_time: float
+    own_lap_time: float
+    top_speed: float
+    own_top_speed: float
+    capped_share: float
+    own_capped_share: float
+    evaluations: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        """Return the fields as a plain dict (for ``run.json``)."""
+        from dataclasses import asdict
+
+        return asdict(self)
+
+
+def corner_gearing(settings: Settings, car: Vehicle | None = None) -> CornerGearing:
+    """Choose the corner-limited gearing of a run, reproducibly.
+
+    The QSS optimum of ``car`` (default the bundled ``paper``) on
+    ``settings.corner_track``: :func:`hybridlap.qss.optimize_ratios` from a log-spaced
+    grid (``settings.corner_fd_grid`` x ``settings.corner_mr_grid``), flying laps; or
+    ``settings.corner_fixed`` if given. At the paper's own gearing the car is held at the
+    motor's speed cap on most of every circuit; at this one it is limited by the corners.
+
+    Parameters
+    ----------
+    settings : Settings
+        The run's settings.
+    car : Vehicle, optional
+        The car (default ``hybridlap.load_vehicle("paper")``).
+
+    Returns
+    -------
+    CornerGearing
+        The gearing, with the laps and top speeds at it and at the car's own gearing.
+    """
+    car = hybridlap.load_vehicle("paper") if car is None else car
+    track = hybridlap.load_track(settings.corner_track)
+    if settings.corner_fixed is not None:
+        fd, mr = (float(x) for x in settings.corner_fixed)
+        method, evals = "fixed", 0
+    else:
+        (f0, f1, nf), (m0, m1, nm) = settings.corner_fd_grid, settings.corner_mr_grid
+        opt = qss.optimize_ratios(car, track, np.geomspace(f0, f1, nf),
+                                  np.geomspace(m0, m1, nm))
+        if not opt.success:
+            raise RuntimeError(f"corner gearing on {settings.corner_track}: {opt.note}")
+        fd, mr = opt.final_drive, opt.motor_ratio
+        method, evals = f"qss.optimize_ratios ({opt.method})", opt.evaluations
+    mine = car.with_({"driveline.final_drive": fd, "driveline.motor_ratio": mr})
+    r_own, r_cor = qss.solve(car, track), qss.solve(mine, track)
+    return CornerGearing(fd, mr, track.name, method, r_cor.lap_time, r_own.lap_time,
+                         ph.top_speed(mine), ph.top_speed(car),
+                         float(r_cor.stats.get("top_speed_share", math.nan)),
+                         float(r_own.stats.get("top_speed_share", math.nan)), evals)
 
 
 # ---------------------------------------------------------------------------------
@@ -333,6 +434,28 @@ class Context:
         self.tables: dict[str, Any] = {}
         self.solve_wall_s = 0.0
         self._memo: dict[str, Any] = {}
+
+    # ---- the corner-limited regime
+    def corner(self) -> CornerGearing:
+        """Return the run's corner-limited gearing, and add :data:`CORNER_CAR` to ``cars``."""
+        def build() -> CornerGearing:
+            cg = corner_gearing(self.settings, self.cars["paper"])
+            self.cars[CORNER_CAR] = self.cars["paper"].with_({
+                "driveline.final_drive": cg.final_drive,
+                "driveline.motor_ratio": cg.motor_ratio, "name": CORNER_CAR})
+            return cg
+        return self.memo("corner_gearing", build)
+
+    @property
+    def corner_chosen(self) -> CornerGearing | None:
+        """The corner-limited gearing if the run chose one (else None)."""
+        return self._memo.get("corner_gearing")
+
+    def car(self, name: str) -> Vehicle:
+        """Return a car of the checks (:func:`vehicles`, or :data:`CORNER_CAR`)."""
+        if name == CORNER_CAR:
+            self.corner()
+        return self.cars[name]
 
     # ---- tracks
     def track(self, name: str) -> Track:
