@@ -124,6 +124,35 @@ def _tum_worker(spec: dict[str, Any]) -> dict[str, Any]:
         def _Car__circumref_driven_tire(self, vel: float) -> float:  # noqa: N802
             return 2 * math.pi * r
 
+    step = spec.get("corner_step")
+    if step:  # a finer cornering-speed search than TUM's 0.2 m/s grid (--tum-corner-step)
+        def fits(car: Any, v: float, kappa: float, mu: float) -> bool:
+            """TUM's own test: lateral potential left on both axles, drive beats drag."""
+            a_y = v * v * kappa
+            fyf, fyr = car.calc_lat_forces(a_y=a_y)
+            p = car.tire_force_pots(vel=v, a_x=0.0, a_y=a_y, mu=mu)
+            pyf, pyr = p[1] + p[4], p[7] + p[10]
+            if not (abs(fyf) < pyf and abs(fyr) < pyr):
+                return False
+            fx = car.calc_f_x_pot(f_x_pot_fl=p[0], f_x_pot_fr=p[3], f_x_pot_rl=p[6],
+                                  f_x_pot_rr=p[9], f_y_pot_f=pyf, f_y_pot_r=pyr, f_y_f=fyf,
+                                  f_y_r=fyr, force_use_all_wheels=False,
+                                  limit_braking_weak_side=None)
+            return fx >= car.air_res(vel=v, drs=False) + car.roll_res(
+                f_z_tot=p[2] + p[5] + p[8] + p[11])
+
+        def v_max_cornering(self: Any, kappa: float, mu: float,
+                            vel_subtr_corner: float = 0.5) -> float:
+            lo, hi = 1.0, 110.0  # TUM's search range (m/s)
+            if fits(self, hi, kappa, mu):
+                return hi - vel_subtr_corner
+            while hi - lo > step:  # bisection: fits(lo), not fits(hi)
+                mid = 0.5 * (lo + hi)
+                lo, hi = (mid, hi) if fits(self, mid, kappa, mu) else (lo, mid)
+            return lo - vel_subtr_corner
+
+        MatchedCar.v_max_cornering = v_max_cornering  # type: ignore[method-assign]
+
     track_opts = {"trackname": name, "flip_track": False, "mu_weather": 1.0,
                   "interp_stepsize_des": spec["ds"], "curv_filt_width": 10.0,
                   "use_drs1": False, "use_drs2": False, "use_pit": False}
@@ -224,6 +253,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--blend-rpm", nargs="+", type=float, default=[250.0], metavar="RPM",
                    help="gearbox.shift_blend_rpm values for hybridlap (default 250)")
     p.add_argument("--ds", type=float, default=5.0, help="TUM interp_stepsize_des (m)")
+    p.add_argument("--tum-corner-step", type=float, default=None, metavar="M/S",
+                   help="search TUM's cornering speed by bisection to this resolution "
+                        "(m/s) instead of its own 0.2 m/s grid, which rounds it down "
+                        "(a diagnostic: the rest of TUM's model is unchanged)")
     p.add_argument("--v-start", type=float, default=20.0,
                    help="TUM's first-run start speed (m/s); it then finds the flying one")
     p.add_argument("--json", default=None, metavar="FILE", help="also write rows as JSON")
@@ -257,7 +290,7 @@ def main(argv: list[str] | None = None) -> int:
         for name in args.tracks:
             spec = {"tum": str(Path(args.tum).resolve()), "tmp": td, "track": name,
                     "raceline": str(racelines / f"{name}.csv"), "ds": args.ds,
-                    "v_start": args.v_start, "car": car}
+                    "v_start": args.v_start, "car": car, "corner_step": args.tum_corner_step}
             tum = run_tum(args, spec)
             row: dict[str, Any] = {"track": name, "length_m": tum["length_m"],
                                    "tum_lap_s": tum["lap_time_s"], "hybridlap": {}}

@@ -189,7 +189,7 @@ def solve(vehicle: Vehicle, track: Track, start: str = "flying", ds: float | Non
     stats = {"solve_time_s": time.perf_counter() - t_start, "vtop_mps": vtop,
              "start": start if v0 is None else "given",
              "closed": len(path.order) == track.n + 1}
-    cap = ph.speed_cap(fd, mr, vehicle)
+    cap = ph.motor_speed_cap(fd, mr, vehicle)
     why = ("the motor's speed limit" if math.isfinite(cap) and vtop >= (1 - 1e-3) * cap
            else "the engine's rev limit or drag")
     share = capped_share(ch["s"], ch["v"], vtop, track.length)
@@ -319,12 +319,21 @@ def sweep(vehicle: Vehicle, track: Track, final_drive: Any, motor_ratio: Any,
     u_launch = ph.engine_tables(vehicle).u_launch if vehicle.engine is not None else 0.0
     m = vehicle.motor
     cap_num = math.inf if m is None or m.max_speed is None else m.max_speed * vehicle.tyre.radius
+    # the engine's rev limit in top gear caps the speed at rev_num / fd (physics.speed_cap):
+    # where it is below the motor's cap_num / (mr fd), the kernel gets it as its default cap
+    rev_num = ph.rev_speed_cap(1.0, vehicle)
     pt = _pt(vehicle, 1.0, 1.0, tb)
     out = np.empty((fds.size, mrs.size))
-    for i in range(fds.size):  # one kernel call per row (for the progress callback)
-        out[i] = kernel.lap_grid(path.ds, path.kappa, path.vcorner, fds[i:i + 1], mrs,
-                                 tb.gtab, tb.htab, pt, tb.consts, cap_num, _CAP_DEFAULT,
-                                 _DV_TOP, kind, v_given, u_launch)[0]
+    for i in range(fds.size):  # kernel calls per row (for the progress callback)
+        rev = rev_num / fds[i]
+        motor_binds = cap_num / (mrs * fds[i]) <= rev
+        for sel, num, default in ((motor_binds, cap_num, _CAP_DEFAULT),
+                                  (~motor_binds, math.inf, min(rev, _CAP_DEFAULT))):
+            if np.any(sel):
+                out[i, sel] = kernel.lap_grid(
+                    path.ds, path.kappa, path.vcorner, fds[i:i + 1],
+                    np.ascontiguousarray(mrs[sel]), tb.gtab, tb.htab, pt, tb.consts, num,
+                    default, _DV_TOP, kind, v_given, u_launch)[0]
         if progress is not None:
             progress(mrs.size)
     return out

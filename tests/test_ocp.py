@@ -454,3 +454,28 @@ def test_both_strategies_give_the_lap_on_skidpad(stages):
     assert r.stats["stages"] == stages
     assert r.stats["attempts"][0]["strategy"] == (
         "joint_from_qss" if stages == "joint" else "fixed_ratio_stage")
+
+
+def test_rev_limit_in_top_gear_caps_the_ocp_as_the_qss():
+    """The engine's rev limit in top gear is a speed cap: a path constraint of the OCP."""
+    from conftest import straight
+
+    from hybridlap import physics as ph
+
+    d = hybridlap.load_vehicle("paper").to_dict()
+    d.pop("motor")
+    d.pop("battery", None)
+    veh = hybridlap.vehicle_from_dict(d, source="test (paper without motor)")
+    fd = veh.driveline.final_drive
+    cap = ph.rev_speed_cap(fd, veh)
+    assert ph.top_speed(veh) == pytest.approx(cap, rel=1e-12)  # power to spare at the cap
+    track = straight(150.0, ds=1.0)
+    rq = qss.solve(veh, track, start="standing")
+    ro = ocp.solve(veh, track, start="standing", width=False, ds=None)
+    assert rq.success and ro.success, (rq.message, ro.message)
+    for res in (rq, ro):  # both reach the cap and hold it, never above
+        assert np.max(res.v) <= cap * (1 + 1e-6)
+        assert np.sum(res.v >= cap * (1 - 1e-4)) > 10
+    assert ro.lap_time == pytest.approx(rq.lap_time, rel=1e-3)
+    w = ph.engine_speed(ro.v, fd, veh)
+    assert np.max(w) <= veh.engine.rev_limit * (1 + 1e-6)

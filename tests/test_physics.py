@@ -87,6 +87,7 @@ def _engine_only(shift: str = "best", shift_rpm: float | None = None,
         d["gearbox"]["shift_speed_rpm"] = shift_rpm
     if blend_rpm is not None:
         d["gearbox"]["shift_blend_rpm"] = blend_rpm
+        d["gearbox"]["rev_blend_rpm"] = blend_rpm
     return hybridlap.vehicle_from_dict(d, source="test")
 
 
@@ -139,26 +140,69 @@ def test_best_gear_is_the_max_force_gear():
 
 
 def test_shift_blend_makes_the_envelope_continuous():
-    """The default blend passes the force smoothly over the band below each cut."""
+    """The default blends: centred on each shift, above the top gear's rev limit."""
     for shift in ("best", "rpm"):
         hard = _engine_only(shift, blend_rpm=HARD_CUT_RPM)
         soft = _engine_only(shift)
         band = soft.gearbox.shift_blend
         gb, r, e = soft.gearbox, soft.tyre.radius, soft.engine
         u_max = e.rev_limit * r / (gb.primary * gb.ratios[-1])
-        u = np.linspace(0.0, u_max, 200001)
+        u_zero = (e.rev_limit + gb.rev_blend) * r / (gb.primary * gb.ratios[-1])
+        u = np.linspace(0.0, u_zero, 200001)
         g_hard = ph.gear_choice(u, hard)[1]
         g_soft = ph.gear_choice(u, soft)[1]
         # the hard envelope jumps (at the shifts or the rev limits), the soft one does not:
-        # its steps on this grid (2.7e-4 m/s) stay at the N level
+        # its steps on this grid (2.8e-4 m/s) stay at the N level
         assert np.max(np.abs(np.diff(g_hard))) > 100.0
         assert np.max(np.abs(np.diff(g_soft))) < 5.0
         assert g_soft[-1] == 0.0
-        # outside the bands below each gear's shift speed the two are the same
+        # up to the top gear's rev limit (the speed cap) the soft envelope has the full
+        # rev-limit force, as a hard cut: the band that ends it lies above the cap
+        at_cap = ph.gear_choice(np.array([u_max]), soft)[1][0]
+        assert at_cap == pytest.approx(ph.gear_choice(np.array([u_max * (1 - 1e-12)]),
+                                                      hard)[1][0], rel=1e-9)
+        assert at_cap > 0.5 * g_hard.max() / gb.ratios[0] * gb.ratios[-1]
+        # outside the bands centred on each shift (the rev limit here) and above the top
+        # gear's rev limit, the two are the same
         w = u[:, None] * gb.primary * np.asarray(gb.ratios) / r
-        in_band = np.any((w > e.rev_limit - band) & (w <= e.rev_limit * (1 + 1e-9)), axis=1)
+        in_band = np.any(np.abs(w[:, :-1] - e.rev_limit) < 0.5 * band, axis=1)
+        in_band |= w[:, -1] >= e.rev_limit * (1 - 1e-12)
         np.testing.assert_allclose(g_soft[~in_band], g_hard[~in_band], rtol=1e-12)
-        assert np.all(g_soft <= g_hard * (1 + 1e-12) + 1e-9) if shift == "best" else True
+        # a band centred on the shift gives the instantaneous shift's force on average: over
+        # each shift band the soft envelope's integral is the hard one's within 2 % of the
+        # area between them (the smoothstep is antisymmetric about the band's middle)
+        du = u[1] - u[0]
+        for k in range(len(gb.ratios) - 1):
+            at = np.abs(w[:, k] - e.rev_limit) < 0.5 * band
+            if shift == "best" and not np.any(np.abs(g_soft[at] - g_hard[at]) > 1e-6):
+                continue  # the best rule left this gear before its rev limit
+            diff = (g_soft[at] - g_hard[at]) * du
+            assert abs(diff.sum()) < 0.02 * np.abs(diff).sum()
+
+
+def test_rev_limit_in_top_gear_is_a_speed_cap():
+    """The QSS top speed, the OCP's bound and the straight-line reference share it."""
+    from hybridlap import qss
+
+    veh = _engine_only("best")
+    gb, r = veh.gearbox, veh.tyre.radius
+    for fd in (2.0, 3.145):
+        v_rev = veh.engine.rev_limit * r / (gb.primary * gb.ratios[-1] * fd)
+        assert ph.rev_speed_cap(fd, veh) == pytest.approx(v_rev, rel=1e-15)
+        assert ph.speed_cap(fd, 1.0, veh) == ph.rev_speed_cap(fd, veh)
+        # enough power at the rev limit: the top speed is the cap itself (a hard cut's)
+        assert ph.top_speed(veh, fd, 1.0) == pytest.approx(v_rev, rel=1e-12)
+        assert qss.qss_top_speed(veh, fd, 1.0) == pytest.approx(v_rev, rel=1e-9)
+    # the hybrid: the lower of the motor's mechanical limit and the engine's rev limit
+    paper = _paper()
+    for fd, mr in ((3.145, 2.0), (1.95, 1.0)):
+        caps = (ph.motor_speed_cap(fd, mr, paper), ph.rev_speed_cap(fd, paper))
+        assert ph.speed_cap(fd, mr, paper) == min(caps)
+    d = paper.to_dict()
+    d.pop("engine")
+    d.pop("gearbox")
+    motor_only = hybridlap.vehicle_from_dict(d, source="test (motor only)")
+    assert ph.rev_speed_cap(2.0, motor_only) == math.inf
 
 
 @pytest.mark.parametrize("shift_rpm", [6000.0, 8000.0, 10000.0])
@@ -170,14 +214,20 @@ def test_rpm_rule_upshifts_at_shift_speed(shift_rpm):
         u_sw = w_shift * r / (gb.primary * gb.ratios[g - 1])
         gear, _ = ph.gear_choice(np.array([u_sw * (1 - 1e-6), u_sw * (1 + 1e-6)]), veh)
         assert list(gear) == [g, g + 1]
-    # with the default blend, the gear in use changes inside the band below the shift speed
+    # with the default blend (centred on the shift speed), the gear carrying most of the
+    # force still changes at the shift speed, and the next gear has a share from half a
+    # band below it
     soft = _engine_only("rpm", shift_rpm)
     band = soft.gearbox.shift_blend
     for g in range(1, len(gb.ratios)):
-        u_lo = (w_shift - band) * r / (gb.primary * gb.ratios[g - 1])
         u_sw = w_shift * r / (gb.primary * gb.ratios[g - 1])
-        gear, _ = ph.gear_choice(np.array([u_lo * (1 - 1e-9), u_sw * (1 + 1e-9)]), soft)
+        gear, _ = ph.gear_choice(np.array([u_sw * (1 - 1e-6), u_sw * (1 + 1e-6)]), soft)
         assert list(gear) == [g, g + 1]
+        u_lo = (w_shift - 0.5 * band) * r / (gb.primary * gb.ratios[g - 1])
+        f_soft = ph.gear_choice(np.array([u_lo * (1 - 1e-9), u_lo * 1.001]), soft)[1]
+        f_hard = ph.gear_choice(np.array([u_lo * (1 - 1e-9), u_lo * 1.001]), veh)[1]
+        assert f_soft[0] == pytest.approx(f_hard[0], rel=1e-9)
+        assert f_soft[1] != pytest.approx(f_hard[1], rel=1e-6)
     # engine speed never passes the shift speed below top gear; top gear runs to the rev limit
     fd = 5.0
     v = np.linspace(0.0, 14.0, 4001)

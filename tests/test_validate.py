@@ -327,7 +327,7 @@ def test_quick_run_reports_both_regimes(quick):
                  "straight 75 m from rest, paper_corner: OCP time",
                  "time to top speed, paper_corner: OCP",
                  "zero width, paper_800m (N=400), paper_corner: |OCP - QSS| / QSS",
-                 "mesh convergence, paper_corner, OCP lap change N=200 -> 400",
+                 "mesh convergence, paper_corner, OCP lap change N=200 -> 400 per metre of spacing",
                  "QSS along the OCP path, skidpad, paper_corner: |QSS - OCP| / OCP",
                  "mesh convergence, OCP lap change N=200 -> 400"):
         assert rows[what]["status"] == "pass", (what, rows.get(what))

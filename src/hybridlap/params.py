@@ -137,11 +137,16 @@ class Gearbox:
     shift_speed: float | None = param("rad/s", "up-shift engine speed for shift='rpm' "
                                       "(default: the rev limit)", None, toml="shift_speed_rpm",
                                       scale=RPM, kind="optfloat", lo=0.0, lo_open=True)
-    shift_blend: float = param("rad/s", "engine-speed band below a shift (or the rev limit) "
-                               "over which the force passes smoothly to the next gear (or "
-                               "to zero): a jump-free envelope for the optimiser",
+    shift_blend: float = param("rad/s", "engine-speed band, centred on each shift, over "
+                               "which the force passes smoothly to the next gear: a "
+                               "jump-free envelope for the optimiser",
                                250.0 * RPM, toml="shift_blend_rpm", scale=RPM, lo=0.0,
                                lo_open=True)
+    rev_blend: float = param("rad/s", "engine-speed band above the top gear's rev limit "
+                             "over which the envelope falls to zero; the rev limit itself "
+                             "is a hard speed cap, so only an optimiser's iterates see it",
+                             250.0 * RPM, toml="rev_blend_rpm", scale=RPM, lo=0.0,
+                             lo_open=True)
 
     def __post_init__(self) -> None:
         if not self.ratios:

@@ -202,7 +202,8 @@ class EngineTables:
     numpy evaluates the same spline, and ``force`` samples it finely for the QSS kernel
     (linear interpolation, within about 1e-5 relative of the spline). ``gear`` is the
     gear in use on ``force.x`` (1-based, 0 where none). ``u_max`` is the shaft speed at
-    the rev limit in top gear; ``G`` is zero from there on.
+    the rev limit in top gear (the speed cap ``u_max / fd``, :func:`rev_speed_cap`);
+    ``G`` falls to zero over ``gearbox.rev_blend`` above it and is zero from there on.
     """
 
     force: Table
@@ -253,10 +254,21 @@ def _cut(omega: np.ndarray, limit: float, band: float) -> np.ndarray:
 def gear_choice(u: np.ndarray, veh: Vehicle) -> tuple[np.ndarray, np.ndarray]:
     """Gear (1-based, 0 = none) and engine wheel force per unit fd at shaft speed ``u``.
 
-    Each gear's force is cut smoothly over ``gearbox.shift_blend`` below the rev limit.
-    ``shift="best"`` takes the largest; ``shift="rpm"`` passes from each gear to the next
-    over the band below ``shift_speed``. The envelope is therefore continuous (no jump at
-    a shift), which both solvers see alike.
+    A shift is blended over ``gearbox.shift_blend``, a band centred on the shift speed:
+    ``shift="best"`` takes the largest of the gears' forces and passes from a gear at its
+    rev limit to the best of the higher gears over the band centred on the rev limit;
+    ``shift="rpm"`` passes from each gear to the next over the band centred on
+    ``shift_speed``. The envelope is continuous (no jump at a shift), which both solvers
+    see alike, and the smoothstep being antisymmetric about the band's middle, it gives on
+    average an instantaneous shift's force (a band below the shift loses up to a fifth of
+    the force there; docs/tum_crosscheck.md). Inside a band's upper half the engine may
+    run up to ``shift_blend / 2`` past its rev limit, at its rev-limit torque.
+
+    The top gear's rev limit is a hard speed cap (:func:`rev_speed_cap`, in both solvers),
+    so the envelope keeps the rev-limit torque up to it, like an instantaneous cut, and
+    falls to zero over ``gearbox.rev_blend`` *above* it, where only an optimiser's
+    iterates go. The gear reported is the one carrying most of the force within the rev
+    limit: it changes at the shift speed.
 
     Parameters
     ----------
@@ -278,16 +290,23 @@ def gear_choice(u: np.ndarray, veh: Vehicle) -> tuple[np.ndarray, np.ndarray]:
     u = np.asarray(u, dtype=float)
     ratios = np.asarray(gb.ratios)
     omega = u[..., None] * gb.primary * ratios / r  # crank speed per gear
-    force = engine_torque(omega, veh) * gb.primary * ratios * eta / r
+    # past the rev limit at the rev-limit torque: the cuts end each gear's force
+    force = engine_torque(np.minimum(omega, e.rev_limit), veh) * gb.primary * ratios * eta / r
     band = gb.shift_blend
-    rev_cut = _cut(omega, e.rev_limit, band)
+    rev_cut = _cut(omega, e.rev_limit + 0.5 * band, band)  # centred on the rev limit
+    rev_cut[..., -1] = _cut(omega[..., -1], e.rev_limit + gb.rev_blend, gb.rev_blend)
+    within = omega <= e.rev_limit * (1 + 1e-12)
+    within[..., -1] = True  # past the cap only in the top gear
     if gb.shift == "best":
-        f = force * rev_cut
-        idx = np.argmax(f, axis=-1)
-        g = np.take_along_axis(f, idx[..., None], axis=-1)[..., 0]
+        # top gear down: below its band a gear competes with the higher gears' envelope
+        # (the best of them); across its band it passes to that envelope
+        g = force[..., -1] * rev_cut[..., -1]
+        for k in range(len(ratios) - 2, -1, -1):
+            g = rev_cut[..., k] * np.maximum(force[..., k], g) + (1.0 - rev_cut[..., k]) * g
+        idx = np.argmax(np.where(within, force * rev_cut, -1.0), axis=-1)
     else:
         shift = e.rev_limit if gb.shift_speed is None else min(gb.shift_speed, e.rev_limit)
-        w = _cut(omega, shift, band)  # weight kept by each gear before passing on
+        w = _cut(omega, shift + 0.5 * band, band)  # weight kept by each gear before passing on
         w[..., -1] = rev_cut[..., -1]
         g = force[..., -1] * w[..., -1]
         shares = [np.ones_like(g)]  # share of each gear in the blend, top gear first
@@ -307,31 +326,37 @@ def engine_tables(veh: Vehicle, du: float = 0.005) -> EngineTables:
     veh : Vehicle
         The car (needs an engine).
     du : float
-        Table spacing in shaft speed (m/s); a gear change is smeared over one step.
+        Largest table spacing in shaft speed (m/s); finer where a blend needs it (100
+        points across the narrowest band).
     """
     from scipy.interpolate import make_interp_spline
 
     e, gb, r = veh.engine, veh.gearbox, veh.tyre.radius
     assert e is not None and gb is not None
     u_max = e.rev_limit * r / (gb.primary * gb.ratios[-1])
+    u_zero = (e.rev_limit + gb.rev_blend) * r / (gb.primary * gb.ratios[-1])
     u_launch = e.idle_speed * r / (gb.primary * gb.ratios[0])
-    # spline through the exact envelope every du_s, continued with zeros to u_end
-    du_s = 0.05
-    n_s = int(math.ceil(u_max / du_s))
-    u_s = np.linspace(0.0, u_max, n_s + 1)
+    # spline through the exact envelope every du_s (a tenth of the narrowest band in u, so
+    # that the spline does not ring; at least 1 mm/s), continued with zeros to u_end
+    band_u = min(gb.shift_blend * r / (gb.primary * gb.ratios[0]),
+                 gb.rev_blend * r / (gb.primary * gb.ratios[-1]))
+    du_s = min(0.05, max(1e-3, 0.1 * band_u))
+    du = min(du, max(2.5e-4, 0.01 * band_u))  # the QSS table: 100 points per band
+    n_s = int(math.ceil(u_zero / du_s))
+    u_s = np.linspace(0.0, u_zero, n_s + 1)
     g_s = gear_choice(u_s, veh)[1]
-    g_s[-1] = 0.0  # the smooth rev-limit cut ends at zero
+    g_s[-1] = 0.0  # the smooth cut above the rev limit ends at zero
     step = u_s[1] - u_s[0]
-    tail = u_max + step * np.arange(1, 41)
+    tail = u_zero + step * np.arange(1, 41)
     spline = make_interp_spline(np.concatenate([u_s, tail]),
                                 np.concatenate([g_s, np.zeros(tail.size)]), k=3)
     u_end = float(tail[-1])
-    n = int(math.ceil(u_max / du))
-    u = np.linspace(0.0, u_max, n + 1)  # uniform: the QSS kernel indexes it directly
+    n = int(math.ceil(u_zero / du))
+    u = np.linspace(0.0, u_zero, n + 1)  # uniform: the QSS kernel indexes it directly
     gear = gear_choice(u, veh)[0]
     force = np.maximum(spline(u), 0.0)
     force[-1] = 0.0
-    ux = np.concatenate([u, [100.0 * u_max]])
+    ux = np.concatenate([u, [100.0 * u_zero]])
     fx = np.concatenate([force, [0.0]])
     return EngineTables(Table(f"engine_G_{id(veh)}", ux, fx), gear, u_max, u_launch, spline,
                         u_end)
@@ -444,18 +469,41 @@ def drive_force_max(v: Any, fd: Any, mr: Any, veh: Vehicle, xp: Any = NP) -> Any
     return engine_force_max(v, fd, veh, xp) + motor_force_max(v, fd, mr, veh, xp)
 
 
-def speed_cap(fd: float, mr: float, veh: Vehicle) -> float:
-    """Hard speed cap (m/s) from the motor's mechanical limit (``inf`` if none)."""
+def motor_speed_cap(fd: float, mr: float, veh: Vehicle) -> float:
+    """Speed (m/s) at the motor's mechanical limit (``inf`` if none)."""
     if veh.motor is None or veh.motor.max_speed is None:
         return math.inf
     return veh.motor.max_speed * veh.tyre.radius / (mr * fd)
+
+
+def rev_speed_cap(fd: Any, veh: Vehicle) -> Any:
+    """Speed (m/s) at the engine's rev limit in top gear (``inf`` without an engine).
+
+    The engine is geared to the wheels, so this is a hard cap for the whole car, as a
+    hard rev cut (TUM laptime-simulation's, docs/tum_crosscheck.md) but written as a
+    bound on the speed: the QSS holds it and the OCP has it as a path constraint, while
+    the force envelope stays smooth (:func:`gear_choice`). ``fd`` may be a CasADi symbol.
+    """
+    e, gb = veh.engine, veh.gearbox
+    if e is None or gb is None:
+        return math.inf
+    return e.rev_limit * veh.tyre.radius / (gb.primary * gb.ratios[-1] * fd)
+
+
+def speed_cap(fd: float, mr: float, veh: Vehicle) -> float:
+    """Hard speed cap (m/s): the motor's mechanical limit or the engine's rev limit.
+
+    The lower of :func:`motor_speed_cap` and :func:`rev_speed_cap` (``inf`` if neither).
+    """
+    return min(motor_speed_cap(fd, mr, veh), float(rev_speed_cap(fd, veh)))
 
 
 def top_speed(veh: Vehicle, fd: float | None = None, mr: float | None = None) -> float:
     """Straight-line top speed (m/s) for the given gearing.
 
     The lowest speed at which full-load drive no longer exceeds drag and rolling
-    resistance, capped by the motor's mechanical limit. 0 if the car cannot move.
+    resistance, capped by :func:`speed_cap` (the motor's mechanical limit, the engine's
+    rev limit in top gear). 0 if the car cannot move.
     """
     fd = veh.driveline.final_drive if fd is None else fd
     mr = veh.driveline.motor_ratio if mr is None else mr

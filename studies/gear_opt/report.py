@@ -380,7 +380,7 @@ def report_md(study: Study, f: dict[str, Any]) -> str:
     eo_r = f["single_opt"].get("engine_only", {}).get(racing)
     if eo_r is not None and eo_r.success and veh.motor is not None and cr.optimum.success \
             and "motor_ratio=min" in cr.optimum.at_bound:
-        cap = ph.speed_cap(eo_r.final_drive, float(mrs[0]), veh)
+        cap = ph.motor_speed_cap(eo_r.final_drive, float(mrs[0]), veh)
         w(f"Why the hybrid's optimum sits on the edge of the paper's ranges ({racing} lap): "
           f"the engine alone is best at FD {eo_r.final_drive:.3g}, but there the smallest "
           f"motor reduction of the range, MR {_f(mrs[0])}, caps the car at {cap:.1f} m/s "

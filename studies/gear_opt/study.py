@@ -630,7 +630,7 @@ def gearing_limits(veh: Vehicle, fd: float, mr: float) -> dict[str, float]:
         v_rev6 = veh.engine.rev_limit * r / (veh.gearbox.primary * veh.gearbox.ratios[-1] * fd)
     if veh.motor is not None:
         v_mzero = veh.motor.speed_zero_torque * r / (mr * fd)
-    v_cap = ph.speed_cap(fd, mr, veh)
+    v_cap = ph.motor_speed_cap(fd, mr, veh)
     v_top = qss.qss_top_speed(veh, fd, mr)
     v = np.linspace(1e-3, max(v_top, 1e-3), 2001)
     over = ph.drive_force_max(v, fd, mr, veh) >= veh.tyre.mu_x * ph.normal_load(v, veh)

@@ -46,6 +46,7 @@ else:
         TOL_LOGGED_CORR,
         TOL_LOGGED_RMS,
         TOL_MESH,
+        TOL_MESH_PER_M,
         TOL_PATH,
         TOL_PLAUS,
         TOL_REF_T,

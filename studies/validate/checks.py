@@ -61,6 +61,10 @@ TOL_TOP_PER_M = 2e-2
 TOL_GAP = 1e-3
 #: mesh convergence: lap-time change between the two finest meshes
 TOL_MESH = 1e-3
+#: the same in the corner-limited regime, per metre of the finer mesh's spacing: there the
+#: lap converges at first order (a corner's entry moves by up to a step with the mesh:
+#: 0.3 % at the bundled 0.5 m, docs/validation.md), which the speed cap hides
+TOL_MESH_PER_M = 1e-2
 #: the racing line cannot be slower than the centreline (which it contains), up to
 #: Ipopt's tolerance
 TOL_GAIN = 1e-6
@@ -463,11 +467,24 @@ def check_qss_ocp(ctx: Context) -> list[Check]:
                               float(rq.stats.get("top_speed_share", math.nan))))
         who = "" if car == "paper" else f", {car}"
         if len(mesh_rows) >= 2:
-            (n1, _, q1, o1, *_), (n2, _, q2, o2, g2, *_) = mesh_rows[-2], mesh_rows[-1]
-            rows.append(check_le(cat, f"mesh convergence{who}, QSS lap change N={n1} -> {n2}",
-                                 rel(q1, q2), TOL_MESH, "-", f"{q1:.4f} s -> {q2:.4f} s"))
-            rows.append(check_le(cat, f"mesh convergence{who}, OCP lap change N={n1} -> {n2}",
-                                 rel(o1, o2), TOL_MESH, "-", f"{o1:.4f} s -> {o2:.4f} s"))
+            (n1, _, q1, o1, *_), (n2, ds2, q2, o2, g2, *_) = mesh_rows[-2], mesh_rows[-1]
+            # first order in the corner-limited regime: the change per metre of spacing
+            per_m = car != "paper"
+            tol, scale = (TOL_MESH_PER_M, ds2) if per_m else (TOL_MESH, 1.0)
+            unit = "1/m" if per_m else "-"
+            what = " per metre of spacing" if per_m else ""
+            for solver, a, b in (("QSS", q1, q2), ("OCP", o1, o2)):
+                rows.append(check_le(cat, f"mesh convergence{who}, {solver} lap change "
+                                     f"N={n1} -> {n2}{what}", rel(a, b) / scale, tol, unit,
+                                     f"{a:.4f} s -> {b:.4f} s ({rel(a, b):.2e}; finer "
+                                     f"spacing {ds2:.3f} m)"))
+            if len(mesh_rows) >= 3:
+                qa, qb, qc = (r[2] for r in mesh_rows[-3:])
+                order = (math.log(abs(qa - qb) / abs(qb - qc)) / math.log(2.0)
+                         if qa != qb and qb != qc else math.nan)
+                rows.append(info(cat, f"mesh convergence{who}: QSS observed order", order,
+                                 "info: from the three finest meshes (each twice the last)",
+                                 "-", f"laps {qa:.4f}, {qb:.4f}, {qc:.4f} s"))
             rows.append(check_le(cat, f"mesh convergence{who}, |OCP - QSS| / QSS at N={n2}",
                                  abs(g2), TOL_GAP, "-", f"QSS {q2:.4f} s, OCP {o2:.4f} s"))
     mesh_rows = mesh_by_car["paper"]
