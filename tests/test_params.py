@@ -317,7 +317,9 @@ def test_engine_table_size_is_bounded():
         paper.with_({"gearbox.primary": 0.99 * edge})
     tab = physics.engine_tables(paper.with_({"gearbox.primary": 1.01 * edge}))
     assert 0.9 * params.MAX_ENGINE_SHAFT_SPEED < tab.u_max <= params.MAX_ENGINE_SHAFT_SPEED
-    assert len(tab.gear) <= params.MAX_ENGINE_SHAFT_SPEED / 0.005 + 2
+    # the table runs on over the band above the top gear's rev limit (past the speed cap)
+    assert len(tab.gear) <= (1 + gb.rev_blend / e.rev_limit) * params.MAX_ENGINE_SHAFT_SPEED \
+        / 0.005 + 2
 
 
 def _fifo(p: Path) -> None:

@@ -78,10 +78,11 @@ HARD_CUT_RPM = 1e-6
 
 
 def _engine_only(shift: str = "best", shift_rpm: float | None = None,
-                 blend_rpm: float | None = None) -> hybridlap.Vehicle:
+                 blend_rpm: float | None = None, band: str = "below") -> hybridlap.Vehicle:
     d = hybridlap.load_vehicle("paper").to_dict()
     d.pop("motor")
     d["gearbox"]["shift"] = shift
+    d["gearbox"]["shift_band"] = band
     d["gearbox"].pop("shift_speed_rpm", None)
     if shift_rpm is not None:
         d["gearbox"]["shift_speed_rpm"] = shift_rpm
@@ -139,11 +140,12 @@ def test_best_gear_is_the_max_force_gear():
                                atol=0.01 * exact.max())
 
 
-def test_shift_blend_makes_the_envelope_continuous():
-    """The default blends: centred on each shift, above the top gear's rev limit."""
+@pytest.mark.parametrize("where", ["below", "centred"])
+def test_shift_blend_makes_the_envelope_continuous(where):
+    """The blends: below or centred on each shift, above the top gear's rev limit."""
     for shift in ("best", "rpm"):
         hard = _engine_only(shift, blend_rpm=HARD_CUT_RPM)
-        soft = _engine_only(shift)
+        soft = _engine_only(shift, band=where)
         band = soft.gearbox.shift_blend
         gb, r, e = soft.gearbox, soft.tyre.radius, soft.engine
         u_max = e.rev_limit * r / (gb.primary * gb.ratios[-1])
@@ -162,12 +164,18 @@ def test_shift_blend_makes_the_envelope_continuous():
         assert at_cap == pytest.approx(ph.gear_choice(np.array([u_max * (1 - 1e-12)]),
                                                       hard)[1][0], rel=1e-9)
         assert at_cap > 0.5 * g_hard.max() / gb.ratios[0] * gb.ratios[-1]
-        # outside the bands centred on each shift (the rev limit here) and above the top
-        # gear's rev limit, the two are the same
+        # outside the bands at each shift (the rev limit here) and above the top gear's rev
+        # limit, the two are the same
         w = u[:, None] * gb.primary * np.asarray(gb.ratios) / r
-        in_band = np.any(np.abs(w[:, :-1] - e.rev_limit) < 0.5 * band, axis=1)
+        mid = e.rev_limit - (0.5 * band if where == "below" else 0.0)
+        in_band = np.any(np.abs(w[:, :-1] - mid) < 0.5 * band, axis=1)
         in_band |= w[:, -1] >= e.rev_limit * (1 - 1e-12)
         np.testing.assert_allclose(g_soft[~in_band], g_hard[~in_band], rtol=1e-12)
+        if where == "below":  # the band below only takes force away
+            cap = w[:, -1] <= e.rev_limit  # up to the top gear's rev limit (the speed cap)
+            if shift == "best":
+                assert np.all(g_soft[cap] <= g_hard[cap] * (1 + 1e-12) + 1e-9)
+            continue
         # a band centred on the shift gives the instantaneous shift's force on average: over
         # each shift band the soft envelope's integral is the hard one's within 2 % of the
         # area between them (the smoothstep is antisymmetric about the band's middle)
@@ -214,11 +222,17 @@ def test_rpm_rule_upshifts_at_shift_speed(shift_rpm):
         u_sw = w_shift * r / (gb.primary * gb.ratios[g - 1])
         gear, _ = ph.gear_choice(np.array([u_sw * (1 - 1e-6), u_sw * (1 + 1e-6)]), veh)
         assert list(gear) == [g, g + 1]
-    # with the default blend (centred on the shift speed), the gear carrying most of the
-    # force still changes at the shift speed, and the next gear has a share from half a
-    # band below it
+    # with the default blend (below the shift speed), the gear in use changes inside it
     soft = _engine_only("rpm", shift_rpm)
     band = soft.gearbox.shift_blend
+    for g in range(1, len(gb.ratios)):
+        u_lo = (w_shift - band) * r / (gb.primary * gb.ratios[g - 1])
+        u_sw = w_shift * r / (gb.primary * gb.ratios[g - 1])
+        gear, _ = ph.gear_choice(np.array([u_lo * (1 - 1e-9), u_sw * (1 + 1e-9)]), soft)
+        assert list(gear) == [g, g + 1]
+    # centred on the shift speed, the gear carrying most of the force changes at the shift
+    # speed, and the next gear has a share from half a band below it
+    soft = _engine_only("rpm", shift_rpm, band="centred")
     for g in range(1, len(gb.ratios)):
         u_sw = w_shift * r / (gb.primary * gb.ratios[g - 1])
         gear, _ = ph.gear_choice(np.array([u_sw * (1 - 1e-6), u_sw * (1 + 1e-6)]), soft)

@@ -137,11 +137,14 @@ class Gearbox:
     shift_speed: float | None = param("rad/s", "up-shift engine speed for shift='rpm' "
                                       "(default: the rev limit)", None, toml="shift_speed_rpm",
                                       scale=RPM, kind="optfloat", lo=0.0, lo_open=True)
-    shift_blend: float = param("rad/s", "engine-speed band, centred on each shift, over "
-                               "which the force passes smoothly to the next gear: a "
+    shift_blend: float = param("rad/s", "engine-speed band at each shift (see shift_band) "
+                               "over which the force passes smoothly to the next gear: a "
                                "jump-free envelope for the optimiser",
                                250.0 * RPM, toml="shift_blend_rpm", scale=RPM, lo=0.0,
                                lo_open=True)
+    shift_band: str = param("-", "where each shift's blend lies: 'below' the shift speed "
+                            "(the next gear takes over before it) or 'centred' on it (an "
+                            "instantaneous shift's force on average)", "below", kind="str")
     rev_blend: float = param("rad/s", "engine-speed band above the top gear's rev limit "
                              "over which the envelope falls to zero; the rev limit itself "
                              "is a hard speed cap, so only an optimiser's iterates see it",
@@ -157,6 +160,9 @@ class Gearbox:
             raise ValueError("ratios: gear ratios must be strictly decreasing (1st gear first)")
         if self.shift not in ("best", "rpm"):
             raise ValueError(f"shift: expected 'best' or 'rpm', got {self.shift!r}")
+        if self.shift_band not in ("below", "centred"):
+            raise ValueError(f"shift_band: expected 'below' or 'centred', got "
+                             f"{self.shift_band!r}")
 
 
 @dataclass(frozen=True, slots=True)

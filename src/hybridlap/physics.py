@@ -254,15 +254,16 @@ def _cut(omega: np.ndarray, limit: float, band: float) -> np.ndarray:
 def gear_choice(u: np.ndarray, veh: Vehicle) -> tuple[np.ndarray, np.ndarray]:
     """Gear (1-based, 0 = none) and engine wheel force per unit fd at shaft speed ``u``.
 
-    A shift is blended over ``gearbox.shift_blend``, a band centred on the shift speed:
-    ``shift="best"`` takes the largest of the gears' forces and passes from a gear at its
-    rev limit to the best of the higher gears over the band centred on the rev limit;
-    ``shift="rpm"`` passes from each gear to the next over the band centred on
+    A shift is blended over ``gearbox.shift_blend``, a band below the shift speed
+    (``gearbox.shift_band = "below"``, the default) or centred on it (``"centred"``):
+    ``shift="best"`` takes the largest of the gears' forces, each cut over the band at its
+    rev limit (centred: passing from a gear at its rev limit to the best of the higher
+    gears); ``shift="rpm"`` passes from each gear to the next over the band at
     ``shift_speed``. The envelope is continuous (no jump at a shift), which both solvers
-    see alike, and the smoothstep being antisymmetric about the band's middle, it gives on
-    average an instantaneous shift's force (a band below the shift loses up to a fifth of
-    the force there; docs/tum_crosscheck.md). Inside a band's upper half the engine may
-    run up to ``shift_blend / 2`` past its rev limit, at its rev-limit torque.
+    see alike. A band below a shift loses up to a fifth of the force there; a centred one,
+    the smoothstep being antisymmetric about the band's middle, gives an instantaneous
+    shift's force on average, the engine running up to ``shift_blend / 2`` past its rev
+    limit at its rev-limit torque, but costs Ipopt iterations (docs/tum_crosscheck.md).
 
     The top gear's rev limit is a hard speed cap (:func:`rev_speed_cap`, in both solvers),
     so the envelope keeps the rev-limit torque up to it, like an instantaneous cut, and
@@ -293,20 +294,26 @@ def gear_choice(u: np.ndarray, veh: Vehicle) -> tuple[np.ndarray, np.ndarray]:
     # past the rev limit at the rev-limit torque: the cuts end each gear's force
     force = engine_torque(np.minimum(omega, e.rev_limit), veh) * gb.primary * ratios * eta / r
     band = gb.shift_blend
-    rev_cut = _cut(omega, e.rev_limit + 0.5 * band, band)  # centred on the rev limit
+    centred = gb.shift_band == "centred"
+    off = 0.5 * band if centred else 0.0  # the band ends this far past the shift speed
+    rev_cut = _cut(omega, e.rev_limit + off, band)
     rev_cut[..., -1] = _cut(omega[..., -1], e.rev_limit + gb.rev_blend, gb.rev_blend)
-    within = omega <= e.rev_limit * (1 + 1e-12)
-    within[..., -1] = True  # past the cap only in the top gear
-    if gb.shift == "best":
+    if gb.shift == "best" and centred:
+        within = omega <= e.rev_limit * (1 + 1e-12)
+        within[..., -1] = True  # past the cap only in the top gear
         # top gear down: below its band a gear competes with the higher gears' envelope
         # (the best of them); across its band it passes to that envelope
         g = force[..., -1] * rev_cut[..., -1]
         for k in range(len(ratios) - 2, -1, -1):
             g = rev_cut[..., k] * np.maximum(force[..., k], g) + (1.0 - rev_cut[..., k]) * g
         idx = np.argmax(np.where(within, force * rev_cut, -1.0), axis=-1)
+    elif gb.shift == "best":
+        f = force * rev_cut
+        idx = np.argmax(f, axis=-1)
+        g = np.take_along_axis(f, idx[..., None], axis=-1)[..., 0]
     else:
         shift = e.rev_limit if gb.shift_speed is None else min(gb.shift_speed, e.rev_limit)
-        w = _cut(omega, shift + 0.5 * band, band)  # weight kept by each gear before passing on
+        w = _cut(omega, shift + off, band)  # weight kept by each gear before passing on
         w[..., -1] = rev_cut[..., -1]
         g = force[..., -1] * w[..., -1]
         shares = [np.ones_like(g)]  # share of each gear in the blend, top gear first
@@ -326,8 +333,7 @@ def engine_tables(veh: Vehicle, du: float = 0.005) -> EngineTables:
     veh : Vehicle
         The car (needs an engine).
     du : float
-        Largest table spacing in shaft speed (m/s); finer where a blend needs it (100
-        points across the narrowest band).
+        Table spacing in shaft speed (m/s); a gear change is smeared over one step.
     """
     from scipy.interpolate import make_interp_spline
 
@@ -336,12 +342,8 @@ def engine_tables(veh: Vehicle, du: float = 0.005) -> EngineTables:
     u_max = e.rev_limit * r / (gb.primary * gb.ratios[-1])
     u_zero = (e.rev_limit + gb.rev_blend) * r / (gb.primary * gb.ratios[-1])
     u_launch = e.idle_speed * r / (gb.primary * gb.ratios[0])
-    # spline through the exact envelope every du_s (a tenth of the narrowest band in u, so
-    # that the spline does not ring; at least 1 mm/s), continued with zeros to u_end
-    band_u = min(gb.shift_blend * r / (gb.primary * gb.ratios[0]),
-                 gb.rev_blend * r / (gb.primary * gb.ratios[-1]))
-    du_s = min(0.05, max(1e-3, 0.1 * band_u))
-    du = min(du, max(2.5e-4, 0.01 * band_u))  # the QSS table: 100 points per band
+    # spline through the exact envelope every du_s, continued with zeros to u_end
+    du_s = 0.05
     n_s = int(math.ceil(u_zero / du_s))
     u_s = np.linspace(0.0, u_zero, n_s + 1)
     g_s = gear_choice(u_s, veh)[1]
