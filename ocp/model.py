@@ -33,7 +33,7 @@ CONTROL_NAMES = ("e", "fm", "fb", "c")
 #: of each axle (one row for the point mass, where the two coincide), the motor's drive
 #: and regeneration limits as one row per smooth piece of its envelope, its speed limit
 PATH_NAMES = ("ellipse_front", "ellipse_rear", "motor_drive...", "motor_regen...",
-              "motor_speed", "engine_speed")
+              "motor_speed", "engine_speed (gearbox.rev_cut = 'cap' only)")
 
 
 @dataclass(frozen=True, eq=False)
@@ -107,9 +107,9 @@ def build_model(veh: Vehicle) -> LapModel:
         g_drive = fm / mg
         g_regen = -fm / mg
         g_speed = 0 * v
-    # the engine's rev limit in top gear: a speed cap (physics.rev_speed_cap)
-    g_rev = v / ph.rev_speed_cap(fd, veh) - 1 if veh.engine is not None else 0 * v
-    g = ca.vertcat(g_ell, g_drive, g_regen, g_speed, g_rev)
+    g = ca.vertcat(g_ell, g_drive, g_regen, g_speed)
+    if ph.has_rev_cap(veh):  # the engine's rev limit in top gear as a speed cap
+        g = ca.vertcat(g, v / ph.rev_speed_cap(fd, veh) - 1)
     ode = ca.Function("lap_ode", [x, u, p, kappa], [dx, dphi, sdot, g, fe],
                       ["x", "u", "p", "kappa"], ["dx", "dphi", "sdot", "g", "fe"])
     outputs = ca.Function("lap_out", [x, u, p, kappa], [fe, fx, fy, ellipse, ax],

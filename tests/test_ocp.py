@@ -462,7 +462,7 @@ def test_rev_limit_in_top_gear_caps_the_ocp_as_the_qss():
 
     from hybridlap import physics as ph
 
-    d = hybridlap.load_vehicle("paper").to_dict()
+    d = hybridlap.load_vehicle("paper", {"gearbox.rev_cut": "cap"}).to_dict()
     d.pop("motor")
     d.pop("battery", None)
     veh = hybridlap.vehicle_from_dict(d, source="test (paper without motor)")

@@ -78,11 +78,13 @@ HARD_CUT_RPM = 1e-6
 
 
 def _engine_only(shift: str = "best", shift_rpm: float | None = None,
-                 blend_rpm: float | None = None, band: str = "below") -> hybridlap.Vehicle:
+                 blend_rpm: float | None = None, band: str = "below",
+                 rev_cut: str = "blend") -> hybridlap.Vehicle:
     d = hybridlap.load_vehicle("paper").to_dict()
     d.pop("motor")
     d["gearbox"]["shift"] = shift
     d["gearbox"]["shift_band"] = band
+    d["gearbox"]["rev_cut"] = rev_cut
     d["gearbox"].pop("shift_speed_rpm", None)
     if shift_rpm is not None:
         d["gearbox"]["shift_speed_rpm"] = shift_rpm
@@ -142,10 +144,10 @@ def test_best_gear_is_the_max_force_gear():
 
 @pytest.mark.parametrize("where", ["below", "centred"])
 def test_shift_blend_makes_the_envelope_continuous(where):
-    """The blends: below or centred on each shift, above the top gear's rev limit."""
+    """The blends: below or centred on each shift, above the top gear's rev limit (cap)."""
     for shift in ("best", "rpm"):
-        hard = _engine_only(shift, blend_rpm=HARD_CUT_RPM)
-        soft = _engine_only(shift, band=where)
+        hard = _engine_only(shift, blend_rpm=HARD_CUT_RPM, rev_cut="cap")
+        soft = _engine_only(shift, band=where, rev_cut="cap")
         band = soft.gearbox.shift_blend
         gb, r, e = soft.gearbox, soft.tyre.radius, soft.engine
         u_max = e.rev_limit * r / (gb.primary * gb.ratios[-1])
@@ -188,11 +190,26 @@ def test_shift_blend_makes_the_envelope_continuous(where):
             assert abs(diff.sum()) < 0.02 * np.abs(diff).sum()
 
 
+def test_default_rev_cut_is_a_blend_below_the_rev_limit():
+    """rev_cut = "blend" (default): the top gear's force ends at its rev limit, no cap."""
+    veh = _engine_only("rpm")
+    gb, r, e = veh.gearbox, veh.tyre.radius, veh.engine
+    assert gb.rev_cut == "blend" and gb.shift_band == "below" and not ph.has_rev_cap(veh)
+    assert ph.rev_speed_cap(2.0, veh) == math.inf
+    u_max = e.rev_limit * r / (gb.primary * gb.ratios[-1])
+    w_lo = e.rev_limit - gb.shift_blend
+    g = ph.gear_choice(np.array([w_lo / e.rev_limit * u_max * (1 - 1e-9), 0.5 * (
+        1 + w_lo / e.rev_limit) * u_max, u_max]), veh)[1]
+    assert g[0] > 2.0 * g[1] > 0.0 and g[2] == 0.0  # full, half-way down, zero at the limit
+    v_rev = u_max / 2.0
+    assert (1 - gb.shift_blend / e.rev_limit) * v_rev < ph.top_speed(veh, 2.0, 1.0) < v_rev
+
+
 def test_rev_limit_in_top_gear_is_a_speed_cap():
-    """The QSS top speed, the OCP's bound and the straight-line reference share it."""
+    """rev_cut = "cap": the QSS top speed, the OCP's bound and the ODE reference share it."""
     from hybridlap import qss
 
-    veh = _engine_only("best")
+    veh = _engine_only("best", rev_cut="cap")
     gb, r = veh.gearbox, veh.tyre.radius
     for fd in (2.0, 3.145):
         v_rev = veh.engine.rev_limit * r / (gb.primary * gb.ratios[-1] * fd)
@@ -202,7 +219,7 @@ def test_rev_limit_in_top_gear_is_a_speed_cap():
         assert ph.top_speed(veh, fd, 1.0) == pytest.approx(v_rev, rel=1e-12)
         assert qss.qss_top_speed(veh, fd, 1.0) == pytest.approx(v_rev, rel=1e-9)
     # the hybrid: the lower of the motor's mechanical limit and the engine's rev limit
-    paper = _paper()
+    paper = _paper(**{"gearbox.rev_cut": "cap"})
     for fd, mr in ((3.145, 2.0), (1.95, 1.0)):
         caps = (ph.motor_speed_cap(fd, mr, paper), ph.rev_speed_cap(fd, paper))
         assert ph.speed_cap(fd, mr, paper) == min(caps)

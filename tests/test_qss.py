@@ -586,3 +586,19 @@ def test_kernel_grid_equals_plain_python():
             0.02, 0, 0.0, 0.0)
     np.testing.assert_allclose(kernel.lap_grid(*args), kernel.plain_python().lap_grid(*args),
                                rtol=1e-12)
+
+
+def test_sweep_equals_solve_with_the_rev_cap(oval_track):
+    """rev_cut = "cap": the grid kernel caps at the lower of the motor's and the engine's."""
+    veh = hybridlap.load_vehicle("paper", {"gearbox.rev_cut": "cap"})
+    track = oval_track(straight=150.0, ds=1.0)
+    fds, mrs = np.array([1.5, 2.0, 3.145]), np.array([0.8, 1.0, 2.0])
+    grid = qss.sweep(veh, track, fds, mrs)
+    binds = set()
+    for i, fd in enumerate(fds):
+        for j, mr in enumerate(mrs):
+            res = qss.solve(veh.with_({"driveline.final_drive": fd,
+                                       "driveline.motor_ratio": mr}), track)
+            assert grid[i, j] == pytest.approx(res.lap_time, rel=1e-12)
+            binds.add(ph.rev_speed_cap(fd, veh) < ph.motor_speed_cap(fd, mr, veh))
+    assert binds == {True, False}  # both caps bind somewhere on the grid

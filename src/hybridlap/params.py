@@ -145,9 +145,13 @@ class Gearbox:
     shift_band: str = param("-", "where each shift's blend lies: 'below' the shift speed "
                             "(the next gear takes over before it) or 'centred' on it (an "
                             "instantaneous shift's force on average)", "below", kind="str")
-    rev_blend: float = param("rad/s", "engine-speed band above the top gear's rev limit "
-                             "over which the envelope falls to zero; the rev limit itself "
-                             "is a hard speed cap, so only an optimiser's iterates see it",
+    rev_cut: str = param("-", "the top gear's rev limit: 'blend' (the force falls to zero "
+                         "over shift_blend below it) or 'cap' (a hard speed cap in both "
+                         "solvers, as a hard rev cut; costs the OCP iterations)", "blend",
+                         kind="str")
+    rev_blend: float = param("rad/s", "with rev_cut = 'cap': engine-speed band above the top "
+                             "gear's rev limit over which the envelope falls to zero (past "
+                             "the cap: only an optimiser's iterates see it)",
                              250.0 * RPM, toml="rev_blend_rpm", scale=RPM, lo=0.0,
                              lo_open=True)
 
@@ -160,6 +164,8 @@ class Gearbox:
             raise ValueError("ratios: gear ratios must be strictly decreasing (1st gear first)")
         if self.shift not in ("best", "rpm"):
             raise ValueError(f"shift: expected 'best' or 'rpm', got {self.shift!r}")
+        if self.rev_cut not in ("blend", "cap"):
+            raise ValueError(f"rev_cut: expected 'blend' or 'cap', got {self.rev_cut!r}")
         if self.shift_band not in ("below", "centred"):
             raise ValueError(f"shift_band: expected 'below' or 'centred', got "
                              f"{self.shift_band!r}")

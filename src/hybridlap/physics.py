@@ -202,8 +202,9 @@ class EngineTables:
     numpy evaluates the same spline, and ``force`` samples it finely for the QSS kernel
     (linear interpolation, within about 1e-5 relative of the spline). ``gear`` is the
     gear in use on ``force.x`` (1-based, 0 where none). ``u_max`` is the shaft speed at
-    the rev limit in top gear (the speed cap ``u_max / fd``, :func:`rev_speed_cap`);
-    ``G`` falls to zero over ``gearbox.rev_blend`` above it and is zero from there on.
+    the rev limit in top gear; ``G`` is zero from there on, or, with ``gearbox.rev_cut =
+    "cap"`` (the speed cap ``u_max / fd``, :func:`rev_speed_cap`), falls to zero over
+    ``gearbox.rev_blend`` above it.
     """
 
     force: Table
@@ -265,11 +266,12 @@ def gear_choice(u: np.ndarray, veh: Vehicle) -> tuple[np.ndarray, np.ndarray]:
     shift's force on average, the engine running up to ``shift_blend / 2`` past its rev
     limit at its rev-limit torque, but costs Ipopt iterations (docs/tum_crosscheck.md).
 
-    The top gear's rev limit is a hard speed cap (:func:`rev_speed_cap`, in both solvers),
-    so the envelope keeps the rev-limit torque up to it, like an instantaneous cut, and
-    falls to zero over ``gearbox.rev_blend`` *above* it, where only an optimiser's
-    iterates go. The gear reported is the one carrying most of the force within the rev
-    limit: it changes at the shift speed.
+    The top gear's force falls to zero over ``gearbox.shift_blend`` below its rev limit
+    (``gearbox.rev_cut = "blend"``, the default), or, with ``rev_cut = "cap"``, the rev
+    limit is a hard speed cap (:func:`rev_speed_cap`, in both solvers): the envelope keeps
+    the rev-limit torque up to it, like an instantaneous cut, and falls to zero over
+    ``gearbox.rev_blend`` *above* it, where only an optimiser's iterates go. The gear
+    reported is the one carrying most of the force within the rev limit.
 
     Parameters
     ----------
@@ -297,7 +299,10 @@ def gear_choice(u: np.ndarray, veh: Vehicle) -> tuple[np.ndarray, np.ndarray]:
     centred = gb.shift_band == "centred"
     off = 0.5 * band if centred else 0.0  # the band ends this far past the shift speed
     rev_cut = _cut(omega, e.rev_limit + off, band)
-    rev_cut[..., -1] = _cut(omega[..., -1], e.rev_limit + gb.rev_blend, gb.rev_blend)
+    if gb.rev_cut == "cap":  # past the speed cap
+        rev_cut[..., -1] = _cut(omega[..., -1], e.rev_limit + gb.rev_blend, gb.rev_blend)
+    else:  # ends at the rev limit
+        rev_cut[..., -1] = _cut(omega[..., -1], e.rev_limit, band)
     if gb.shift == "best" and centred:
         within = omega <= e.rev_limit * (1 + 1e-12)
         within[..., -1] = True  # past the cap only in the top gear
@@ -340,7 +345,8 @@ def engine_tables(veh: Vehicle, du: float = 0.005) -> EngineTables:
     e, gb, r = veh.engine, veh.gearbox, veh.tyre.radius
     assert e is not None and gb is not None
     u_max = e.rev_limit * r / (gb.primary * gb.ratios[-1])
-    u_zero = (e.rev_limit + gb.rev_blend) * r / (gb.primary * gb.ratios[-1])
+    u_zero = u_max if gb.rev_cut != "cap" else \
+        (e.rev_limit + gb.rev_blend) * r / (gb.primary * gb.ratios[-1])
     u_launch = e.idle_speed * r / (gb.primary * gb.ratios[0])
     # spline through the exact envelope every du_s, continued with zeros to u_end
     du_s = 0.05
@@ -478,16 +484,23 @@ def motor_speed_cap(fd: float, mr: float, veh: Vehicle) -> float:
     return veh.motor.max_speed * veh.tyre.radius / (mr * fd)
 
 
-def rev_speed_cap(fd: Any, veh: Vehicle) -> Any:
-    """Speed (m/s) at the engine's rev limit in top gear (``inf`` without an engine).
+def has_rev_cap(veh: Vehicle) -> bool:
+    """Whether the engine's rev limit in top gear is a hard speed cap (``rev_cut = "cap"``)."""
+    return veh.engine is not None and veh.gearbox is not None and veh.gearbox.rev_cut == "cap"
 
-    The engine is geared to the wheels, so this is a hard cap for the whole car, as a
-    hard rev cut (TUM laptime-simulation's, docs/tum_crosscheck.md) but written as a
-    bound on the speed: the QSS holds it and the OCP has it as a path constraint, while
-    the force envelope stays smooth (:func:`gear_choice`). ``fd`` may be a CasADi symbol.
+
+def rev_speed_cap(fd: Any, veh: Vehicle) -> Any:
+    """Speed cap (m/s) at the engine's rev limit in top gear (``inf`` if none).
+
+    With ``gearbox.rev_cut = "cap"`` (:func:`has_rev_cap`): the engine is geared to the
+    wheels, so this is a hard cap for the whole car, as a hard rev cut (TUM
+    laptime-simulation's, docs/tum_crosscheck.md) but written as a bound on the speed: the
+    QSS holds it and the OCP has it as a path constraint, while the force envelope stays
+    smooth (:func:`gear_choice`). ``inf`` otherwise (the envelope's cut below the rev limit
+    ends the speed). ``fd`` may be a CasADi symbol.
     """
     e, gb = veh.engine, veh.gearbox
-    if e is None or gb is None:
+    if e is None or gb is None or not has_rev_cap(veh):
         return math.inf
     return e.rev_limit * veh.tyre.radius / (gb.primary * gb.ratios[-1] * fd)
 
