@@ -344,3 +344,13 @@ def test_unreadable_vehicle_file_is_one_clean_error(tmp_path, make, needle):
     err = _error(p)
     assert err.source == str(p) and needle in str(err), str(err)
     assert "vehicle TOML file" in str(err)
+
+
+@pytest.mark.parametrize("key, value, expected", [
+    ("gearbox.rev_cut", "nope", "rev_cut: expected 'blend' or 'cap'"),
+    ("gearbox.shift_band", "middle", "shift_band: expected 'below' or 'centred'"),
+    ("gearbox.rev_blend_rpm", -1.0, "rev_blend_rpm"),
+])
+def test_bad_rev_cut_and_shift_band_name_the_key(key, value, expected):
+    with pytest.raises(InputError, match=r"\[gearbox\] " + re.escape(expected)):
+        load_vehicle("paper", {key: value})

@@ -478,14 +478,28 @@ def drive_force_max(v: Any, fd: Any, mr: Any, veh: Vehicle, xp: Any = NP) -> Any
 
 
 def motor_speed_cap(fd: float, mr: float, veh: Vehicle) -> float:
-    """Speed (m/s) at the motor's mechanical limit (``inf`` if none)."""
+    """Speed (m/s) at the motor's mechanical limit (``inf`` if none).
+
+    Parameters
+    ----------
+    fd, mr : float
+        Final drive and motor reduction ratios (-).
+    veh : Vehicle
+        The car.
+    """
     if veh.motor is None or veh.motor.max_speed is None:
         return math.inf
     return veh.motor.max_speed * veh.tyre.radius / (mr * fd)
 
 
 def has_rev_cap(veh: Vehicle) -> bool:
-    """Whether the engine's rev limit in top gear is a hard speed cap (``rev_cut = "cap"``)."""
+    """Whether the engine's rev limit in top gear is a hard speed cap (``rev_cut = "cap"``).
+
+    Parameters
+    ----------
+    veh : Vehicle
+        The car.
+    """
     return veh.engine is not None and veh.gearbox is not None and veh.gearbox.rev_cut == "cap"
 
 
@@ -497,7 +511,14 @@ def rev_speed_cap(fd: Any, veh: Vehicle) -> Any:
     laptime-simulation's, docs/tum_crosscheck.md) but written as a bound on the speed: the
     QSS holds it and the OCP has it as a path constraint, while the force envelope stays
     smooth (:func:`gear_choice`). ``inf`` otherwise (the envelope's cut below the rev limit
-    ends the speed). ``fd`` may be a CasADi symbol.
+    ends the speed).
+
+    Parameters
+    ----------
+    fd : float or casadi symbol
+        Final drive ratio (-).
+    veh : Vehicle
+        The car.
     """
     e, gb = veh.engine, veh.gearbox
     if e is None or gb is None or not has_rev_cap(veh):
@@ -509,6 +530,13 @@ def speed_cap(fd: float, mr: float, veh: Vehicle) -> float:
     """Hard speed cap (m/s): the motor's mechanical limit or the engine's rev limit.
 
     The lower of :func:`motor_speed_cap` and :func:`rev_speed_cap` (``inf`` if neither).
+
+    Parameters
+    ----------
+    fd, mr : float
+        Final drive and motor reduction ratios (-).
+    veh : Vehicle
+        The car.
     """
     return min(motor_speed_cap(fd, mr, veh), float(rev_speed_cap(fd, veh)))
 

@@ -330,6 +330,11 @@ def regime_lines(r: Run) -> list[str]:
     The paper car at its own gearing (held at the motor's speed cap on most of each
     circuit) next to the corner-limited gearing the exact, mesh and path checks also run
     at (:func:`studies.validate.core.corner_gearing`).
+
+    Parameters
+    ----------
+    r : Run
+        The run.
     """
     cg = r.context.corner_chosen
     if cg is None:

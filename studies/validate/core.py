@@ -452,7 +452,14 @@ class Context:
         return self._memo.get("corner_gearing")
 
     def car(self, name: str) -> Vehicle:
-        """Return a car of the checks (:func:`vehicles`, or :data:`CORNER_CAR`)."""
+        """Return a car of the checks (:func:`vehicles`, or :data:`CORNER_CAR`).
+
+        Parameters
+        ----------
+        name : str
+            The car's name (``paper``, ``paper_aero``, ``paper_engine_only`` or
+            ``paper_corner``).
+        """
         if name == CORNER_CAR:
             self.corner()
         return self.cars[name]
