@@ -174,7 +174,7 @@ def _straight_refs(ctx: Context) -> dict[str, Any]:
                 reqs["qss_top"], reqs["ocp_top"] = reqs["qss75"], reqs["ocp75"]
             else:
                 tq2 = vc.straight(l_top, S.straight_ds_qss)
-                to2 = vc.straight(l_top, S.straight_ds_ocp)
+                to2 = vc.straight(l_top, S.top_ds_ocp or S.straight_ds_ocp)
                 reqs["qss_top"] = qss_request(f"exact/straight_top/{car}", veh, tq2,
                                               start="standing")
                 reqs["ocp_top"] = ocp_request(f"exact/straight_top/{car}", veh, to2,
@@ -261,9 +261,10 @@ def check_exact(ctx: Context) -> list[Check]:
         rows.append(check_le(cat, f"time to top speed, {car}: QSS",
                              rel(tq99, ref_top.t_target), TOL_TOP_PER_M * dq, "-",
                              det + f"QSS {tq99:.5f} s"))
+        do_top = float(np.mean(d["reqs"]["ocp_top"].track.ds))
         rows.append(check_le(cat, f"time to top speed, {car}: OCP",
-                             rel(to99, ref_top.t_target), TOL_TOP_PER_M * do, "-",
-                             det + f"OCP {to99:.5f} s"))
+                             rel(to99, ref_top.t_target), TOL_TOP_PER_M * do_top, "-",
+                             det + f"OCP {to99:.5f} s at ds {do_top:.3g} m"))
         rs = ctx.lap(d["reqs"]["qss_same"])
         ts = _lt(rs)
         rows.append(check_le(cat, f"straight 75 m from rest, {car}: |OCP - QSS| / QSS on the "
@@ -394,6 +395,9 @@ def _width_cases(ctx: Context, cars: tuple[str, ...] = ("paper",)
         ds = vc.spacing(tr0.length, S.width_ds, S.width_max_points)
         tr = ctx.memo(f"mesh/{name}/ds={ds:g}", lambda tr0=tr0, ds=ds: vc.mesh(tr0, ds=ds))
         for car in cars:
+            if car == vc.CORNER_CAR and name not in (S.corner_width_circuits or
+                                                     S.width_circuits):
+                continue
             q0, o0 = _zero_width(ctx, tr, car)
             ow = ocp_request(f"width/{car}/{tr.name}/N={tr.n}", ctx.car(car), tr,
                              start="flying", width=True)

@@ -168,6 +168,11 @@ class Settings:
     corner_fixed: tuple[float, float] | None = None
     #: zero-width circuits also driven at the corner-limited gearing
     corner_circuits: tuple[str, ...] = ()
+    #: its racing-line circuits (None: ``width_circuits``)
+    corner_width_circuits: tuple[str, ...] | None = None
+    #: OCP spacing (m) of a time-to-top-speed straight longer than 75 m (None:
+    #: ``straight_ds_ocp``); the corner-limited car needs about 130 m
+    top_ds_ocp: float | None = None
 
 
 FULL = Settings(quick=False, circle_radii=(3.0, 5.0, 7.0, 15.0, 40.0), circle_n=80,
@@ -189,7 +194,8 @@ QUICK = Settings(quick=True, circle_radii=(3.0, 7.0, 15.0), circle_n=40,
                  circuit_mesh_n=400, width_circuits=("fsds_competition_1", "skidpad"),
                  width_ds=2.0, width_max_points=500, fs_ds_qss=0.05, fs_ds_ocp=0.25,
                  base_n=200, engine_only_circuits=("skidpad",),
-                 corner_circuits=("skidpad", "paper_800m"))
+                 corner_circuits=("skidpad", "paper_800m"), corner_width_circuits=("skidpad",),
+                 top_ds_ocp=0.5)
 
 
 def spacing(length: float, ds: float, max_points: int, min_points: int = 100) -> float:
