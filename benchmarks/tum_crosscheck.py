@@ -124,6 +124,35 @@ def _tum_worker(spec: dict[str, Any]) -> dict[str, Any]:
         def _Car__circumref_driven_tire(self, vel: float) -> float:  # noqa: N802
             return 2 * math.pi * r
 
+    step = spec.get("corner_step")
+    if step:  # a finer cornering-speed search than TUM's 0.2 m/s grid (--tum-corner-step)
+        def fits(car: Any, v: float, kappa: float, mu: float) -> bool:
+            """TUM's own test: lateral potential left on both axles, drive beats drag."""
+            a_y = v * v * kappa
+            fyf, fyr = car.calc_lat_forces(a_y=a_y)
+            p = car.tire_force_pots(vel=v, a_x=0.0, a_y=a_y, mu=mu)
+            pyf, pyr = p[1] + p[4], p[7] + p[10]
+            if not (abs(fyf) < pyf and abs(fyr) < pyr):
+                return False
+            fx = car.calc_f_x_pot(f_x_pot_fl=p[0], f_x_pot_fr=p[3], f_x_pot_rl=p[6],
+                                  f_x_pot_rr=p[9], f_y_pot_f=pyf, f_y_pot_r=pyr, f_y_f=fyf,
+                                  f_y_r=fyr, force_use_all_wheels=False,
+                                  limit_braking_weak_side=None)
+            return fx >= car.air_res(vel=v, drs=False) + car.roll_res(
+                f_z_tot=p[2] + p[5] + p[8] + p[11])
+
+        def v_max_cornering(self: Any, kappa: float, mu: float,
+                            vel_subtr_corner: float = 0.5) -> float:
+            lo, hi = 1.0, 110.0  # TUM's search range (m/s)
+            if fits(self, hi, kappa, mu):
+                return hi - vel_subtr_corner
+            while hi - lo > step:  # bisection: fits(lo), not fits(hi)
+                mid = 0.5 * (lo + hi)
+                lo, hi = (mid, hi) if fits(self, mid, kappa, mu) else (lo, mid)
+            return lo - vel_subtr_corner
+
+        MatchedCar.v_max_cornering = v_max_cornering  # type: ignore[method-assign]
+
     track_opts = {"trackname": name, "flip_track": False, "mu_weather": 1.0,
                   "interp_stepsize_des": spec["ds"], "curv_filt_width": 10.0,
                   "use_drs1": False, "use_drs2": False, "use_pit": False}
@@ -158,6 +187,7 @@ def matched_car(veh: Any) -> dict[str, Any]:
     import numpy as np
 
     from hybridlap import physics
+    from hybridlap.params import G
 
     if veh.engine is None or veh.motor is not None:
         raise SystemExit(f"{veh.name}: the cross-check needs an engine-only car")
@@ -175,7 +205,7 @@ def matched_car(veh: Any) -> dict[str, Any]:
         n_shift.append(min(v_up * ratios[k - 1] / r, e.rev_limit) * 60 / (2 * math.pi))
     n_shift.append(e.rev_limit * 60 / (2 * math.pi))
     return {"mass": veh.mass, "crr": veh.tyre.rolling_resistance, "cd_a": veh.aero.cd_a,
-            "cl_a": veh.aero.cl_a, "rho": veh.aero.air_density, "g": physics.GRAVITY,
+            "cl_a": veh.aero.cl_a, "rho": veh.aero.air_density, "g": G,
             "mu_x": veh.tyre.mu_x, "mu_y": veh.tyre.mu_y, "r": r, "eta": dl.efficiency,
             "i_trans": (1.0 / ratios).tolist(), "n_shift_rpm": n_shift,
             "speed_rad_s": list(e.speed), "torque_nm": list(e.torque),
@@ -223,6 +253,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--blend-rpm", nargs="+", type=float, default=[250.0], metavar="RPM",
                    help="gearbox.shift_blend_rpm values for hybridlap (default 250)")
     p.add_argument("--ds", type=float, default=5.0, help="TUM interp_stepsize_des (m)")
+    p.add_argument("--tum-corner-step", type=float, default=None, metavar="M/S",
+                   help="search TUM's cornering speed by bisection to this resolution "
+                        "(m/s) instead of its own 0.2 m/s grid, which rounds it down "
+                        "(a diagnostic: the rest of TUM's model is unchanged)")
     p.add_argument("--v-start", type=float, default=20.0,
                    help="TUM's first-run start speed (m/s); it then finds the flying one")
     p.add_argument("--json", default=None, metavar="FILE", help="also write rows as JSON")
@@ -256,7 +290,7 @@ def main(argv: list[str] | None = None) -> int:
         for name in args.tracks:
             spec = {"tum": str(Path(args.tum).resolve()), "tmp": td, "track": name,
                     "raceline": str(racelines / f"{name}.csv"), "ds": args.ds,
-                    "v_start": args.v_start, "car": car}
+                    "v_start": args.v_start, "car": car, "corner_step": args.tum_corner_step}
             tum = run_tum(args, spec)
             row: dict[str, Any] = {"track": name, "length_m": tum["length_m"],
                                    "tum_lap_s": tum["lap_time_s"], "hybridlap": {}}

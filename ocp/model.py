@@ -39,9 +39,9 @@ CONTROL_NAMES = ("e", "fm", "fb", "c", "w")  # w only with a free split (n_contr
 #: path constraints returned by the model, each feasible when <= 0: the friction ellipse
 #: of each axle (one row for the point mass, where the two coincide), the split's bounds
 #: 0 <= w <= 1 (only with a free split), the motor's drive and regeneration limits as one
-#: row per smooth piece of its envelope, its speed limit
+#: row per smooth piece of its envelope, its speed limit, the engine's (rev_cut = 'cap')
 PATH_NAMES = ("ellipse_front", "ellipse_rear", "split_low", "split_high", "motor_drive...",
-              "motor_regen...", "motor_speed")
+              "motor_regen...", "motor_speed", "engine_speed (gearbox.rev_cut = 'cap' only)")
 
 
 @dataclass(frozen=True, eq=False)
@@ -251,6 +251,8 @@ def build_model(veh: Vehicle, spline_pieces: bool = False) -> LapModel:
         g_regen = -fm / mg
         g_speed = 0 * v
     g = ca.vertcat(g_ell, g_drive, g_regen, g_speed)
+    if ph.has_rev_cap(veh):  # the engine's rev limit in top gear as a speed cap
+        g = ca.vertcat(g, v / ph.rev_speed_cap(fd, veh) - 1)
     ode = ca.Function("lap_ode", [x, u, p, kappa], [dx, dphi, sdot, g, fe],
                       ["x", "u", "p", "kappa"], ["dx", "dphi", "sdot", "g", "fe"])
     outputs = ca.Function("lap_out", [x, u, p, kappa], [fe, fx, fy, ellipse, ax],

@@ -317,7 +317,9 @@ def test_engine_table_size_is_bounded():
         paper.with_({"gearbox.primary": 0.99 * edge})
     tab = physics.engine_tables(paper.with_({"gearbox.primary": 1.01 * edge}))
     assert 0.9 * params.MAX_ENGINE_SHAFT_SPEED < tab.u_max <= params.MAX_ENGINE_SHAFT_SPEED
-    assert len(tab.gear) <= params.MAX_ENGINE_SHAFT_SPEED / 0.005 + 2
+    # the table runs on over the band above the top gear's rev limit (past the speed cap)
+    assert len(tab.gear) <= (1 + gb.rev_blend / e.rev_limit) * params.MAX_ENGINE_SHAFT_SPEED \
+        / 0.005 + 2
 
 
 def _fifo(p: Path) -> None:
@@ -342,3 +344,13 @@ def test_unreadable_vehicle_file_is_one_clean_error(tmp_path, make, needle):
     err = _error(p)
     assert err.source == str(p) and needle in str(err), str(err)
     assert "vehicle TOML file" in str(err)
+
+
+@pytest.mark.parametrize("key, value, expected", [
+    ("gearbox.rev_cut", "nope", "rev_cut: expected 'blend' or 'cap'"),
+    ("gearbox.shift_band", "middle", "shift_band: expected 'below' or 'centred'"),
+    ("gearbox.rev_blend_rpm", -1.0, "rev_blend_rpm"),
+])
+def test_bad_rev_cut_and_shift_band_name_the_key(key, value, expected):
+    with pytest.raises(InputError, match=r"\[gearbox\] " + re.escape(expected)):
+        load_vehicle("paper", {key: value})

@@ -78,15 +78,19 @@ HARD_CUT_RPM = 1e-6
 
 
 def _engine_only(shift: str = "best", shift_rpm: float | None = None,
-                 blend_rpm: float | None = None) -> hybridlap.Vehicle:
+                 blend_rpm: float | None = None, band: str = "below",
+                 rev_cut: str = "blend") -> hybridlap.Vehicle:
     d = hybridlap.load_vehicle("paper").to_dict()
     d.pop("motor")
     d["gearbox"]["shift"] = shift
+    d["gearbox"]["shift_band"] = band
+    d["gearbox"]["rev_cut"] = rev_cut
     d["gearbox"].pop("shift_speed_rpm", None)
     if shift_rpm is not None:
         d["gearbox"]["shift_speed_rpm"] = shift_rpm
     if blend_rpm is not None:
         d["gearbox"]["shift_blend_rpm"] = blend_rpm
+        d["gearbox"]["rev_blend_rpm"] = blend_rpm
     return hybridlap.vehicle_from_dict(d, source="test")
 
 
@@ -138,27 +142,92 @@ def test_best_gear_is_the_max_force_gear():
                                atol=0.01 * exact.max())
 
 
-def test_shift_blend_makes_the_envelope_continuous():
-    """The default blend passes the force smoothly over the band below each cut."""
+@pytest.mark.parametrize("where", ["below", "centred"])
+def test_shift_blend_makes_the_envelope_continuous(where):
+    """The blends: below or centred on each shift, above the top gear's rev limit (cap)."""
     for shift in ("best", "rpm"):
-        hard = _engine_only(shift, blend_rpm=HARD_CUT_RPM)
-        soft = _engine_only(shift)
+        hard = _engine_only(shift, blend_rpm=HARD_CUT_RPM, rev_cut="cap")
+        soft = _engine_only(shift, band=where, rev_cut="cap")
         band = soft.gearbox.shift_blend
         gb, r, e = soft.gearbox, soft.tyre.radius, soft.engine
         u_max = e.rev_limit * r / (gb.primary * gb.ratios[-1])
-        u = np.linspace(0.0, u_max, 200001)
+        u_zero = (e.rev_limit + gb.rev_blend) * r / (gb.primary * gb.ratios[-1])
+        u = np.linspace(0.0, u_zero, 200001)
         g_hard = ph.gear_choice(u, hard)[1]
         g_soft = ph.gear_choice(u, soft)[1]
         # the hard envelope jumps (at the shifts or the rev limits), the soft one does not:
-        # its steps on this grid (2.7e-4 m/s) stay at the N level
+        # its steps on this grid (2.8e-4 m/s) stay at the N level
         assert np.max(np.abs(np.diff(g_hard))) > 100.0
         assert np.max(np.abs(np.diff(g_soft))) < 5.0
         assert g_soft[-1] == 0.0
-        # outside the bands below each gear's shift speed the two are the same
+        # up to the top gear's rev limit (the speed cap) the soft envelope has the full
+        # rev-limit force, as a hard cut: the band that ends it lies above the cap
+        at_cap = ph.gear_choice(np.array([u_max]), soft)[1][0]
+        assert at_cap == pytest.approx(ph.gear_choice(np.array([u_max * (1 - 1e-12)]),
+                                                      hard)[1][0], rel=1e-9)
+        assert at_cap > 0.5 * g_hard.max() / gb.ratios[0] * gb.ratios[-1]
+        # outside the bands at each shift (the rev limit here) and above the top gear's rev
+        # limit, the two are the same
         w = u[:, None] * gb.primary * np.asarray(gb.ratios) / r
-        in_band = np.any((w > e.rev_limit - band) & (w <= e.rev_limit * (1 + 1e-9)), axis=1)
+        mid = e.rev_limit - (0.5 * band if where == "below" else 0.0)
+        in_band = np.any(np.abs(w[:, :-1] - mid) < 0.5 * band, axis=1)
+        in_band |= w[:, -1] >= e.rev_limit * (1 - 1e-12)
         np.testing.assert_allclose(g_soft[~in_band], g_hard[~in_band], rtol=1e-12)
-        assert np.all(g_soft <= g_hard * (1 + 1e-12) + 1e-9) if shift == "best" else True
+        if where == "below":  # the band below only takes force away
+            cap = w[:, -1] <= e.rev_limit  # up to the top gear's rev limit (the speed cap)
+            if shift == "best":
+                assert np.all(g_soft[cap] <= g_hard[cap] * (1 + 1e-12) + 1e-9)
+            continue
+        # a band centred on the shift gives the instantaneous shift's force on average: over
+        # each shift band the soft envelope's integral is the hard one's within 2 % of the
+        # area between them (the smoothstep is antisymmetric about the band's middle)
+        du = u[1] - u[0]
+        for k in range(len(gb.ratios) - 1):
+            at = np.abs(w[:, k] - e.rev_limit) < 0.5 * band
+            if shift == "best" and not np.any(np.abs(g_soft[at] - g_hard[at]) > 1e-6):
+                continue  # the best rule left this gear before its rev limit
+            diff = (g_soft[at] - g_hard[at]) * du
+            assert abs(diff.sum()) < 0.02 * np.abs(diff).sum()
+
+
+def test_default_rev_cut_is_a_blend_below_the_rev_limit():
+    """rev_cut = "blend" (default): the top gear's force ends at its rev limit, no cap."""
+    veh = _engine_only("rpm")
+    gb, r, e = veh.gearbox, veh.tyre.radius, veh.engine
+    assert gb.rev_cut == "blend" and gb.shift_band == "below" and not ph.has_rev_cap(veh)
+    assert ph.rev_speed_cap(2.0, veh) == math.inf
+    u_max = e.rev_limit * r / (gb.primary * gb.ratios[-1])
+    w_lo = e.rev_limit - gb.shift_blend
+    g = ph.gear_choice(np.array([w_lo / e.rev_limit * u_max * (1 - 1e-9), 0.5 * (
+        1 + w_lo / e.rev_limit) * u_max, u_max]), veh)[1]
+    assert g[0] > 2.0 * g[1] > 0.0 and g[2] == 0.0  # full, half-way down, zero at the limit
+    v_rev = u_max / 2.0
+    assert (1 - gb.shift_blend / e.rev_limit) * v_rev < ph.top_speed(veh, 2.0, 1.0) < v_rev
+
+
+def test_rev_limit_in_top_gear_is_a_speed_cap():
+    """rev_cut = "cap": the QSS top speed, the OCP's bound and the ODE reference share it."""
+    from hybridlap import qss
+
+    veh = _engine_only("best", rev_cut="cap")
+    gb, r = veh.gearbox, veh.tyre.radius
+    for fd in (2.0, 3.145):
+        v_rev = veh.engine.rev_limit * r / (gb.primary * gb.ratios[-1] * fd)
+        assert ph.rev_speed_cap(fd, veh) == pytest.approx(v_rev, rel=1e-15)
+        assert ph.speed_cap(fd, 1.0, veh) == ph.rev_speed_cap(fd, veh)
+        # enough power at the rev limit: the top speed is the cap itself (a hard cut's)
+        assert ph.top_speed(veh, fd, 1.0) == pytest.approx(v_rev, rel=1e-12)
+        assert qss.qss_top_speed(veh, fd, 1.0) == pytest.approx(v_rev, rel=1e-9)
+    # the hybrid: the lower of the motor's mechanical limit and the engine's rev limit
+    paper = _paper(**{"gearbox.rev_cut": "cap"})
+    for fd, mr in ((3.145, 2.0), (1.95, 1.0)):
+        caps = (ph.motor_speed_cap(fd, mr, paper), ph.rev_speed_cap(fd, paper))
+        assert ph.speed_cap(fd, mr, paper) == min(caps)
+    d = paper.to_dict()
+    d.pop("engine")
+    d.pop("gearbox")
+    motor_only = hybridlap.vehicle_from_dict(d, source="test (motor only)")
+    assert ph.rev_speed_cap(2.0, motor_only) == math.inf
 
 
 @pytest.mark.parametrize("shift_rpm", [6000.0, 8000.0, 10000.0])
@@ -170,7 +239,7 @@ def test_rpm_rule_upshifts_at_shift_speed(shift_rpm):
         u_sw = w_shift * r / (gb.primary * gb.ratios[g - 1])
         gear, _ = ph.gear_choice(np.array([u_sw * (1 - 1e-6), u_sw * (1 + 1e-6)]), veh)
         assert list(gear) == [g, g + 1]
-    # with the default blend, the gear in use changes inside the band below the shift speed
+    # with the default blend (below the shift speed), the gear in use changes inside it
     soft = _engine_only("rpm", shift_rpm)
     band = soft.gearbox.shift_blend
     for g in range(1, len(gb.ratios)):
@@ -178,6 +247,18 @@ def test_rpm_rule_upshifts_at_shift_speed(shift_rpm):
         u_sw = w_shift * r / (gb.primary * gb.ratios[g - 1])
         gear, _ = ph.gear_choice(np.array([u_lo * (1 - 1e-9), u_sw * (1 + 1e-9)]), soft)
         assert list(gear) == [g, g + 1]
+    # centred on the shift speed, the gear carrying most of the force changes at the shift
+    # speed, and the next gear has a share from half a band below it
+    soft = _engine_only("rpm", shift_rpm, band="centred")
+    for g in range(1, len(gb.ratios)):
+        u_sw = w_shift * r / (gb.primary * gb.ratios[g - 1])
+        gear, _ = ph.gear_choice(np.array([u_sw * (1 - 1e-6), u_sw * (1 + 1e-6)]), soft)
+        assert list(gear) == [g, g + 1]
+        u_lo = (w_shift - 0.5 * band) * r / (gb.primary * gb.ratios[g - 1])
+        f_soft = ph.gear_choice(np.array([u_lo * (1 - 1e-9), u_lo * 1.001]), soft)[1]
+        f_hard = ph.gear_choice(np.array([u_lo * (1 - 1e-9), u_lo * 1.001]), veh)[1]
+        assert f_soft[0] == pytest.approx(f_hard[0], rel=1e-9)
+        assert f_soft[1] != pytest.approx(f_hard[1], rel=1e-6)
     # engine speed never passes the shift speed below top gear; top gear runs to the rev limit
     fd = 5.0
     v = np.linspace(0.0, 14.0, 4001)

@@ -137,11 +137,23 @@ class Gearbox:
     shift_speed: float | None = param("rad/s", "up-shift engine speed for shift='rpm' "
                                       "(default: the rev limit)", None, toml="shift_speed_rpm",
                                       scale=RPM, kind="optfloat", lo=0.0, lo_open=True)
-    shift_blend: float = param("rad/s", "engine-speed band below a shift (or the rev limit) "
-                               "over which the force passes smoothly to the next gear (or "
-                               "to zero): a jump-free envelope for the optimiser",
+    shift_blend: float = param("rad/s", "engine-speed band at each shift (see shift_band) "
+                               "over which the force passes smoothly to the next gear: a "
+                               "jump-free envelope for the optimiser",
                                250.0 * RPM, toml="shift_blend_rpm", scale=RPM, lo=0.0,
                                lo_open=True)
+    shift_band: str = param("-", "where each shift's blend lies: 'below' the shift speed "
+                            "(the next gear takes over before it) or 'centred' on it (an "
+                            "instantaneous shift's force on average)", "below", kind="str")
+    rev_cut: str = param("-", "the top gear's rev limit: 'blend' (the force falls to zero "
+                         "over shift_blend below it) or 'cap' (a hard speed cap in both "
+                         "solvers, as a hard rev cut; costs the OCP iterations)", "blend",
+                         kind="str")
+    rev_blend: float = param("rad/s", "with rev_cut = 'cap': engine-speed band above the top "
+                             "gear's rev limit over which the envelope falls to zero (past "
+                             "the cap: only an optimiser's iterates see it)",
+                             250.0 * RPM, toml="rev_blend_rpm", scale=RPM, lo=0.0,
+                             lo_open=True)
 
     def __post_init__(self) -> None:
         if not self.ratios:
@@ -152,6 +164,11 @@ class Gearbox:
             raise ValueError("ratios: gear ratios must be strictly decreasing (1st gear first)")
         if self.shift not in ("best", "rpm"):
             raise ValueError(f"shift: expected 'best' or 'rpm', got {self.shift!r}")
+        if self.rev_cut not in ("blend", "cap"):
+            raise ValueError(f"rev_cut: expected 'blend' or 'cap', got {self.rev_cut!r}")
+        if self.shift_band not in ("below", "centred"):
+            raise ValueError(f"shift_band: expected 'below' or 'centred', got "
+                             f"{self.shift_band!r}")
 
 
 @dataclass(frozen=True, slots=True)

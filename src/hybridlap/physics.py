@@ -212,7 +212,9 @@ class EngineTables:
     numpy evaluates the same spline, and ``force`` samples it finely for the QSS kernel
     (linear interpolation, within about 1e-5 relative of the spline). ``gear`` is the
     gear in use on ``force.x`` (1-based, 0 where none). ``u_max`` is the shaft speed at
-    the rev limit in top gear; ``G`` is zero from there on.
+    the rev limit in top gear; ``G`` is zero from there on, or, with ``gearbox.rev_cut =
+    "cap"`` (the speed cap ``u_max / fd``, :func:`rev_speed_cap`), falls to zero over
+    ``gearbox.rev_blend`` above it.
     """
 
     force: Table
@@ -263,10 +265,23 @@ def _cut(omega: np.ndarray, limit: float, band: float) -> np.ndarray:
 def gear_choice(u: np.ndarray, veh: Vehicle) -> tuple[np.ndarray, np.ndarray]:
     """Gear (1-based, 0 = none) and engine wheel force per unit fd at shaft speed ``u``.
 
-    Each gear's force is cut smoothly over ``gearbox.shift_blend`` below the rev limit.
-    ``shift="best"`` takes the largest; ``shift="rpm"`` passes from each gear to the next
-    over the band below ``shift_speed``. The envelope is therefore continuous (no jump at
-    a shift), which both solvers see alike.
+    A shift is blended over ``gearbox.shift_blend``, a band below the shift speed
+    (``gearbox.shift_band = "below"``, the default) or centred on it (``"centred"``):
+    ``shift="best"`` takes the largest of the gears' forces, each cut over the band at its
+    rev limit (centred: passing from a gear at its rev limit to the best of the higher
+    gears); ``shift="rpm"`` passes from each gear to the next over the band at
+    ``shift_speed``. The envelope is continuous (no jump at a shift), which both solvers
+    see alike. A band below a shift loses up to a fifth of the force there; a centred one,
+    the smoothstep being antisymmetric about the band's middle, gives an instantaneous
+    shift's force on average, the engine running up to ``shift_blend / 2`` past its rev
+    limit at its rev-limit torque, but costs Ipopt iterations (docs/tum_crosscheck.md).
+
+    The top gear's force falls to zero over ``gearbox.shift_blend`` below its rev limit
+    (``gearbox.rev_cut = "blend"``, the default), or, with ``rev_cut = "cap"``, the rev
+    limit is a hard speed cap (:func:`rev_speed_cap`, in both solvers): the envelope keeps
+    the rev-limit torque up to it, like an instantaneous cut, and falls to zero over
+    ``gearbox.rev_blend`` *above* it, where only an optimiser's iterates go. The gear
+    reported is the one carrying most of the force within the rev limit.
 
     Parameters
     ----------
@@ -288,16 +303,32 @@ def gear_choice(u: np.ndarray, veh: Vehicle) -> tuple[np.ndarray, np.ndarray]:
     u = np.asarray(u, dtype=float)
     ratios = np.asarray(gb.ratios)
     omega = u[..., None] * gb.primary * ratios / r  # crank speed per gear
-    force = engine_torque(omega, veh) * gb.primary * ratios * eta / r
+    # past the rev limit at the rev-limit torque: the cuts end each gear's force
+    force = engine_torque(np.minimum(omega, e.rev_limit), veh) * gb.primary * ratios * eta / r
     band = gb.shift_blend
-    rev_cut = _cut(omega, e.rev_limit, band)
-    if gb.shift == "best":
+    centred = gb.shift_band == "centred"
+    off = 0.5 * band if centred else 0.0  # the band ends this far past the shift speed
+    rev_cut = _cut(omega, e.rev_limit + off, band)
+    if gb.rev_cut == "cap":  # past the speed cap
+        rev_cut[..., -1] = _cut(omega[..., -1], e.rev_limit + gb.rev_blend, gb.rev_blend)
+    else:  # ends at the rev limit
+        rev_cut[..., -1] = _cut(omega[..., -1], e.rev_limit, band)
+    if gb.shift == "best" and centred:
+        within = omega <= e.rev_limit * (1 + 1e-12)
+        within[..., -1] = True  # past the cap only in the top gear
+        # top gear down: below its band a gear competes with the higher gears' envelope
+        # (the best of them); across its band it passes to that envelope
+        g = force[..., -1] * rev_cut[..., -1]
+        for k in range(len(ratios) - 2, -1, -1):
+            g = rev_cut[..., k] * np.maximum(force[..., k], g) + (1.0 - rev_cut[..., k]) * g
+        idx = np.argmax(np.where(within, force * rev_cut, -1.0), axis=-1)
+    elif gb.shift == "best":
         f = force * rev_cut
         idx = np.argmax(f, axis=-1)
         g = np.take_along_axis(f, idx[..., None], axis=-1)[..., 0]
     else:
         shift = e.rev_limit if gb.shift_speed is None else min(gb.shift_speed, e.rev_limit)
-        w = _cut(omega, shift, band)  # weight kept by each gear before passing on
+        w = _cut(omega, shift + off, band)  # weight kept by each gear before passing on
         w[..., -1] = rev_cut[..., -1]
         g = force[..., -1] * w[..., -1]
         shares = [np.ones_like(g)]  # share of each gear in the blend, top gear first
@@ -324,24 +355,26 @@ def engine_tables(veh: Vehicle, du: float = 0.005) -> EngineTables:
     e, gb, r = veh.engine, veh.gearbox, veh.tyre.radius
     assert e is not None and gb is not None
     u_max = e.rev_limit * r / (gb.primary * gb.ratios[-1])
+    u_zero = u_max if gb.rev_cut != "cap" else \
+        (e.rev_limit + gb.rev_blend) * r / (gb.primary * gb.ratios[-1])
     u_launch = e.idle_speed * r / (gb.primary * gb.ratios[0])
     # spline through the exact envelope every du_s, continued with zeros to u_end
     du_s = 0.05
-    n_s = int(math.ceil(u_max / du_s))
-    u_s = np.linspace(0.0, u_max, n_s + 1)
+    n_s = int(math.ceil(u_zero / du_s))
+    u_s = np.linspace(0.0, u_zero, n_s + 1)
     g_s = gear_choice(u_s, veh)[1]
-    g_s[-1] = 0.0  # the smooth rev-limit cut ends at zero
+    g_s[-1] = 0.0  # the smooth cut above the rev limit ends at zero
     step = u_s[1] - u_s[0]
-    tail = u_max + step * np.arange(1, 41)
+    tail = u_zero + step * np.arange(1, 41)
     spline = make_interp_spline(np.concatenate([u_s, tail]),
                                 np.concatenate([g_s, np.zeros(tail.size)]), k=3)
     u_end = float(tail[-1])
-    n = int(math.ceil(u_max / du))
-    u = np.linspace(0.0, u_max, n + 1)  # uniform: the QSS kernel indexes it directly
+    n = int(math.ceil(u_zero / du))
+    u = np.linspace(0.0, u_zero, n + 1)  # uniform: the QSS kernel indexes it directly
     gear = gear_choice(u, veh)[0]
     force = np.maximum(spline(u), 0.0)
     force[-1] = 0.0
-    ux = np.concatenate([u, [100.0 * u_max]])
+    ux = np.concatenate([u, [100.0 * u_zero]])
     fx = np.concatenate([force, [0.0]])
     return EngineTables(Table(f"engine_G_{id(veh)}", ux, fx), gear, u_max, u_launch, spline,
                         u_end)
@@ -454,18 +487,76 @@ def drive_force_max(v: Any, fd: Any, mr: Any, veh: Vehicle, xp: Any = NP) -> Any
     return engine_force_max(v, fd, veh, xp) + motor_force_max(v, fd, mr, veh, xp)
 
 
-def speed_cap(fd: float, mr: float, veh: Vehicle) -> float:
-    """Hard speed cap (m/s) from the motor's mechanical limit (``inf`` if none)."""
+def motor_speed_cap(fd: float, mr: float, veh: Vehicle) -> float:
+    """Speed (m/s) at the motor's mechanical limit (``inf`` if none).
+
+    Parameters
+    ----------
+    fd, mr : float
+        Final drive and motor reduction ratios (-).
+    veh : Vehicle
+        The car.
+    """
     if veh.motor is None or veh.motor.max_speed is None:
         return math.inf
     return veh.motor.max_speed * veh.tyre.radius / (mr * fd)
+
+
+def has_rev_cap(veh: Vehicle) -> bool:
+    """Whether the engine's rev limit in top gear is a hard speed cap (``rev_cut = "cap"``).
+
+    Parameters
+    ----------
+    veh : Vehicle
+        The car.
+    """
+    return veh.engine is not None and veh.gearbox is not None and veh.gearbox.rev_cut == "cap"
+
+
+def rev_speed_cap(fd: Any, veh: Vehicle) -> Any:
+    """Speed cap (m/s) at the engine's rev limit in top gear (``inf`` if none).
+
+    With ``gearbox.rev_cut = "cap"`` (:func:`has_rev_cap`): the engine is geared to the
+    wheels, so this is a hard cap for the whole car, as a hard rev cut (TUM
+    laptime-simulation's, docs/tum_crosscheck.md) but written as a bound on the speed: the
+    QSS holds it and the OCP has it as a path constraint, while the force envelope stays
+    smooth (:func:`gear_choice`). ``inf`` otherwise (the envelope's cut below the rev limit
+    ends the speed).
+
+    Parameters
+    ----------
+    fd : float or casadi symbol
+        Final drive ratio (-).
+    veh : Vehicle
+        The car.
+    """
+    e, gb = veh.engine, veh.gearbox
+    if e is None or gb is None or not has_rev_cap(veh):
+        return math.inf
+    return e.rev_limit * veh.tyre.radius / (gb.primary * gb.ratios[-1] * fd)
+
+
+def speed_cap(fd: float, mr: float, veh: Vehicle) -> float:
+    """Hard speed cap (m/s): the motor's mechanical limit or the engine's rev limit.
+
+    The lower of :func:`motor_speed_cap` and :func:`rev_speed_cap` (``inf`` if neither).
+
+    Parameters
+    ----------
+    fd, mr : float
+        Final drive and motor reduction ratios (-).
+    veh : Vehicle
+        The car.
+    """
+    return min(motor_speed_cap(fd, mr, veh), float(rev_speed_cap(fd, veh)))
 
 
 def top_speed(veh: Vehicle, fd: float | None = None, mr: float | None = None) -> float:
     """Straight-line top speed (m/s) for the given gearing.
 
     The lowest speed at which full-load drive no longer exceeds drag and rolling
-    resistance, capped by the motor's mechanical limit. 0 if the car cannot move.
+    resistance, capped by :func:`speed_cap` (the motor's mechanical limit, the engine's
+    rev limit in top gear). 0 if the car cannot move.
     """
     fd = veh.driveline.final_drive if fd is None else fd
     mr = veh.driveline.motor_ratio if mr is None else mr
