@@ -19,6 +19,15 @@ What it times, after a warm-up call (numba compile, or loading its ``cache=True`
   kernel rebound to its ``.py_func``), checked equal to the kernel to 1e-12.
 
 Goals (issue 2): <= 0.25 ms per lap and <= 0.15 s for the grid on one core.
+
+``--compare BASE_PYTHON`` (issue 15): old against new in one run. ``BASE_PYTHON`` is the
+interpreter of a venv holding the old code (e.g. a ``git worktree`` of main at the start
+commit with its own venv); this file's ``--measure`` runs in it and in this interpreter,
+alternately (``--rounds`` times each), and the table gives each figure's median CPU time
+and the ratio old / new: ``qss.solve`` (every channel, and ``channels="lap"`` where the
+code has it), the kernel ``lap``, ``qss.sweep`` (30 x 15), the same with load transfer
+(``chassis.cog_height`` 0.3, rear drive), and ``hybridlap qss`` as a new process (wall
+and CPU, numba's cache warm). With the date, both commits and ``/proc/loadavg``.
 """
 
 from __future__ import annotations
@@ -181,6 +190,150 @@ def _table(r: dict) -> str:
     return head + "\n".join(lines) + "\n" + tail
 
 
+def _cpu_per_call(fn, n_min: int = 20, t_min: float = 0.3) -> float:
+    """Median CPU time (s) per call of ``fn()`` over 5 batches of at least ``t_min`` s."""
+    fn()
+    n, c0 = 0, time.process_time()
+    while n < n_min or time.process_time() - c0 < t_min / 5:
+        fn()
+        n += 1
+    out = []
+    for _ in range(5):
+        c0 = time.process_time()
+        for _ in range(n):
+            fn()
+        out.append((time.process_time() - c0) / n)
+    return statistics.median(out)
+
+
+def measure(track_name: str = "paper_800m", ds: float = 0.5) -> dict:
+    """CPU times (s) of the figures ``--compare`` reports, in this interpreter's hybridlap."""
+    import inspect
+
+    from hybridlap import axles
+
+    veh0 = hybridlap.load_vehicle("paper")
+    track = hybridlap.load_track(track_name, ds=ds)
+    has_channels = "channels" in inspect.signature(qss.solve).parameters
+    out: dict = {"n_points": int(track.n), "has_channels": has_channels}
+    fds = np.linspace(1.0, 30.0, 30)
+    mrs = np.linspace(2.0, 15.0, 15)
+    for tag, veh in (("pm", veh0), ("lt", axles.with_load_transfer(veh0, 0.3))):
+        fd, mr = veh.driveline.final_drive, veh.driveline.motor_ratio
+        tb = solver._tables(veh)
+        pt = solver._pt(veh, fd, mr, tb)
+        vtop = qss.qss_top_speed(veh, fd, mr)
+        path = solver._path(veh, track, "flying")
+        vs, ve = solver._start_speed("flying", veh, fd, path, None, vtop)
+        args = (path.ds, path.kappa, path.vcorner, vs, ve, tb.gtab, tb.htab, pt, tb.consts,
+                vtop)
+        out[f"{tag}_lap_time_s"] = float(qss.solve(veh, track).lap_time)
+        out[f"{tag}_kernel"] = _cpu_per_call(lambda a=args: kernel.lap(*a))
+        out[f"{tag}_solve_all"] = _cpu_per_call(lambda v=veh: qss.solve(v, track))
+        if has_channels:
+            out[f"{tag}_solve_lap"] = _cpu_per_call(
+                lambda v=veh: qss.solve(v, track, channels="lap"))
+        # a new car object each time: no cache of the cornering limits
+        out[f"{tag}_solve_new_car"] = _cpu_per_call(
+            lambda v=veh: qss.solve(v.with_({"mass": v.mass}), track), n_min=5)
+    out["pm_sweep"] = _cpu_per_call(lambda: qss.sweep(veh0, track, fds, mrs), n_min=2,
+                                    t_min=0.5)
+    return out
+
+
+def _git(path: str, *args: str) -> str:
+    import subprocess
+
+    try:
+        return subprocess.run(["git", "-C", path, *args], capture_output=True, text=True,
+                              check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "?"
+
+
+def _cli_once(python: str, track_name: str) -> tuple[float, float]:
+    """Wall and CPU time (s) of ``hybridlap qss`` as a new process of ``python``."""
+    import resource
+    import subprocess
+
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    subprocess.run([python, "-m", "hybridlap.cli", "qss", "--vehicle", "paper", "--track",
+                    track_name], check=True, capture_output=True)
+    wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+
+
+def compare(base_python: str, rounds: int = 3, track_name: str = "paper_800m",
+            ds: float = 0.5, cli_track: str = "paper_800m") -> dict:
+    """Measure old (``base_python``) and new (this interpreter) alternately; medians."""
+    import subprocess
+    from pathlib import Path
+
+    here = str(Path(__file__).resolve())
+    sides = {"old": base_python, "new": sys.executable}
+    runs: dict = {k: [] for k in sides}
+    cli: dict = {k: [] for k in sides}
+    load = [Path("/proc/loadavg").read_text().split()[:3] if Path("/proc/loadavg").exists()
+            else ["?"]]
+    for py in sides.values():  # warm numba's caches (compiled once per venv)
+        _cli_once(py, cli_track)
+    for _ in range(rounds):
+        for side, py in sides.items():
+            res = subprocess.run([py, here, "--measure", "--track", track_name, "--ds",
+                                  str(ds)], check=True, capture_output=True, text=True)
+            runs[side].append(json.loads(res.stdout.strip().splitlines()[-1]))
+            cli[side].append(_cli_once(py, cli_track))
+    if Path("/proc/loadavg").exists():
+        load.append(Path("/proc/loadavg").read_text().split()[:3])
+    med = {side: {k: statistics.median(r[k] for r in rs) for k in rs[0]
+                  if isinstance(rs[0][k], float)} for side, rs in runs.items()}
+    for side in sides:
+        med[side]["cli_wall"] = statistics.median(w for w, _ in cli[side])
+        med[side]["cli_cpu"] = statistics.median(c for _, c in cli[side])
+    base_dir = str(Path(base_python).resolve().parent.parent.parent)
+    return {"date_utc": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+            "old_commit": _git(base_dir, "rev-parse", "--short", "HEAD"),
+            "new_commit": _git(str(Path(here).parent), "rev-parse", "--short", "HEAD"),
+            "load_average": load, "rounds": rounds, "track": track_name, "ds_m": ds,
+            "cli_track": cli_track, "median": med,
+            "cpu": cpu_model(), "cpu_count": os.cpu_count()}
+
+
+_ROWS = (
+    ("qss.solve, every channel (ms)", "pm_solve_all", 1e3),
+    ('qss.solve, channels="lap" (ms)', "pm_solve_lap", 1e3),
+    ("qss.solve, a new car object (ms)", "pm_solve_new_car", 1e3),
+    ("kernel lap (ms)", "pm_kernel", 1e3),
+    ("qss.sweep 30 x 15 (s)", "pm_sweep", 1.0),
+    ("load transfer: qss.solve (ms)", "lt_solve_all", 1e3),
+    ('load transfer: channels="lap" (ms)', "lt_solve_lap", 1e3),
+    ("load transfer: a new car object (ms)", "lt_solve_new_car", 1e3),
+    ("load transfer: kernel lap (ms)", "lt_kernel", 1e3),
+    ("hybridlap qss, wall (s)", "cli_wall", 1.0),
+    ("hybridlap qss, CPU (s)", "cli_cpu", 1.0),
+)
+
+
+def _compare_table(r: dict) -> str:
+    old, new = r["median"]["old"], r["median"]["new"]
+    lines = [f"QSS old ({r['old_commit']}) vs new ({r['new_commit']}), {r['date_utc']}, "
+             f"{r['track']} at {r['ds_m']} m, median of {r['rounds']} interleaved runs, "
+             f"CPU time unless wall; load average {r['load_average']}",
+             "", "| figure | old | new | old / new |", "|---|---|---|---|"]
+    for label, key, scale in _ROWS:
+        o = old.get(key, old.get(key.replace("_lap", "_all")))
+        n = new.get(key)
+        if n is None or o is None:
+            continue
+        lines.append(f"| {label} | {o * scale:.3g} | {n * scale:.3g} | {o / n:.1f} |")
+    lines.append(f"| lap time, point mass / load transfer (s) | {old['pm_lap_time_s']:.6f} / "
+                 f"{old['lt_lap_time_s']:.6f} | {new['pm_lap_time_s']:.6f} / "
+                 f"{new['lt_lap_time_s']:.6f} | |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark and print a table, or JSON with ``--json``."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -189,7 +342,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ds", type=float, default=0.5, help="track spacing (m)")
     ap.add_argument("--batches", type=int, default=20, help="timing batches for one lap")
     ap.add_argument("--grid-repeat", type=int, default=5, help="grid runs (best is kept)")
+    ap.add_argument("--compare", metavar="BASE_PYTHON",
+                    help="old vs new: the python of a venv with the old code (see above)")
+    ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds of --compare")
+    ap.add_argument("--cli-track", default="paper_800m", help="circuit of 'hybridlap qss'")
+    ap.add_argument("--measure", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.measure:  # one side of --compare: one JSON line
+        print(json.dumps(measure(args.track, args.ds)))
+        return 0
+    if args.compare:
+        r = compare(args.compare, args.rounds, args.track, args.ds, args.cli_track)
+        print(json.dumps(r, indent=2) if args.json else _compare_table(r))
+        return 0
     r = run(args.track, args.ds, n_batches=args.batches, grid_repeat=args.grid_repeat)
     print(json.dumps(r, indent=2) if args.json else _table(r))
     return 0

@@ -26,7 +26,10 @@ and ``kh = mr fd / (r dw)`` (table index per m/s) and ``cm = mr fd eta / r`` (mo
 wheel force per N*m); ``C`` is ``c`` as a tuple (the axle model's ``P``).
 
 numba's cache does not see changes to :mod:`hybridlap.axles` (another file): after
-editing it, delete ``qss/__pycache__/*.nb*``.
+editing it, delete ``qss/__pycache__/*.nb*`` (and change this file, e.g. the line below,
+so that every installed copy recompiles: its cache is keyed by this file's time stamp).
+
+Axle solvers compiled in: regula falsi from the fixed-load bracket (issue 15).
 """
 
 from __future__ import annotations

@@ -13,6 +13,8 @@ from __future__ import annotations
 import functools
 import math
 import time
+import weakref
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -40,6 +42,7 @@ class _Tables:
     consts: np.ndarray
 
 
+@axles.by_identity
 @functools.lru_cache(maxsize=64)
 def _tables(veh: Vehicle) -> _Tables:
     if veh.engine is not None:
@@ -95,7 +98,29 @@ class _Path:
     order: np.ndarray  # track index of each path point (last repeats the first if closed)
 
 
+#: track -> {(axle parameters, start): (kappa, s, path)}: a re-solve on the same track
+#: (a sweep of energy rules, a study's repeated laps) reuses the cornering limits, which
+#: cost more than the lap itself; checked against the track's arrays on every use
+_PATHS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
 def _path(veh: Vehicle, track: Track, start: str) -> _Path:
+    key = (axles.pack(veh), start)
+    per_track = _PATHS.get(track)
+    hit = per_track.get(key) if per_track is not None else None
+    if hit is not None and np.array_equal(hit[0], track.kappa) \
+            and np.array_equal(hit[1], track.s):
+        return hit[2]
+    path = _build_path(veh, track, start)
+    if per_track is None:
+        per_track = _PATHS.setdefault(track, {})
+    if len(per_track) >= 16:  # a sweep over many cars: keep the newest few
+        per_track.pop(next(iter(per_track)))
+    per_track[key] = (track.kappa.copy(), track.s.copy(), path)
+    return path
+
+
+def _build_path(veh: Vehicle, track: Track, start: str) -> _Path:
     vc = ph.cornering_speed(track.kappa, veh)
     idx = np.arange(track.n)
     if track.closed and start == "flying":
@@ -107,6 +132,8 @@ def _path(veh: Vehicle, track: Track, start: str) -> _Path:
         ds = track.ds
     else:
         order, ds = idx, track.ds
+    # shared by every lap on this track (see _PATHS): nothing writes to these arrays
+    # (not flagged read-only: numba would compile the kernels again for that type)
     return _Path(np.ascontiguousarray(ds), np.ascontiguousarray(track.kappa[order]),
                  np.ascontiguousarray(np.minimum(vc[order], 1e6)), order)
 
@@ -139,8 +166,29 @@ def _start_speed(start: str, veh: Vehicle, fd: float, path: _Path, v0: float | N
     return ph.engine_tables(veh).u_launch / fd, v_end
 
 
+#: the channels of ``channels="lap"``: the path and the speed, no powertrain or energy
+LAP_CHANNELS = ("s", "t", "v", "ay", "kappa", "n", "xi", "x", "y", "psi")
+
+
+def _wants_all(channels: str | Iterable[str]) -> bool:
+    """Whether ``channels`` (see :func:`solve`) needs the powertrain and energy channels."""
+    from hybridlap.result import CHANNELS
+
+    if isinstance(channels, str):
+        if channels in ("all", "lap"):
+            return channels == "all"
+        names: tuple[str, ...] = (channels,)
+    else:
+        names = tuple(channels)
+    bad = [c for c in names if c not in CHANNELS]
+    if bad:
+        raise InputError(f"unknown channel {bad[0]!r}; expected 'all', 'lap' or names of "
+                         f"hybridlap.CHANNELS ({', '.join(CHANNELS)})", where="channels")
+    return any(c not in LAP_CHANNELS for c in names)
+
+
 def solve(vehicle: Vehicle, track: Track, start: str = "flying", ds: float | None = None,
-          v0: float | None = None) -> LapResult:
+          v0: float | None = None, channels: str | Iterable[str] = "all") -> LapResult:
     """Simulate one lap by the quasi-steady-state method.
 
     Parameters
@@ -157,6 +205,12 @@ def solve(vehicle: Vehicle, track: Track, start: str = "flying", ds: float | Non
         Resample the track to this spacing (m) first.
     v0 : float, optional
         Start speed (m/s) for an open lap from a given speed; overrides ``start``.
+    channels : "all", "lap" or iterable of str
+        ``"all"`` (default): every channel of :data:`hybridlap.CHANNELS` a QSS lap has
+        and the energy totals in ``stats``. ``"lap"``: only :data:`LAP_CHANNELS` (path,
+        time and speed; no powertrain, energy or totals), about a third of the cost.
+        Channel names: ``"lap"`` if they are all lap channels, else ``"all"``. The lap
+        and the channels computed are the same either way.
 
     Returns
     -------
@@ -165,6 +219,7 @@ def solve(vehicle: Vehicle, track: Track, start: str = "flying", ds: float | Non
         ``lap_time`` NaN) if the car cannot complete the lap.
     """
     t_start = time.perf_counter()
+    full = _wants_all(channels)
     if ds is not None:
         track = track.resample(ds)
     _check_start(start, track, v0)
@@ -185,7 +240,7 @@ def solve(vehicle: Vehicle, track: Track, start: str = "flying", ds: float | Non
     if not math.isfinite(lap_time):
         return LapResult("qss", False, "stalled", "the car stops on the lap (speed 0)",
                          math.nan, **common)
-    ch = _channels(vehicle, track, path, v, fd, mr, vtop)
+    ch = _channels(vehicle, track, path, v, fd, mr, vtop, full=full)
     stats = {"solve_time_s": time.perf_counter() - t_start, "vtop_mps": vtop,
              "start": start if v0 is None else "given",
              "closed": len(path.order) == track.n + 1}
@@ -197,17 +252,20 @@ def solve(vehicle: Vehicle, track: Track, start: str = "flying", ds: float | Non
     note = capped_note(share, vtop, why)
     res = LapResult("qss", True, "ok", "QSS lap complete" + (f"; {note}" if note else ""),
                     lap_time, ch, **common, stats=stats)
+    if not full:
+        return res
     return add_energy(res, vehicle)  # battery and fuel channels and totals
 
 
 def _channels(veh: Vehicle, track: Track, path: _Path, v_path: np.ndarray, fd: float,
-              mr: float, vtop: float = math.inf) -> dict[str, np.ndarray]:
+              mr: float, vtop: float = math.inf, full: bool = True) -> dict[str, np.ndarray]:
     """Channels along the track from the final speed profile on the path.
 
     Drive is shared by engine and motor in proportion to their full-load forces, except
     where the car is held at its top speed ``vtop`` (m/s; the motor's speed cap or the
     rev limit): there, without load-point shifting, the engine alone holds the speed if
-    it can, and the motor idles (as the OCP's split; issue 14).
+    it can, and the motor idles (as the OCP's split; issue 14). ``full`` False: only
+    :data:`LAP_CHANNELS`.
     """
     n = track.n
     closed_unrolled = len(path.order) == n + 1
@@ -231,24 +289,28 @@ def _channels(veh: Vehicle, track: Track, path: _Path, v_path: np.ndarray, fd: f
     else:
         v, a, t = v_path, a_pt, t_path
     kappa = track.kappa
+    zeros = np.zeros(n)
+    if not full:
+        return {"s": track.s.copy(), "t": t, "v": v, "ay": v**2 * kappa,
+                "kappa": kappa.copy(), "n": zeros, "xi": zeros.copy(), "x": track.x.copy(),
+                "y": track.y.copy(), "psi": track.heading}
     fy = veh.mass * v**2 * kappa
     # the point acceleration (mean of two steps) can exceed what the tyre gives where a
     # corner starts: clip it to the point's own limits, so the channels stay in the ellipse
     res = ph.resistance(v, veh)
-    fdrv = ph.drive_force_max(v, fd, mr, veh)
+    # each full-load force once (drive_force_max is their sum)
+    fe_max = np.asarray(ph.engine_force_max(v, fd, veh), dtype=float)
+    fm_max = np.asarray(ph.motor_force_max(v, fd, mr, veh), dtype=float)
+    fdrv = fe_max + fm_max
     lim = axles.backend("numba").fx_limits
     P = axles.pack(veh)
     v2c, fyc = np.ascontiguousarray(v**2), np.ascontiguousarray(np.abs(fy))
-    f_hi = lim(v2c, fyc, np.ascontiguousarray(np.asarray(fdrv, dtype=float) * np.ones(n)),
-               1.0, P)
+    f_hi = lim(v2c, fyc, np.ascontiguousarray(fdrv * np.ones(n)), 1.0, P)
     f_lo = lim(v2c, fyc, np.full(n, np.inf), -1.0, P)
     a = np.clip(a, -(f_lo + res) / veh.mass, (f_hi - res) / veh.mass)
     fx = veh.mass * a + res  # tyre longitudinal force needed
-    fe_max = ph.engine_force_max(v, fd, veh)
-    fm_max = ph.motor_force_max(v, fd, mr, veh)
     drive = np.maximum(fx, 0.0)
-    lam = np.divide(drive, fe_max + fm_max, out=np.zeros_like(drive),
-                    where=(fe_max + fm_max) > 0)
+    lam = np.divide(drive, fdrv, out=np.zeros_like(drive), where=fdrv > 0)
     lam = np.minimum(lam, 1.0)
     fe, fm = lam * fe_max, lam * fm_max
     if math.isfinite(vtop) and not veh.driveline.load_point_shifting:
@@ -260,17 +322,19 @@ def _channels(veh: Vehicle, track: Track, path: _Path, v_path: np.ndarray, fd: f
     regen = np.minimum(brake, ph.regen_force_max(v, fd, mr, veh))
     fm = fm - regen
     fb = brake - regen
-    tot = fe + np.maximum(fm, 0.0)
+    fm_pos = np.maximum(fm, 0.0)
+    tot = fe + fm_pos
     share_e = np.divide(fe, tot, out=np.zeros_like(fe), where=tot > 0)
-    share_m = np.divide(np.maximum(fm, 0.0), tot, out=np.zeros_like(fe), where=tot > 0)
+    share_m = np.divide(fm_pos, tot, out=np.zeros_like(fe), where=tot > 0)
+    gear, w_engine = ph.engine_gear_speed(v, fd, veh)
     ch = {
         "s": track.s.copy(), "t": t, "v": v, "ax": a, "ay": v**2 * kappa, "kappa": kappa.copy(),
-        "gear": ph.engine_gear(v, fd, veh), "engine_speed": ph.engine_speed(v, fd, veh),
+        "gear": gear, "engine_speed": w_engine,
         "motor_speed": ph.motor_speed(v, fd, mr, veh) if veh.motor else np.zeros(n),
         "engine_force": fe, "motor_force": fm, "brake_force": fb,
         "engine_share": share_e, "motor_share": share_m,
         "ellipse": ph.ellipse_usage(fx, fy, v, veh),
-        "n": np.zeros(n), "xi": np.zeros(n), "x": track.x.copy(), "y": track.y.copy(),
+        "n": zeros, "xi": zeros.copy(), "x": track.x.copy(), "y": track.y.copy(),
         "psi": track.heading,
         "battery_power": ph.motor_electrical_power(fm, v, veh),
         "fuel_power": ph.engine_fuel_power(fe, v, veh),

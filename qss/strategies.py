@@ -72,6 +72,8 @@ from .solver import (
     qss_top_speed,
 )
 
+# (numba caches the kernels this file compiles by its time stamp: change it with the axle
+# solvers, as qss/kernel.py; last: regula falsi from the fixed-load bracket, issue 15)
 _JIT = dict(cache=True, error_model="numpy")
 
 #: strategy name -> one-line description

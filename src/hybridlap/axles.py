@@ -65,6 +65,29 @@ FIELDS = (
  BRAKE_F) = range(len(FIELDS))
 
 
+def by_identity(fn: Any) -> Any:
+    """Memoise ``fn(veh)`` by the vehicle's identity in front of its own cache.
+
+    Hashing a :class:`Vehicle` (nested frozen dataclasses) costs about 15 us, more than
+    a QSS lap's set-up; the same object is looked up without hashing it.
+    """
+    memo: dict[int, tuple[Any, Any]] = {}
+
+    @functools.wraps(fn)
+    def cached(veh: Any) -> Any:
+        hit = memo.get(id(veh))
+        if hit is not None and hit[0] is veh:
+            return hit[1]
+        out = fn(veh)
+        if len(memo) >= 256:
+            memo.clear()
+        memo[id(veh)] = (veh, out)  # holds veh: its id is not reused while here
+        return out
+
+    return cached
+
+
+@by_identity
 @functools.lru_cache(maxsize=256)
 def pack(veh: Vehicle) -> tuple[float, ...]:
     """Return the parameter tuple ``P`` of :data:`FIELDS` for ``veh`` (SI floats).
@@ -304,6 +327,92 @@ def usage_at(v2: float, fy: float, x: float, sign: float, P: tuple) -> float:
     return fmax(axle_usage(fxf, fyf, pxf, pyf), axle_usage(fxr, fyr, pxr, pyr))
 
 
+def residual(kind: int, a: float, b: float, x: float, sign: float, P: tuple) -> float:
+    """Return the root-finding residual of the limit solvers (< 0 feasible).
+
+    ``kind`` 0: :func:`usage_at` ``(v2=a, fy=b, x, sign) - 1`` (a longitudinal force
+    ``x``, N); 1: :func:`steady_usage` ``(q=x, kappa=a) - 1`` (a steady ``v^2``).
+    """
+    if kind == 0:
+        return usage_at(a, b, x, sign, P) - 1.0
+    return steady_usage(x, a, P) - 1.0
+
+
+def bracket_near(kind: int, a: float, b: float, sign: float, P: tuple, x0: float,
+                 cap: float, lo: float, flo: float, hi: float,
+                 fhi: float) -> tuple[float, float, float, float]:
+    """Narrow a bracket ``lo < hi`` (residual(lo) <= 0 < residual(hi)) around an estimate.
+
+    From ``x0`` (a root estimate inside ``(lo, hi)``), steps of 1e-3 ``x0`` growing
+    eightfold towards the root until the sign changes; never beyond ``lo``, ``hi`` or
+    ``cap``. With a good estimate this costs two or three residuals, where bisection or
+    doubling from a cold bracket costs about ten. ``hi`` may be ``inf`` (unbounded; then
+    ``fhi`` is ``inf`` too and stays so if no sign change is found below ``cap``).
+    """
+    if not (lo < x0 < hi) or x0 >= cap:
+        return lo, flo, hi, fhi
+    f0 = residual(kind, a, b, x0, sign, P)
+    d = 1e-3 * x0
+    if f0 <= 0.0:
+        lo, flo = x0, f0
+        for _ in range(40):
+            x = x0 + d
+            if x >= hi or x > cap:
+                break
+            fx = residual(kind, a, b, x, sign, P)
+            if fx > 0.0:
+                return lo, flo, x, fx
+            lo, flo = x, fx
+            d *= 8.0
+        return lo, flo, hi, fhi
+    hi, fhi = x0, f0
+    for _ in range(40):
+        x = x0 - d
+        if x <= lo:
+            break
+        fx = residual(kind, a, b, x, sign, P)
+        if fx <= 0.0:
+            return x, fx, hi, fhi
+        hi, fhi = x, fx
+        d *= 8.0
+    return lo, flo, hi, fhi
+
+
+def regula_falsi(kind: int, a: float, b: float, sign: float, P: tuple, lo: float, flo: float,
+                 hi: float, fhi: float, atol: float, rtol: float, maxit: int) -> float:
+    """Largest ``x`` with a residual <= 0 (:func:`residual`), from a bracket ``[lo, hi]``.
+
+    Bracketed regula falsi (Illinois), bisecting where the residual is ``inf``, until
+    ``hi - lo <= atol + rtol hi``; returns the feasible end ``lo``.
+    """
+    side = 0
+    for _ in range(maxit):
+        if hi - lo <= atol + rtol * hi:
+            break
+        if fhi == math.inf:
+            c = 0.5 * (lo + hi)
+        else:
+            c = (lo * fhi - hi * flo) / (fhi - flo)
+            if not lo < c < hi:
+                c = 0.5 * (lo + hi)
+                if not lo < c < hi:
+                    break
+        fc = residual(kind, a, b, c, sign, P)
+        if fc <= 0.0:
+            lo, flo = c, fc
+            if side == -1:
+                fhi *= 0.5
+            side = -1
+        else:
+            hi, fhi = c, fc
+            if side == 1:
+                flo *= 0.5
+            side = 1
+        if fc == 0.0:
+            break
+    return lo
+
+
 def fx_limit(v2: float, fy: float, xmax: float, sign: float, P: tuple) -> float:
     """Largest longitudinal force magnitude (N) at ``v^2`` with total lateral force ``fy``.
 
@@ -312,10 +421,12 @@ def fx_limit(v2: float, fy: float, xmax: float, sign: float, P: tuple) -> float:
     :func:`fx_map` is the answer in closed form. With it, the loads follow the
     acceleration the force itself gives, ``a_x = (sign x - R) / m``: the largest ``x``
     with every axle in its ellipse (:func:`usage_at`, which rises with ``x``) is found
-    by bracketed regula falsi (Illinois) to rounding, so the fixed point is exact.
-    Where even coasting overloads an axle (near the cornering limit of a rear-driven
-    car), the search starts from the steady force ``R`` (``a_x = 0``); if that is not
-    feasible either, the steady force is returned (the speed limits cap such points).
+    by bracketed regula falsi (Illinois, :func:`regula_falsi`) to rounding, so the fixed
+    point is exact. The bracket starts at the fixed-load estimate (two fixed-point steps
+    of :func:`fx_map`, :func:`bracket_near`). Where even coasting overloads an axle
+    (near the cornering limit of a rear-driven car), the search starts from the steady
+    force ``R`` (``a_x = 0``); if that is not feasible either, the steady force is
+    returned (the speed limits cap such points).
     """
     if P[4] == 0.0:  # no load transfer: the loads do not depend on the force
         x = fmin(xmax, fx_map(v2, fy, 0.0, sign, P))
@@ -334,13 +445,19 @@ def fx_limit(v2: float, fy: float, xmax: float, sign: float, P: tuple) -> float:
         flo = usage_at(v2, fy, lo, sign, P) - 1.0
         if flo > 0.0:
             return lo
+    hi, fhi = math.inf, math.inf
     if sign > 0.0 and xmax < math.inf:
         hi = xmax
         fhi = usage_at(v2, fy, hi, sign, P) - 1.0
         if fhi <= 0.0:
             return xmax
-    else:  # no cap on the force: bracket from the estimate with the loads at x = lo
+    # the fixed-load estimate: the loads at the acceleration of the limit at x = lo
+    x0 = fx_map(v2, fy, fx_map(v2, fy, lo, sign, P), sign, P)
+    lo, flo, hi, fhi = bracket_near(0, v2, fy, sign, P, x0, math.inf, lo, flo, hi, fhi)
+    if hi == math.inf:  # no sign change near the estimate: double from it
         hi = fx_map(v2, fy, lo, sign, P) + 1.0
+        if hi <= lo:
+            hi = 2.0 * lo + 1.0
         fhi = usage_at(v2, fy, hi, sign, P) - 1.0
         for _ in range(60):
             if fhi > 0.0:
@@ -348,30 +465,7 @@ def fx_limit(v2: float, fy: float, xmax: float, sign: float, P: tuple) -> float:
             lo, flo = hi, fhi
             hi = 2.0 * hi
             fhi = usage_at(v2, fy, hi, sign, P) - 1.0
-    side = 0
-    for _ in range(100):
-        if hi - lo <= 1e-13 * (1.0 + hi):
-            break
-        if fhi == math.inf:
-            c = 0.5 * (lo + hi)
-        else:
-            c = (lo * fhi - hi * flo) / (fhi - flo)
-            if not lo < c < hi:
-                c = 0.5 * (lo + hi)
-        fc = usage_at(v2, fy, c, sign, P) - 1.0
-        if fc <= 0.0:
-            lo, flo = c, fc
-            if side == -1:
-                fhi *= 0.5
-            side = -1
-        else:
-            hi, fhi = c, fc
-            if side == 1:
-                flo *= 0.5
-            side = 1
-        if fc == 0.0:
-            break
-    return lo
+    return regula_falsi(0, v2, fy, sign, P, lo, flo, hi, fhi, 1e-13, 1e-13, 100)
 
 
 def steady_usage(q: float, kappa: float, P: tuple) -> float:
@@ -396,47 +490,31 @@ def steady_usage(q: float, kappa: float, P: tuple) -> float:
 def corner_speed2(kappa: float, P: tuple) -> float:
     """Steady cornering limit ``v^2`` (m^2/s^2) on curvature ``kappa`` (1/m); inf if none.
 
-    The first ``q`` where :func:`steady_usage` reaches 1: bracketed by doubling from
-    1 m^2/s^2, then regula falsi (Illinois) to rounding (a numeric root of the exact
-    equation).
+    The root where :func:`steady_usage` reaches 1, by regula falsi (Illinois,
+    :func:`regula_falsi`) to rounding (a numeric root of the exact equation). The bracket
+    starts at the point mass's lateral limit ``mu_y m g / (m |kappa| - mu_y rho C_L A /
+    2)`` (:func:`bracket_near`); failing that, by doubling from 1 m^2/s^2.
     """
     if steady_usage(0.0, kappa, P) > 1.0:
         return 0.0
-    lo, hi = 0.0, 1.0
-    flo = steady_usage(lo, kappa, P) - 1.0
-    fhi = steady_usage(hi, kappa, P) - 1.0
-    while fhi <= 0.0:
-        lo, flo = hi, fhi
-        hi = 2.0 * hi
-        if hi > 1e7:
-            return math.inf
+    lo, flo = 0.0, steady_usage(0.0, kappa, P) - 1.0
+    hi, fhi = math.inf, math.inf
+    den = P[0] * fmax(kappa, -kappa) - P[11] * P[7]
+    if den > 0.0:
+        q0 = P[11] * P[0] * P[1] / den
+        lo, flo, hi, fhi = bracket_near(1, kappa, 0.0, 1.0, P, q0, 1e7, lo, flo, hi, fhi)
+    if hi == math.inf:  # no sign change near the estimate: double from 1 (or lo)
+        hi = 1.0
+        while hi <= lo:
+            hi = 2.0 * hi
         fhi = steady_usage(hi, kappa, P) - 1.0
-    side = 0  # Illinois regula falsi, keeping the bracket
-    for _ in range(200):
-        if hi - lo <= 1e-15 * hi:
-            break
-        if fhi == math.inf:
-            c = 0.5 * (lo + hi)
-        else:
-            c = (lo * fhi - hi * flo) / (fhi - flo)
-            if not lo < c < hi:
-                c = 0.5 * (lo + hi)
-                if not lo < c < hi:
-                    break
-        fc = steady_usage(c, kappa, P) - 1.0
-        if fc <= 0.0:
-            lo, flo = c, fc
-            if side == -1:
-                fhi *= 0.5
-            side = -1
-        else:
-            hi, fhi = c, fc
-            if side == 1:
-                flo *= 0.5
-            side = 1
-        if fc == 0.0:
-            break
-    return lo
+        while fhi <= 0.0:
+            lo, flo = hi, fhi
+            hi = 2.0 * hi
+            if hi > 1e7:
+                return math.inf
+            fhi = steady_usage(hi, kappa, P) - 1.0
+    return regula_falsi(1, kappa, 0.0, 1.0, P, lo, flo, hi, fhi, 0.0, 1e-15, 200)
 
 
 def corner_speeds(kappa: Any, P: tuple) -> Any:
@@ -459,10 +537,10 @@ FORMULAS = ("total_load", "drag_force", "resistance", "axle_loads", "lateral_spl
             "axle_potentials", "drive_front_share", "brake_front_share",
             "longitudinal_split", "axle_usage", "axle_fx_capacity")
 #: solvers without loops, inlined into their callers by numba
-INLINE_SOLVERS = ("fx_map", "idle_axle_usage", "usage_at", "steady_usage")
+INLINE_SOLVERS = ("fx_map", "idle_axle_usage", "usage_at", "steady_usage", "residual")
 #: the iterative limit solvers (numba and plain Python backends only)
-SOLVERS = ("fx_map", "idle_axle_usage", "usage_at", "fx_limit", "steady_usage", "corner_speed2",
-           "corner_speeds", "fx_limits")
+SOLVERS = ("fx_map", "idle_axle_usage", "usage_at", "steady_usage", "residual", "bracket_near",
+           "regula_falsi", "fx_limit", "corner_speed2", "corner_speeds", "fx_limits")
 
 
 # ---------------------------------------------------------------------------------

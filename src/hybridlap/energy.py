@@ -334,9 +334,13 @@ def _totals(result: LapResult, veh: Vehicle, fl: _Flows) -> dict[str, Any]:
     t = np.asarray(ch["t"], dtype=float)
     closed = _closed(result, t.size)
     T = result.lap_time
+    dt = interval_times(t, T, closed)  # once for every total (lap_integral's rule)
 
     def integ(y: np.ndarray) -> float:
-        return lap_integral(y, t, T, closed)
+        y = np.asarray(y, dtype=float)
+        y1 = np.concatenate((y[1:], y[:1])) if closed else y[1:]
+        y0 = y if closed else y[:-1]
+        return float(np.sum(0.5 * (y0 + y1) * dt))
 
     used = integ(np.maximum(fl.p_batt, 0.0))
     regen = integ(np.maximum(-fl.p_batt, 0.0))

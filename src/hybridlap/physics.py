@@ -298,8 +298,28 @@ def gear_choice(u: np.ndarray, veh: Vehicle) -> tuple[np.ndarray, np.ndarray]:
     return np.where(g > 0, idx + 1, 0), np.maximum(g, 0.0)
 
 
-@functools.lru_cache(maxsize=64)
 def engine_tables(veh: Vehicle, du: float = 0.005) -> EngineTables:
+    """Tabulate the engine wheel-force function ``G(u)`` once per vehicle.
+
+    Parameters
+    ----------
+    veh : Vehicle
+        The car (needs an engine).
+    du : float
+        Table spacing in shaft speed (m/s); a gear change is smeared over one step.
+    """
+    if du == 0.005:
+        return _engine_tables_default(veh)
+    return _engine_tables(veh, du)
+
+
+@axles.by_identity
+def _engine_tables_default(veh: Vehicle) -> EngineTables:
+    return _engine_tables(veh, 0.005)
+
+
+@functools.lru_cache(maxsize=64)
+def _engine_tables(veh: Vehicle, du: float = 0.005) -> EngineTables:
     """Tabulate the engine wheel-force function ``G(u)`` once per vehicle.
 
     Parameters
@@ -359,14 +379,32 @@ def engine_gear(v: np.ndarray, fd: float, veh: Vehicle) -> np.ndarray:
 
 def engine_speed(v: np.ndarray, fd: float, veh: Vehicle) -> np.ndarray:
     """Crank speed (rad/s) in the gear in use; idle while the clutch slips."""
+    return engine_gear_speed(v, fd, veh)[1]
+
+
+def engine_gear_speed(v: np.ndarray, fd: float, veh: Vehicle) -> tuple[np.ndarray, np.ndarray]:
+    """Gear in use (:func:`engine_gear`) and crank speed (rad/s, :func:`engine_speed`).
+
+    One gear choice for both (the QSS channels need the two).
+
+    Parameters
+    ----------
+    v : ndarray
+        Speed (m/s).
+    fd : float
+        Final drive ratio (-).
+    veh : Vehicle
+        The car.
+    """
     if veh.engine is None:
-        return np.zeros_like(np.asarray(v, dtype=float))
+        return (np.zeros_like(np.asarray(v), dtype=int),
+                np.zeros_like(np.asarray(v, dtype=float)))
     gb = veh.gearbox
     assert gb is not None
     gear = engine_gear(v, fd, veh)
     ratio = np.asarray(gb.ratios)[np.maximum(gear - 1, 0)]
     w = np.asarray(v) / veh.tyre.radius * gb.primary * ratio * fd
-    return np.where(gear > 0, np.maximum(w, veh.engine.idle_speed), 0.0)
+    return gear, np.where(gear > 0, np.maximum(w, veh.engine.idle_speed), 0.0)
 
 
 def motor_speed(v: Any, fd: Any, mr: Any, veh: Vehicle) -> Any:

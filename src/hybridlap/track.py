@@ -15,6 +15,7 @@ points as given.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -388,7 +389,12 @@ class Track:
 
     @property
     def heading(self) -> np.ndarray:
-        """Centreline heading (rad) at each point, from the points' geometry."""
+        """Centreline heading (rad) at each point, from the points' geometry (a copy)."""
+        return self._heading.copy()
+
+    @functools.cached_property
+    def _heading(self) -> np.ndarray:
+        # computed once per track (the arrays of a Track are not changed after it is made)
         xs, ys = self.x, self.y
         if self.closed:
             dx = np.roll(xs, -1) - np.roll(xs, 1)
