@@ -197,8 +197,9 @@ class EngineTables:
     """Engine wheel-force function over the shaft speed ``u = v * fd`` (m/s).
 
     ``G(u)`` is the engine wheel force per unit final drive (N); the wheel force is
-    ``fd * G(v * fd)``. It is a cubic interpolating spline (``spline``, scipy) through the
-    exact envelope sampled every 0.05 m/s, so the OCP sees a C2 function (clipped at 0);
+    ``fd * G(v * fd)``. It is a cubic interpolating spline (``spline``, fitted by scipy,
+    evaluated by :class:`CubicBSpline`) through the exact envelope sampled every
+    0.05 m/s, so the OCP sees a C2 function (clipped at 0);
     numpy evaluates the same spline, and ``force`` samples it finely for the QSS kernel
     (linear interpolation, within about 1e-5 relative of the spline). ``gear`` is the
     gear in use on ``force.x`` (1-based, 0 where none). ``u_max`` is the shaft speed at
@@ -318,9 +319,89 @@ def _engine_tables_default(veh: Vehicle) -> EngineTables:
     return _engine_tables(veh, 0.005)
 
 
+@dataclass(frozen=True, eq=False)
+class CubicBSpline:
+    """A cubic B-spline ``sum c_j B_j(u)`` on knots ``t`` (as scipy's ``BSpline``, k = 3).
+
+    Evaluated in numpy (de Boor's recursion), so the QSS path needs no scipy import
+    (0.7 s of a ``hybridlap qss`` call); equal to scipy's evaluation to rounding.
+    Defined on ``[t[3], t[-4]]``; outside it, the end polynomials continue.
+    """
+
+    t: np.ndarray
+    c: np.ndarray
+
+    def __call__(self, u: Any) -> np.ndarray:
+        """Return the spline's value at ``u`` (array_like)."""
+        t, c = self.t, self.c
+        u = np.asarray(u, dtype=float)
+        nc = c.size
+        i = np.clip(np.searchsorted(t, u, side="right") - 1, 3, nc - 1)
+        d = [c[i - 3 + j] for j in range(4)]
+        for r in range(1, 4):
+            for j in range(3, r - 1, -1):
+                lo = t[i - 3 + j]
+                alpha = (u - lo) / (t[i + 1 + j - r] - lo)
+                d[j] = (1.0 - alpha) * d[j - 1] + alpha * d[j]
+        return d[3]
+
+
+#: bumped when the tables' format changes (part of the disk cache's key)
+_TABLES_FORMAT = 1
+
+
+def _tables_cache_path(veh: Vehicle, du: float) -> Any:
+    """Return the engine tables' file in the disk cache (None if off), keyed by all inputs."""
+    import hashlib
+    import os
+    from pathlib import Path
+
+    root = os.environ.get("HYBRIDLAP_CACHE_DIR")
+    if root == "":
+        return None
+    base = Path(root) if root else Path(os.environ.get("XDG_CACHE_HOME")
+                                        or Path.home() / ".cache") / "hybridlap"
+    code = Path(__file__).read_bytes()  # any change of the physics rebuilds the tables
+    key = repr((_TABLES_FORMAT, veh.engine, veh.gearbox, veh.tyre.radius,
+                veh.driveline.efficiency, float(du), np.__version__.split(".")[0]))
+    h = hashlib.sha256(code + key.encode()).hexdigest()[:32]
+    return base / "engine_tables" / f"{h}.npz"
+
+
+def _load_tables(path: Any) -> dict[str, np.ndarray] | None:
+    if path is None:
+        return None
+    try:
+        with np.load(path) as z:
+            return {k: z[k] for k in z.files}
+    except (OSError, ValueError, KeyError, EOFError):
+        return None
+
+
+def _save_tables(path: Any, arrays: dict[str, np.ndarray]) -> None:
+    import os
+    import tempfile
+
+    if path is None:
+        return
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **arrays)
+        os.replace(tmp, path)  # atomic: parallel processes never read half a file
+    except OSError:
+        pass  # a read-only home: build the tables every time
+
+
 @functools.lru_cache(maxsize=64)
 def _engine_tables(veh: Vehicle, du: float = 0.005) -> EngineTables:
     """Tabulate the engine wheel-force function ``G(u)`` once per vehicle.
+
+    Kept in a disk cache (``$HYBRIDLAP_CACHE_DIR``, default ``~/.cache/hybridlap``; set
+    it to "" to switch the cache off), keyed by the engine, gearbox, tyre radius,
+    driveline efficiency, ``du`` and this file's source: fitting the spline needs scipy,
+    whose import costs more than a lap.
 
     Parameters
     ----------
@@ -329,12 +410,23 @@ def _engine_tables(veh: Vehicle, du: float = 0.005) -> EngineTables:
     du : float
         Table spacing in shaft speed (m/s); a gear change is smeared over one step.
     """
-    from scipy.interpolate import make_interp_spline
-
     e, gb, r = veh.engine, veh.gearbox, veh.tyre.radius
     assert e is not None and gb is not None
     u_max = e.rev_limit * r / (gb.primary * gb.ratios[-1])
     u_launch = e.idle_speed * r / (gb.primary * gb.ratios[0])
+    path = _tables_cache_path(veh, du)
+    z = _load_tables(path)
+    if z is None:
+        z = _build_engine_tables(veh, du, u_max)
+        _save_tables(path, z)
+    spline = CubicBSpline(z["t"], z["c"])
+    return EngineTables(Table(f"engine_G_{id(veh)}", z["ux"], z["fx"]), z["gear"], u_max,
+                        u_launch, spline, float(z["u_end"]))
+
+
+def _build_engine_tables(veh: Vehicle, du: float, u_max: float) -> dict[str, np.ndarray]:
+    from scipy.interpolate import make_interp_spline
+
     # spline through the exact envelope every du_s, continued with zeros to u_end
     du_s = 0.05
     n_s = int(math.ceil(u_max / du_s))
@@ -353,8 +445,8 @@ def _engine_tables(veh: Vehicle, du: float = 0.005) -> EngineTables:
     force[-1] = 0.0
     ux = np.concatenate([u, [100.0 * u_max]])
     fx = np.concatenate([force, [0.0]])
-    return EngineTables(Table(f"engine_G_{id(veh)}", ux, fx), gear, u_max, u_launch, spline,
-                        u_end)
+    return {"ux": ux, "fx": fx, "gear": gear, "t": np.asarray(spline.t, dtype=float),
+            "c": np.asarray(spline.c, dtype=float), "u_end": np.array(u_end)}
 
 
 def engine_force_max(v: Any, fd: Any, veh: Vehicle, xp: Any = NP) -> Any:

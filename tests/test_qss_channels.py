@@ -1,0 +1,217 @@
+"""QSS channels made cheap (issue 15): the same laps and channels as the reference.
+
+The reference is the channel computation as it stood before (``tests/qss_reference.py``),
+on the plain-Python kernel's lap, so the compiled kernel, the cached cornering limits,
+the cached heading, the single gear choice and the energy totals are all checked.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hybridlap.qss import kernel, solver
+from qss_reference import reference_channels
+
+import hybridlap
+from hybridlap import InputError, LapResult, axles, energy, qss
+from hybridlap import physics as ph
+
+TRACKS = ("paper_800m", "skidpad")
+VEHICLES = ("paper", "fs_combustion")
+
+
+def _car(name: str, load_transfer: bool) -> hybridlap.Vehicle:
+    veh = hybridlap.load_vehicle(name)
+    return axles.with_load_transfer(veh, 0.3) if load_transfer else \
+        axles.without_load_transfer(veh)
+
+
+def _reference(veh, track, start):
+    """The lap by the plain-Python kernel, its channels and energy by today's rules."""
+    fd, mr = veh.driveline.final_drive, veh.driveline.motor_ratio
+    tb = solver._tables(veh)
+    pt = solver._pt(veh, fd, mr, tb)
+    vtop = qss.qss_top_speed(veh, fd, mr)
+    path = solver._build_path(veh, track, start)
+    vs, ve = solver._start_speed(start, veh, fd, path, None, vtop)
+    v, lap = kernel.plain_python().lap(path.ds, path.kappa, path.vcorner, vs, ve, tb.gtab,
+                                       tb.htab, pt, tb.consts, vtop)
+    ch = reference_channels(veh, track, path, v, fd, mr, vtop)
+    res = LapResult("qss", True, "ok", "", lap, ch,
+                    stats={"closed": len(path.order) == track.n + 1})
+    return energy.add_energy(res, veh)
+
+
+def _close(a, b, what):
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    scale = max(float(np.max(np.abs(b), initial=0.0)), 1.0)
+    assert a.shape == b.shape, what
+    assert float(np.max(np.abs(a - b), initial=0.0)) <= 1e-12 * scale, what
+
+
+@pytest.mark.parametrize("load_transfer", [False, True])
+@pytest.mark.parametrize("vname", VEHICLES)
+@pytest.mark.parametrize("tname", TRACKS)
+def test_full_channel_table_equals_the_reference(tname, vname, load_transfer):
+    veh = _car(vname, load_transfer)
+    track = hybridlap.load_track(tname, ds=1.0 if tname == "paper_800m" else None)
+    start = "flying" if track.closed else "standing"
+    new = qss.solve(veh, track, start=start)
+    ref = _reference(veh, track, start)
+    assert new.success and ref.success
+    assert new.lap_time == pytest.approx(ref.lap_time, rel=1e-12)
+    assert list(new.channels) == list(ref.channels)  # same names, same (file) order
+    for name in ref.channels:
+        _close(new.channels[name], ref.channels[name], name)
+    assert new.channels["gear"].dtype == ref.channels["gear"].dtype
+    for key in energy.TOTALS:
+        assert new.stats[key] == pytest.approx(ref.stats[key], rel=1e-12, abs=1e-9), key
+    # the totals are the lap integrals of the channels (one interval vector for all)
+    t, T, closed = new.channels["t"], new.lap_time, new.stats["closed"]
+    pb = new.channels["battery_power"]
+    used = energy.lap_integral(np.maximum(pb, 0.0), t, T, closed)
+    assert new.stats["battery_used_j"] == pytest.approx(used, rel=1e-13, abs=1e-9)
+    # a second solve (cornering limits from the cache) is the same lap, bit for bit
+    again = qss.solve(veh, track, start=start)
+    assert again.lap_time == new.lap_time
+    np.testing.assert_array_equal(again.channels["v"], new.channels["v"])
+
+
+@pytest.mark.parametrize("load_transfer", [False, True])
+def test_lap_channels_are_the_same_subset(load_transfer):
+    veh = _car("paper", load_transfer)
+    track = hybridlap.load_track("paper_800m", ds=1.0)
+    full = qss.solve(veh, track)
+    lap = qss.solve(veh, track, channels="lap")
+    assert set(lap.channels) == set(solver.LAP_CHANNELS)
+    assert lap.lap_time == full.lap_time
+    for name in solver.LAP_CHANNELS:
+        np.testing.assert_array_equal(lap.channels[name], full.channels[name])
+    assert "battery_net_j" not in lap.stats and "battery_net_j" in full.stats
+    assert lap.stats["top_speed_share"] == full.stats["top_speed_share"]
+    # names: lap channels only -> the lap set; any other -> everything
+    assert set(qss.solve(veh, track, channels=["v", "t"]).channels) == set(lap.channels)
+    assert set(qss.solve(veh, track, channels=("v", "gear")).channels) == set(full.channels)
+
+
+def test_unknown_channel_is_an_input_error():
+    veh = hybridlap.load_vehicle("paper")
+    track = hybridlap.load_track("skidpad")
+    with pytest.raises(InputError, match="channels: unknown channel 'speed'"):
+        qss.solve(veh, track, start="standing", channels=["v", "speed"])
+    with pytest.raises(InputError, match="unknown channel 'everything'"):
+        qss.solve(veh, track, start="standing", channels="everything")
+
+
+def test_cornering_limit_cache_follows_the_track_and_the_car():
+    veh = _car("paper", False)
+    tr = hybridlap.load_track("paper_800m", ds=1.0)
+    p1 = solver._path(veh, tr, "flying")
+    assert solver._path(veh, tr, "flying") is p1  # reused
+    # an equal car (a new object) hits the same entry; another car does not
+    assert solver._path(veh.with_({"mass": veh.mass}), tr, "flying") is p1
+    heavy = veh.with_({"mass": veh.mass * 1.5, "aero.cl_a": 1.0})
+    p2 = solver._path(heavy, tr, "flying")
+    assert p2 is not p1
+    np.testing.assert_array_equal(p2.vcorner, solver._build_path(heavy, tr, "flying").vcorner)
+    # another track of the same name and size is another entry
+    tr2 = tr.with_width(1.0)
+    assert solver._path(veh, tr2, "flying") is not p1
+
+
+def test_heading_is_cached_but_returned_as_a_copy():
+    tr = hybridlap.load_track("paper_800m", ds=1.0)
+    h = tr.heading
+    h[:] = 0.0  # a caller's change does not reach the track
+    h2 = tr.heading
+    assert np.any(h2 != 0.0)
+    from qss_reference import _heading
+
+    np.testing.assert_array_equal(h2, _heading(tr))
+
+
+def test_engine_gear_speed_is_engine_gear_and_engine_speed():
+    veh = hybridlap.load_vehicle("paper")
+    v = np.linspace(0.0, 40.0, 801)
+    g, w = ph.engine_gear_speed(v, 3.0, veh)
+    np.testing.assert_array_equal(g, ph.engine_gear(v, 3.0, veh))
+    np.testing.assert_array_equal(w, ph.engine_speed(v, 3.0, veh))
+
+
+def test_cubic_bspline_equals_scipy_and_the_disk_cache_is_exact(tmp_path, monkeypatch):
+    from scipy.interpolate import BSpline
+
+    veh = hybridlap.load_vehicle("paper")
+    et = ph.engine_tables(veh)
+    u = np.concatenate([np.linspace(0.0, et.u_end, 20001), et.spline.t[3:-3]])
+    ref = BSpline(et.spline.t, et.spline.c, 3)(u)
+    np.testing.assert_allclose(et.spline(u), ref, rtol=0, atol=1e-13 * np.max(np.abs(ref)))
+    # a fresh build into an empty cache, then a read of it: identical tables
+    monkeypatch.setenv("HYBRIDLAP_CACHE_DIR", str(tmp_path))
+    built = ph._engine_tables.__wrapped__(veh, 0.005)
+    assert list(tmp_path.glob("engine_tables/*.npz"))
+    read = ph._engine_tables.__wrapped__(veh, 0.005)
+    for a, b in ((built.force.x, read.force.x), (built.force.y, read.force.y),
+                 (built.gear, read.gear), (built.spline.t, read.spline.t),
+                 (built.spline.c, read.spline.c)):
+        np.testing.assert_array_equal(a, b)
+    assert (built.u_end, built.u_max, built.u_launch) == (read.u_end, read.u_max, read.u_launch)
+    # switched off: nothing written
+    off = tmp_path / "off"
+    monkeypatch.setenv("HYBRIDLAP_CACHE_DIR", "")
+    assert ph._tables_cache_path(veh, 0.005) is None
+    assert not off.exists()
+
+
+# ------------------------------------------------------------------ the axle solvers
+def _bisect(f, lo, hi):
+    """The largest x with f(x) <= 0 in [lo, hi] (f(lo) <= 0 < f(hi)), to rounding."""
+    for _ in range(2000):
+        mid = 0.5 * (lo + hi)
+        if not lo < mid < hi:
+            break
+        if f(mid) <= 0.0:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+def _param_sets():
+    veh = hybridlap.load_vehicle("paper")
+    lt = {"chassis.cog_height": 0.3, "driveline.driven_axle": "rear"}
+    return [axles.pack(veh.with_(ov)) for ov in (
+        lt, {**lt, "driveline.driven_axle": "all", "chassis.brake_balance": 0.62},
+        {**lt, "chassis.track_width": 1.2, "chassis.lateral_load_transfer": True,
+         "tyre.dmu_x_dfz": -2e-4, "tyre.dmu_y_dfz": -2.5e-4, "tyre.nominal_load": 900.0,
+         "aero.cl_a": 2.0, "aero.front_share": 0.4})]
+
+
+def test_bracketed_solvers_find_the_cold_bisection_roots():
+    """The bracket from the estimate finds the root a cold bisection finds (1e-12)."""
+    py, nb = axles.backend("python"), axles.backend("numba")
+    rng = np.random.default_rng(15)
+    for P in _param_sets():
+        for k in rng.uniform(-0.15, 0.15, 12):
+            q = py.corner_speed2(k, P)
+            assert nb.corner_speed2(k, P) == pytest.approx(q, rel=1e-12)
+            if math.isfinite(q) and q > 0:
+                f = lambda x, k=k, P=P: py.steady_usage(x, k, P) - 1.0  # noqa: E731
+                hi = 1.0
+                while f(hi) <= 0.0:
+                    hi *= 2.0
+                assert q == pytest.approx(_bisect(f, 0.0, hi), rel=1e-12)
+            v2 = 0.9 * min(q, 900.0)
+            fy = P[0] * v2 * abs(k)
+            for sign, xmax in ((1.0, 2500.0), (1.0, math.inf), (-1.0, math.inf)):
+                x = py.fx_limit(v2, fy, xmax, sign, P)
+                assert nb.fx_limit(v2, fy, xmax, sign, P) == pytest.approx(x, rel=1e-12)
+                g = lambda z, s=sign, a=v2, b=fy, P=P: py.usage_at(a, b, z, s, P) - 1.0  # noqa: E731
+                if x <= 0.0 or x == xmax or g(0.0) > 0.0:
+                    continue
+                hi = x + 1.0
+                while g(hi) <= 0.0:
+                    hi *= 2.0
+                assert x == pytest.approx(_bisect(g, 0.0, hi), rel=1e-12, abs=1e-9)
