@@ -422,8 +422,9 @@ def fx_limit(v2: float, fy: float, xmax: float, sign: float, P: tuple) -> float:
     acceleration the force itself gives, ``a_x = (sign x - R) / m``: the largest ``x``
     with every axle in its ellipse (:func:`usage_at`, which rises with ``x``) is found
     by bracketed regula falsi (Illinois, :func:`regula_falsi`) to rounding, so the fixed
-    point is exact. The bracket starts at the fixed-load estimate (two fixed-point steps
-    of :func:`fx_map`, :func:`bracket_near`). Where even coasting overloads an axle
+    point is exact. An uncapped force (braking) starts its bracket at the fixed-load
+    estimate (two fixed-point steps of :func:`fx_map`, :func:`bracket_near`); a capped
+    drive force from ``[0, xmax]``. Where even coasting overloads an axle
     (near the cornering limit of a rear-driven car), the search starts from the steady
     force ``R`` (``a_x = 0``); if that is not feasible either, the steady force is
     returned (the speed limits cap such points).
@@ -451,9 +452,12 @@ def fx_limit(v2: float, fy: float, xmax: float, sign: float, P: tuple) -> float:
         fhi = usage_at(v2, fy, hi, sign, P) - 1.0
         if fhi <= 0.0:
             return xmax
-    # the fixed-load estimate: the loads at the acceleration of the limit at x = lo
-    x0 = fx_map(v2, fy, fx_map(v2, fy, lo, sign, P), sign, P)
-    lo, flo, hi, fhi = bracket_near(0, v2, fy, sign, P, x0, math.inf, lo, flo, hi, fhi)
+    else:  # no cap on the force: narrow from the fixed-load estimate (the loads at the
+        # acceleration of the limit at x = lo). Not for a capped drive force: there the
+        # estimate is often far off (the idle front axle binds as it unloads), and the
+        # bracket [lo, xmax] costs fewer evaluations (docs/qss_speed.md)
+        x0 = fx_map(v2, fy, fx_map(v2, fy, lo, sign, P), sign, P)
+        lo, flo, hi, fhi = bracket_near(0, v2, fy, sign, P, x0, math.inf, lo, flo, hi, fhi)
     if hi == math.inf:  # no sign change near the estimate: double from it
         hi = fx_map(v2, fy, lo, sign, P) + 1.0
         if hi <= lo:
