@@ -292,12 +292,12 @@ def compare(base_python: str, rounds: int = 3, track_name: str = "paper_800m",
     for side in sides:
         med[side]["cli_wall"] = statistics.median(w for w, _ in cli[side])
         med[side]["cli_cpu"] = statistics.median(c for _, c in cli[side])
-    base_dir = str(Path(base_python).resolve().parent.parent.parent)
+    base_dir = str(Path(base_python).absolute().parent.parent.parent)  # venv/bin/python
     return {"date_utc": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
             "old_commit": _git(base_dir, "rev-parse", "--short", "HEAD"),
             "new_commit": _git(str(Path(here).parent), "rev-parse", "--short", "HEAD"),
             "load_average": load, "rounds": rounds, "track": track_name, "ds_m": ds,
-            "cli_track": cli_track, "median": med,
+            "cli_track": cli_track, "median": med, "runs": runs, "cli_runs": cli,
             "cpu": cpu_model(), "cpu_count": os.cpu_count()}
 
 
