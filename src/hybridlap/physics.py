@@ -460,14 +460,14 @@ def _engine_tables(veh: Vehicle, du: float = 0.005) -> EngineTables:
     path = _tables_cache_path(veh, du)
     z = _load_tables(path)
     if z is None:
-        z = _build_engine_tables(veh, du, u_max)
+        z = _build_engine_tables(veh, du, u_zero)
         _save_tables(path, z)
     spline = CubicBSpline(z["t"], z["c"])
     return EngineTables(Table(f"engine_G_{id(veh)}", z["ux"], z["fx"]), z["gear"], u_max,
                         u_launch, spline, float(z["u_end"]))
 
 
-def _build_engine_tables(veh: Vehicle, du: float, u_max: float) -> dict[str, np.ndarray]:
+def _build_engine_tables(veh: Vehicle, du: float, u_zero: float) -> dict[str, np.ndarray]:
     from scipy.interpolate import make_interp_spline
 
     # spline through the exact envelope every du_s, continued with zeros to u_end
