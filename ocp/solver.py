@@ -26,7 +26,7 @@ import numpy as np
 from hybridlap import energy as en
 from hybridlap.errors import InputError
 from hybridlap.params import Vehicle
-from hybridlap.result import LapResult
+from hybridlap.result import LapResult, capped_note, capped_share
 from hybridlap.track import Track
 
 from .cache import PROBLEMS, ProblemCache, structure
@@ -367,6 +367,12 @@ def _finish(req: Request, res: LapResult, strat: Strategy, width: bool) -> LapRe
     if res.success:
         q = req.qss_lap(res.params["final_drive"], res.params["motor_ratio"])
         stats["qss_lap_time_s"] = q.lap_time
+        vtop = float(q.stats.get("vtop_mps", math.nan)) if q.success else math.nan
+        share = capped_share(res.channels["s"], res.channels["v"], vtop, req.track.length)
+        stats["top_speed_share"] = share
+        note = capped_note(share, vtop, str(q.stats.get("top_speed_cause", "its gearing")))
+        if note:
+            changes["message"] = f"{res.message}; {note}"
         if not req.energy and q.success and res.lap_time > q.lap_time * (1 + SLOWER_THAN_QSS):
             # the QSS centreline lap is feasible here, so a slower "optimum" is a spurious
             # stationary point (e.g. a crawling lap), not a lap time

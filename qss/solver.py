@@ -249,6 +249,7 @@ def solve(vehicle: Vehicle, track: Track, start: str = "flying", ds: float | Non
            else "the engine's rev limit or drag")
     share = capped_share(ch["s"], ch["v"], vtop, track.length)
     stats["top_speed_share"] = share
+    stats["top_speed_cause"] = why
     note = capped_note(share, vtop, why)
     res = LapResult("qss", True, "ok", "QSS lap complete" + (f"; {note}" if note else ""),
                     lap_time, ch, **common, stats=stats)

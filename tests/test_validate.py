@@ -348,3 +348,19 @@ def test_a_capped_lap_says_so(capsys):
     assert fast.stats["top_speed_share"] < 0.5 and "held at" not in fast.message
     assert cli.main(["qss", "--vehicle", "paper", "--track", "paper_800m"]) == 0
     assert "held at its top speed" in capsys.readouterr().out
+
+
+def test_a_capped_ocp_lap_says_so():
+    pytest.importorskip("casadi")
+    from hybridlap import ocp
+
+    paper = hybridlap.load_vehicle("paper")
+    track = hybridlap.load_track("skidpad")
+    res = ocp.solve(paper, track, ds=2.0, width=False)
+    assert res.success, res.message
+    assert res.stats["top_speed_share"] > 0.5
+    assert "held at its top speed 10.66 m/s (the motor's speed limit)" in res.message
+    q = qss.solve(paper, hybridlap.load_track("skidpad", ds=2.0))
+    assert res.stats["top_speed_share"] == pytest.approx(q.stats["top_speed_share"], abs=0.05)
+    fast = ocp.solve(paper.with_({"driveline.final_drive": 2.0}), track, ds=2.0, width=False)
+    assert fast.success and "held at" not in fast.message

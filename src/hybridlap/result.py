@@ -73,7 +73,8 @@ class LapResult:
         ``solve_time_s``          s      wall time of the solve                      both
         ``closed``                (-)    lap solved as a closed (periodic) lap       both
         ``vtop_mps``              m/s    top speed at the gearing                    qss
-        ``top_speed_share``       (-)    share of the distance at that top speed     qss
+        ``top_speed_share``       (-)    share of the distance at that top speed     both
+        ``top_speed_cause``       (-)    what sets the top speed (motor, rev limit)  qss
         ``start``                 (-)    start rule (flying, standing, paper, given) qss
         ``strategy``, ``knob``    (-)    energy rule and its setting                 qss
         ``budget_j``              J      battery budget of a rule                    qss
