@@ -429,7 +429,7 @@ def _save_tables(path: Any, arrays: dict[str, np.ndarray]) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
         with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
+            np.savez(f, **arrays)  # type: ignore[arg-type]  # numpy's stub: allow_pickle
         os.replace(tmp, path)  # atomic: parallel processes never read half a file
     except OSError:
         pass  # a read-only home: build the tables every time

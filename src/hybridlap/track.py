@@ -332,7 +332,7 @@ class Track:
             raise InputError(f"the centreline crosses itself (segments {hit[0] + 1} and "
                              f"{hit[1] + 1}); expected a simple curve", source)
         shift = 0.0
-        if smoothing == "auto" or smoothing > 0:
+        if isinstance(smoothing, str) or smoothing > 0:  # a str is "auto" here
             from .importers import smooth_xy  # the one smoother, shared with the loaders
 
             x, y, shift = smooth_xy(x, y, closed, smoothing, source=source)
