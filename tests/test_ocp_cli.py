@@ -295,7 +295,10 @@ def test_sigint_mid_solve_exits_130_without_a_lap(tmp_path):
                           "--track", "paper_800m", "--ds", "2", "--free",
                           "final_drive,motor_ratio", "--verbose", "--out", str(out)],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         env={**os.environ, "OMP_NUM_THREADS": "1"})
+                         env={**os.environ, "OMP_NUM_THREADS": "1"},
+                         # a terminal's Ctrl-C: the test runner's worker may have SIGINT
+                         # ignored, and a child inherits that (then no handler is installed)
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     seen = []
     try:
         for line in p.stdout:  # Ipopt's iteration log: interrupt a few iterations in
