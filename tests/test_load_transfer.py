@@ -331,6 +331,20 @@ def test_circle_with_lateral_transfer_and_load_sensitivity_is_the_numeric_root()
     assert qss.solve(veh, tr).lap_time == pytest.approx(tr.length / v_exact, rel=1e-9)
 
 
+def _time_from_rest(acc, dist: float, vtop: float) -> float:
+    """Time (s) from rest to ``dist`` (m) by solve_ivp on ``x'' = acc(v)``, held at ``vtop``."""
+    def rhs(_t, y):
+        return [y[1], acc(y[1]) if y[1] < vtop else 0.0]
+
+    def reach(_t, y):
+        return y[0] - dist
+
+    reach.terminal = True
+    sol = solve_ivp(rhs, (0.0, 100.0), [0.0, 0.0], method="DOP853", rtol=1e-11,
+                    atol=1e-11, events=[reach], max_step=0.01)
+    return float(sol.t_events[0][0])
+
+
 def _rwd_straight_reference(veh: hybridlap.Vehicle, dist: float, fd: float,
                             mr: float) -> float:
     """Time (s) from rest over ``dist`` by solve_ivp, rear-axle traction limited.
@@ -351,16 +365,7 @@ def _rwd_straight_reference(veh: hybridlap.Vehicle, dist: float, fd: float,
         a_trac = (mux * m * G * ch.lf / l_ - res) / (m * (1 - mux * h / l_))
         return min(a_drive, a_trac)
 
-    def rhs(_t, y):
-        return [y[1], acc(y[1]) if y[1] < vtop else 0.0]
-
-    def reach(_t, y):
-        return y[0] - dist
-
-    reach.terminal = True
-    sol = solve_ivp(rhs, (0.0, 100.0), [0.0, 0.0], method="DOP853", rtol=1e-11,
-                    atol=1e-11, events=[reach], max_step=0.01)
-    return float(sol.t_events[0][0])
+    return _time_from_rest(acc, dist, vtop)
 
 
 def test_straight_from_rest_rear_traction_limit_matches_solve_ivp():
@@ -459,16 +464,7 @@ def _straight_reference(veh, dist, fd, mr, v_end=None, v_start=None):
         return solve_ivp(lambda s, y: [acc(y[0]) / y[0]], (dist, 0.0), [v_end],
                          method="DOP853", rtol=1e-11, atol=1e-11, dense_output=True).sol
 
-    def rhs(_t, y):
-        return [y[1], acc(y[1]) if y[1] < vtop else 0.0]
-
-    def reach(_t, y):
-        return y[0] - dist
-
-    reach.terminal = True
-    sol = solve_ivp(rhs, (0.0, 100.0), [0.0, 0.0], method="DOP853", rtol=1e-11,
-                    atol=1e-11, events=[reach], max_step=0.01)
-    return float(sol.t_events[0][0])
+    return _time_from_rest(acc, dist, vtop)
 
 
 def test_awd_traction_limited_straight_from_rest_matches_solve_ivp():
