@@ -32,6 +32,8 @@ import time
 import traceback
 from typing import Any
 
+from hybridlap.options import finite_or_none as _num
+
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
                "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS", "NUMBA_NUM_THREADS",
                "BLIS_NUM_THREADS")
@@ -110,12 +112,6 @@ def setup_worker(parent_pid: int | None = None, notify: Any = None) -> None:
     _STATE["ready"] = True
 
 
-def _num(x: Any) -> float | None:
-    try:
-        f = float(x)
-    except (TypeError, ValueError):
-        return None
-    return f if math.isfinite(f) else None
 
 
 def _jsonable(obj: Any) -> Any:

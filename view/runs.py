@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from hybridlap.errors import InputError
+from hybridlap.options import finite_or_none as _num
 from hybridlap.result import read_channels
 
 #: solvers that can be run on the spot (``SOLVER:VEHICLE@TRACK``)
@@ -142,12 +143,6 @@ class View:
     grids: list[Grid] = field(default_factory=list)
 
 
-def _num(x: Any) -> float | None:
-    try:
-        f = float(x)
-    except (TypeError, ValueError):
-        return None
-    return f if math.isfinite(f) else None
 
 
 def _read_csv(path: Path) -> Any:

@@ -117,6 +117,21 @@ def jsonable(value: Any) -> Any:
     return f if math.isfinite(f) else None
 
 
+
+def finite_or_none(x: Any) -> float | None:
+    """Return ``x`` as a finite float, or None (not a number, NaN or infinite).
+
+    Parameters
+    ----------
+    x : object
+        A number or anything else.
+    """
+    try:
+        f = float(x)
+    except (TypeError, ValueError):
+        return None
+    return f if math.isfinite(f) else None
+
 #: files that mark a folder as holding an earlier run (qss/ocp ``--out``, a study, a batch)
 RUN_FILES = ("summary.json", "run.json", "channels.csv", "reference.csv", "speed.png",
              "track_map.png", "torque_split.png", "report.md", "journal.sqlite")
