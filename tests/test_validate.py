@@ -186,6 +186,32 @@ def test_lateral_offsets_on_a_circle():
     np.testing.assert_allclose(wr, 2.0)
 
 
+def test_lateral_offsets_near_the_centre_of_a_corner_take_the_edges_at_their_own_s():
+    # a circle whose left width grows along it; points 9.5 m to the left of a 10 m
+    # radius: their distance to the centreline barely changes along it, so the nearest
+    # sample is ill-defined, but the offset is right and the widths come from their own s
+    from hybridlap import Track
+
+    n, radius = 400, 10.0
+    length = 2.0 * np.pi * radius
+    s = np.linspace(0.0, length, n, endpoint=False)
+    wl = 9.6 + 0.3 * np.sin(s / radius)
+    tr = Track.from_curvature(s, np.full(n, 1.0 / radius), wl, 2.0, closed=True,
+                              name="c", source="<test>", length=length)
+    at = s[::10] + 0.3
+    ang = at / radius
+    x = (radius - 9.5) * np.sin(ang)
+    y = radius - (radius - 9.5) * np.cos(ang)
+    d, wl_at, _ = vc.lateral_offsets(tr, x, y, s=at)
+    np.testing.assert_allclose(d, 9.5, atol=2e-3)
+    np.testing.assert_allclose(wl_at, 9.6 + 0.3 * np.sin(at / radius), atol=1e-3)
+    # the widths are the given s's, not the nearest sample's
+    _, wl_1, _ = vc.lateral_offsets(tr, x, y, s=at + 1.0)
+    np.testing.assert_allclose(wl_1, 9.6 + 0.3 * np.sin((at + 1.0) / radius), atol=1e-3)
+    _, wl_geo, _ = vc.lateral_offsets(tr, x, y)
+    assert np.max(np.abs(wl_geo - wl_1)) > 0.01
+
+
 def test_path_track_of_the_centreline_is_the_track():
     veh = hybridlap.load_vehicle("paper")
     tr = vc.mesh(hybridlap.load_track("skidpad"), n=100)

@@ -356,13 +356,16 @@ def _circuit_names(ctx: Context) -> list[str]:
     return ctx.memo("circuit_names", build)
 
 
-def _circuit_mesh(ctx: Context, name: str) -> Track:
+def _circuit_mesh(ctx: Context, name: str, car: str = "paper") -> Track:
     S = ctx.settings
     tr = ctx.track(name)
     if name == S.mesh_track:
         return ctx.memo(f"mesh/{name}/{S.circuit_mesh_n}",
                         lambda: vc.mesh(tr, n=S.circuit_mesh_n))
-    ds = vc.spacing(tr.length, S.circuit_ds, S.circuit_max_points)
+    # the corner-limited car converges more slowly in the mesh: its own, finer spacing
+    fine = car == vc.CORNER_CAR and S.corner_circuit_ds is not None
+    ds = vc.spacing(tr.length, S.corner_circuit_ds if fine else S.circuit_ds,
+                    S.circuit_max_points)
     return ctx.memo(f"mesh/{name}/ds={ds:g}", lambda: vc.mesh(tr, ds=ds))
 
 
@@ -413,7 +416,7 @@ def plan_qss_ocp(ctx: Context) -> list[LapRequest]:
     for name in ctx.settings.engine_only_circuits:
         reqs += list(_zero_width(ctx, _circuit_mesh(ctx, name), "paper_engine_only"))
     for name in ctx.settings.corner_circuits:
-        reqs += list(_zero_width(ctx, _circuit_mesh(ctx, name), vc.CORNER_CAR))
+        reqs += list(_zero_width(ctx, _circuit_mesh(ctx, name, vc.CORNER_CAR), vc.CORNER_CAR))
     for _, tr in _mesh_cases(ctx):
         for car in REGIMES:
             reqs += list(_zero_width(ctx, tr, car))
@@ -434,7 +437,7 @@ def check_qss_ocp(ctx: Context) -> list[Check]:
         [(n, "paper_engine_only") for n in ctx.settings.engine_only_circuits] + \
         [(n, vc.CORNER_CAR) for n in ctx.settings.corner_circuits]
     for name, car in cases:
-        tr = _circuit_mesh(ctx, name)
+        tr = _circuit_mesh(ctx, name, car)
         q, o = _zero_width(ctx, tr, car)
         rq, ro = ctx.lap(q), ctx.lap(o)
         tq, to = _lt(rq), _lt(ro)
@@ -1178,7 +1181,8 @@ def check_reference(ctx: Context) -> list[Check]:
         rows.append(info(cat, f"{name}: path length along x, y vs sum of ds (1 - n kappa)/cos "
                          "xi, relative difference", rel(float(step.sum()), float(h.sum())),
                          "info", "-", f"{step.sum():.2f} m vs {h.sum():.2f} m"))
-        d, wl, wr = vc.lateral_offsets(tr, x, y)
+        # the edges at each point's own s (vc.lateral_offsets), the offset from x, y
+        d, wl, wr = vc.lateral_offsets(tr, x, y, s=ref["s_m"].to_numpy())
         clear = np.minimum(wl - d, wr + d)
         i = int(np.argmin(clear))
         rows.append(check_ge(cat, f"{name}: racing line inside the track edges (smallest "

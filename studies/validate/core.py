@@ -168,6 +168,9 @@ class Settings:
     corner_fixed: tuple[float, float] | None = None
     #: zero-width circuits also driven at the corner-limited gearing
     corner_circuits: tuple[str, ...] = ()
+    #: their spacing (m; None: ``circuit_ds``), finer: that regime's laps converge more
+    #: slowly in the mesh (fsds_competition_1: OCP - QSS 1.0e-3 at 0.97 m, 2.8e-4 at 0.48 m)
+    corner_circuit_ds: float | None = None
     #: its racing-line circuits (None: ``width_circuits``)
     corner_width_circuits: tuple[str, ...] | None = None
     #: OCP spacing (m) of a time-to-top-speed straight longer than 75 m (None:
@@ -184,7 +187,8 @@ FULL = Settings(quick=False, circle_radii=(3.0, 5.0, 7.0, 15.0, 40.0), circle_n=
                 width_ds=1.0,
                 width_max_points=1500, fs_ds_qss=0.05, fs_ds_ocp=0.25, base_n=400,
                 engine_only_circuits=("fsds_competition_1", "paper_800m", "skidpad"),
-                corner_circuits=("fsds_competition_1", "paper_800m", "skidpad"))
+                corner_circuits=("fsds_competition_1", "paper_800m", "skidpad"),
+                corner_circuit_ds=0.5)
 
 QUICK = Settings(quick=True, circle_radii=(3.0, 7.0, 15.0), circle_n=40,
                  straight_ds_qss=0.05, straight_ds_ocp=0.25,
@@ -788,12 +792,17 @@ def integrate_time(v: np.ndarray, h: np.ndarray, closed: bool) -> tuple[np.ndarr
     return t[: len(v)], float(t[-1])
 
 
-def lateral_offsets(track: Track, x: np.ndarray, y: np.ndarray,
-                    refine: int = 20) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def lateral_offsets(track: Track, x: np.ndarray, y: np.ndarray, refine: int = 20,
+                    s: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Signed distance (m, left positive) of points from the track's centreline.
 
     The centreline is a cubic spline through the track's points (periodic when closed),
     sampled ``refine`` times per step; each point is matched to its nearest sample.
+    The half widths are taken there, or at the points' own centreline distances ``s``
+    (m) where given: deep inside a tight corner (an offset near the radius) the distance
+    to the centreline barely changes along it, so the nearest sample can lie a metre away
+    while the offset is right to a millimetre, and where the width changes quickly that
+    metre moves the edge by centimetres.
 
     Returns
     -------
@@ -823,7 +832,8 @@ def lateral_offsets(track: Track, x: np.ndarray, y: np.ndarray,
     _, j = cKDTree(np.column_stack([px, py])).query(np.column_stack([x, y]))
     dx, dy = x - px[j], y - py[j]
     d = tx[j] * dy - ty[j] * dx  # cross(tangent, offset): left positive
-    return d, np.interp(sd[j], se, wl), np.interp(sd[j], se, wr)
+    at = sd[j] if s is None else np.asarray(s, dtype=float)
+    return d, np.interp(at, se, wl), np.interp(at, se, wr)
 
 
 def request_closed(req: LapRequest) -> bool:
