@@ -111,8 +111,9 @@ def split_guess(veh: Vehicle, v: Any, fx: Any, fy: Any) -> Any:
     P = axles.pack(veh)
     v2 = np.asarray(v, dtype=float) ** 2
     fx = np.asarray(fx, dtype=float)
-    fzf, fzr = ab.axle_loads(v2, (fx - ab.resistance(v2, P)) / P[axles.M], P)
-    fyf, fyr = ab.lateral_split(np.asarray(fy, dtype=float), P)
+    fy = np.asarray(fy, dtype=float)
+    fzf, fzr = ab.axle_loads(v2, (fx - ab.path_resistance(v2, fy, P)) / P[axles.M], P)
+    fyf, fyr = ab.tyre_lateral_split(v2, fy, P)
     pxf, pyf = ab.axle_potentials(fzf, fyf, P)
     pxr, pyr = ab.axle_potentials(fzr, fyr, P)
     w = ab.capacity_front_share(ab.axle_fx_capacity(fyf, pxf, pyf),
@@ -209,7 +210,8 @@ def build_model(veh: Vehicle, spline_pieces: bool = False) -> LapModel:
     fe = e * engine_force_max(v, fd, veh, spline_pieces)
     fx = fe + fm - fb  # tyre longitudinal force
     fy = veh.mass * v**2 * c
-    ax = (fx - ph.resistance(v, veh)) / veh.mass
+    # drag + rolling resistance (+ the steer drag with chassis.steer_drag: hybridlap.axles)
+    ax = (fx - axles.backend("casadi").path_resistance(v**2, fy, axles.pack(veh))) / veh.mass
     one_nk = 1 - n * kappa
     cos_xi = ca.cos(xi)
     sdot = v * cos_xi / one_nk

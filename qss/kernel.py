@@ -47,6 +47,7 @@ from hybridlap import axles
 _AX = axles.backend("numba")
 _fx_limit = _AX.fx_limit
 _res = _AX.resistance
+_pres = _AX.path_resistance  # resistance (+ the steer drag, chassis.steer_drag)
 
 # error_model="numpy": a division by zero gives inf/nan instead of raising, and numba
 # need not guard every division (the loops here never divide by a speed).
@@ -83,7 +84,7 @@ def _pcoef(pt: np.ndarray) -> tuple[float, float, float, float]:
 @njit(**_JIT)
 def _ccoef(c: np.ndarray) -> tuple:
     return (c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8], c[9], c[10], c[11], c[12],
-            c[13], c[14], c[15], c[16], c[17])
+            c[13], c[14], c[15], c[16], c[17], c[18])
 
 
 @njit(**_JIT)
@@ -102,15 +103,17 @@ def drive_force(v: float, gtab: np.ndarray, htab: np.ndarray, pt: np.ndarray) ->
 def _acc(v: float, v2: float, k: float, gtab: np.ndarray, htab: np.ndarray, P: tuple,
          C: tuple) -> float:
     """Full-throttle acceleration (m/s^2): drive within the axles' limits minus resistance."""
-    fx = _fx_limit(v2, C[0] * v2 * abs(k), _drive(v, gtab, htab, P), 1.0, C)
-    return (fx - _res(v2, C)) / C[0]
+    fy = C[0] * v2 * abs(k)
+    fx = _fx_limit(v2, fy, _drive(v, gtab, htab, P), 1.0, C)
+    return (fx - _pres(v2, fy, C)) / C[0]
 
 
 @njit(**_JIT)
 def _dec(v2: float, k: float, C: tuple) -> float:
     """Full-braking deceleration (m/s^2, > 0): the axles' braking limit plus resistance."""
-    fx = _fx_limit(v2, C[0] * v2 * abs(k), math.inf, -1.0, C)
-    return (fx + _res(v2, C)) / C[0]
+    fy = C[0] * v2 * abs(k)
+    fx = _fx_limit(v2, fy, math.inf, -1.0, C)
+    return (fx + _pres(v2, fy, C)) / C[0]
 
 
 @njit(**_JIT)
@@ -344,10 +347,12 @@ def plain_python() -> types.SimpleNamespace:
                  and f.py_func.__module__ == __name__]
         py = axles.backend("python")  # the axle model's plain-Python twin
         ns["_fx_limit"], ns["_res"] = py.fx_limit, py.resistance
+        ns["_pres"] = py.path_resistance
         for k in names:
             f = ns[k].py_func
             ns[k] = types.FunctionType(f.__code__, ns, f.__name__, f.__defaults__,
                                        f.__closure__)
         _PLAIN = types.SimpleNamespace(**{k: ns[k] for k in names},
-                                       _fx_limit=py.fx_limit, _res=py.resistance)
+                                       _fx_limit=py.fx_limit, _res=py.resistance,
+                                       _pres=py.path_resistance)
     return _PLAIN

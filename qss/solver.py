@@ -298,7 +298,7 @@ def _channels(veh: Vehicle, track: Track, path: _Path, v_path: np.ndarray, fd: f
     fy = veh.mass * v**2 * kappa
     # the point acceleration (mean of two steps) can exceed what the tyre gives where a
     # corner starts: clip it to the point's own limits, so the channels stay in the ellipse
-    res = ph.resistance(v, veh)
+    res = axles.backend("numpy").path_resistance(v**2, fy, axles.pack(veh))
     # each full-load force once (drive_force_max is their sum)
     fe_max = np.asarray(ph.engine_force_max(v, fd, veh), dtype=float)
     fm_max = np.asarray(ph.motor_force_max(v, fd, mr, veh), dtype=float)

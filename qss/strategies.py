@@ -113,12 +113,13 @@ def _acc_b(v: float, v2: float, k: float, b: float, gtab: np.ndarray, htab: np.n
     fe = P[0] * kernel._lerp_idx(gtab, v * P[1])
     fm = _motor_avail(v, b, htab, P, eta_dm, p_cap)
     # the axles' limit on the total (engine first, the motor tops up)
-    tot = kernel._fx_limit(v2, C[0] * v2 * abs(k), fe + fm, 1.0, C)
+    fy = C[0] * v2 * abs(k)
+    tot = kernel._fx_limit(v2, fy, fe + fm, 1.0, C)
     if fe > tot:
         fe = tot
     if fe + fm > tot:
         fm = tot - fe
-    return (fe + fm - kernel._res(v2, C)) / C[0], fe, fm
+    return (fe + fm - kernel._pres(v2, fy, C)) / C[0], fe, fm
 
 
 @njit(**_JIT)

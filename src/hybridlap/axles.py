@@ -16,10 +16,18 @@ The car is a point mass with two axles (DESIGN.md, docs/load_transfer.md):
   capacity ``C_a = P_x,a sqrt(1 - (F_y,a / P_y,a)^2)``: the force is shared in proportion
   to ``C_f : C_r`` (:func:`capacity_front_share`), so its limit is ``C_f + C_r`` (the
   largest total force with each axle inside its own ellipse);
-* resistance: drag plus rolling resistance ``c_rr F_z`` on the total load.
+* resistance: drag plus rolling resistance ``c_rr F_z`` on the total load;
+* steer drag (``chassis.steer_drag``, off by default): the front wheels steered to the
+  kinematic angle ``tan(delta) = l kappa`` of the path curvature ``kappa = F_y / (m v^2)``;
+  the front lateral force ``F_yf`` then has the longitudinal component
+  ``F_yf tan(delta) = lr F_y^2 / (m v^2)`` against the motion, which the driven axle
+  carries on top of the resistance (:func:`path_resistance`), and the front tyres carry
+  ``F_yf / cos(delta)`` in their ellipse (:func:`tyre_lateral_split`). ``R`` below is
+  the path resistance.
 
 With ``cog_height`` 0, ``driven_axle = "all"``, the ideal brake balance and the default
-aero balance this is the single friction ellipse of the point mass, algebraically.
+aero balance (and no steer drag) this is the single friction ellipse of the point mass,
+algebraically.
 
 Every formula is a plain function of scalars and the parameter tuple ``P``
 (:func:`pack`) using only arithmetic and the three primitives ``sqrt``, ``fmax``, ``fmin``
@@ -64,9 +72,10 @@ FIELDS = (
     ("rwd", "-", "1 if only the rear axle is driven, 0 for all"),
     ("brake_front", "-", "fixed front brake share, or -1 for the ideal balance"),
     ("point_mass", "-", "1 if the model is the point mass's single ellipse, else 0"),
+    ("steer", "-", "1 if the front axle's steer drag is on (chassis.steer_drag), else 0"),
 )
 (M, GRAV, LF, LR, H, INV_TW, AERO_F, LIFT, DRAG, CRR, MUX, MUY, DMUX, DMUY, FZ0, RWD,
- BRAKE_F, PM) = range(len(FIELDS))
+ BRAKE_F, PM, STEER) = range(len(FIELDS))
 
 
 def by_identity(fn: Any) -> Any:
@@ -116,11 +125,12 @@ def pack(veh: Vehicle) -> tuple[float, ...]:
     # (no load transfer, no load sensitivity, the static aero balance, both sides split
     # ideally); its load-proportional split is then the capacity split, written as today
     pm = (float(ch.cog_height) == 0.0 and rwd == 0.0 and bal < 0.0 and t.dmu_x_dfz == 0.0
-          and t.dmu_y_dfz == 0.0 and share == lr / (lf + lr))
+          and t.dmu_y_dfz == 0.0 and share == lr / (lf + lr) and not ch.steer_drag)
     return (float(veh.mass), G, float(lf), float(lr), float(ch.cog_height), inv_tw,
             float(share), 0.5 * a.air_density * a.cl_a, 0.5 * a.air_density * a.cd_a,
             float(t.rolling_resistance), float(t.mu_x), float(t.mu_y), float(t.dmu_x_dfz),
-            float(t.dmu_y_dfz), float(t.nominal_load), rwd, bal, 1.0 if pm else 0.0)
+            float(t.dmu_y_dfz), float(t.nominal_load), rwd, bal, 1.0 if pm else 0.0,
+            1.0 if ch.steer_drag else 0.0)
 
 
 def is_point_mass(veh: Vehicle) -> bool:
@@ -151,8 +161,8 @@ def without_load_transfer(veh: Vehicle) -> Vehicle:
     """Return ``veh`` as the point mass: no load transfer, one friction ellipse.
 
     Sets ``chassis.cog_height`` 0, ``driveline.driven_axle = "all"``, the ideal brake
-    balance, no lateral load transfer, the default aero balance and no tyre load
-    sensitivity; everything else (geometry, powertrain) is kept.
+    balance, no lateral load transfer, the default aero balance, no tyre load
+    sensitivity and no steer drag; everything else (geometry, powertrain) is kept.
 
     Parameters
     ----------
@@ -167,7 +177,8 @@ def without_load_transfer(veh: Vehicle) -> Vehicle:
     return veh.with_({"chassis.cog_height": 0.0, "driveline.driven_axle": "all",
                       "chassis.brake_balance": "ideal",
                       "chassis.lateral_load_transfer": False, "aero.front_share": None,
-                      "tyre.dmu_x_dfz": 0.0, "tyre.dmu_y_dfz": 0.0})
+                      "tyre.dmu_x_dfz": 0.0, "tyre.dmu_y_dfz": 0.0,
+                      "chassis.steer_drag": False})
 
 
 def with_load_transfer(veh: Vehicle, cog_height: float, driven_axle: str = "rear") -> Vehicle:
@@ -207,6 +218,50 @@ def drag_force(v2: Any, P: tuple) -> Any:
 def resistance(v2: Any, P: tuple) -> Any:
     """Drag plus rolling resistance on the total load (N) at ``v2 = v^2``."""
     return drag_force(v2, P) + P[9] * total_load(v2, P)
+
+
+def steer_tan(v2: Any, fy: Any, P: tuple) -> Any:
+    """Kinematic steer ``tan(delta) = l kappa`` (-) of the path ``kappa = fy / (m v^2)``.
+
+    ``v2 = v^2`` (m^2/s^2), ``fy`` the total lateral force (N). Only with the steer drag
+    on (``chassis.steer_drag``); 0 at ``v2 = 0`` (where ``fy = m v^2 kappa`` is 0 too).
+    """
+    return (P[2] + P[3]) * fy / (P[0] * fmax(v2, 1e-12))
+
+
+def steer_drag(v2: Any, fy: Any, P: tuple) -> Any:
+    """Drag (N, >= 0) of the steered front axle: ``F_yf tan(delta) = lr fy^2 / (m v^2)``.
+
+    ``F_yf = fy lr / l`` (:func:`lateral_split`) at the kinematic steer
+    :func:`steer_tan`; 0 unless ``chassis.steer_drag`` is on.
+    """
+    if P[18] == 0.0:
+        return 0.0 * fy
+    return lateral_split(fy, P)[0] * steer_tan(v2, fy, P)
+
+
+def path_resistance(v2: Any, fy: Any, P: tuple) -> Any:
+    """Resistance (N) the tyres' longitudinal forces overcome at ``v^2`` with lateral ``fy``.
+
+    :func:`resistance` plus, with ``chassis.steer_drag``, :func:`steer_drag`;
+    exactly :func:`resistance` without it.
+    """
+    if P[18] == 0.0:
+        return resistance(v2, P)
+    return resistance(v2, P) + steer_drag(v2, fy, P)
+
+
+def tyre_lateral_split(v2: Any, fy: Any, P: tuple) -> tuple[Any, Any]:
+    """Front and rear tyre lateral forces (N) that hold the car's lateral force ``fy``.
+
+    :func:`lateral_split`; with ``chassis.steer_drag`` the front tyres, steered by
+    ``delta`` (:func:`steer_tan`), carry ``F_yf / cos(delta) = F_yf sqrt(1 + tan^2)``.
+    """
+    fyf, fyr = lateral_split(fy, P)
+    if P[18] == 0.0:
+        return fyf, fyr
+    t = steer_tan(v2, fy, P)
+    return fyf * sqrt(1.0 + t * t), fyr
 
 
 def axle_loads(v2: Any, ax: Any, P: tuple) -> tuple[Any, Any]:
@@ -346,10 +401,10 @@ def fx_map(v2: float, fy: float, x: float, sign: float, P: tuple) -> float:
     an axle that carries no share of the force is not checked here (see
     :func:`fx_limit`).
     """
-    r = resistance(v2, P)
+    r = path_resistance(v2, fy, P)
     ax = (sign * x - r) / P[0]
     fzf, fzr = axle_loads(v2, ax, P)
-    fyf, fyr = lateral_split(fy, P)
+    fyf, fyr = tyre_lateral_split(v2, fy, P)
     pxf, pyf = axle_potentials(fzf, fyf, P)
     pxr, pyr = axle_potentials(fzr, fyr, P)
     cf = axle_fx_capacity(fyf, pxf, pyf)
@@ -369,10 +424,10 @@ def fx_map(v2: float, fy: float, x: float, sign: float, P: tuple) -> float:
 
 def idle_axle_usage(v2: float, fy: float, x: float, sign: float, P: tuple) -> float:
     """Ellipse use (-) of an axle that carries none of the force ``sign x`` (else 0)."""
-    r = resistance(v2, P)
+    r = path_resistance(v2, fy, P)
     ax = (sign * x - r) / P[0]
     fzf, fzr = axle_loads(v2, ax, P)
-    fyf, fyr = lateral_split(fy, P)
+    fyf, fyr = tyre_lateral_split(v2, fy, P)
     pxf, pyf = axle_potentials(fzf, fyf, P)
     pxr, pyr = axle_potentials(fzr, fyr, P)
     cf = axle_fx_capacity(fyf, pxf, pyf)
@@ -394,12 +449,12 @@ def usage_at(v2: float, fy: float, x: float, sign: float, P: tuple) -> float:
 
     The loads are those at ``a_x = (sign x - R) / m``; ``inf`` if an axle lifts.
     """
-    r = resistance(v2, P)
+    r = path_resistance(v2, fy, P)
     fx = sign * x
     fzf, fzr = axle_loads(v2, (fx - r) / P[0], P)
     if fzf <= 0.0 or fzr <= 0.0:
         return math.inf
-    fyf, fyr = lateral_split(fy, P)
+    fyf, fyr = tyre_lateral_split(v2, fy, P)
     pxf, pyf = axle_potentials(fzf, fyf, P)
     pxr, pyr = axle_potentials(fzr, fyr, P)
     if pxf <= 0.0 or pyf <= 0.0 or pxr <= 0.0 or pyr <= 0.0:
@@ -526,7 +581,7 @@ def fx_limit(v2: float, fy: float, xmax: float, sign: float, P: tuple) -> float:
             return 0.0
         # coasting moves load off the driven rear axle: near the steady cornering limit
         # only the steady force (a_x = 0) is feasible; the largest one lies above it
-        lo = fmin(resistance(v2, P), xmax)
+        lo = fmin(path_resistance(v2, fy, P), xmax)
         flo = usage_at(v2, fy, lo, sign, P) - 1.0
         if flo > 0.0:
             return lo
@@ -562,11 +617,11 @@ def steady_usage(q: float, kappa: float, P: tuple) -> float:
     Steady: ``a_x = 0``, the driven axle(s) supply the resistance.
     """
     fy = P[0] * q * abs(kappa)
-    r = resistance(q, P)
+    r = path_resistance(q, fy, P)
     fzf, fzr = axle_loads(q, 0.0, P)
     if fzf <= 0.0 or fzr <= 0.0:
         return math.inf
-    fyf, fyr = lateral_split(fy, P)
+    fyf, fyr = tyre_lateral_split(q, fy, P)
     pxf, pyf = axle_potentials(fzf, fyf, P)
     pxr, pyr = axle_potentials(fzr, fyr, P)
     if pxf <= 0.0 or pyf <= 0.0 or pxr <= 0.0 or pyr <= 0.0:
@@ -623,6 +678,7 @@ def fx_limits(v2: Any, fy: Any, xmax: Any, sign: float, P: tuple) -> Any:
 
 
 FORMULAS = ("total_load", "drag_force", "resistance", "axle_loads", "lateral_split",
+            "steer_tan", "steer_drag", "path_resistance", "tyre_lateral_split",
             "axle_potentials", "capacity_front_share", "drive_front_share",
             "brake_front_share", "split_forces", "longitudinal_split", "controlled_split",
             "axle_usage", "axle_fx_capacity")

@@ -313,6 +313,12 @@ class Chassis:
                                         "as their lateral forces); it changes the grip "
                                         "only with tyre load sensitivity", False,
                                         kind="bool")
+    steer_drag: bool = param("-", "the steered front axle at the kinematic steer "
+                             "tan(delta) = l kappa: its lateral force F_yf has the "
+                             "longitudinal component F_yf tan(delta) against the motion "
+                             "(carried by the driven axle) and its tyres carry "
+                             "F_yf / cos(delta); off: the point mass's lateral force "
+                             "without drag", False, kind="bool")
     brake_balance: float | str = param("-", "front share of the braking force (0..1), or "
                                        "'ideal': shared in proportion to the axle loads",
                                        "ideal", kind="balance")

@@ -140,15 +140,15 @@ def axle_usages(fx: Any, fy: Any, v: Any, veh: Vehicle, xp: Any = NP,
     Returns
     -------
     (front, rear)
-        The axles' ellipse use, with the loads at ``a_x = (fx - R(v)) / m``
-        (:mod:`hybridlap.axles`).
+        The axles' ellipse use, with the loads at ``a_x = (fx - R) / m``, ``R`` the
+        path resistance (:func:`hybridlap.axles.path_resistance`; :mod:`hybridlap.axles`).
     """
     ab = axles.backend("casadi" if xp is CA else "numpy")
     P = axles.pack(veh)
     v2 = v**2
-    ax = (fx - ab.resistance(v2, P)) / P[axles.M]
+    ax = (fx - ab.path_resistance(v2, fy, P)) / P[axles.M]
     fzf, fzr = ab.axle_loads(v2, ax, P)
-    fyf, fyr = ab.lateral_split(fy, P)
+    fyf, fyr = ab.tyre_lateral_split(v2, fy, P)
     pxf, pyf = ab.axle_potentials(fzf, fyf, P)
     pxr, pyr = ab.axle_potentials(fzr, fyr, P)
     if front_share is None:
