@@ -28,10 +28,18 @@ else:
                       controllability,
                       design_point,
     )
-    from .reference import Reference, check_reference, reference_from_result
+    from .reference import (
+                            PLANNING_MODELS,
+                            Reference,
+                            check_reference,
+                            planning_vehicle,
+                            reference_from_result,
+    )
     from .simulate import SERVO_CHANNELS, ClosedLoop, ServoOptions, ServoResult, simulate
 
-    __all__ = ["SERVO_CHANNELS", "SPLITS", "Allocation", "ClosedLoop", "Controllability",
+    __all__ = ["PLANNING_MODELS", "SERVO_CHANNELS", "SPLITS", "Allocation", "ClosedLoop",
+               "Controllability",
                "DesignPoint", "GainSchedule", "Reference", "ServoOptions", "ServoResult",
                "Weights", "allocate", "augment", "axle_capacity", "check_reference",
-               "controllability", "design_point", "reference_from_result", "simulate"]
+               "controllability", "design_point", "planning_vehicle",
+               "reference_from_result", "simulate"]

@@ -22,6 +22,53 @@ from hybridlap.track import Track
 
 #: tolerance on speeds above the car's top speed (relative)
 TOP_SPEED_TOL = 5e-3
+#: models of the car a reference can be planned on (:func:`planning_vehicle`)
+PLANNING_MODELS = ("vehicle", "plant")
+
+
+def planning_vehicle(vehicle: Vehicle, model: str = "vehicle",
+                     friction_margin: float = 1.0) -> Vehicle:
+    """Return the car a servo reference is planned on (the plant stays ``vehicle``).
+
+    Parameters
+    ----------
+    vehicle : Vehicle
+        The car the servo drives.
+    model : {"vehicle", "plant"}
+        ``"vehicle"``: the car as given (for the bundled paper car, the point mass).
+        ``"plant"``: the axle model of what the single-track plant does
+        (:mod:`hybridlap.chassis`): drive on the rear axle
+        (``driveline.driven_axle = "rear"``) and the front axle's steer drag
+        (``chassis.steer_drag``); load transfer with the car's own cog height, lf, lr.
+    friction_margin : float
+        Plan at ``mu_x`` and ``mu_y`` times this factor (-, in (0, 1]); 1: no margin.
+        The plant keeps the full friction, so the servo has grip left to correct errors.
+
+    Returns
+    -------
+    Vehicle
+        A validated copy (``vehicle`` itself for the defaults).
+
+    Raises
+    ------
+    InputError
+        On an unknown model or a margin outside (0, 1].
+    """
+    if model not in PLANNING_MODELS:
+        raise InputError(f"unknown reference model {model!r}; expected one of "
+                         f"{', '.join(PLANNING_MODELS)}", where="reference_model")
+    f = float(friction_margin)
+    if not (math.isfinite(f) and 0.0 < f <= 1.0):
+        raise InputError(f"friction margin {friction_margin!r} is outside (0, 1]; expected "
+                         "the factor (-) on mu_x and mu_y the reference is planned at",
+                         where="friction_margin")
+    changes: dict[str, object] = {}
+    if model == "plant":
+        changes.update({"driveline.driven_axle": "rear", "chassis.steer_drag": True})
+    if f < 1.0:
+        changes.update({"tyre.mu_x": vehicle.tyre.mu_x * f,
+                        "tyre.mu_y": vehicle.tyre.mu_y * f})
+    return vehicle.with_(changes) if changes else vehicle
 
 
 @dataclass(frozen=True)

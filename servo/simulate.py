@@ -126,6 +126,11 @@ class ServoOptions:
     lateral_force_offset : float
         A constant body lateral force (N) at the centre of gravity, unknown to the
         controller (a crosswind or a banked road).
+    governor_band : float
+        Width of the speed governor below the motor's mechanical limit, as a fraction
+        of it (-, :meth:`hybridlap.chassis.SingleTrack.governor`): the drive falls from
+        full to zero over it. Narrower holds the car closer to the cap (a reference at
+        the cap loses about half the band there) at the cost of a stiffer loop.
     """
 
     weights: Weights = field(default_factory=Weights)
@@ -146,6 +151,7 @@ class ServoOptions:
     v_min: float = 1.0
     force_offset: float = 0.0
     lateral_force_offset: float = 0.0
+    governor_band: float = 5e-3
 
 
 @dataclass
@@ -217,6 +223,10 @@ class ClosedLoop:
         if opt.split not in SPLITS:
             raise InputError(f"unknown split {opt.split!r}; expected one of {SPLITS}",
                              where="split")
+        if not (math.isfinite(opt.governor_band) and 0.0 < opt.governor_band < 1.0):
+            raise InputError(f"governor band {opt.governor_band!r} is outside (0, 1); "
+                             "expected a fraction (-) of the motor's speed limit",
+                             where="governor_band")
         self.vehicle, self.track, self.ref, self.opt = vehicle, track, reference, opt
         self.model = model = SingleTrack(vehicle, track)
         if schedule is None:
@@ -333,7 +343,7 @@ class ClosedLoop:
         cap_f = axle_capacity(fzf, m.cf * af, m.mu_x, m.mu_y, use)
         cap_r = axle_capacity(fzr, m.cr * ar, m.mu_x, m.mu_y, use)
         # allocation (servo.allocation.allocate, inlined for speed)
-        f_hi = (fe_max + fm_max) * m.governor(vx)
+        f_hi = (fe_max + fm_max) * m.governor(vx, opt.governor_band)
         if wdf > 1e-12:
             f_hi = min(f_hi, cap_f / wdf)
         if wdf < 1.0 - 1e-12:

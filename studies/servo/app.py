@@ -58,6 +58,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--reference", choices=REFERENCES, default="ocp",
                    help="reference lap: the OCP racing line (default) or the QSS "
                         "centreline lap")
+    p.add_argument("--reference-model", choices=("vehicle", "plant"), default="vehicle",
+                   help="car the reference is planned on: the vehicle as given (default; "
+                        "the paper car is the point mass) or 'plant', the axle model of the "
+                        "servo's single-track car (rear drive, the front axle's steer drag: "
+                        "servo.planning_vehicle)")
+    p.add_argument("--friction-margin", type=float, default=1.0, metavar="F",
+                   help="plan the reference at mu_x, mu_y times F (-, 0 < F <= 1; default "
+                        "1); the car keeps its full friction")
+    p.add_argument("--governor-band", type=float, default=5e-3, metavar="B",
+                   help="the servo's speed governor: drive from full to zero over this "
+                        "fraction (-) below the motor's speed limit (default 0.005)")
     p.add_argument("--quick", action="store_true",
                    help="coarser OCP mesh (2 m), 4 gain speeds, no run without integral "
                         "action")
@@ -84,9 +95,28 @@ def reference_lap(veh: Vehicle, track: Track, kind: str, quick: bool = False) ->
     return ocp.solve(veh, track, free=(), ds=2.0 if quick else 1.0)
 
 
-def run(veh: Vehicle, track: Track, reference: LapResult, quick: bool = False
-        ) -> dict[str, Any]:
+def point_mass_lap(veh: Vehicle, track: Track, kind: str, planned: Vehicle,
+                   reference: LapResult, quick: bool = False) -> LapResult:
+    """Return the plain point-mass lap the closed loop is also compared with.
+
+    The same solver's lap of ``veh`` as the point mass at full friction
+    (:func:`hybridlap.axles.without_load_transfer`); ``reference`` itself when it was
+    planned on that car already. A slower reference cannot make the servo look better
+    against this lap.
+    """
+    from hybridlap import axles
+
+    pm = axles.without_load_transfer(veh)
+    if planned == pm:
+        return reference
+    return reference_lap(pm, track, kind, quick)
+
+
+def run(veh: Vehicle, track: Track, reference: LapResult, quick: bool = False,
+        governor_band: float = 5e-3) -> dict[str, Any]:
     """Run the servo on the lap (and, unless ``quick``, the same without integral action).
+
+    ``governor_band``: :attr:`servo.ServoOptions.governor_band` (-).
 
     Returns
     -------
@@ -99,7 +129,7 @@ def run(veh: Vehicle, track: Track, reference: LapResult, quick: bool = False
     from hybridlap.servo.simulate import ClosedLoop, ServoOptions
 
     ref = reference_from_result(reference, veh, track)
-    opt = ServoOptions(n_gains=4 if quick else 6)
+    opt = ServoOptions(n_gains=4 if quick else 6, governor_band=governor_band)
     t0 = time.perf_counter()
     loop = ClosedLoop(veh, track, ref, opt)
     design_time = time.perf_counter() - t0
@@ -238,7 +268,8 @@ def write_report(out: Path, veh: Vehicle, track: Track, reference: LapResult, da
         "",
         f"Reference: **{ref.solver.upper()}** lap ({reference.status}), "
         f"{ref.lap_time:.3f} s; final drive {veh.driveline.final_drive:g}, motor "
-        f"reduction {veh.driveline.motor_ratio:g}.",
+        f"reduction {veh.driveline.motor_ratio:g}; planned on "
+        f"{data.get('planned_on', 'the vehicle')}.",
         "",
         "## Lap time",
         "",
@@ -248,6 +279,12 @@ def write_report(out: Path, veh: Vehicle, track: Track, reference: LapResult, da
         f"| closed loop (LQI) | {_fmt(res.lap_time)} | {_fmt(st.get('time_lost_s'))} | "
         f"{_fmt(st.get('time_lost_pct'))} |",
     ]
+    pm_t = data.get("point_mass_lap_time_s")
+    if pm_t is not None:
+        lost = res.lap_time - pm_t if res.success else math.nan
+        lines += [f"| point-mass lap ({ref.solver}, full friction) | {pm_t:.3f} | | |",
+                  f"| closed loop against the point-mass lap | {_fmt(res.lap_time)} | "
+                  f"{_fmt(lost)} | {_fmt(100 * lost / pm_t)} |"]
     if no_int is not None:
         s2 = no_int.stats
         lines.append(f"| closed loop without integral action (LQR) | {_fmt(no_int.lap_time)} | "
@@ -301,12 +338,19 @@ def write_report(out: Path, veh: Vehicle, track: Track, reference: LapResult, da
         "",
         "## Where the time goes",
         "",
-        "- The reference is a point-mass lap: all of mu_x Fz drives the car and the tyres "
-        "make lateral force without drag. The single-track car drives its rear wheels "
-        f"only (the rear axle carries {100 * loop.model.wr:.1f} % of the load, no load "
-        "transfer), and its steered front tyre's lateral force has a backward component "
-        "Fy sin(delta). Where the reference accelerates on the whole friction ellipse, "
-        "the car falls behind in speed; at the limit in corners it runs a little wide.",
+        ("- The reference is planned on the plant's axle model (rear drive, the steered "
+         "front axle's drag Fy_f tan(delta) carried by the rear tyres: "
+         "`chassis.steer_drag`); what it still lacks is the yaw inertia and the tyres' "
+         "slip dynamics, so at the limit the car has only the friction margin to "
+         "correct its errors with."
+         if data.get("reference_model") == "plant" else
+         "- The reference is a lap of the vehicle as given (the paper car: a point mass, "
+         "all of mu_x Fz drives the car and the tyres make lateral force without drag). "
+         "The single-track car drives its rear wheels "
+         f"only (the rear axle carries {100 * loop.model.wr:.1f} % of the load), and its "
+         "steered front tyre's lateral force has a backward component "
+         "Fy sin(delta). Where the reference accelerates on the whole friction ellipse, "
+         "the car falls behind in speed; at the limit in corners it runs a little wide."),
         "- The track's curvature steps (straight to arc) cannot be followed by a car "
         "with yaw inertia; the steer preview takes part of that.",
         "- A line that touches the edges (the OCP's n = +/-(w - width/2)) leaves no room "
@@ -359,6 +403,16 @@ def write_csv(out: Path, res: Any) -> Path:
     return path
 
 
+def _against_point_mass(res: Any, pm_time: float | None) -> dict[str, float | None]:
+    """Return the closed loop against the plain point-mass lap (s, %); None if undefined."""
+    if pm_time is None or not res.success:
+        return {"point_mass_lap_time_s": pm_time, "time_lost_vs_point_mass_s": None,
+                "time_lost_vs_point_mass_pct": None}
+    lost = res.lap_time - pm_time
+    return {"point_mass_lap_time_s": pm_time, "time_lost_vs_point_mass_s": lost,
+            "time_lost_vs_point_mass_pct": 100.0 * lost / pm_time}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the servo study; return the exit status (0 ok, 1 lap failed, 2 bad input).
 
@@ -381,14 +435,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     wall: dict[str, float] = {}
     t0 = time.perf_counter()
     try:
-        reference = reference_lap(veh, track, args.reference, args.quick)
+        from hybridlap.servo.reference import planning_vehicle
+
+        planned = planning_vehicle(veh, args.reference_model, args.friction_margin)
+        reference = reference_lap(planned, track, args.reference, args.quick)
         wall["reference"] = time.perf_counter() - t0
-        data = run(veh, track, reference, args.quick)
+        pm = point_mass_lap(veh, track, args.reference, planned, reference, args.quick)
+        data = run(veh, track, reference, args.quick, args.governor_band)
     except InputError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
     res = data["result"]
     wall["design"] = data["design_time_s"]
+    model = "the plant model" if args.reference_model == "plant" else "the vehicle"
+    data["planned_on"] = f"{model}, friction x{args.friction_margin:g}"
+    data["reference_model"] = args.reference_model
+    data["point_mass_lap_time_s"] = float(pm.lap_time) if pm.success else None
     out.mkdir(parents=True, exist_ok=True)
     write_run_json(out, PROG, args, {"vehicle": veh}, {"track": track.name})
     figs = [plot_tracking(out, res, data["reference"], track, veh), plot_inputs(out, res),
@@ -396,7 +458,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     report = write_report(out, veh, track, reference, data, figs, wall, argv)
     write_csv(out, res)
     summary = {"track": track.name, "vehicle": veh.name, "reference": args.reference,
-               **res.summary(), "reference_time_s": wall["reference"]}
+               "reference_model": args.reference_model,
+               "friction_margin": args.friction_margin,
+               **res.summary(), "reference_time_s": wall["reference"],
+               **_against_point_mass(res, data["point_mass_lap_time_s"])}
     if data["no_integral"] is not None:
         summary["no_integral"] = data["no_integral"].summary()
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -409,6 +474,10 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"{st['max_abs_offset_error_m']:.3f} m, yaw "
               f"{math.degrees(st['max_abs_yaw_error_rad']):.2f} deg; ellipse "
               f"{st['max_ellipse']:.4f}; closed-loop run {st['run_time_s']:.2f} s")
+        pmv = summary["point_mass_lap_time_s"]
+        print(f"against the point-mass lap {_fmt(pmv)} s: closed loop "
+              f"{_fmt(summary['time_lost_vs_point_mass_s'], '+.3f')} s "
+              f"({_fmt(summary['time_lost_vs_point_mass_pct'], '+.2f')} %)")
         print(f"wrote {report}")
     return 0 if res.success else 1
 
