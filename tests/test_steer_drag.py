@@ -176,6 +176,7 @@ def test_zero_width_ocp_equals_qss_on_a_circle_with_steer_drag(extra):
         **extra, "chassis.steer_drag": False}), tr).lap_time
 
 
+@pytest.mark.slow
 def test_zero_width_ocp_agrees_with_qss_on_paper_800m_with_steer_drag():
     from hybridlap import ocp
     veh = _paper(**CORNER_GEARING, **RWD, **SD)
