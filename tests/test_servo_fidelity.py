@@ -15,10 +15,9 @@ import pytest
 from conftest import circle
 
 import hybridlap
-from hybridlap import InputError, axles, qss
-from hybridlap.servo import ServoOptions, planning_vehicle
-from hybridlap.servo.reference import reference_from_result
-from hybridlap.servo.simulate import ClosedLoop
+from hybridlap import InputError, axles, qss, servo
+
+planning_vehicle = servo.planning_vehicle
 
 
 @pytest.fixture(scope="module")
@@ -54,9 +53,9 @@ def test_planning_vehicle_bad_input(veh, model, margin, match):
 
 def test_governor_band_is_checked(veh):
     tr = hybridlap.load_track("skidpad")
-    ref = reference_from_result(qss.solve(veh, tr), veh, tr)
+    ref = servo.reference_from_result(qss.solve(veh, tr), veh, tr)
     with pytest.raises(InputError, match="governor band"):
-        ClosedLoop(veh, tr, ref, ServoOptions(n_gains=1, governor_band=0.0))
+        servo.ClosedLoop(veh, tr, ref, servo.ServoOptions(n_gains=1, governor_band=0.0))
 
 
 def test_study_reports_both_losses(tmp_path):

@@ -1,16 +1,21 @@
 """The paper's integral servo (section 2.4, eqs. 1-8) driving a lap in closed loop.
 
 ``python -m studies.servo`` takes a reference lap (the OCP's racing line by default, or
-the QSS centreline lap), builds the LQI servo of :mod:`servo` on the single-track model
-of :mod:`hybridlap.chassis`, drives the nonlinear model round the lap with
-``scipy.integrate.solve_ivp``, and writes to ``--out`` (default ``results/servo/``):
+the QSS centreline lap) planned on the plant's axle model (rear drive, the steered front
+axle's drag) at 0.9 of the friction by default (``--reference-model``,
+``--friction-margin``: :func:`servo.planning_vehicle`), builds the LQI servo of
+:mod:`servo` on the single-track model of :mod:`hybridlap.chassis`, drives the
+nonlinear model round the lap with ``scipy.integrate.solve_ivp``, and writes to
+``--out`` (default ``results/servo/``):
 
 * ``tracking.png``: reference and achieved speed, lateral offset (with the track edges)
   and yaw along the lap, and the yaw error;
 * ``inputs.png``: the input traces ``T_e``, ``T_m``, ``F_b`` and ``delta_f``;
 * ``friction.png``: friction-ellipse use of each axle;
 * ``path.png``: the reference line and the line driven, on the track;
-* ``report.md``: lap time lost to tracking against the reference lap, the largest
+* ``report.md``: lap time lost to tracking against the reference lap and the closed
+  loop against the plain point-mass lap at full friction (so a slower reference
+  cannot make the servo look better for free), the largest
   errors, actuator and friction use, the settings and the run time;
 * ``summary.json`` and ``lap.csv`` (the time histories, SI units).
 
@@ -58,17 +63,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--reference", choices=REFERENCES, default="ocp",
                    help="reference lap: the OCP racing line (default) or the QSS "
                         "centreline lap")
-    p.add_argument("--reference-model", choices=("vehicle", "plant"), default="vehicle",
-                   help="car the reference is planned on: the vehicle as given (default; "
-                        "the paper car is the point mass) or 'plant', the axle model of the "
-                        "servo's single-track car (rear drive, the front axle's steer drag: "
-                        "servo.planning_vehicle)")
-    p.add_argument("--friction-margin", type=float, default=1.0, metavar="F",
+    p.add_argument("--reference-model", choices=("plant", "vehicle"), default="plant",
+                   help="car the reference is planned on: 'plant' (default), the axle model "
+                        "of the servo's single-track car (rear drive, the front axle's steer "
+                        "drag: servo.planning_vehicle), or the vehicle as given (the paper "
+                        "car: the point mass)")
+    p.add_argument("--friction-margin", type=float, default=0.9, metavar="F",
                    help="plan the reference at mu_x, mu_y times F (-, 0 < F <= 1; default "
-                        "1); the car keeps its full friction")
-    p.add_argument("--governor-band", type=float, default=5e-3, metavar="B",
+                        "0.9); the car keeps its full friction. The closed loop is also "
+                        "reported against the point-mass lap at full friction")
+    p.add_argument("--governor-band", type=float, default=1e-3, metavar="B",
                    help="the servo's speed governor: drive from full to zero over this "
-                        "fraction (-) below the motor's speed limit (default 0.005)")
+                        "fraction (-) below the motor's speed limit (default 0.001)")
     p.add_argument("--quick", action="store_true",
                    help="coarser OCP mesh (2 m), 4 gain speeds, no run without integral "
                         "action")
@@ -113,7 +119,7 @@ def point_mass_lap(veh: Vehicle, track: Track, kind: str, planned: Vehicle,
 
 
 def run(veh: Vehicle, track: Track, reference: LapResult, quick: bool = False,
-        governor_band: float = 5e-3) -> dict[str, Any]:
+        governor_band: float = 1e-3) -> dict[str, Any]:
     """Run the servo on the lap (and, unless ``quick``, the same without integral action).
 
     ``governor_band``: :attr:`servo.ServoOptions.governor_band` (-).
