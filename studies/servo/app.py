@@ -2,7 +2,7 @@
 
 ``python -m studies.servo`` takes a reference lap (the OCP's racing line by default, or
 the QSS centreline lap) planned on the plant's axle model (rear drive, the steered front
-axle's drag) at 0.9 of the friction by default (``--reference-model``,
+axle's drag), for the OCP at 0.9 of the friction by default (``--reference-model``,
 ``--friction-margin``: :func:`servo.planning_vehicle`), builds the LQI servo of
 :mod:`servo` on the single-track model of :mod:`hybridlap.chassis`, drives the
 nonlinear model round the lap with ``scipy.integrate.solve_ivp``, and writes to
@@ -48,6 +48,9 @@ from hybridlap.provenance import write_run_json
 PROG = "python -m studies.servo"
 DEFAULT_OUT = "results/servo"
 REFERENCES = ("ocp", "qss")
+#: default friction margin of the reference (docs/servo.md, 2026-12-17): the OCP's line at
+#: the limit leaves the servo nothing to correct with; the QSS centreline lap has room
+DEFAULT_MARGIN = {"ocp": 0.9, "qss": 1.0}
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -68,9 +71,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "of the servo's single-track car (rear drive, the front axle's steer "
                         "drag: servo.planning_vehicle), or the vehicle as given (the paper "
                         "car: the point mass)")
-    p.add_argument("--friction-margin", type=float, default=0.9, metavar="F",
+    p.add_argument("--friction-margin", type=float, default=None, metavar="F",
                    help="plan the reference at mu_x, mu_y times F (-, 0 < F <= 1; default "
-                        "0.9); the car keeps its full friction. The closed loop is also "
+                        f"{DEFAULT_MARGIN['ocp']:g} for the OCP's line, which uses the whole "
+                        f"track and grip, {DEFAULT_MARGIN['qss']:g} for the QSS centreline "
+                        "lap); the car keeps its full friction. The closed loop is also "
                         "reported against the point-mass lap at full friction")
     p.add_argument("--governor-band", type=float, default=1e-3, metavar="B",
                    help="the servo's speed governor: drive from full to zero over this "
@@ -443,6 +448,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         from hybridlap.servo.reference import planning_vehicle
 
+        if args.friction_margin is None:
+            args.friction_margin = DEFAULT_MARGIN[args.reference]
         planned = planning_vehicle(veh, args.reference_model, args.friction_margin)
         reference = reference_lap(planned, track, args.reference, args.quick)
         wall["reference"] = time.perf_counter() - t0
