@@ -114,6 +114,21 @@ def point_mass_lap(veh: Vehicle, track: Track, kind: str, planned: Vehicle,
     (:func:`hybridlap.axles.without_load_transfer`); ``reference`` itself when it was
     planned on that car already. A slower reference cannot make the servo look better
     against this lap.
+
+    Parameters
+    ----------
+    veh : Vehicle
+        The car the servo drives.
+    track : Track
+        The track.
+    kind : {"ocp", "qss"}
+        The solver of the reference (and of this lap).
+    planned : Vehicle
+        The car the reference was planned on (:func:`servo.planning_vehicle`).
+    reference : LapResult
+        The reference lap.
+    quick : bool
+        The OCP at 2 m instead of 1 m, as the reference.
     """
     from hybridlap import axles
 
