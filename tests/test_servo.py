@@ -379,6 +379,17 @@ def test_study_writes_report_and_figures(tmp_path, capsys):
     report = (out / "report.md").read_text()
     assert f"{summary['time_lost_s']:.3f}" in report
     assert "lateral offset" in report and "Largest errors" in report
+    # issue 14: the reference is planned on the plant's model (for the QSS lap at full
+    # friction), and the closed loop is reported against the plain point-mass lap too
+    assert summary["reference_model"] == "plant" and summary["friction_margin"] == 1.0
+    from hybridlap import qss
+    pm = qss.solve(hybridlap.load_vehicle("paper"), hybridlap.load_track("paper_800m"))
+    assert summary["point_mass_lap_time_s"] == pytest.approx(pm.lap_time, rel=1e-12)
+    assert summary["reference_lap_time_s"] > pm.lap_time  # rear drive, steer drag
+    assert summary["time_lost_vs_point_mass_s"] == pytest.approx(
+        summary["lap_time_s"] - pm.lap_time, abs=1e-12)
+    assert "closed loop against the point-mass lap" in report
+    assert f"{summary['time_lost_vs_point_mass_pct']:.3f}" in report
 
 
 @pytest.mark.parametrize("argv, match", [

@@ -2,13 +2,12 @@
 
 - :func:`servo.planning_vehicle`: the plant's axle model (rear drive, steer drag) and a
   friction margin, checked;
-- the study reports the closed loop against the tracked reference and against the
-  plain point-mass lap (a slower reference cannot make the number look better).
+- the study's bad margins exit 2 (that it reports the closed loop against the tracked
+  reference and against the plain point-mass lap is in tests/test_servo.py's study test).
 """
 
 from __future__ import annotations
 
-import json
 import math
 
 import pytest
@@ -56,27 +55,6 @@ def test_governor_band_is_checked(veh):
     ref = servo.reference_from_result(qss.solve(veh, tr), veh, tr)
     with pytest.raises(InputError, match="governor band"):
         servo.ClosedLoop(veh, tr, ref, servo.ServoOptions(n_gains=1, governor_band=0.0))
-
-
-def test_study_reports_both_losses(tmp_path):
-    from hybridlap.studies import servo as study
-
-    out = tmp_path / "servo"
-    assert study.main(["--reference", "qss", "--quick", "--quiet", "--reference-model",
-                       "plant", "--friction-margin", "0.95", "--out", str(out)]) == 0
-    s = json.loads((out / "summary.json").read_text())
-    assert s["reference_model"] == "plant" and s["friction_margin"] == 0.95
-    veh = hybridlap.load_vehicle("paper")
-    pm = qss.solve(veh, hybridlap.load_track("paper_800m")).lap_time
-    assert s["point_mass_lap_time_s"] == pytest.approx(pm, rel=1e-12)
-    # the reference is slower than the point mass; the loss against the point mass is
-    # the closed loop's own lap minus that lap, whatever the reference
-    assert s["reference_lap_time_s"] > pm
-    assert s["time_lost_vs_point_mass_s"] == pytest.approx(s["lap_time_s"] - pm, abs=1e-12)
-    assert s["time_lost_vs_point_mass_s"] > s["time_lost_s"]
-    report = (out / "report.md").read_text()
-    assert "closed loop against the point-mass lap" in report
-    assert f"{s['time_lost_vs_point_mass_pct']:.3f}" in report
 
 
 @pytest.mark.parametrize("argv,match", [(["--friction-margin", "0"], "friction margin"),
