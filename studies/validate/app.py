@@ -375,8 +375,8 @@ def write_report(r: Run, out: Path, argv: Sequence[str]) -> Path:
         f"{r.wall_s:.0f} s, CPU time {r.cpu_s:.0f} s ({'quick' if r.quick else 'full'} run, "
         f"{r.context.jobs} OCP worker{'s' if r.context.jobs > 1 else ''}).", "",
         machine_line(r), "",
-        "Regenerate with `python -m studies.validate` (full run, under 10 minutes on 2 "
-        "cores; `--out docs/validation` rewrites this committed copy) or "
+        "Regenerate with `python -m studies.validate` (full run; this run's wall and CPU "
+        "times are above; `--out docs/validation` rewrites this committed copy) or "
         "`python -m studies.validate --quick` (CI: coarser meshes, fewer circuits, every "
         "kind of check). The exit status is non-zero if any check fails. "
         "Every row is in `checks.csv`: measured value, tolerance, pass or fail; "
