@@ -43,6 +43,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "mu_globalization": ("obj-constr-filter", "kkt-error", "never-monotone-mode"),
     "linear_solver": ("mumps", "spral"),
     "stages": ("joint", "two_stage"),
+    "solver": ("ipopt", "fatrop"),
 }
 
 
@@ -99,6 +100,15 @@ class SolverOptions:
         Print Ipopt's iteration log.
     extra : dict
         Further Ipopt options by name.
+    solver : str
+        ``"ipopt"`` (default: the problem of :class:`OCPProblem`, MUMPS) or ``"fatrop"``:
+        the same trapezoidal lap laid out stage by stage
+        (:class:`ocp.stagewise.StagewiseProblem`) and solved by fatrop's Riccati
+        interior-point method, with Ipopt as the fallback of the recovery chain; laps
+        with an energy budget use Ipopt (docs/ocp_speed.md, "fatrop").
+    fatrop_options : dict
+        Further fatrop options by name (e.g. ``mu_init``, ``bound_push``); checked when
+        the options are made.
     """
 
     max_iter: int = 3000
@@ -117,6 +127,8 @@ class SolverOptions:
     spline_pieces: bool = False
     verbose: bool = False
     extra: dict[str, Any] = field(default_factory=dict)
+    solver: str = "ipopt"
+    fatrop_options: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         def bad(name: str, expected: str) -> InputError:
@@ -152,6 +164,11 @@ class SolverOptions:
             raise bad("extra", "a table of Ipopt options by name")
         if self.extra:
             _check_ipopt_options(self.extra)
+        if not isinstance(self.fatrop_options, dict) or not all(
+                isinstance(k, str) for k in self.fatrop_options):
+            raise bad("fatrop_options", "a table of fatrop options by name")
+        if self.fatrop_options:
+            _check_fatrop_options(self.fatrop_options)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], source: str = "options") -> SolverOptions:
@@ -247,6 +264,28 @@ def _check_ipopt_options(extra: dict[str, Any]) -> None:
                              "option by name, of its type)", "SolverOptions",
                              f"extra.{k}") from None
     _IPOPT_CHECKED.add(key)
+
+
+_FATROP_CHECKED: set[tuple] = set()
+
+
+def _check_fatrop_options(opts: dict[str, Any]) -> None:
+    """Raise InputError for a ``fatrop_options`` key fatrop (through CasADi) rejects."""
+    key = tuple(sorted((k, repr(v)) for k, v in opts.items()))
+    if key in _FATROP_CHECKED:
+        return
+    x = ca.SX.sym("x")
+    for k, v in opts.items():
+        try:
+            s = ca.nlpsol("check", "fatrop", {"x": x, "f": x * x, "g": x},
+                          {"fatrop": {k: v, "print_level": 0}, "print_time": False})
+            s(x0=1.0, lbg=-1.0, ubg=1.0)
+        except RuntimeError as exc:
+            why = str(exc).strip().splitlines()[-1].split(": ", 1)[-1]
+            raise InputError(f"solver option fatrop_options.{k} = {v!r}: {why} (expected "
+                             "a fatrop option by name, of its type)", "SolverOptions",
+                             f"fatrop_options.{k}") from None
+    _FATROP_CHECKED.add(key)
 
 
 class OCPProblem:
@@ -533,37 +572,63 @@ class OCPProblem:
         return res
 
     def _extract(self, getv: Any, tr: Track) -> tuple[dict, dict, float]:
-        veh = self.vehicle
         x = np.atleast_2d(np.asarray(getv(self.dis.x_nodes)))
         u = np.atleast_2d(np.asarray(getv(self.dis.u_nodes)))
         p = np.asarray(getv(self.p)).ravel()
         dt = np.asarray(getv(self.dis.dt)).ravel()
-        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(u)) and np.all(np.isfinite(dt))):
-            raise ValueError("non-finite solution values")
-        fd, mr = float(p[0]), float(p[1])
-        v, n, xi = x
-        e, fm, fb, c = u[:4]
-        out = self.model.outputs.map(self.m)(x, u, ca.repmat(ca.DM(p), 1, self.m),
-                                             tr.kappa.reshape(1, -1))
-        fe, fx, fy, ell, ax = (np.asarray(a).ravel() for a in out)
-        t = np.concatenate([[0.0], np.cumsum(dt)])[: self.m]
-        lap = float(np.sum(dt))
-        psi_c = tr.heading
-        ch = {
-            "s": tr.s.copy(), "t": t, "v": v, "ax": ax, "ay": v**2 * c, "kappa": c,
-            "gear": ph.engine_gear(v, fd, veh), "engine_speed": ph.engine_speed(v, fd, veh),
-            "motor_speed": ph.motor_speed(v, fd, mr, veh) if veh.motor else np.zeros(self.m),
-            "engine_force": fe, "motor_force": fm, "brake_force": fb,
-            "ellipse": ell, "n": n, "xi": xi,
-            "x": tr.x - n * np.sin(psi_c), "y": tr.y + n * np.cos(psi_c), "psi": psi_c + xi,
-            "battery_power": ph.motor_electrical_power(fm, v, veh),
-            "fuel_power": ph.engine_fuel_power(fe, v, veh),
-        }
-        tot = fe + np.maximum(fm, 0.0)
-        ch["engine_share"] = np.divide(fe, tot, out=np.zeros_like(fe), where=tot > 1e-9)
-        ch["motor_share"] = np.divide(np.maximum(fm, 0.0), tot, out=np.zeros_like(fe),
-                                      where=tot > 1e-9)
-        return ch, {"final_drive": fd, "motor_ratio": mr}, lap
+        return lap_channels(self.model, self.vehicle, tr, x, u, p, dt)
+
+
+def lap_channels(model: Any, veh: Vehicle, tr: Track, x: np.ndarray, u: np.ndarray,
+                 p: np.ndarray, dt: np.ndarray) -> tuple[dict, dict, float]:
+    """Return the channels, the ratios and the lap time of a solution at the nodes.
+
+    Parameters
+    ----------
+    model : LapModel
+        The problem's model (:func:`ocp.model.build_model`).
+    veh : Vehicle
+        The car.
+    tr : Track
+        The meshed track (``M`` nodes).
+    x, u : ndarray
+        States (3, M) and controls (nu, M) at the nodes, SI.
+    p : ndarray
+        Final drive and motor reduction (-).
+    dt : ndarray
+        Time per interval (s).
+
+    Returns
+    -------
+    tuple
+        ``(channels, params, lap_time)``; ValueError for non-finite values.
+    """
+    m = tr.n
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(u)) and np.all(np.isfinite(dt))):
+        raise ValueError("non-finite solution values")
+    fd, mr = float(p[0]), float(p[1])
+    v, n, xi = x
+    e, fm, fb, c = u[:4]
+    out = model.outputs.map(m)(x, u, ca.repmat(ca.DM(p), 1, m), tr.kappa.reshape(1, -1))
+    fe, fx, fy, ell, ax = (np.asarray(a).ravel() for a in out)
+    t = np.concatenate([[0.0], np.cumsum(dt)])[:m]
+    lap = float(np.sum(dt))
+    psi_c = tr.heading
+    ch = {
+        "s": tr.s.copy(), "t": t, "v": v, "ax": ax, "ay": v**2 * c, "kappa": c,
+        "gear": ph.engine_gear(v, fd, veh), "engine_speed": ph.engine_speed(v, fd, veh),
+        "motor_speed": ph.motor_speed(v, fd, mr, veh) if veh.motor else np.zeros(m),
+        "engine_force": fe, "motor_force": fm, "brake_force": fb,
+        "ellipse": ell, "n": n, "xi": xi,
+        "x": tr.x - n * np.sin(psi_c), "y": tr.y + n * np.cos(psi_c), "psi": psi_c + xi,
+        "battery_power": ph.motor_electrical_power(fm, v, veh),
+        "fuel_power": ph.engine_fuel_power(fe, v, veh),
+    }
+    tot = fe + np.maximum(fm, 0.0)
+    ch["engine_share"] = np.divide(fe, tot, out=np.zeros_like(fe), where=tot > 1e-9)
+    ch["motor_share"] = np.divide(np.maximum(fm, 0.0), tot, out=np.zeros_like(fe),
+                                  where=tot > 1e-9)
+    return ch, {"final_drive": fd, "motor_ratio": mr}, lap
 
 
 _SOLUTION_IDS = itertools.count(1)
