@@ -9,12 +9,13 @@ Rows, interleaved, after one untimed QSS lap (numba and table warm-up):
 - ``ipopt``: today's problem (:class:`ocp.OCPProblem`, Ipopt + MUMPS, default options);
 - ``ipopt_stagewise``: the stage-wise NLP of :class:`ocp.stagewise.StagewiseProblem`
   solved by Ipopt (the same discretisation laid out for fatrop: a control of the lift);
-- ``fatrop``: that NLP solved by fatrop (``SolverOptions(solver="fatrop")``).
+- ``fatrop``: that NLP solved by fatrop (``StagewiseProblem(..., solver="fatrop")``).
 
 Cases: ``fixed`` (FD 1.8 / MR 1, one solve from QSS on a problem built in the row, so
-the CPU time includes CasADi's derivative generation, reported apart as ``build``) and
-``free`` (``ocp.solve`` with final drive and motor reduction free, ``recover=False`` so
-that a fatrop failure is reported as one instead of falling back to Ipopt).
+the CPU time includes CasADi's derivative generation, reported apart as ``build`` where
+it is done before the solve) and ``free`` (final drive and motor reduction free: for Ipopt
+``ocp.solve`` with ``recover=False``; for fatrop the same start, the coarse QSS grid's best
+ratios, and the same two stages on one stage-wise problem, a failure reported as one).
 
 CPU time is ``time.process_time`` of this process; the load average is printed; BLAS
 threads are limited to one. Ratios are against the ``ipopt`` row of the same case.
@@ -55,7 +56,7 @@ def _loadavg() -> str:
         return " ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
-def _fixed(row: str, veh, track, opts):  # noqa: ANN001, ANN202
+def _fixed(row: str, veh, track, opts, fatrop_options):  # noqa: ANN001, ANN202
     from hybridlap.ocp.problem import OCPProblem
     from hybridlap.ocp.stagewise import StagewiseProblem
 
@@ -66,23 +67,42 @@ def _fixed(row: str, veh, track, opts):  # noqa: ANN001, ANN202
     if row == "ipopt":
         prob = OCPProblem(veh, track.n, track.closed, options=opts)
     else:
-        prob = StagewiseProblem(veh, track.n, track.closed, options=opts,
-                                solver="ipopt" if row == "ipopt_stagewise" else "fatrop")
+        prob = StagewiseProblem(veh, track.n, track.closed, opts,
+                                "ipopt" if row == "ipopt_stagewise" else "fatrop",
+                                fatrop_options)
     build = time.process_time() - c0
     res = prob.solve(track, FIXED[0], FIXED[1], guess)
     return res, build, res.stats.get("iterations")
 
 
-def _free(row: str, veh, track, opts):  # noqa: ANN001, ANN202
-    from dataclasses import replace
+def _free(row: str, veh, track, opts, fatrop_options):  # noqa: ANN001, ANN202
+    """Free ratios: ``ocp.solve`` (Ipopt), or the same start and two stages with fatrop."""
+    from hybridlap.ocp.stagewise import StagewiseProblem
+    from hybridlap.ocp.strategy import Request, qss_ratio_start
 
-    from hybridlap import ocp
+    from hybridlap import ocp, qss
 
-    if row == "ipopt_stagewise":
+    if row == "ipopt":
+        res = ocp.solve(veh, track, free=BOTH, ds=None, options=opts, recover=False)
+        return res, math.nan, res.stats.get("iterations_total")
+    if row != "fatrop":
         return None, math.nan, None
-    o = replace(opts, solver="fatrop") if row == "fatrop" else opts
-    res = ocp.solve(veh, track, free=BOTH, ds=None, options=o, recover=False)
-    return res, math.nan, res.stats.get("iterations_total")
+    # what ocp.solve does with stages="two_stage" and recover=False (ocp.strategy)
+    bounds = dict(ocp.DEFAULT_BOUNDS)
+    req = Request(veh, track, BOTH, bounds, ocp.make_transcription("trapezoidal"), opts,
+                  0.0, None, "flying", False, False, {})
+    _, fd0, mr0 = qss_ratio_start(req, refine=False)
+    guess = qss.solve(veh.with_({"driveline.final_drive": fd0,
+                                 "driveline.motor_ratio": mr0}), track)
+    c0 = time.process_time()
+    prob = StagewiseProblem(veh, track.n, track.closed, opts, "fatrop", fatrop_options)
+    build = time.process_time() - c0
+    s1 = prob.solve(track, fd0, mr0, guess)
+    res = prob.solve(track, bounds[BOTH[0]], bounds[BOTH[1]], s1 if s1.success else guess)
+    iters = s1.stats["iterations"] + res.stats["iterations"]
+    if s1.success and (not res.success or res.lap_time > s1.lap_time):
+        res = s1  # the first stage's lap is kept (as ocp.strategy does)
+    return res, build, iters
 
 
 def run_all(rows: list[str], cases: list[str], track_name: str, ds: float,
@@ -98,13 +118,12 @@ def run_all(rows: list[str], cases: list[str], track_name: str, ds: float,
     out = []
     for case in cases:
         for row in rows:
-            opts = ocp.SolverOptions(fatrop_options=fatrop_options if row == "fatrop"
-                                     else {})
+            opts = ocp.SolverOptions()
             c0, t0 = time.process_time(), time.perf_counter()
             if case == "fixed":
-                res, build, iters = _fixed(row, fixed, track, opts)
+                res, build, iters = _fixed(row, fixed, track, opts, fatrop_options)
             else:
-                res, build, iters = _free(row, veh, track, opts)
+                res, build, iters = _free(row, veh, track, opts, fatrop_options)
                 if res is None:
                     continue
             cpu, wall = time.process_time() - c0, time.perf_counter() - t0
@@ -112,10 +131,14 @@ def run_all(rows: list[str], cases: list[str], track_name: str, ds: float,
                  "wall_s": wall, "iterations": iters, "success": bool(res.success),
                  "status": res.status, "lap_time_s": res.lap_time if res.success else None,
                  "objective_s": res.stats.get("objective"),
+                 "unconverged_lap_time_s": res.stats.get("unconverged_lap_time_s"),
+                 "fatrop_compute_sd_s": res.stats.get("fatrop_compute_sd_s"),
+                 "fatrop_time_total_s": res.stats.get("fatrop_time_total_s"),
                  "final_drive": res.params.get("final_drive"),
                  "motor_ratio": res.params.get("motor_ratio"), "load": _loadavg()}
             out.append(r)
-            lap = f"{res.lap_time:.5f}" if res.success else "nan"
+            lap = f"{res.lap_time:.5f}" if res.success else \
+                f"nan (stopped at {res.stats.get('unconverged_lap_time_s', math.nan):.5f})"
             print(f"  {row:<16} {case:<6} cpu {cpu:7.2f} s (build {build:5.2f})  wall "
                   f"{wall:7.2f} s  {iters!s:>5} it  lap {lap}  {res.status}", flush=True)
     return out

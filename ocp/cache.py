@@ -21,13 +21,12 @@ Two keys are equal exactly when the problems would be built the same.
 from __future__ import annotations
 
 from collections import OrderedDict
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 from hybridlap.params import Vehicle
 
 from .problem import OCPProblem, SolverOptions
-from .stagewise import StagewiseProblem
 from .transcription import Transcription, make_transcription
 
 
@@ -132,26 +131,15 @@ class ProblemCache:
 
         Returns
         -------
-        OCPProblem or StagewiseProblem
-            Built for the vehicle's structure (its ratios are set at each solve); the
-            stage-wise problem for ``options.solver = "fatrop"`` without energy block.
+        OCPProblem
+            Built for the vehicle's structure (its ratios are set at each solve).
         """
-        opts = options or SolverOptions()
-        if opts.solver == "fatrop" and energy:  # no energy block in the stage-wise NLP
-            opts = replace(opts, solver="ipopt")
-        key = ProblemKey.of(vehicle, n_points, closed, transcription, opts, energy)
+        key = ProblemKey.of(vehicle, n_points, closed, transcription, options, energy)
         prob = self._items.get(key)
-        if prob is None and opts.solver == "fatrop":
-            if make_transcription(transcription).name != "trapezoidal":
-                raise ValueError("solver 'fatrop' needs the trapezoidal transcription")
-            prob = StagewiseProblem(key.structure, key.n_points, key.closed, opts)
-            self.builds += 1
-            self._items[key] = prob
-            while len(self._items) > self.maxsize:
-                self._items.popitem(last=False)
-        elif prob is None:
+        if prob is None:
             prob = OCPProblem(key.structure, key.n_points, key.closed,
-                              make_transcription(transcription), opts, energy=key.energy)
+                              make_transcription(transcription), options or SolverOptions(),
+                              energy=key.energy)
             self.builds += 1
             self._items[key] = prob
             while len(self._items) > self.maxsize:

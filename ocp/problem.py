@@ -43,7 +43,6 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "mu_globalization": ("obj-constr-filter", "kkt-error", "never-monotone-mode"),
     "linear_solver": ("mumps", "spral"),
     "stages": ("joint", "two_stage"),
-    "solver": ("ipopt", "fatrop"),
 }
 
 
@@ -100,15 +99,6 @@ class SolverOptions:
         Print Ipopt's iteration log.
     extra : dict
         Further Ipopt options by name.
-    solver : str
-        ``"ipopt"`` (default: the problem of :class:`OCPProblem`, MUMPS) or ``"fatrop"``:
-        the same trapezoidal lap laid out stage by stage
-        (:class:`ocp.stagewise.StagewiseProblem`) and solved by fatrop's Riccati
-        interior-point method, with Ipopt as the fallback of the recovery chain; laps
-        with an energy budget use Ipopt (docs/ocp_speed.md, "fatrop").
-    fatrop_options : dict
-        Further fatrop options by name (e.g. ``mu_init``, ``bound_push``); checked when
-        the options are made.
     """
 
     max_iter: int = 3000
@@ -127,8 +117,6 @@ class SolverOptions:
     spline_pieces: bool = False
     verbose: bool = False
     extra: dict[str, Any] = field(default_factory=dict)
-    solver: str = "ipopt"
-    fatrop_options: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         def bad(name: str, expected: str) -> InputError:
@@ -164,11 +152,6 @@ class SolverOptions:
             raise bad("extra", "a table of Ipopt options by name")
         if self.extra:
             _check_ipopt_options(self.extra)
-        if not isinstance(self.fatrop_options, dict) or not all(
-                isinstance(k, str) for k in self.fatrop_options):
-            raise bad("fatrop_options", "a table of fatrop options by name")
-        if self.fatrop_options:
-            _check_fatrop_options(self.fatrop_options)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], source: str = "options") -> SolverOptions:
@@ -264,28 +247,6 @@ def _check_ipopt_options(extra: dict[str, Any]) -> None:
                              "option by name, of its type)", "SolverOptions",
                              f"extra.{k}") from None
     _IPOPT_CHECKED.add(key)
-
-
-_FATROP_CHECKED: set[tuple] = set()
-
-
-def _check_fatrop_options(opts: dict[str, Any]) -> None:
-    """Raise InputError for a ``fatrop_options`` key fatrop (through CasADi) rejects."""
-    key = tuple(sorted((k, repr(v)) for k, v in opts.items()))
-    if key in _FATROP_CHECKED:
-        return
-    x = ca.SX.sym("x")
-    for k, v in opts.items():
-        try:
-            s = ca.nlpsol("check", "fatrop", {"x": x, "f": x * x, "g": x},
-                          {"fatrop": {k: v, "print_level": 0}, "print_time": False})
-            s(x0=1.0, lbg=-1.0, ubg=1.0)
-        except RuntimeError as exc:
-            why = str(exc).strip().splitlines()[-1].split(": ", 1)[-1]
-            raise InputError(f"solver option fatrop_options.{k} = {v!r}: {why} (expected "
-                             "a fatrop option by name, of its type)", "SolverOptions",
-                             f"fatrop_options.{k}") from None
-    _FATROP_CHECKED.add(key)
 
 
 class OCPProblem:

@@ -74,21 +74,25 @@ class StagewiseProblem:
     closed : bool
         Periodic flying lap, or an open lap from a start speed.
     options : SolverOptions, optional
-        Tolerances, iteration cap, smoothing, verbosity; ``options.solver`` picks the
-        solver (``"fatrop"``, or ``"ipopt"`` on this same NLP for comparisons).
-    solver : str, optional
-        Overrides ``options.solver``.
+        Tolerance, iteration cap, smoothing, verbosity (for Ipopt: all its options).
+    solver : str
+        ``"fatrop"`` (default) or ``"ipopt"`` on this same NLP (for comparisons).
+    fatrop_options : dict, optional
+        Further fatrop options by name (``mu_init``, ``tol_acceptable``, ...); they
+        override the ones taken from ``options``.
     """
 
     def __init__(self, vehicle: Vehicle, n_points: int, closed: bool,
-                 options: SolverOptions | None = None, solver: str | None = None):
+                 options: SolverOptions | None = None, solver: str = "fatrop",
+                 fatrop_options: dict[str, Any] | None = None):
         t0 = time.perf_counter()
         self.vehicle = vehicle
         self.closed = bool(closed)
         self.m = int(n_points)
         self.n = self.m if self.closed else self.m - 1
         self.options = options or SolverOptions()
-        self.solver = solver or self.options.solver
+        self.solver = solver
+        self.fatrop_options = dict(fatrop_options or {})
         if self.solver not in SOLVERS:
             raise ValueError(f"solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
         self.model = build_model(vehicle, self.options.spline_pieces)
@@ -224,7 +228,7 @@ class StagewiseProblem:
         if self.solver == "fatrop":
             fo = {"tol": o.tol, "tol_acceptable": o.acceptable_tol,
                   "max_iter": o.max_iter, "print_level": 5 if o.verbose else 0}
-            fo.update(o.fatrop_options)
+            fo.update(self.fatrop_options)
             opts = {"structure_detection": "manual", **self.structure,
                     "expand": bool(o.expand), "print_time": bool(o.verbose),
                     "fatrop": fo}
@@ -343,6 +347,10 @@ class StagewiseProblem:
             "transcription": "Trapezoidal(stagewise)", "solver": self.solver,
             "closed": self.closed, "linear_solver": "riccati" if self.solver == "fatrop"
             else self.options.linear_solver}
+        ft = stats.get("fatrop", {})
+        for k in ("compute_sd_time", "eval_hess_time", "eval_jac_time", "time_total"):
+            if k in ft:  # fatrop's own timers (s): search direction (Riccati), evaluations
+                res_stats[f"fatrop_{k.removesuffix('_time')}_s"] = float(ft[k])
         ch: dict[str, np.ndarray] = {}
         params = {"final_drive": math.nan, "motor_ratio": math.nan}
         lap = math.nan

@@ -20,8 +20,6 @@ Stages with free ratios (``SolverOptions.stages``):
 
 Recovery when Ipopt fails (``recover``):
 
-0. with ``SolverOptions(solver="fatrop")``: Ipopt (MUMPS) on the usual problem from the
-   same start, then the steps below with Ipopt;
 1. the same start with the other ``mu_strategy``;
 2. a fresh QSS start at the vehicle's own gearing (if the first start was elsewhere);
 3. mesh continuation: solve on half the mesh, and start the full mesh from that.
@@ -339,16 +337,6 @@ class Strategy:
 
     def _recover(self, prob: OCPProblem, guess: LapResult) -> LapResult | None:
         r = self.req
-        if r.options.solver == "fatrop" and not r.energy:
-            # 0. fatrop failed: Ipopt (MUMPS) on the usual problem, then its recovery chain
-            ip = replace(r.options, solver="ipopt")
-            res = self._solve(self.problem(options=ip), guess)
-            self.attempts.append(attempt("ipopt_fallback", res))
-            if res.success:
-                return res
-            sub = Strategy(replace(r, options=ip), self.problems)
-            sub.attempts = self.attempts  # one log
-            return sub._recover(sub.problem(), guess)
         # 1. another barrier strategy (on a problem built with those options)
         alt = replace(r.options, mu_strategy="monotone" if r.options.mu_strategy == "adaptive"
                       else "adaptive")
