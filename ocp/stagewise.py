@@ -1,7 +1,7 @@
 """The trapezoidal lap OCP laid out stage by stage, for fatrop (and Ipopt on the same NLP).
 
 fatrop (the Riccati-based interior-point solver in CasADi's wheel) needs the NLP in
-the form of a discrete-time OCP (docs/ocp_speed.md, "fatrop"):
+the form of a discrete-time OCP:
 
 * variables ordered stage by stage, ``X_0, U_0, X_1, U_1, ..., X_N``;
 * per stage the gap-closing rows ``X_{k+1} - F(X_k, U_k) = 0`` (coefficient exactly +1
@@ -22,11 +22,17 @@ every coupling stage-local:
 * stage control ``U_k = z_{k+1}``: the next node's states and controls, so the dynamics
   are linear (``X_{k+1} = (U_k, c_k, p_k)``) and the trapezoid, the interval's time and
   its smoothing are functions of stage ``k`` alone (path equalities and stage cost);
-* closed lap: ``c_0 = z_0`` in stage 0 and ``z_N = c_N`` in the terminal stage.
+* closed lap: ``c_0 = z_0`` in stage 0, and the last node is the terminal stage (no
+  control), its interval ending at the copy ``c`` of node 0.
 
 All variables are the scaled ones of :class:`~ocp.problem.OCPProblem` (same scales, same
 constraint scaling, same objective), and simple bounds are variable bounds. The energy
 block is not available here.
+
+An experiment, not a route of :func:`ocp.solve`: fatrop 1.1.8 stops on this NLP with
+``StopAtTinyStep`` at Ipopt's tolerance, and is slower where it converges
+(docs/ocp_speed.md, "fatrop on a stage-wise trapezoidal lap";
+``benchmarks/fatrop_bench.py``).
 """
 
 from __future__ import annotations
@@ -120,7 +126,7 @@ class StagewiseProblem:
         zk, zn, ps = X[:nz], U, X[nz + nc:]
         p = ps_scale * ps
 
-        def node(z: Any, kappa: Any) -> tuple[Any, Any, Any, Any, Any]:
+        def node(z: Any, kappa: Any) -> tuple[Any, ...]:
             x = ca.DM(sx) * z[:3]
             u = ca.DM(su) * z[3:]
             _, dphi, sdot, g, _ = ode(x, u, p, kappa)
