@@ -29,7 +29,8 @@ numba's cache does not see changes to :mod:`hybridlap.axles` (another file): aft
 editing it, delete ``qss/__pycache__/*.nb*`` (and change this file, e.g. the line below,
 so that every installed copy recompiles: its cache is keyed by this file's time stamp).
 
-Axle solvers compiled in: regula falsi from the fixed-load bracket (issue 15).
+Axle solvers compiled in: regula falsi from the fixed-load bracket (issue 15); the point
+mass's loops with its closed-form limit (``_pm_lap``).
 """
 
 from __future__ import annotations
@@ -46,6 +47,7 @@ from hybridlap import axles
 
 _AX = axles.backend("numba")
 _fx_limit = _AX.fx_limit
+_pm_fx = _AX.point_mass_fx_limit
 _res = _AX.resistance
 
 # error_model="numpy": a division by zero gives inf/nan instead of raising, and numba
@@ -103,14 +105,14 @@ def _acc(v: float, v2: float, k: float, gtab: np.ndarray, htab: np.ndarray, P: t
          C: tuple) -> float:
     """Full-throttle acceleration (m/s^2): drive within the axles' limits minus resistance."""
     fx = _fx_limit(v2, C[0] * v2 * abs(k), _drive(v, gtab, htab, P), 1.0, C)
-    return (fx - _res(v2, C)) / C[0]
+    return (fx - _res(v2, C)) * (1.0 / C[0])
 
 
 @njit(**_JIT)
 def _dec(v2: float, k: float, C: tuple) -> float:
     """Full-braking deceleration (m/s^2, > 0): the axles' braking limit plus resistance."""
     fx = _fx_limit(v2, C[0] * v2 * abs(k), math.inf, -1.0, C)
-    return (fx + _res(v2, C)) / C[0]
+    return (fx + _res(v2, C)) * (1.0 / C[0])
 
 
 @njit(**_JIT)
@@ -265,6 +267,33 @@ def _lap(ds: np.ndarray, kappa: np.ndarray, vcorner: np.ndarray, v0: float, v_en
     return t
 
 
+# the point mass's loops: the same source with ``_fx_limit`` bound to its closed form
+# (axles.point_mass_fx_limit, inlined). A limit solver called in the loop, even on a
+# branch never taken, makes the loop about twice as slow (docs/qss_speed.md).
+@njit(inline="always", **_JIT)
+def _pm_limit(v2: float, fy: float, xmax: float, sign: float, C: tuple) -> float:
+    """:func:`hybridlap.axles.fx_limit` of the point mass (``C[17]`` 1): closed form."""
+    return min(xmax, _pm_fx(v2, fy, C))
+
+
+_PM_LOOP = ("_acc", "_dec", "_fstep", "_bstep", "_lap")
+
+
+def _point_mass_loops() -> dict[str, Any]:
+    ns: dict[str, Any] = dict(globals())
+    ns["_fx_limit"] = _pm_limit
+    out = {}
+    for k in _PM_LOOP:
+        f = globals()[k].py_func
+        g = types.FunctionType(f.__code__, ns, "_pm" + k, f.__defaults__, f.__closure__)
+        g.__qualname__ = "_pm" + k  # its own numba cache file
+        ns[k] = out[k] = njit(**_JIT)(g)
+    return out
+
+
+_pm_lap = _point_mass_loops()["_lap"]
+
+
 @njit(**_JIT)
 def lap(ds: np.ndarray, kappa: np.ndarray, vcorner: np.ndarray, v0: float, v_end: float,
         gtab: np.ndarray, htab: np.ndarray, pt: np.ndarray, c: np.ndarray,
@@ -276,7 +305,11 @@ def lap(ds: np.ndarray, kappa: np.ndarray, vcorner: np.ndarray, v0: float, v_end
     n = kappa.shape[0]
     v = np.empty(n)
     vb2 = np.empty(n)
-    t = _lap(ds, kappa, vcorner, v0, v_end, gtab, htab, _pcoef(pt), _ccoef(c), vtop, v, vb2)
+    P, C = _pcoef(pt), _ccoef(c)
+    if C[17] > 0.5:  # the point mass: the loops with its closed-form limit (_pm_lap)
+        t = _pm_lap(ds, kappa, vcorner, v0, v_end, gtab, htab, P, C, vtop, v, vb2)
+    else:
+        t = _lap(ds, kappa, vcorner, v0, v_end, gtab, htab, P, C, vtop, v, vb2)
     return v, t
 
 
@@ -318,7 +351,10 @@ def lap_grid(ds: np.ndarray, kappa: np.ndarray, vcorner: np.ndarray, fds: np.nda
                 vs = v_given
             else:
                 vs = u_launch / fd
-            t = _lap(ds, kappa, vcorner, vs, v_end, gtab, htab, P, C, vtop, v, vb2)
+            if C[17] > 0.5:  # as lap
+                t = _pm_lap(ds, kappa, vcorner, vs, v_end, gtab, htab, P, C, vtop, v, vb2)
+            else:
+                t = _lap(ds, kappa, vcorner, vs, v_end, gtab, htab, P, C, vtop, v, vb2)
             if math.isfinite(t):
                 out[i, j] = t
     return out
@@ -344,6 +380,7 @@ def plain_python() -> types.SimpleNamespace:
                  and f.py_func.__module__ == __name__]
         py = axles.backend("python")  # the axle model's plain-Python twin
         ns["_fx_limit"], ns["_res"] = py.fx_limit, py.resistance
+        ns["_pm_fx"] = py.point_mass_fx_limit  # (the point mass's loops: plain generic)
         for k in names:
             f = ns[k].py_func
             ns[k] = types.FunctionType(f.__code__, ns, f.__name__, f.__defaults__,
