@@ -50,7 +50,6 @@ from hybridlap.options import (
     positive_number,
     prepare_out,
 )
-from hybridlap.provenance import write_run_json
 from hybridlap.smoothing import OPTION_HELP as SMOOTHING_HELP
 from hybridlap.smoothing import parse_option
 
@@ -185,6 +184,8 @@ def cmd_qss(args: argparse.Namespace) -> int:
     if args.out is not None:
         title = f"{veh.name} on {track.name}: " + (
             f"{result.lap_time:.3f} s" if result.success else "failed")
+        from hybridlap.provenance import write_run_json  # (importlib.metadata: ~0.1 s)
+
         written = _write_out(result, summary, Path(args.out), title, track)
         written.append(write_run_json(args.out, "hybridlap qss", args, {"vehicle": veh},
                                       {"track": _track_record(track)}))

@@ -361,6 +361,59 @@ def lap_grid(ds: np.ndarray, kappa: np.ndarray, vcorner: np.ndarray, fds: np.nda
 
 
 # ---------------------------------------------------------------------------------
+# the lap's kinematic channels
+# ---------------------------------------------------------------------------------
+@njit(**_JIT)
+def track_kinematics(ds: np.ndarray, v_path: np.ndarray, order: np.ndarray, closed: bool,
+                     kappa: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                 np.ndarray]:
+    """Speed, acceleration, time and lateral acceleration in track order, in one pass.
+
+    From the speed ``v_path`` (m/s) on the unrolled path (steps ``ds``, m; ``order`` the
+    track index of each path point). Point acceleration (m/s^2): the mean of the two
+    adjacent steps' ``d(v^2)/(2 ds)`` (one-sided at the ends of an open lap; across the
+    wrap of a ``closed`` one, whose last path point repeats the first). Time (s): constant
+    acceleration per step, 0 at the track's first point, modulo the lap time on a closed
+    lap. Lateral acceleration ``v^2 kappa`` (m/s^2) on the track's ``kappa`` (1/m).
+    """
+    m = v_path.shape[0]
+    a_pt = np.zeros(m)
+    t_path = np.zeros(m)
+    a_first = 0.0
+    a_prev = 0.0
+    t = 0.0
+    for i in range(m - 1):
+        v0, v1 = v_path[i], v_path[i + 1]
+        a_seg = (v1 * v1 - v0 * v0) / (2.0 * ds[i])
+        t += 2.0 * ds[i] / (v1 + v0)
+        t_path[i + 1] = t
+        if i == 0:
+            a_first = a_seg
+            a_pt[0] = a_seg
+        else:
+            a_pt[i] = 0.5 * (a_seg + a_prev)
+        a_prev = a_seg
+    if m > 1:
+        a_pt[m - 1] = a_prev
+    if not closed:
+        ay = np.empty(m)
+        for i in range(m):
+            ay[i] = v_path[i] * v_path[i] * kappa[i]
+        return v_path.copy(), a_pt, t_path, ay
+    a_pt[0] = 0.5 * (a_first + a_prev)
+    n = m - 1
+    v, a, tp, ay = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    for i in range(n):
+        j = order[i]
+        v[j], a[j], tp[j] = v_path[i], a_pt[i], t_path[i]
+    t0, lap = tp[0], t_path[m - 1]
+    for j in range(n):
+        tp[j] = (tp[j] - t0) % lap
+        ay[j] = v[j] * v[j] * kappa[j]
+    return v, a, tp, ay
+
+
+# ---------------------------------------------------------------------------------
 # the plain-Python reference
 # ---------------------------------------------------------------------------------
 _PLAIN: types.SimpleNamespace | None = None

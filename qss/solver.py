@@ -15,7 +15,7 @@ import math
 import time
 import weakref
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -25,7 +25,7 @@ from hybridlap import physics as ph
 from hybridlap.energy import add_energy
 from hybridlap.errors import InputError
 from hybridlap.params import Vehicle
-from hybridlap.result import LapResult, capped_note, capped_share
+from hybridlap.result import CAPPED_TOL, LapResult, capped_note, capped_share
 from hybridlap.track import Track
 
 from . import kernel
@@ -40,6 +40,8 @@ class _Tables:
     htab: np.ndarray
     dw: float
     consts: np.ndarray
+    #: (fd, mr) -> the kernel's top speed (m/s), filled by :func:`qss_top_speed`
+    vtops: dict = field(default_factory=dict)
 
 
 @axles.by_identity
@@ -83,9 +85,17 @@ def qss_top_speed(veh: Vehicle, fd: float, mr: float) -> float:
         Motor reduction ratio (-), used instead of ``veh.driveline.motor_ratio``.
     """
     tb = _tables(veh)
+    key = (float(fd), float(mr))
+    hit = tb.vtops.get(key)
+    if hit is not None:  # per car and gearing (a scan of about 2,000 table lookups)
+        return hit
     cap = ph.speed_cap(fd, mr, veh)
     cap = _CAP_DEFAULT if not math.isfinite(cap) else cap
-    return kernel.top_speed(tb.gtab, tb.htab, _pt(veh, fd, mr, tb), tb.consts, cap, _DV_TOP)
+    out = kernel.top_speed(tb.gtab, tb.htab, _pt(veh, fd, mr, tb), tb.consts, cap, _DV_TOP)
+    if len(tb.vtops) >= 256:  # a sweep through solve: keep the newest
+        tb.vtops.pop(next(iter(tb.vtops)))
+    tb.vtops[key] = out
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -247,7 +257,9 @@ def solve(vehicle: Vehicle, track: Track, start: str = "flying", ds: float | Non
     cap = ph.motor_speed_cap(fd, mr, vehicle)
     why = ("the motor's speed limit" if math.isfinite(cap) and vtop >= (1 - 1e-3) * cap
            else "the engine's rev limit or drag")
-    share = capped_share(ch["s"], ch["v"], vtop, track.length)
+    # (no point at the cap: 0, as capped_share gives, without its passes)
+    at_cap = float(np.max(ch["v"])) >= (1.0 - CAPPED_TOL) * vtop
+    share = capped_share(ch["s"], ch["v"], vtop, track.length) if at_cap else 0.0
     stats["top_speed_share"] = share
     stats["top_speed_cause"] = why
     note = capped_note(share, vtop, why)
@@ -269,30 +281,13 @@ def _channels(veh: Vehicle, track: Track, path: _Path, v_path: np.ndarray, fd: f
     :data:`LAP_CHANNELS`.
     """
     n = track.n
-    closed_unrolled = len(path.order) == n + 1
-    ds = path.ds
-    v2 = v_path**2
-    a_seg = np.diff(v2) / (2.0 * ds)
-    dt = 2.0 * ds / (v_path[1:] + v_path[:-1])
-    t_path = np.concatenate([[0.0], np.cumsum(dt)])
-    # point acceleration: mean of the adjacent segments (one-sided at the ends)
-    a_pt = np.empty_like(v_path)
-    a_pt[1:-1] = 0.5 * (a_seg[1:] + a_seg[:-1])
-    a_pt[0], a_pt[-1] = a_seg[0], a_seg[-1]
-    if closed_unrolled:
-        a_pt[0] = a_pt[-1] = 0.5 * (a_seg[0] + a_seg[-1])
-        # map back to track order, starting at s = 0
-        inv = np.empty(n, dtype=int)
-        inv[path.order[:-1]] = np.arange(n)
-        v, a = v_path[:-1][inv], a_pt[:-1][inv]
-        tp = t_path[:-1][inv]
-        t = (tp - tp[0]) % t_path[-1]
-    else:
-        v, a, t = v_path, a_pt, t_path
     kappa = track.kappa
+    # v, a (mean of the adjacent steps), t and v^2 kappa in track order: one compiled pass
+    v, a, t, ay = kernel.track_kinematics(path.ds, v_path, path.order,
+                                          len(path.order) == n + 1, kappa)
     zeros = np.zeros(n)
     if not full:
-        return {"s": track.s.copy(), "t": t, "v": v, "ay": v**2 * kappa,
+        return {"s": track.s.copy(), "t": t, "v": v, "ay": ay,
                 "kappa": kappa.copy(), "n": zeros, "xi": zeros.copy(), "x": track.x.copy(),
                 "y": track.y.copy(), "psi": track.heading}
     fy = veh.mass * v**2 * kappa
@@ -329,7 +324,7 @@ def _channels(veh: Vehicle, track: Track, path: _Path, v_path: np.ndarray, fd: f
     share_m = np.divide(fm_pos, tot, out=np.zeros_like(fe), where=tot > 0)
     gear, w_engine = ph.engine_gear_speed(v, fd, veh)
     ch = {
-        "s": track.s.copy(), "t": t, "v": v, "ax": a, "ay": v**2 * kappa, "kappa": kappa.copy(),
+        "s": track.s.copy(), "t": t, "v": v, "ax": a, "ay": ay, "kappa": kappa.copy(),
         "gear": gear, "engine_speed": w_engine,
         "motor_speed": ph.motor_speed(v, fd, mr, veh) if veh.motor else np.zeros(n),
         "engine_force": fe, "motor_force": fm, "brake_force": fb,

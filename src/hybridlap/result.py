@@ -371,7 +371,7 @@ def capped_share(s: np.ndarray, v: np.ndarray, v_cap: float, length: float) -> f
         return 0.0
     step = np.diff(np.append(s, max(length, float(s[-1]))))
     at = v >= (1.0 - CAPPED_TOL) * v_cap
-    return float(np.clip(np.sum(step[at]) / length, 0.0, 1.0))
+    return min(max(float(np.sum(step[at])) / length, 0.0), 1.0)
 
 
 def capped_note(share: float, v_cap: float, why: str) -> str:
