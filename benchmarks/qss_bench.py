@@ -292,7 +292,10 @@ def compare(base_python: str, rounds: int = 3, track_name: str = "paper_800m",
     for side in sides:
         med[side]["cli_wall"] = statistics.median(w for w, _ in cli[side])
         med[side]["cli_cpu"] = statistics.median(c for _, c in cli[side])
-    base_dir = str(Path(base_python).absolute().parent.parent.parent)  # venv/bin/python
+    # the old checkout: where the base interpreter imports hybridlap from
+    where = subprocess.run([base_python, "-c", "import hybridlap; print(hybridlap.__file__)"],
+                           capture_output=True, text=True)
+    base_dir = str(Path(where.stdout.strip()).parent) if where.returncode == 0 else "?"
     return {"date_utc": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
             "old_commit": _git(base_dir, "rev-parse", "--short", "HEAD"),
             "new_commit": _git(str(Path(here).parent), "rev-parse", "--short", "HEAD"),

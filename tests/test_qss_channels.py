@@ -215,3 +215,56 @@ def test_bracketed_solvers_find_the_cold_bisection_roots():
                 while g(hi) <= 0.0:
                     hi *= 2.0
                 assert x == pytest.approx(_bisect(g, 0.0, hi), rel=1e-12, abs=1e-9)
+
+
+# ------------------------------------------------------------------ the point mass's loops
+def test_point_mass_closed_form_is_the_general_axle_model():
+    """``axles.point_mass_fx_limit`` equals the axles' capacity split for the point mass."""
+    veh = axles.without_load_transfer(hybridlap.load_vehicle("paper"))
+    P = axles.pack(veh)
+    assert P[axles.PM] == 1.0
+    general = P[:axles.PM] + (0.0,)  # the same car through the two-axle formulas
+    py = axles.backend("python")
+    rng = np.random.default_rng(7)
+    for v2, k in zip(rng.uniform(0.0, 900.0, 200), rng.uniform(-0.2, 0.2, 200), strict=True):
+        fy = P[0] * v2 * abs(k)
+        for sign in (1.0, -1.0):
+            ref = py.fx_map(v2, fy, 0.0, sign, general)
+            assert py.point_mass_fx_limit(v2, fy, P) == pytest.approx(ref, rel=1e-12, abs=1e-9)
+            assert py.fx_map(v2, fy, 0.0, sign, P) == py.point_mass_fx_limit(v2, fy, P)
+
+
+@pytest.mark.parametrize("vname", VEHICLES)
+def test_point_mass_kernel_equals_the_general_loops(vname):
+    """``kernel.lap`` of a point mass (its own compiled loops) against the general loops."""
+    veh = _car(vname, False)
+    track = hybridlap.load_track("paper_800m", ds=1.0)
+    fd, mr = veh.driveline.final_drive, veh.driveline.motor_ratio
+    tb = solver._tables(veh)
+    pt = solver._pt(veh, fd, mr, tb)
+    vtop = qss.qss_top_speed(veh, fd, mr)
+    path = solver._path(veh, track, "flying")
+    vs, ve = solver._start_speed("flying", veh, fd, path, None, vtop)
+    args = (path.ds, path.kappa, path.vcorner, vs, ve, tb.gtab, tb.htab, pt)
+    v, t = kernel.lap(*args, tb.consts, vtop)
+    general = tb.consts.copy()
+    general[axles.PM] = 0.0  # the general loops, with the two-axle limit solvers
+    v_g, t_g = kernel.lap(*args, general, vtop)
+    assert t == pytest.approx(t_g, rel=1e-12)
+    np.testing.assert_allclose(v, v_g, rtol=1e-12)
+    grid = qss.sweep(veh, track, [fd], [mr])
+    assert grid[0, 0] == pytest.approx(t, rel=1e-12)
+
+
+def test_top_speed_cache_per_gearing():
+    veh = hybridlap.load_vehicle("paper")
+    tb = solver._tables(veh)
+    fd, mr = veh.driveline.final_drive, veh.driveline.motor_ratio
+    for f, m in ((fd, mr), (1.3 * fd, mr), (fd, 2.0 * mr)):
+        cap = ph.speed_cap(f, m, veh)
+        cap = solver._CAP_DEFAULT if not math.isfinite(cap) else cap
+        fresh = kernel.top_speed(tb.gtab, tb.htab, solver._pt(veh, f, m, tb), tb.consts,
+                                 cap, solver._DV_TOP)
+        assert qss.qss_top_speed(veh, f, m) == fresh
+        assert tb.vtops[(f, m)] == fresh  # and kept
+    assert qss.qss_top_speed(veh, 1.3 * fd, mr) != qss.qss_top_speed(veh, fd, mr)
