@@ -30,7 +30,7 @@ editing it, delete ``qss/__pycache__/*.nb*`` (and change this file, e.g. the lin
 so that every installed copy recompiles: its cache is keyed by this file's time stamp).
 
 Axle solvers compiled in: regula falsi from the fixed-load bracket (issue 15); the point
-mass's loops with its closed-form limit (``_pm_lap``).
+mass's loops with fx_map inlined (``_pm_lap``).
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ from hybridlap import axles
 
 _AX = axles.backend("numba")
 _fx_limit = _AX.fx_limit
-_pm_fx = _AX.point_mass_fx_limit
+_fx_map = _AX.fx_map
 _res = _AX.resistance
 
 # error_model="numpy": a division by zero gives inf/nan instead of raising, and numba
@@ -105,14 +105,14 @@ def _acc(v: float, v2: float, k: float, gtab: np.ndarray, htab: np.ndarray, P: t
          C: tuple) -> float:
     """Full-throttle acceleration (m/s^2): drive within the axles' limits minus resistance."""
     fx = _fx_limit(v2, C[0] * v2 * abs(k), _drive(v, gtab, htab, P), 1.0, C)
-    return (fx - _res(v2, C)) * (1.0 / C[0])
+    return (fx - _res(v2, C)) / C[0]
 
 
 @njit(**_JIT)
 def _dec(v2: float, k: float, C: tuple) -> float:
     """Full-braking deceleration (m/s^2, > 0): the axles' braking limit plus resistance."""
     fx = _fx_limit(v2, C[0] * v2 * abs(k), math.inf, -1.0, C)
-    return (fx + _res(v2, C)) * (1.0 / C[0])
+    return (fx + _res(v2, C)) / C[0]
 
 
 @njit(**_JIT)
@@ -267,13 +267,14 @@ def _lap(ds: np.ndarray, kappa: np.ndarray, vcorner: np.ndarray, v0: float, v_en
     return t
 
 
-# the point mass's loops: the same source with ``_fx_limit`` bound to its closed form
-# (axles.point_mass_fx_limit, inlined). A limit solver called in the loop, even on a
+# the point mass's loops: the same source with ``_fx_limit`` bound to what it computes for
+# the point mass (no load transfer, so no iteration: ``fmin(xmax, fx_map(...))``, the same
+# operations, so the same bits), inlined. A limit solver called in the loop, even on a
 # branch never taken, makes the loop about twice as slow (docs/qss_speed.md).
 @njit(inline="always", **_JIT)
 def _pm_limit(v2: float, fy: float, xmax: float, sign: float, C: tuple) -> float:
-    """:func:`hybridlap.axles.fx_limit` of the point mass (``C[17]`` 1): closed form."""
-    return min(xmax, _pm_fx(v2, fy, C))
+    """:func:`hybridlap.axles.fx_limit` of the point mass (``C[17]`` 1, ``C[4]`` 0)."""
+    return min(xmax, _fx_map(v2, fy, 0.0, sign, C))
 
 
 _PM_LOOP = ("_acc", "_dec", "_fstep", "_bstep", "_lap")
@@ -433,7 +434,7 @@ def plain_python() -> types.SimpleNamespace:
                  and f.py_func.__module__ == __name__]
         py = axles.backend("python")  # the axle model's plain-Python twin
         ns["_fx_limit"], ns["_res"] = py.fx_limit, py.resistance
-        ns["_pm_fx"] = py.point_mass_fx_limit  # (the point mass's loops: plain generic)
+        ns["_fx_map"] = py.fx_map
         for k in names:
             f = ns[k].py_func
             ns[k] = types.FunctionType(f.__code__, ns, f.__name__, f.__defaults__,

@@ -218,25 +218,13 @@ def test_bracketed_solvers_find_the_cold_bisection_roots():
 
 
 # ------------------------------------------------------------------ the point mass's loops
-def test_point_mass_closed_form_is_the_general_axle_model():
-    """``axles.point_mass_fx_limit`` equals the axles' capacity split for the point mass."""
-    veh = axles.without_load_transfer(hybridlap.load_vehicle("paper"))
-    P = axles.pack(veh)
-    assert P[axles.PM] == 1.0
-    general = P[:axles.PM] + (0.0,)  # the same car through the two-axle formulas
-    py = axles.backend("python")
-    rng = np.random.default_rng(7)
-    for v2, k in zip(rng.uniform(0.0, 900.0, 200), rng.uniform(-0.2, 0.2, 200), strict=True):
-        fy = P[0] * v2 * abs(k)
-        for sign in (1.0, -1.0):
-            ref = py.fx_map(v2, fy, 0.0, sign, general)
-            assert py.point_mass_fx_limit(v2, fy, P) == pytest.approx(ref, rel=1e-12, abs=1e-9)
-            assert py.fx_map(v2, fy, 0.0, sign, P) == py.point_mass_fx_limit(v2, fy, P)
-
-
 @pytest.mark.parametrize("vname", VEHICLES)
 def test_point_mass_kernel_equals_the_general_loops(vname):
-    """``kernel.lap`` of a point mass (its own compiled loops) against the general loops."""
+    """``kernel.lap`` of a point mass (its own compiled loops) is the general loops' lap.
+
+    The same operations (``fx_limit`` without load transfer is ``fmin(xmax, fx_map)``), so
+    the same bits: the OCP's start from QSS does not move.
+    """
     veh = _car(vname, False)
     track = hybridlap.load_track("paper_800m", ds=1.0)
     fd, mr = veh.driveline.final_drive, veh.driveline.motor_ratio
@@ -247,13 +235,13 @@ def test_point_mass_kernel_equals_the_general_loops(vname):
     vs, ve = solver._start_speed("flying", veh, fd, path, None, vtop)
     args = (path.ds, path.kappa, path.vcorner, vs, ve, tb.gtab, tb.htab, pt)
     v, t = kernel.lap(*args, tb.consts, vtop)
-    general = tb.consts.copy()
-    general[axles.PM] = 0.0  # the general loops, with the two-axle limit solvers
-    v_g, t_g = kernel.lap(*args, general, vtop)
-    assert t == pytest.approx(t_g, rel=1e-12)
-    np.testing.assert_allclose(v, v_g, rtol=1e-12)
-    grid = qss.sweep(veh, track, [fd], [mr])
-    assert grid[0, 0] == pytest.approx(t, rel=1e-12)
+    assert tb.consts[axles.PM] == 1.0
+    # the general loops (with the limit solver) on the same car
+    v_g, vb2 = np.empty_like(v), np.empty_like(v)
+    t_g = kernel._lap(*args[:7], kernel._pcoef(pt), kernel._ccoef(tb.consts), vtop, v_g, vb2)
+    assert t == t_g
+    np.testing.assert_array_equal(v, v_g)
+    assert qss.sweep(veh, track, [fd], [mr])[0, 0] == t
 
 
 def test_top_speed_cache_per_gearing():

@@ -330,19 +330,6 @@ def axle_usage(fx: Any, fy: Any, px: Any, py: Any) -> Any:
     return (fx / px) ** 2 + (fy / py) ** 2
 
 
-def point_mass_fx_limit(v2: Any, fy: Any, P: tuple) -> Any:
-    """Longitudinal force (N, >= 0) the point mass's one ellipse leaves at ``v2 = v^2``.
-
-    ``mu_x sqrt(F_z^2 - (F_y / mu_y)^2)`` with the total lateral force ``fy`` (N); 0
-    beyond the ellipse. For the point mass (:func:`is_point_mass`) this is what the
-    axles' capacities over their load shares give (:func:`fx_map`), each axle's
-    ``P_x sqrt(1 - (F_y,a / P_y,a)^2) / (F_z,a / F_z)``, algebraically.
-    """
-    fz = total_load(v2, P)
-    q = fy * (1.0 / P[11])
-    return P[10] * sqrt(fmax(fz * fz - q * q, 0.0))
-
-
 def axle_fx_capacity(fy: Any, px: Any, py: Any) -> Any:
     """Longitudinal force left on an axle (N, >= 0) after its lateral force ``fy`` (N)."""
     r = 1.0 - (fy / py) ** 2
@@ -359,8 +346,6 @@ def fx_map(v2: float, fy: float, x: float, sign: float, P: tuple) -> float:
     an axle that carries no share of the force is not checked here (see
     :func:`fx_limit`).
     """
-    if P[17] > 0.5:  # the point mass: the split's limit is the one ellipse's, in closed form
-        return point_mass_fx_limit(v2, fy, P)
     r = resistance(v2, P)
     ax = (sign * x - r) / P[0]
     fzf, fzr = axle_loads(v2, ax, P)
@@ -640,7 +625,7 @@ def fx_limits(v2: Any, fy: Any, xmax: Any, sign: float, P: tuple) -> Any:
 FORMULAS = ("total_load", "drag_force", "resistance", "axle_loads", "lateral_split",
             "axle_potentials", "capacity_front_share", "drive_front_share",
             "brake_front_share", "split_forces", "longitudinal_split", "controlled_split",
-            "axle_usage", "axle_fx_capacity", "point_mass_fx_limit")
+            "axle_usage", "axle_fx_capacity")
 #: solvers without loops, inlined into their callers by numba
 INLINE_SOLVERS = ("fx_map", "idle_axle_usage", "usage_at", "steady_usage", "residual")
 #: the iterative limit solvers (numba and plain Python backends only)
