@@ -184,7 +184,7 @@ def cmd_qss(args: argparse.Namespace) -> int:
     if args.out is not None:
         title = f"{veh.name} on {track.name}: " + (
             f"{result.lap_time:.3f} s" if result.success else "failed")
-        from hybridlap.provenance import write_run_json  # (importlib.metadata: ~0.1 s)
+        from hybridlap.provenance import write_run_json  # only with --out
 
         written = _write_out(result, summary, Path(args.out), title, track)
         written.append(write_run_json(args.out, "hybridlap qss", args, {"vehicle": veh},
