@@ -29,7 +29,8 @@ numba's cache does not see changes to :mod:`hybridlap.axles` (another file): aft
 editing it, delete ``qss/__pycache__/*.nb*`` (and change this file, e.g. the line below,
 so that every installed copy recompiles: its cache is keyed by this file's time stamp).
 
-Axle solvers compiled in: regula falsi from the fixed-load bracket (issue 15).
+Axle solvers compiled in: regula falsi from the fixed-load bracket (issue 15); the point
+mass's loops with fx_map inlined (``_pm_lap``).
 """
 
 from __future__ import annotations
@@ -46,6 +47,7 @@ from hybridlap import axles
 
 _AX = axles.backend("numba")
 _fx_limit = _AX.fx_limit
+_fx_map = _AX.fx_map
 _res = _AX.resistance
 _pres = _AX.path_resistance  # resistance (+ the steer drag, chassis.steer_drag)
 
@@ -268,6 +270,34 @@ def _lap(ds: np.ndarray, kappa: np.ndarray, vcorner: np.ndarray, v0: float, v_en
     return t
 
 
+# the point mass's loops: the same source with ``_fx_limit`` bound to what it computes for
+# the point mass (no load transfer, so no iteration: ``fmin(xmax, fx_map(...))``, the same
+# operations, so the same bits), inlined. A limit solver called in the loop, even on a
+# branch never taken, makes the loop about twice as slow (docs/qss_speed.md).
+@njit(inline="always", **_JIT)
+def _pm_limit(v2: float, fy: float, xmax: float, sign: float, C: tuple) -> float:
+    """:func:`hybridlap.axles.fx_limit` of the point mass (``C[17]`` 1, ``C[4]`` 0)."""
+    return min(xmax, _fx_map(v2, fy, 0.0, sign, C))
+
+
+_PM_LOOP = ("_acc", "_dec", "_fstep", "_bstep", "_lap")
+
+
+def _point_mass_loops() -> dict[str, Any]:
+    ns: dict[str, Any] = dict(globals())
+    ns["_fx_limit"] = _pm_limit
+    out = {}
+    for k in _PM_LOOP:
+        f = globals()[k].py_func
+        g = types.FunctionType(f.__code__, ns, "_pm" + k, f.__defaults__, f.__closure__)
+        g.__qualname__ = "_pm" + k  # its own numba cache file
+        ns[k] = out[k] = njit(**_JIT)(g)
+    return out
+
+
+_pm_lap = _point_mass_loops()["_lap"]
+
+
 @njit(**_JIT)
 def lap(ds: np.ndarray, kappa: np.ndarray, vcorner: np.ndarray, v0: float, v_end: float,
         gtab: np.ndarray, htab: np.ndarray, pt: np.ndarray, c: np.ndarray,
@@ -279,7 +309,11 @@ def lap(ds: np.ndarray, kappa: np.ndarray, vcorner: np.ndarray, v0: float, v_end
     n = kappa.shape[0]
     v = np.empty(n)
     vb2 = np.empty(n)
-    t = _lap(ds, kappa, vcorner, v0, v_end, gtab, htab, _pcoef(pt), _ccoef(c), vtop, v, vb2)
+    P, C = _pcoef(pt), _ccoef(c)
+    if C[17] > 0.5:  # the point mass: the loops with its closed-form limit (_pm_lap)
+        t = _pm_lap(ds, kappa, vcorner, v0, v_end, gtab, htab, P, C, vtop, v, vb2)
+    else:
+        t = _lap(ds, kappa, vcorner, v0, v_end, gtab, htab, P, C, vtop, v, vb2)
     return v, t
 
 
@@ -321,10 +355,66 @@ def lap_grid(ds: np.ndarray, kappa: np.ndarray, vcorner: np.ndarray, fds: np.nda
                 vs = v_given
             else:
                 vs = u_launch / fd
-            t = _lap(ds, kappa, vcorner, vs, v_end, gtab, htab, P, C, vtop, v, vb2)
+            if C[17] > 0.5:  # as lap
+                t = _pm_lap(ds, kappa, vcorner, vs, v_end, gtab, htab, P, C, vtop, v, vb2)
+            else:
+                t = _lap(ds, kappa, vcorner, vs, v_end, gtab, htab, P, C, vtop, v, vb2)
             if math.isfinite(t):
                 out[i, j] = t
     return out
+
+
+# ---------------------------------------------------------------------------------
+# the lap's kinematic channels
+# ---------------------------------------------------------------------------------
+@njit(**_JIT)
+def track_kinematics(ds: np.ndarray, v_path: np.ndarray, order: np.ndarray, closed: bool,
+                     kappa: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                 np.ndarray]:
+    """Speed, acceleration, time and lateral acceleration in track order, in one pass.
+
+    From the speed ``v_path`` (m/s) on the unrolled path (steps ``ds``, m; ``order`` the
+    track index of each path point). Point acceleration (m/s^2): the mean of the two
+    adjacent steps' ``d(v^2)/(2 ds)`` (one-sided at the ends of an open lap; across the
+    wrap of a ``closed`` one, whose last path point repeats the first). Time (s): constant
+    acceleration per step, 0 at the track's first point, modulo the lap time on a closed
+    lap. Lateral acceleration ``v^2 kappa`` (m/s^2) on the track's ``kappa`` (1/m).
+    """
+    m = v_path.shape[0]
+    a_pt = np.zeros(m)
+    t_path = np.zeros(m)
+    a_first = 0.0
+    a_prev = 0.0
+    t = 0.0
+    for i in range(m - 1):
+        v0, v1 = v_path[i], v_path[i + 1]
+        a_seg = (v1 * v1 - v0 * v0) / (2.0 * ds[i])
+        t += 2.0 * ds[i] / (v1 + v0)
+        t_path[i + 1] = t
+        if i == 0:
+            a_first = a_seg
+            a_pt[0] = a_seg
+        else:
+            a_pt[i] = 0.5 * (a_seg + a_prev)
+        a_prev = a_seg
+    if m > 1:
+        a_pt[m - 1] = a_prev
+    if not closed:
+        ay = np.empty(m)
+        for i in range(m):
+            ay[i] = v_path[i] * v_path[i] * kappa[i]
+        return v_path.copy(), a_pt, t_path, ay
+    a_pt[0] = 0.5 * (a_first + a_prev)
+    n = m - 1
+    v, a, tp, ay = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    for i in range(n):
+        j = order[i]
+        v[j], a[j], tp[j] = v_path[i], a_pt[i], t_path[i]
+    t0, lap = tp[0], t_path[m - 1]
+    for j in range(n):
+        tp[j] = (tp[j] - t0) % lap
+        ay[j] = v[j] * v[j] * kappa[j]
+    return v, a, tp, ay
 
 
 # ---------------------------------------------------------------------------------
@@ -348,6 +438,7 @@ def plain_python() -> types.SimpleNamespace:
         py = axles.backend("python")  # the axle model's plain-Python twin
         ns["_fx_limit"], ns["_res"] = py.fx_limit, py.resistance
         ns["_pres"] = py.path_resistance
+        ns["_fx_map"] = py.fx_map
         for k in names:
             f = ns[k].py_func
             ns[k] = types.FunctionType(f.__code__, ns, f.__name__, f.__defaults__,

@@ -56,6 +56,7 @@ def _ipopt_lap() -> hybridlap.LapResult:
     return prob.solve(tr, 1.8, 1.0, _guess(tr))
 
 
+@pytest.mark.slow  # two Ipopt solves of the oval: minutes on a loaded 2-core machine
 def test_stagewise_nlp_is_the_same_discretisation_as_ocpproblem():
     tr = _oval()
     ref = _ipopt_lap()

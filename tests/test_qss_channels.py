@@ -215,3 +215,44 @@ def test_bracketed_solvers_find_the_cold_bisection_roots():
                 while g(hi) <= 0.0:
                     hi *= 2.0
                 assert x == pytest.approx(_bisect(g, 0.0, hi), rel=1e-12, abs=1e-9)
+
+
+# ------------------------------------------------------------------ the point mass's loops
+@pytest.mark.parametrize("vname", VEHICLES)
+def test_point_mass_kernel_equals_the_general_loops(vname):
+    """``kernel.lap`` of a point mass (its own compiled loops) is the general loops' lap.
+
+    The same operations (``fx_limit`` without load transfer is ``fmin(xmax, fx_map)``), so
+    the same bits: the OCP's start from QSS does not move.
+    """
+    veh = _car(vname, False)
+    track = hybridlap.load_track("paper_800m", ds=1.0)
+    fd, mr = veh.driveline.final_drive, veh.driveline.motor_ratio
+    tb = solver._tables(veh)
+    pt = solver._pt(veh, fd, mr, tb)
+    vtop = qss.qss_top_speed(veh, fd, mr)
+    path = solver._path(veh, track, "flying")
+    vs, ve = solver._start_speed("flying", veh, fd, path, None, vtop)
+    args = (path.ds, path.kappa, path.vcorner, vs, ve, tb.gtab, tb.htab, pt)
+    v, t = kernel.lap(*args, tb.consts, vtop)
+    assert tb.consts[axles.PM] == 1.0
+    # the general loops (with the limit solver) on the same car
+    v_g, vb2 = np.empty_like(v), np.empty_like(v)
+    t_g = kernel._lap(*args[:7], kernel._pcoef(pt), kernel._ccoef(tb.consts), vtop, v_g, vb2)
+    assert t == t_g
+    np.testing.assert_array_equal(v, v_g)
+    assert qss.sweep(veh, track, [fd], [mr])[0, 0] == t
+
+
+def test_top_speed_cache_per_gearing():
+    veh = hybridlap.load_vehicle("paper")
+    tb = solver._tables(veh)
+    fd, mr = veh.driveline.final_drive, veh.driveline.motor_ratio
+    for f, m in ((fd, mr), (1.3 * fd, mr), (fd, 2.0 * mr)):
+        cap = ph.speed_cap(f, m, veh)
+        cap = solver._CAP_DEFAULT if not math.isfinite(cap) else cap
+        fresh = kernel.top_speed(tb.gtab, tb.htab, solver._pt(veh, f, m, tb), tb.consts,
+                                 cap, solver._DV_TOP)
+        assert qss.qss_top_speed(veh, f, m) == fresh
+        assert tb.vtops[(f, m)] == fresh  # and kept
+    assert qss.qss_top_speed(veh, 1.3 * fd, mr) != qss.qss_top_speed(veh, fd, mr)
