@@ -420,6 +420,7 @@ def test_ocp_budget_lap_balance_and_strategies(p800):
         assert res.lap_time <= q.lap_time, (s, res.lap_time, q.lap_time)
 
 
+@pytest.mark.slow  # 35-50 s of OCP: the suite's 10-minute budget (CI 2026-12-17)
 def test_ocp_lps_penalty_is_raised_until_exact(p800, monkeypatch):
     """A penalty weight too small to be exact leaks load-point shifting: the solve raises
     it tenfold until the leak is within tolerance, or fails if it may not."""
@@ -477,6 +478,7 @@ def test_ocp_unlimited_budget_is_the_lap_without_budget(p800):
     assert e.stats["battery_net_j"] > 0
 
 
+@pytest.mark.slow  # 35-50 s of OCP: the suite's 10-minute budget (CI 2026-12-17)
 def test_ocp_zero_budget_without_regen_is_the_engine_only_lap(p800):
     """Nothing can charge the battery, so a 0 kJ budget leaves the motor unused."""
     from hybridlap import ocp

@@ -572,7 +572,9 @@ def test_zero_width_ocp_equals_qss_on_a_circle(extra):
     assert np.max(r.channels["ellipse"]) <= 1 + 1e-6
 
 
-@pytest.mark.parametrize("extra", [LT, AWD], ids=["rwd", "awd"])
+# AWD on paper_800m is slow (30-50 s); the skidpad cases above check it to 1e-6 in the suite
+@pytest.mark.parametrize("extra", [LT, pytest.param(AWD, marks=pytest.mark.slow)],
+                         ids=["rwd", "awd"])
 def test_zero_width_ocp_agrees_with_qss_on_paper_800m_with_load_transfer(extra):
     from hybridlap import ocp
     veh = _paper(**CORNER_GEARING, **extra)
