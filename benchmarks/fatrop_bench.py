@@ -32,21 +32,14 @@ import argparse  # noqa: E402
 import datetime  # noqa: E402
 import json  # noqa: E402
 import math  # noqa: E402
-import subprocess  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
+
+from hybridlap import provenance  # noqa: E402
 
 BOTH = ("driveline.final_drive", "driveline.motor_ratio")
 FIXED = (1.8, 1.0)  #: final drive, motor reduction of the fixed case
 ROWS = ("ipopt", "ipopt_stagewise", "fatrop")
-
-
-def _commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                              text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def _loadavg() -> str:
@@ -160,7 +153,8 @@ def main(argv: list[str] | None = None) -> int:
         k, _, v = item.partition("=")
         fo[k] = float(v) if any(c in v for c in ".e") else int(v)
     head = {"date": datetime.datetime.now(datetime.UTC).isoformat(timespec="minutes"),
-            "commit": _commit(), "loadavg_start": _loadavg(), "cores": os.cpu_count(),
+            "commit": (provenance.git_commit() or {}).get("commit", "unknown")[:9],
+            "loadavg_start": _loadavg(), "cores": os.cpu_count(),
             "track": args.track, "ds_m": args.ds, "fatrop_options": fo}
     print(f"{head['date']} commit {head['commit']} /proc/loadavg {head['loadavg_start']}")
     rows = run_all(list(args.rows), list(args.cases), args.track, args.ds, fo)

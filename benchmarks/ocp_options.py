@@ -20,9 +20,10 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 import argparse  # noqa: E402
 import datetime  # noqa: E402
 import json  # noqa: E402
-import subprocess  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
+
+from hybridlap import provenance  # noqa: E402
 
 #: option set name -> SolverOptions keywords
 SETS = {
@@ -34,14 +35,6 @@ SETS = {
     "sb": {"simple_bounds": True},
     "sbp": {"simple_bounds": True, "spline_pieces": True},
 }
-
-
-def _commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                              text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -56,7 +49,8 @@ def main(argv: list[str] | None = None) -> int:
 
     names = list(dict.fromkeys(["defaults", *args.sets]))
     head = {"date": datetime.datetime.now(datetime.UTC).isoformat(timespec="minutes"),
-            "commit": _commit(), "load_average_start": os.getloadavg(), "ds_m": args.ds}
+            "commit": (provenance.git_commit() or {}).get("commit", "unknown")[:9],
+            "load_average_start": os.getloadavg(), "ds_m": args.ds}
     print(f"{head['date']} commit {head['commit']} load average "
           f"{head['load_average_start'][0]:.2f}")
     veh = hybridlap.load_vehicle("paper").with_({"driveline.final_drive": 1.8,

@@ -33,9 +33,10 @@ import argparse  # noqa: E402
 import datetime  # noqa: E402
 import json  # noqa: E402
 import math  # noqa: E402
-import subprocess  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
+
+from hybridlap import provenance  # noqa: E402
 
 BOTH = ("driveline.final_drive", "driveline.motor_ratio")
 #: variant name -> SolverOptions keywords
@@ -51,14 +52,6 @@ VARIANTS = {
 }
 CASES = ("free first", "free again", "fixed first", "fixed re-solve")
 FIXED = (1.8, 1.0)  #: final drive, motor reduction of the fixed case
-
-
-def _commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                              text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def _timed(fn):  # noqa: ANN001, ANN202
@@ -119,7 +112,8 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     load0 = os.getloadavg()
     head = {"date": datetime.datetime.now(datetime.UTC).isoformat(timespec="minutes"),
-            "commit": _commit(), "load_average_start": load0, "cores": os.cpu_count(),
+            "commit": (provenance.git_commit() or {}).get("commit", "unknown")[:9],
+            "load_average_start": load0, "cores": os.cpu_count(),
             "track": args.track, "ds_m": args.ds}
     print(f"{head['date']} commit {head['commit']} load average {load0[0]:.2f} "
           f"{load0[1]:.2f} {load0[2]:.2f} on {os.cpu_count()} cores")
