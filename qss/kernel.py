@@ -30,7 +30,7 @@ editing it, delete ``qss/__pycache__/*.nb*`` (and change this file, e.g. the lin
 so that every installed copy recompiles: its cache is keyed by this file's time stamp).
 
 Axle solvers compiled in: regula falsi from the fixed-load bracket (issue 15); the point
-mass's loops with fx_map inlined (``_pm_lap``).
+mass's loops with its closed-form limit ``axles.point_mass_fx_limit`` (``_pm_lap``).
 """
 
 from __future__ import annotations
@@ -48,6 +48,7 @@ from hybridlap import axles
 _AX = axles.backend("numba")
 _fx_limit = _AX.fx_limit
 _fx_map = _AX.fx_map
+_pm_fx = _AX.point_mass_fx_limit
 _res = _AX.resistance
 _pres = _AX.path_resistance  # resistance (+ the steer drag, chassis.steer_drag)
 
@@ -101,13 +102,19 @@ def drive_force(v: float, gtab: np.ndarray, htab: np.ndarray, pt: np.ndarray) ->
     return _drive(v, gtab, htab, _pcoef(pt))
 
 
+@njit(inline="always", **_JIT)
+def _per_m(f: float, C: tuple) -> float:
+    """Force over mass (m/s^2): ``f / m``."""
+    return f / C[0]
+
+
 @njit(**_JIT)
 def _acc(v: float, v2: float, k: float, gtab: np.ndarray, htab: np.ndarray, P: tuple,
          C: tuple) -> float:
     """Full-throttle acceleration (m/s^2): drive within the axles' limits minus resistance."""
     fy = C[0] * v2 * abs(k)
     fx = _fx_limit(v2, fy, _drive(v, gtab, htab, P), 1.0, C)
-    return (fx - _pres(v2, fy, C)) / C[0]
+    return _per_m(fx - _pres(v2, fy, C), C)
 
 
 @njit(**_JIT)
@@ -115,7 +122,7 @@ def _dec(v2: float, k: float, C: tuple) -> float:
     """Full-braking deceleration (m/s^2, > 0): the axles' braking limit plus resistance."""
     fy = C[0] * v2 * abs(k)
     fx = _fx_limit(v2, fy, math.inf, -1.0, C)
-    return (fx + _pres(v2, fy, C)) / C[0]
+    return _per_m(fx + _pres(v2, fy, C), C)
 
 
 @njit(**_JIT)
@@ -270,14 +277,21 @@ def _lap(ds: np.ndarray, kappa: np.ndarray, vcorner: np.ndarray, v0: float, v_en
     return t
 
 
-# the point mass's loops: the same source with ``_fx_limit`` bound to what it computes for
-# the point mass (no load transfer, so no iteration: ``fmin(xmax, fx_map(...))``, the same
-# operations, so the same bits), inlined. A limit solver called in the loop, even on a
-# branch never taken, makes the loop about twice as slow (docs/qss_speed.md).
+# the point mass's loops: the same source with ``_fx_limit`` bound to the point mass's
+# closed form (axles.point_mass_fx_limit: no iteration, no load split) and ``_per_m`` to a
+# multiply by 1/m, inlined. Equal to the general loops to rounding (about 1e-15 relative,
+# tests/test_qss_channels.py). A limit solver called in the loop, even on a branch never
+# taken, makes the loop about twice as slow (docs/qss_speed.md).
 @njit(inline="always", **_JIT)
 def _pm_limit(v2: float, fy: float, xmax: float, sign: float, C: tuple) -> float:
-    """:func:`hybridlap.axles.fx_limit` of the point mass (``C[17]`` 1, ``C[4]`` 0)."""
-    return min(xmax, _fx_map(v2, fy, 0.0, sign, C))
+    """:func:`hybridlap.axles.fx_limit` of the point mass (``C[17]`` 1): closed form."""
+    return min(xmax, _pm_fx(v2, fy, C))
+
+
+@njit(inline="always", **_JIT)
+def _pm_per_m(f: float, C: tuple) -> float:
+    """Force over mass (m/s^2) as ``f (1/m)`` (a multiply in the loop's chain)."""
+    return f * (1.0 / C[0])
 
 
 _PM_LOOP = ("_acc", "_dec", "_fstep", "_bstep", "_lap")
@@ -286,6 +300,7 @@ _PM_LOOP = ("_acc", "_dec", "_fstep", "_bstep", "_lap")
 def _point_mass_loops() -> dict[str, Any]:
     ns: dict[str, Any] = dict(globals())
     ns["_fx_limit"] = _pm_limit
+    ns["_per_m"] = _pm_per_m
     out = {}
     for k in _PM_LOOP:
         f = globals()[k].py_func
@@ -439,6 +454,7 @@ def plain_python() -> types.SimpleNamespace:
         ns["_fx_limit"], ns["_res"] = py.fx_limit, py.resistance
         ns["_pres"] = py.path_resistance
         ns["_fx_map"] = py.fx_map
+        ns["_pm_fx"] = py.point_mass_fx_limit
         for k in names:
             f = ns[k].py_func
             ns[k] = types.FunctionType(f.__code__, ns, f.__name__, f.__defaults__,

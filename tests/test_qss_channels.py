@@ -218,30 +218,65 @@ def test_bracketed_solvers_find_the_cold_bisection_roots():
 
 
 # ------------------------------------------------------------------ the point mass's loops
-@pytest.mark.parametrize("vname", VEHICLES)
-def test_point_mass_kernel_equals_the_general_loops(vname):
-    """``kernel.lap`` of a point mass (its own compiled loops) is the general loops' lap.
+def test_point_mass_closed_form_is_the_axle_split():
+    """``axles.point_mass_fx_limit`` is ``fx_map`` of the point mass to rounding."""
+    rng = np.random.default_rng(3)
+    for vname in VEHICLES:
+        veh = _car(vname, False)
+        P = axles.pack(veh)
+        assert P[axles.PM] == 1.0
+        fzmax = axles.total_load(80.0**2, P)
+        for _ in range(300):
+            v2 = rng.uniform(0.0, 80.0) ** 2
+            fy = rng.uniform(0.0, 1.1) * P[axles.MUY] * axles.total_load(v2, P)
+            for sign in (1.0, -1.0):
+                pm = axles.point_mass_fx_limit(v2, fy, P)
+                gen = axles.fx_map(v2, fy, 0.0, sign, P)
+                assert pm == pytest.approx(gen, rel=1e-12, abs=1e-12 * fzmax)
+                assert axles.backend("numba").point_mass_fx_limit(v2, fy, P) == pm
 
-    The same operations (``fx_limit`` without load transfer is ``fmin(xmax, fx_map)``), so
-    the same bits: the OCP's start from QSS does not move.
-    """
-    veh = _car(vname, False)
-    track = hybridlap.load_track("paper_800m", ds=1.0)
+
+def _kernel_args(veh, track, start):
     fd, mr = veh.driveline.final_drive, veh.driveline.motor_ratio
     tb = solver._tables(veh)
     pt = solver._pt(veh, fd, mr, tb)
     vtop = qss.qss_top_speed(veh, fd, mr)
-    path = solver._path(veh, track, "flying")
-    vs, ve = solver._start_speed("flying", veh, fd, path, None, vtop)
-    args = (path.ds, path.kappa, path.vcorner, vs, ve, tb.gtab, tb.htab, pt)
+    path = solver._path(veh, track, start)
+    vs, ve = solver._start_speed(start, veh, fd, path, None, vtop)
+    return (path.ds, path.kappa, path.vcorner, vs, ve, tb.gtab, tb.htab, pt), tb, vtop
+
+
+@pytest.mark.parametrize("tname", ("paper_800m", "skidpad", "brands_hatch", "acceleration_75m"))
+@pytest.mark.parametrize("vname", VEHICLES)
+def test_point_mass_kernel_equals_the_general_loops(vname, tname):
+    """``kernel.lap`` of a point mass (its own loops, closed-form limit) is the general lap.
+
+    The general loops call the axle model's limit solver (``fx_limit``: ``fx_map`` of the
+    two axles); the point mass's loops its closed form and a multiply by 1/m: the same
+    physics, so the same lap to rounding (1e-12 relative, speeds and lap time), also for a
+    heavier car with downforce. ``qss.sweep`` runs the same loops, bit for bit.
+    """
+    veh = _car(vname, False)
+    if tname == "brands_hatch":  # another point mass: heavier, more downforce and grip
+        veh = veh.with_({"mass": 1.3 * veh.mass, "aero.cl_a": 2.0 * veh.aero.cl_a + 1.0,
+                         "tyre.mu_y": 1.2 * veh.tyre.mu_y})
+    track = hybridlap.load_track(tname, ds=1.0 if tname == "paper_800m" else None)
+    start = "flying" if track.closed else "standing"
+    args, tb, vtop = _kernel_args(veh, track, start)
+    fd, mr = veh.driveline.final_drive, veh.driveline.motor_ratio
+    pt = args[-1]
     v, t = kernel.lap(*args, tb.consts, vtop)
     assert tb.consts[axles.PM] == 1.0
     # the general loops (with the limit solver) on the same car
     v_g, vb2 = np.empty_like(v), np.empty_like(v)
     t_g = kernel._lap(*args[:7], kernel._pcoef(pt), kernel._ccoef(tb.consts), vtop, v_g, vb2)
-    assert t == t_g
-    np.testing.assert_array_equal(v, v_g)
-    assert qss.sweep(veh, track, [fd], [mr])[0, 0] == t
+    assert math.isfinite(t) and t == pytest.approx(t_g, rel=1e-12)
+    np.testing.assert_allclose(v, v_g, rtol=1e-12, atol=1e-12 * float(np.max(v_g)))
+    assert qss.sweep(veh, track, [fd], [mr], start=start)[0, 0] == t
+    # and qss.solve's lap is the plain-Python general kernel's (the reference) to rounding
+    ref = _reference(veh, track, start)
+    assert qss.solve(veh, track, start=start).lap_time == pytest.approx(ref.lap_time,
+                                                                        rel=1e-12)
 
 
 def test_top_speed_cache_per_gearing():

@@ -385,6 +385,19 @@ def axle_usage(fx: Any, fy: Any, px: Any, py: Any) -> Any:
     return (fx / px) ** 2 + (fy / py) ** 2
 
 
+def point_mass_fx_limit(v2: Any, fy: Any, P: tuple) -> Any:
+    """Longitudinal force (N, >= 0) the point mass's one ellipse leaves at ``v2 = v^2``.
+
+    ``mu_x sqrt(F_z^2 - (F_y / mu_y)^2)`` with the total load ``F_z`` and lateral force
+    ``fy`` (N); 0 beyond the ellipse. For the point mass (:func:`is_point_mass`) this is
+    :func:`fx_map` (each axle's capacity over its load share, ``P_x,a sqrt(1 - (F_y,a /
+    P_y,a)^2) F_z / F_z,a``) algebraically, with fewer operations (equal to rounding).
+    """
+    fz = total_load(v2, P)
+    q = fy * (1.0 / P[11])
+    return P[10] * sqrt(fmax(fz * fz - q * q, 0.0))
+
+
 def axle_fx_capacity(fy: Any, px: Any, py: Any) -> Any:
     """Longitudinal force left on an axle (N, >= 0) after its lateral force ``fy`` (N)."""
     r = 1.0 - (fy / py) ** 2
@@ -681,7 +694,7 @@ FORMULAS = ("total_load", "drag_force", "resistance", "axle_loads", "lateral_spl
             "steer_tan", "steer_drag", "path_resistance", "tyre_lateral_split",
             "axle_potentials", "capacity_front_share", "drive_front_share",
             "brake_front_share", "split_forces", "longitudinal_split", "controlled_split",
-            "axle_usage", "axle_fx_capacity")
+            "axle_usage", "axle_fx_capacity", "point_mass_fx_limit")
 #: solvers without loops, inlined into their callers by numba
 INLINE_SOLVERS = ("fx_map", "idle_axle_usage", "usage_at", "steady_usage", "residual")
 #: the iterative limit solvers (numba and plain Python backends only)
