@@ -44,6 +44,7 @@ from numba import njit
 from numba.core.registry import CPUDispatcher
 
 from hybridlap import axles
+from hybridlap import powertrain as pw
 
 _AX = axles.backend("numba")
 _fx_limit = _AX.fx_limit
@@ -51,6 +52,8 @@ _fx_map = _AX.fx_map
 _pm_fx = _AX.point_mass_fx_limit
 _res = _AX.resistance
 _pres = _AX.path_resistance  # resistance (+ the steer drag, chassis.steer_drag)
+_loads, _latsplit, _pots = _AX.axle_loads, _AX.tyre_lateral_split, _AX.axle_potentials
+_lsplit, _fxcap, _usage = _AX.longitudinal_split, _AX.axle_fx_capacity, _AX.axle_usage
 
 # error_model="numpy": a division by zero gives inf/nan instead of raising, and numba
 # need not guard every division (the loops here never divide by a speed).
@@ -177,10 +180,8 @@ def _bstep(v2: float, h: float, k0: float, k1: float, lim: float, C: tuple) -> f
 
 
 @njit(**_JIT)
-def forward(ds: np.ndarray, kappa: np.ndarray, vlim: np.ndarray, v0: float,
-            gtab: np.ndarray, htab: np.ndarray, pt: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """Full-throttle pass from ``v0`` (m/s) along ``len(ds)`` steps; returns v at points."""
-    P, C = _pcoef(pt), _ccoef(c)
+def _fwd(ds: np.ndarray, kappa: np.ndarray, vlim: np.ndarray, v0: float,
+         gtab: np.ndarray, htab: np.ndarray, P: tuple, C: tuple) -> np.ndarray:
     n = kappa.shape[0]
     v = np.empty(n)
     vi = min(v0, vlim[0])
@@ -194,10 +195,8 @@ def forward(ds: np.ndarray, kappa: np.ndarray, vlim: np.ndarray, v0: float,
 
 
 @njit(**_JIT)
-def backward(ds: np.ndarray, kappa: np.ndarray, vlim: np.ndarray, v_end: float,
-             c: np.ndarray) -> np.ndarray:
-    """Full-braking pass backwards from ``v_end`` (m/s); returns v at points."""
-    C = _ccoef(c)
+def _bwd(ds: np.ndarray, kappa: np.ndarray, vlim: np.ndarray, v_end: float,
+         C: tuple) -> np.ndarray:
     n = kappa.shape[0]
     v = np.empty(n)
     ve = min(v_end, vlim[n - 1])
@@ -294,7 +293,7 @@ def _pm_per_m(f: float, C: tuple) -> float:
     return f * (1.0 / C[0])
 
 
-_PM_LOOP = ("_acc", "_dec", "_fstep", "_bstep", "_lap")
+_PM_LOOP = ("_acc", "_dec", "_fstep", "_bstep", "_lap", "_fwd", "_bwd")
 
 
 def _point_mass_loops() -> dict[str, Any]:
@@ -310,7 +309,28 @@ def _point_mass_loops() -> dict[str, Any]:
     return out
 
 
-_pm_lap = _point_mass_loops()["_lap"]
+_PM = _point_mass_loops()
+_pm_lap, _pm_fwd, _pm_bwd = _PM["_lap"], _PM["_fwd"], _PM["_bwd"]
+
+
+@njit(**_JIT)
+def forward(ds: np.ndarray, kappa: np.ndarray, vlim: np.ndarray, v0: float,
+            gtab: np.ndarray, htab: np.ndarray, pt: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Full-throttle pass from ``v0`` (m/s) along ``len(ds)`` steps; returns v at points."""
+    P, C = _pcoef(pt), _ccoef(c)
+    if C[17] > 0.5:  # the point mass's loops, as lap
+        return _pm_fwd(ds, kappa, vlim, v0, gtab, htab, P, C)
+    return _fwd(ds, kappa, vlim, v0, gtab, htab, P, C)
+
+
+@njit(**_JIT)
+def backward(ds: np.ndarray, kappa: np.ndarray, vlim: np.ndarray, v_end: float,
+             c: np.ndarray) -> np.ndarray:
+    """Full-braking pass backwards from ``v_end`` (m/s); returns v at points."""
+    C = _ccoef(c)
+    if C[17] > 0.5:
+        return _pm_bwd(ds, kappa, vlim, v_end, C)
+    return _bwd(ds, kappa, vlim, v_end, C)
 
 
 @njit(**_JIT)
@@ -430,6 +450,108 @@ def track_kinematics(ds: np.ndarray, v_path: np.ndarray, order: np.ndarray, clos
         tp[j] = (tp[j] - t0) % lap
         ay[j] = v[j] * v[j] * kappa[j]
     return v, a, tp, ay
+
+
+@njit(**_JIT)
+def _ellipse(fx: float, fy: float, v2: float, C: tuple) -> float:
+    """:func:`hybridlap.physics.ellipse_usage` (-) at one point (the larger axle's use)."""
+    ax = (fx - _pres(v2, fy, C)) / C[0]
+    fzf, fzr = _loads(v2, ax, C)
+    fyf, fyr = _latsplit(v2, fy, C)
+    pxf, pyf = _pots(fzf, fyf, C)
+    pxr, pyr = _pots(fzr, fyr, C)
+    fxf, fxr = _lsplit(fx, fzf, fzr, _fxcap(fyf, pxf, pyf), _fxcap(fyr, pxr, pyr), C)
+    return max(_usage(fxf, fyf, pxf, pyf), _usage(fxr, fyr, pxr, pyr))
+
+
+#: rows of :func:`channel_pass`'s float output
+CHANNEL_ROWS = ("ax", "engine_speed", "motor_speed", "engine_force", "motor_force",
+                "brake_force", "engine_share", "motor_share", "ellipse", "battery_power",
+                "fuel_power")
+
+
+@njit(**_JIT)
+def channel_pass(v: np.ndarray, a: np.ndarray, kappa: np.ndarray, fd: float, mr: float,
+                 vtop: float, hold_on: bool, c: np.ndarray, E: np.ndarray,
+                 ratios: np.ndarray, speed: np.ndarray, torque: np.ndarray,
+                 knots: np.ndarray, coef: np.ndarray, M: np.ndarray, mx: np.ndarray,
+                 my: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Compute the force split and the powertrain channels at each point, in one pass.
+
+    From the speed ``v`` (m/s), the point acceleration ``a`` (m/s^2) and ``kappa`` (1/m)
+    in track order: ``a`` clipped to the point's drive and braking limits, the tyre force
+    ``fx = m a + R`` split between engine and motor in proportion to their full-load
+    forces (at the speed cap ``vtop``, with ``hold_on``, the engine first), braking to
+    regeneration first, the gear, speeds, ellipse use, motor electrical and fuel power.
+    The rules of ``qss.solver._channels`` as it was in numpy, point by point, with the
+    powertrain of :mod:`hybridlap.powertrain` (``E``, ``M`` and the tables:
+    :func:`hybridlap.powertrain.pack`). Returns the float rows :data:`CHANNEL_ROWS`
+    (shape (11, n)) and the gear (int, 1-based, 0 where none).
+    """
+    n = v.shape[0]
+    C = _ccoef(c)
+    Et, Mt = pw.etuple(E), pw.mtuple(M)
+    om, cut, fg = np.empty(ratios.shape[0]), np.empty(ratios.shape[0]), np.empty(ratios.shape[0])
+    m = C[0]
+    out = np.empty((11, n))
+    gear = np.empty(n, dtype=np.int64)
+    cap = vtop * (1.0 - 1e-9)
+    for i in range(n):
+        vi = v[i]
+        v2 = vi * vi
+        fy = m * v2 * kappa[i]
+        res = _pres(v2, fy, C)
+        fe_max = pw.engine_force(vi, fd, Et, knots, coef)
+        # the motor's full-load and regeneration torques (its table, or the envelope)
+        if Mt[0] < 0.5:
+            fm_max, fr_max = 0.0 * vi, 0.0 * vi
+        else:
+            wm = pw.motor_speed(vi, fd, mr, Et)
+            if Mt[1] > 0.5:
+                tm = max(pw.interp(wm, mx, my), 0.0)
+                fm_max = pw.motor_force(tm, fd, mr, Et)
+                fr_max = pw.regen_force(tm, fd, mr, Et)
+            else:
+                fm_max = pw.motor_force(pw.motor_torque(wm, Mt, False), fd, mr, Et)
+                fr_max = pw.regen_force(pw.motor_torque(wm, Mt, True), fd, mr, Et)
+            if Mt[8] < 0.5:  # no regeneration
+                fr_max = 0.0 * vi
+        fdrv = fe_max + fm_max
+        afy = abs(fy)
+        if C[17] > 0.5:  # the point mass: fx_limit's own operations, inlined
+            f_hi = min(fdrv, _fx_map(v2, afy, 0.0, 1.0, C))
+            f_lo = min(math.inf, _fx_map(v2, afy, 0.0, -1.0, C))
+        else:
+            f_hi = _fx_limit(v2, afy, fdrv, 1.0, C)
+            f_lo = _fx_limit(v2, afy, math.inf, -1.0, C)
+        ai = min(max(a[i], -(f_lo + res) / m), (f_hi - res) / m)
+        fx = m * ai + res  # tyre longitudinal force needed
+        drive = max(fx, 0.0)
+        lam = min(drive / fdrv if fdrv > 0 else 0.0, 1.0)
+        fe, fm = lam * fe_max, lam * fm_max
+        if hold_on and vi >= cap:  # held at the speed cap: the engine first
+            fe = min(drive, fe_max)
+            fm = min(drive - fe, fm_max)
+        brake = max(-fx, 0.0)
+        regen = min(brake, fr_max)
+        fm = fm - regen
+        fm_pos = max(fm, 0.0)
+        tot = fe + fm_pos
+        g = pw.gear_in_use(vi * fd, Et, ratios, speed, torque, om, cut, fg) \
+            if Et[0] > 0.5 else 0
+        gear[i] = g
+        out[0, i] = ai
+        out[1, i] = pw.engine_speed(vi, fd, g, Et, ratios)
+        out[2, i] = pw.motor_speed(vi, fd, mr, Et) if Mt[0] > 0.5 else 0.0
+        out[3, i] = fe
+        out[4, i] = fm
+        out[5, i] = brake - regen
+        out[6, i] = fe / tot if tot > 0 else 0.0
+        out[7, i] = fm_pos / tot if tot > 0 else 0.0
+        out[8, i] = _ellipse(fx, fy, v2, C)
+        out[9, i] = pw.electrical_power(fm, vi, Et, Mt)
+        out[10, i] = pw.fuel_power(fe, vi, Et)
+    return out, gear
 
 
 # ---------------------------------------------------------------------------------

@@ -22,6 +22,7 @@ import numpy as np
 
 from hybridlap import axles
 from hybridlap import physics as ph
+from hybridlap import powertrain as pw
 from hybridlap.energy import add_energy
 from hybridlap.errors import InputError
 from hybridlap.params import Vehicle
@@ -290,50 +291,21 @@ def _channels(veh: Vehicle, track: Track, path: _Path, v_path: np.ndarray, fd: f
         return {"s": track.s.copy(), "t": t, "v": v, "ay": ay,
                 "kappa": kappa.copy(), "n": zeros, "xi": zeros.copy(), "x": track.x.copy(),
                 "y": track.y.copy(), "psi": track.heading}
-    fy = veh.mass * v**2 * kappa
-    # the point acceleration (mean of two steps) can exceed what the tyre gives where a
-    # corner starts: clip it to the point's own limits, so the channels stay in the ellipse
-    res = axles.backend("numpy").path_resistance(v**2, fy, axles.pack(veh))
-    # each full-load force once (drive_force_max is their sum)
-    fe_max = np.asarray(ph.engine_force_max(v, fd, veh), dtype=float)
-    fm_max = np.asarray(ph.motor_force_max(v, fd, mr, veh), dtype=float)
-    fdrv = fe_max + fm_max
-    lim = axles.backend("numba").fx_limits
-    P = axles.pack(veh)
-    v2c, fyc = np.ascontiguousarray(v**2), np.ascontiguousarray(np.abs(fy))
-    f_hi = lim(v2c, fyc, np.ascontiguousarray(fdrv * np.ones(n)), 1.0, P)
-    f_lo = lim(v2c, fyc, np.full(n, np.inf), -1.0, P)
-    a = np.clip(a, -(f_lo + res) / veh.mass, (f_hi - res) / veh.mass)
-    fx = veh.mass * a + res  # tyre longitudinal force needed
-    drive = np.maximum(fx, 0.0)
-    lam = np.divide(drive, fdrv, out=np.zeros_like(drive), where=fdrv > 0)
-    lam = np.minimum(lam, 1.0)
-    fe, fm = lam * fe_max, lam * fm_max
-    if math.isfinite(vtop) and not veh.driveline.load_point_shifting:
-        hold = v >= vtop * (1.0 - 1e-9)  # held at the speed cap: the engine first
-        fe_hold = np.minimum(drive, fe_max)
-        fe = np.where(hold, fe_hold, fe)
-        fm = np.where(hold, np.minimum(drive - fe_hold, fm_max), fm)
-    brake = np.maximum(-fx, 0.0)
-    regen = np.minimum(brake, ph.regen_force_max(v, fd, mr, veh))
-    fm = fm - regen
-    fb = brake - regen
-    fm_pos = np.maximum(fm, 0.0)
-    tot = fe + fm_pos
-    share_e = np.divide(fe, tot, out=np.zeros_like(fe), where=tot > 0)
-    share_m = np.divide(fm_pos, tot, out=np.zeros_like(fe), where=tot > 0)
-    gear, w_engine = ph.engine_gear_speed(v, fd, veh)
+    pk = pw.pack(veh)
+    hold_on = math.isfinite(vtop) and not veh.driveline.load_point_shifting
+    rows, gear = kernel.channel_pass(v, a, kappa, fd, mr, vtop, hold_on, _tables(veh).consts,
+                                     pk.E, pk.ratios, pk.speed, pk.torque, pk.knots,
+                                     pk.coef, pk.M, pk.mx, pk.my)
+    r = dict(zip(kernel.CHANNEL_ROWS, rows, strict=True))
     ch = {
-        "s": track.s.copy(), "t": t, "v": v, "ax": a, "ay": ay, "kappa": kappa.copy(),
-        "gear": gear, "engine_speed": w_engine,
-        "motor_speed": ph.motor_speed(v, fd, mr, veh) if veh.motor else np.zeros(n),
-        "engine_force": fe, "motor_force": fm, "brake_force": fb,
-        "engine_share": share_e, "motor_share": share_m,
-        "ellipse": ph.ellipse_usage(fx, fy, v, veh),
+        "s": track.s.copy(), "t": t, "v": v, "ax": r["ax"], "ay": ay, "kappa": kappa.copy(),
+        "gear": gear, "engine_speed": r["engine_speed"], "motor_speed": r["motor_speed"],
+        "engine_force": r["engine_force"], "motor_force": r["motor_force"],
+        "brake_force": r["brake_force"], "engine_share": r["engine_share"],
+        "motor_share": r["motor_share"], "ellipse": r["ellipse"],
         "n": zeros, "xi": zeros.copy(), "x": track.x.copy(), "y": track.y.copy(),
         "psi": track.heading,
-        "battery_power": ph.motor_electrical_power(fm, v, veh),
-        "fuel_power": ph.engine_fuel_power(fe, v, veh),
+        "battery_power": r["battery_power"], "fuel_power": r["fuel_power"],
     }
     return ch
 

@@ -73,7 +73,7 @@ from .solver import (
 )
 
 # (numba caches the kernels this file compiles by its time stamp: change it with the axle
-# solvers, as qss/kernel.py; last: regula falsi from the fixed-load bracket, issue 15)
+# solvers, as qss/kernel.py; last: the point mass's closed-form limit, issue 15)
 _JIT = dict(cache=True, error_model="numpy")
 
 #: strategy name -> one-line description
