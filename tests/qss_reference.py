@@ -1,8 +1,9 @@
 """Today's QSS channel computation at commit 6757efe, kept as the tests' reference (issue 15).
 
 :func:`reference_channels` is ``qss.solver._channels`` as it stood before the channels were
-made cheap (each physics function called as it was, the heading recomputed); the tests
-compare the new path's full channel table with it.
+made cheap (each physics function called as it was, the heading recomputed), with the
+path resistance of the steer drag as main's numpy path had it (f806cfa); the tests compare
+the new path's full channel table with it.
 """
 
 from __future__ import annotations
@@ -58,7 +59,9 @@ def reference_channels(veh, track, path, v_path, fd, mr, vtop=math.inf):
     fy = veh.mass * v**2 * kappa
     # the point acceleration (mean of two steps) can exceed what the tyre gives where a
     # corner starts: clip it to the point's own limits, so the channels stay in the ellipse
-    res = ph.resistance(v, veh)
+    # (main's numpy path since the steer drag: the path resistance, which is resistance
+    # bit for bit without it)
+    res = axles.backend("numpy").path_resistance(v**2, fy, axles.pack(veh))
     fdrv = ph.drive_force_max(v, fd, mr, veh)
     lim = axles.backend("numba").fx_limits
     P = axles.pack(veh)

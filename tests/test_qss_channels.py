@@ -291,3 +291,82 @@ def test_top_speed_cache_per_gearing():
         assert qss.qss_top_speed(veh, f, m) == fresh
         assert tb.vtops[(f, m)] == fresh  # and kept
     assert qss.qss_top_speed(veh, 1.3 * fd, mr) != qss.qss_top_speed(veh, fd, mr)
+
+
+# ------------------------------------------------------------------ the compiled powertrain
+#: gearbox, motor and driveline variants of the paper car (every branch of the channel pass)
+VARIANTS = {
+    "rpm below (paper)": {},
+    "rpm centred, rev cap": {"gearbox.shift_band": "centred", "gearbox.rev_cut": "cap"},
+    "best below": {"gearbox.shift": "best"},
+    "best centred": {"gearbox.shift": "best", "gearbox.shift_band": "centred"},
+    "best, rev cap": {"gearbox.shift": "best", "gearbox.rev_cut": "cap"},
+    "motor table, no regen": {"motor.table_speed": (500.0, 1500.0, 3000.0, 4500.0, 5000.0),
+                              "motor.table_torque": (90.0, 90.0, 70.0, 40.0, 20.0),
+                              "driveline.regen": False},
+    "load-point shifting, steer drag": {"driveline.load_point_shifting": True,
+                                        "chassis.steer_drag": True},
+}
+
+
+@pytest.mark.parametrize("name", list(VARIANTS) + ["fs_combustion"])
+def test_compiled_powertrain_equals_physics(name):
+    """``hybridlap.powertrain``'s scalar functions give numpy's bits at every point."""
+    from hybridlap import powertrain as pw
+
+    veh = hybridlap.load_vehicle("fs_combustion") if name == "fs_combustion" else \
+        hybridlap.load_vehicle("paper", VARIANTS[name])
+    pk = pw.pack(veh)
+    E, M = tuple(pk.E), tuple(pk.M)
+    et = ph.engine_tables(veh)
+    # shaft speeds across every gear, shift band and the rev cut, and exactly at knots
+    u = np.concatenate([np.linspace(0.0, 1.05 * et.u_end, 4001), et.spline.t[3:-3],
+                        et.force.x[:-1:97]])
+    gear, g = ph.gear_choice(u, veh)
+    ng = len(veh.gearbox.ratios)
+    s1, s2, s3 = np.empty(ng), np.empty(ng), np.empty(ng)
+    got = [pw.gear_force(x, E, pk.ratios, pk.speed, pk.torque, s1, s2, s3) for x in u]
+    np.testing.assert_array_equal([q[0] for q in got], gear)
+    np.testing.assert_array_equal([q[1] for q in got], g)
+    np.testing.assert_array_equal(
+        [pw.gear_in_use(x, E, pk.ratios, pk.speed, pk.torque, s1, s2, s3) for x in u], gear)
+    np.testing.assert_array_equal([pw.spline(x, pk.knots, pk.coef) for x in u],
+                                  et.spline(u))
+    w = np.concatenate([np.linspace(0.0, 1.1 * veh.engine.rev_limit, 2001),
+                        np.asarray(veh.engine.speed)])
+    np.testing.assert_array_equal([pw.interp(x, pk.speed, pk.torque) for x in w],
+                                  np.interp(w, veh.engine.speed, veh.engine.torque))
+    if veh.motor is not None:
+        wm = np.linspace(0.0, 1.2 * veh.motor.speed_zero_torque, 3001)
+        if veh.motor.table_speed:
+            tm = np.maximum([pw.interp(x, pk.mx, pk.my) for x in wm], 0.0)
+            np.testing.assert_array_equal(tm, ph.motor_torque_max(wm, veh.motor))
+        else:
+            np.testing.assert_array_equal([pw.motor_torque(x, M, False) for x in wm],
+                                          ph.motor_torque_max(wm, veh.motor))
+            np.testing.assert_array_equal([pw.motor_torque(x, M, True) for x in wm],
+                                          ph.motor_regen_torque_max(wm, veh.motor))
+
+
+@pytest.mark.parametrize("name", list(VARIANTS))
+def test_channel_pass_equals_the_reference_on_variants(name):
+    """The full channel table on each variant, with and without load transfer.
+
+    Among them the motor's speed cap (the paper car's top speed: the engine holds it),
+    a motor table without regeneration, load-point shifting and the steer drag.
+    """
+    track = hybridlap.load_track("paper_800m", ds=2.0)
+    for lt in (False, True):
+        veh = hybridlap.load_vehicle("paper", VARIANTS[name])
+        veh = axles.with_load_transfer(veh, 0.3) if lt else veh.with_(
+            {"chassis.cog_height": 0.0})
+        new = qss.solve(veh, track)
+        ref = _reference(veh, track, "flying")
+        assert new.success and new.lap_time == pytest.approx(ref.lap_time, rel=1e-12)
+        assert list(new.channels) == list(ref.channels)
+        for ch in ref.channels:
+            _close(new.channels[ch], ref.channels[ch], f"{name}, {lt}: {ch}")
+        for key in energy.TOTALS:
+            assert new.stats[key] == pytest.approx(ref.stats[key], rel=1e-12, abs=1e-9), key
+    # the paper car reaches the motor's speed cap on this track (the hold rule runs)
+    assert new.stats["top_speed_share"] > 0 or name.startswith("motor table")
