@@ -41,7 +41,7 @@ def _reference(veh, track, start):
     ch = reference_channels(veh, track, path, v, fd, mr, vtop)
     res = LapResult("qss", True, "ok", "", lap, ch,
                     stats={"closed": len(path.order) == track.n + 1})
-    return energy.add_energy(res, veh)
+    return energy._add_energy_numpy(res, veh)  # numpy, as before the compiled pass
 
 
 def _close(a, b, what):
@@ -370,3 +370,45 @@ def test_channel_pass_equals_the_reference_on_variants(name):
             assert new.stats[key] == pytest.approx(ref.stats[key], rel=1e-12, abs=1e-9), key
     # the paper car reaches the motor's speed cap on this track (the hold rule runs)
     assert new.stats["top_speed_share"] > 0 or name.startswith("motor table")
+
+
+@pytest.mark.parametrize("over", [
+    {}, {"battery.internal_resistance": 0.05, "battery.aux_power": 500.0},
+    {"battery.max_charge_power": 5000.0}, {"driveline.regen": False}, "no battery",
+    "fs_combustion"])
+def test_compiled_energy_equals_numpy(over):
+    """``energy.add_energy`` (one compiled pass) gives the numpy path's bits.
+
+    Channels and totals, on a closed and an open lap, with the charge limit clipping the
+    regeneration, a battery with loss and auxiliary load, no regeneration, no battery
+    section and no motor.
+    """
+    if over == "fs_combustion":
+        veh = hybridlap.load_vehicle("fs_combustion")
+    elif over == "no battery":
+        d = hybridlap.load_vehicle("paper").to_dict()
+        d.pop("battery", None)
+        veh = hybridlap.vehicle_from_dict(d, source="no battery")
+    else:
+        veh = hybridlap.load_vehicle("paper", over)
+    clipped = []
+    for tname, start in (("paper_800m", "flying"), ("acceleration_75m", "standing")):
+        track = hybridlap.load_track(tname, ds=2.0)
+        # (the lap of the car without the charge limit: its regeneration is clipped here)
+        lap = qss.solve(veh.with_({"battery.max_charge_power": 42350.0})
+                        if veh.battery is not None else veh, track, start=start)
+        base = {k: lap.channels[k] for k in solver.LAP_CHANNELS + (
+            "engine_force", "motor_force", "brake_force", "motor_share")}
+        for stats in ({"closed": lap.stats["closed"]}, {}):  # (an OCP lap has no "closed")
+            a = LapResult("qss", True, "ok", "", lap.lap_time,
+                          {k: np.array(x) for k, x in base.items()}, stats=dict(stats))
+            b = LapResult("qss", True, "ok", "", lap.lap_time,
+                          {k: np.array(x) for k, x in base.items()}, stats=dict(stats))
+            energy.add_energy(a, veh)
+            energy._add_energy_numpy(b, veh)
+            assert list(a.channels) == list(b.channels)
+            for k in b.channels:
+                np.testing.assert_array_equal(a.channels[k], b.channels[k], err_msg=k)
+            assert a.stats == b.stats
+            clipped.append(a.stats["regen_clipped"])
+    assert any(clipped) == (over == {"battery.max_charge_power": 5000.0})

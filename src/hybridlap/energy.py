@@ -396,6 +396,65 @@ def add_energy(result: LapResult, vehicle: Vehicle) -> LapResult:
     ch = result.channels
     if not result.success or "t" not in ch or "v" not in ch or len(ch["t"]) < 2:
         return result
+    from . import powertrain as pw  # numba: only where a lap's energy is asked for
+
+    v = np.ascontiguousarray(ch["v"], dtype=float)
+    n = v.size
+    t = np.ascontiguousarray(ch["t"], dtype=float)
+
+    def col(name: str) -> np.ndarray:
+        return np.ascontiguousarray(ch[name], dtype=float) if name in ch else np.zeros(n)
+
+    bat, pk = vehicle.battery, pw.pack(vehicle)
+    p_dis, p_chg = terminal_limits(bat)
+    aux = bat.aux_power if bat is not None else 0.0
+    lhv = vehicle.engine.fuel_lhv if vehicle.engine is not None else math.inf
+    B = np.array([0.0 if bat is None else 1.0, 1.0 if bat is None else bat.voltage,
+                  0.0 if bat is None else bat.internal_resistance, aux, p_chg, lhv])
+    closed = _closed(result, n)
+    T = result.lap_time
+    rows, m, clipped = pw.energy_flows(v, col("motor_force"), col("brake_force"),
+                                       col("engine_force"), t, T, closed, B, pk.E, pk.M)
+    fm, fb, p_term, p_motor, current, p_batt, p_fuel = rows[:7]
+    if clipped:
+        ch["motor_force"] = fm
+        ch["brake_force"] = fb
+        if "motor_share" in ch and "engine_force" in ch:
+            fe = np.asarray(ch["engine_force"], dtype=float)
+            tot = fe + np.maximum(fm, 0.0)
+            ch["motor_share"] = np.divide(np.maximum(fm, 0.0), tot,
+                                          out=np.zeros_like(fe), where=tot > 1e-9)
+    ch["battery_power"] = p_batt
+    ch["battery_current"] = current
+    ch["battery_energy"] = rows[7]
+    ch["fuel_power"] = p_fuel
+    ch["fuel_mass"] = rows[8]
+    # the totals: numpy's sums of the same interval terms as _totals (the same bits)
+    used, regen, p_term_int, fuel_j, motor_j = (float(np.sum(rows[k, :m]))
+                                                for k in range(9, 14))
+    result.stats.update({
+        "battery_used_j": used,
+        "battery_regen_j": regen,
+        "battery_net_j": used - regen,
+        "battery_loss_j": (used - regen) - p_term_int,
+        "motor_energy_j": motor_j,
+        "aux_energy_j": aux * T,
+        "battery_peak_power_w": float(np.max(p_batt)),
+        "battery_peak_current_a": float(np.max(current)),
+        "fuel_mass_kg": fuel_j / lhv if math.isfinite(lhv) else 0.0,
+        "fuel_energy_j": fuel_j,
+        "battery_within_limits": bool(float(np.max(p_term, initial=0.0))
+                                      <= p_dis * (1 + 1e-6)),
+    })
+    result.stats["regen_clipped"] = clipped
+    return result
+
+
+def _add_energy_numpy(result: LapResult, vehicle: Vehicle) -> LapResult:
+    """:func:`add_energy` in numpy (:func:`_flows`, :func:`_totals`): the tests' reference."""
+    ch = result.channels
+    if not result.success or "t" not in ch or "v" not in ch or len(ch["t"]) < 2:
+        return result
     fl = _flows(ch, vehicle)
     t = np.asarray(ch["t"], dtype=float)
     if fl.regen_clipped:

@@ -161,14 +161,22 @@ def interp(x: float, xp: np.ndarray, fp: np.ndarray) -> float:
         return fp[0]
     if x > xp[n - 1]:
         return fp[n - 1]
-    lo, hi = 0, n  # searchsorted(xp, x, side="right"), written out (see _right)
-    while lo < hi:
-        mid = (lo + hi) >> 1
-        if xp[mid] <= x:
-            lo = mid + 1
-        else:
-            hi = mid
-    j = lo - 1
+    # the interval with xp[j] <= x < xp[j + 1] (unique: xp increases strictly), as numpy's
+    # searchsorted(xp, x, side="right") - 1, written out (see _right); a short table by a
+    # scan from the left (predictable branches), a long one by bisection
+    if n <= 16:
+        j = 0
+        while j < n - 1 and xp[j + 1] <= x:
+            j += 1
+    else:
+        lo, hi = 0, n
+        while lo < hi:
+            mid = (lo + hi) >> 1
+            if xp[mid] <= x:
+                lo = mid + 1
+            else:
+                hi = mid
+        j = lo - 1
     if j >= n - 1:
         return fp[n - 1]
     if xp[j] == x:
@@ -407,3 +415,73 @@ def electrical_power(fm: float, v: float, E: tuple, M: tuple) -> float:
     eta_d = E[3]
     p = fm * v
     return max(p, 0.0) / (eta_d * M[6]) + min(p, 0.0) * (eta_d * M[7])
+
+
+# ---------------------------------------------------------------------------------
+# battery and fuel flows (hybridlap.energy)
+# ---------------------------------------------------------------------------------
+@njit(**_JIT)
+def energy_flows(v: np.ndarray, fm_in: np.ndarray, fb_in: np.ndarray, fe: np.ndarray,
+                 t: np.ndarray, lap_time: float, closed: bool, B: np.ndarray,
+                 E: np.ndarray, M: np.ndarray) -> tuple:
+    """Battery and fuel flows of a lap (:func:`hybridlap.energy.add_energy`), one pass.
+
+    The rules of ``energy._flows`` (the regeneration clipped at the charge limit and
+    blended to the brakes, motor electrical and terminal power, the battery current and
+    power, fuel power), the running integrals of ``energy.cumulative`` and the terms
+    ``0.5 (y_i + y_i+1) dt_i`` of each lap total (``energy._totals``; summed by the
+    caller with ``numpy.sum``, as there), each with numpy's operations in numpy's order.
+    ``B``: has_battery, V (V), R (ohm), aux (W), the charge limit (W, terminal), the
+    fuel's lower heating value (J/kg; ``inf`` without an engine). Returns the float
+    rows (14, n): fm, fb, p_term, p_motor, current, p_batt, p_fuel, battery_energy,
+    fuel_mass and the five totals' terms (used, regen, p_term, fuel, p_motor); the
+    number of terms (n closed, n - 1 open); whether the regeneration was clipped.
+    """
+    n = v.shape[0]
+    out = np.empty((14, n))
+    fm, fb = out[0], out[1]
+    Et, Mt = etuple(E), mtuple(M)
+    has_bat, V, R, aux, p_chg, lhv = B[0], B[1], B[2], B[3], B[4], B[5]
+    clip = Mt[0] > 0.5 and math.isfinite(p_chg)
+    eta = Et[3] * Mt[7]
+    clipped = False
+    for i in range(n):
+        fmi, fbi = fm_in[i], fb_in[i]
+        if clip:
+            vi = v[i]
+            fr_cap = (p_chg + aux) / (eta * vi) if vi > 1e-9 else math.inf
+            if fmi < 0 and -fmi > fr_cap * (1 + 1e-9):
+                clipped = True
+                fbi = fbi + (-fmi - fr_cap)
+                fmi = -fr_cap
+        fm[i], fb[i] = fmi, fbi
+        pm = electrical_power(fmi, v[i], Et, Mt)
+        pt = pm + aux
+        if has_bat > 0.5:
+            cur = 2.0 * pt / (V + math.sqrt(max(V * V - 4.0 * R * pt, 0.0)))
+            pb = V * cur
+        else:
+            cur, pb = 1.0 * pt, 1.0 * pt
+        out[2, i], out[3, i], out[4, i], out[5, i] = pt, pm, cur, pb
+        out[6, i] = fuel_power(fe[i], v[i], Et)
+    # running integrals (numpy's cumsum runs in order) and the totals' interval terms
+    out[7, 0], out[8, 0] = 0.0, 0.0
+    ce, cf = 0.0, 0.0
+    m = n if closed else n - 1
+    for i in range(m):
+        j = i + 1 if i + 1 < n else 0
+        dt = t[j] - t[i] if i + 1 < n else lap_time - t[n - 1] + t[0]
+        pb0, pb1 = out[5, i], out[5, j]
+        if i + 1 < n:
+            ce += 0.5 * (pb1 + pb0) * dt
+            cf += 0.5 * (out[6, j] + out[6, i]) * dt
+            out[7, j] = ce
+            out[8, j] = cf
+        out[9, i] = 0.5 * (max(pb0, 0.0) + max(pb1, 0.0)) * dt
+        out[10, i] = 0.5 * (max(-pb0, 0.0) + max(-pb1, 0.0)) * dt
+        out[11, i] = 0.5 * (out[2, i] + out[2, j]) * dt
+        out[12, i] = 0.5 * (out[6, i] + out[6, j]) * dt
+        out[13, i] = 0.5 * (out[3, i] + out[3, j]) * dt
+    for i in range(n):
+        out[8, i] = out[8, i] / lhv if math.isfinite(lhv) else 0.0
+    return out, m, clipped
