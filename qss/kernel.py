@@ -464,6 +464,27 @@ def _ellipse(fx: float, fy: float, v2: float, C: tuple) -> float:
     return max(_usage(fxf, fyf, pxf, pyf), _usage(fxr, fyr, pxr, pyr))
 
 
+@njit(**_JIT)
+def capped_steps(s: np.ndarray, v: np.ndarray, v_at: float,
+                 length: float) -> tuple[float, np.ndarray]:
+    """Return the lap's top speed (m/s) and the steps (m) of the points at ``v >= v_at``.
+
+    As :func:`hybridlap.result.capped_share` takes them (each point's step to the next,
+    the last one's to ``length``), in track order, so that ``numpy.sum`` of them is its
+    sum, bit for bit.
+    """
+    n = v.shape[0]
+    vmax = -math.inf
+    out = np.empty(n)
+    k = 0
+    for i in range(n):
+        vmax = max(vmax, v[i])
+        if v[i] >= v_at:
+            out[k] = (s[i + 1] if i + 1 < n else max(length, s[n - 1])) - s[i]
+            k += 1
+    return vmax, out[:k]
+
+
 #: rows of :func:`channel_pass`'s float output
 CHANNEL_ROWS = ("ax", "engine_speed", "motor_speed", "engine_force", "motor_force",
                 "brake_force", "engine_share", "motor_share", "ellipse", "battery_power",

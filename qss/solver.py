@@ -26,7 +26,7 @@ from hybridlap import powertrain as pw
 from hybridlap.energy import add_energy
 from hybridlap.errors import InputError
 from hybridlap.params import Vehicle
-from hybridlap.result import CAPPED_TOL, LapResult, capped_note, capped_share
+from hybridlap.result import CAPPED_TOL, LapResult, capped_note
 from hybridlap.track import Track
 
 from . import kernel
@@ -258,9 +258,14 @@ def solve(vehicle: Vehicle, track: Track, start: str = "flying", ds: float | Non
     cap = ph.motor_speed_cap(fd, mr, vehicle)
     why = ("the motor's speed limit" if math.isfinite(cap) and vtop >= (1 - 1e-3) * cap
            else "the engine's rev limit or drag")
-    # (no point at the cap: 0, as capped_share gives, without its passes)
-    at_cap = float(np.max(ch["v"])) >= (1.0 - CAPPED_TOL) * vtop
-    share = capped_share(ch["s"], ch["v"], vtop, track.length) if at_cap else 0.0
+    # capped_share's steps in one compiled pass, summed as it sums them (no point at the
+    # cap: 0, as it gives)
+    share = 0.0
+    if math.isfinite(vtop) and vtop > 0 and track.length > 0:
+        vmax, steps = kernel.capped_steps(ch["s"], ch["v"], (1.0 - CAPPED_TOL) * vtop,
+                                          float(track.length))
+        if vmax >= (1.0 - CAPPED_TOL) * vtop:
+            share = min(max(float(np.sum(steps)) / track.length, 0.0), 1.0)
     stats["top_speed_share"] = share
     stats["top_speed_cause"] = why
     note = capped_note(share, vtop, why)

@@ -412,3 +412,20 @@ def test_compiled_energy_equals_numpy(over):
             assert a.stats == b.stats
             clipped.append(a.stats["regen_clipped"])
     assert any(clipped) == (over == {"battery.max_charge_power": 5000.0})
+
+
+@pytest.mark.parametrize("vname", VEHICLES)
+@pytest.mark.parametrize("tname", ("paper_800m", "acceleration_75m", "brands_hatch"))
+def test_top_speed_share_is_capped_share(vname, tname):
+    """The share at the speed cap (compiled steps, numpy's sum) is ``capped_share``'s."""
+    from hybridlap.result import capped_share
+
+    veh = hybridlap.load_vehicle(vname)
+    track = hybridlap.load_track(tname)
+    start = "flying" if track.closed else "standing"
+    for fd in (1.0, 2.0, 3.145):  # short gearings spend most of the lap at the cap
+        res = qss.solve(veh.with_({"driveline.final_drive": fd}), track, start=start,
+                        channels="lap")
+        share = capped_share(res.channels["s"], res.channels["v"], res.stats["vtop_mps"],
+                             track.length)
+        assert res.stats["top_speed_share"] == share
