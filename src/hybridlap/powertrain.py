@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -34,9 +35,9 @@ from numba import njit
 from . import axles
 from .params import Vehicle
 
-_JIT = dict(cache=True, error_model="numpy")
+_JIT: dict[str, Any] = dict(cache=True, error_model="numpy")
 #: inlined into the caller (no call with array arguments: each costs reference counts)
-_INL = dict(_JIT, inline="always")
+_INL: dict[str, Any] = dict(_JIT, inline="always")
 
 #: engine and gearbox entries of ``E`` (SI; flags 0/1)
 E_FIELDS = ("has_engine", "primary", "radius", "efficiency", "idle_speed", "rev_limit",
