@@ -20,7 +20,7 @@ order of operations, so they give the same bits as the numpy functions (checked 
 The car's parameters go in as float arrays built by :func:`pack` (cached per car), and
 into the functions as tuples (:func:`etuple`, :func:`mtuple`; entries of an array read
 in a loop cost several times more); each function reads the entries it needs (see
-:data:`E_FIELDS`, :data:`M_FIELDS`). Every function is inlined into its caller.
+:data:`E_FIELDS`, :data:`M_FIELDS`). Every function but :func:`interp` is inlined into its caller.
 """
 
 from __future__ import annotations
@@ -152,9 +152,13 @@ def _right(xp: np.ndarray, x: float) -> int:
     return lo
 
 
-@njit(**_INL)
+@njit(**_JIT)
 def interp(x: float, xp: np.ndarray, fp: np.ndarray) -> float:
-    """``numpy.interp(x, xp, fp)`` at one point (numpy's algorithm, the same bits)."""
+    """``numpy.interp(x, xp, fp)`` at one point (numpy's algorithm, the same bits).
+
+    Not inlined (unlike the others): as a call it borrows its arrays, where inlined into
+    the gear choice's loop it cost about half of the channel pass (measured).
+    """
     n = xp.shape[0]
     if x != x:
         return x
