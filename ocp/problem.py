@@ -43,6 +43,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "mu_globalization": ("obj-constr-filter", "kkt-error", "never-monotone-mode"),
     "linear_solver": ("mumps", "spral"),
     "stages": ("joint", "two_stage"),
+    "split_tie_break": ("engine_use", "motor_idle"),
 }
 
 
@@ -95,6 +96,15 @@ class SolverOptions:
         to 1e-12 relative); the Hessian evaluation is 1.6x faster, the solver's creation
         2.5 s slower, and the rounding differences change Ipopt's path, so it is an
         option, not the default (docs/ocp_speed.md).
+    split_tie_break : str
+        Which of the equally fast laps a hybrid without an energy budget (and without
+        ``driveline.load_point_shifting``) gets, where the engine/motor split does not
+        change the lap time: ``"engine_use"`` (default) the least engine (a convex cost
+        of 1e-3 times the mean engine fraction, so the motor drives first and the engine
+        never charges the battery through it), ``"motor_idle"`` the motor idle while the
+        engine drives (1e-2 times the mean of engine fraction x motor force squared: the
+        term before 2026-12-17, non-convex, up to 1.6x the iterations and more charging
+        through the engine).
     verbose : bool
         Print Ipopt's iteration log.
     extra : dict
@@ -115,6 +125,7 @@ class SolverOptions:
     stages: str = "two_stage"
     warm_start: bool = False
     spline_pieces: bool = False
+    split_tie_break: str = "engine_use"
     verbose: bool = False
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -338,12 +349,14 @@ class OCPProblem:
         if self.model.n_controls == 5:  # the axle split (-), where it is free
             reg = reg + w * ca.sumsqr(du[4, :]) / self.n
         if veh.motor is not None and not veh.driveline.load_point_shifting and not energy:
-            # where the split does not change the lap (e.g. held at a speed limit), prefer
-            # the motor idle while the engine drives: no charging through the engine
-            # (1e-4 sat below Ipopt's tolerance: 107 kJ per lap still shifted at the bundled
-            # gearing; 1e-2 leaves 13 kJ and no visible change of the lap time). The
-            # energy block forbids it outright, and there this term only cost iterations.
-            reg = reg + 1e-2 * ca.sum2(dis.u_nodes[0, :] * (dis.u_nodes[1, :] / mg) ** 2) / self.n
+            # where the split does not change the lap (part load, a speed limit), break the
+            # tie so that the engine does not charge through the motor (docs/ocp_speed.md,
+            # session 8); the energy block forbids that outright and needs neither term
+            e = dis.u_nodes[0, :]
+            if self.options.split_tie_break == "engine_use":
+                reg = reg + 1e-3 * ca.sum2(e) / self.n
+            else:
+                reg = reg + 1e-2 * ca.sum2(e * (dis.u_nodes[1, :] / mg) ** 2) / self.n
         self.energy: EnergyBlock | None = None
         if energy:  # battery and fuel states, budgets as parameters (ocp.budget)
             self.energy = EnergyBlock(self)
