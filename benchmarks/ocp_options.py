@@ -34,6 +34,9 @@ SETS = {
     "amd": {"mumps_pivot_order": 0},
     "sb": {"simple_bounds": True},
     "sbp": {"simple_bounds": True, "spline_pieces": True},
+    # the split's tie-break before 2026-12-17 (session 8; the default is "engine_use")
+    "motor_idle": {"split_tie_break": "motor_idle"},
+    "qamd": {"mumps_pivot_order": 6},
 }
 
 

@@ -42,6 +42,8 @@ BOTH = ("driveline.final_drive", "driveline.motor_ratio")
 #: variant name -> SolverOptions keywords
 VARIANTS = {
     "today": {},
+    # the split's tie-break before 2026-12-17 (docs/ocp_speed.md, session 8)
+    "motor_idle": {"split_tie_break": "motor_idle"},
     "new": {"spline_pieces": True},
     "warm": {"warm_start": True},
     "joint": {"stages": "joint", "warm_start": True},
