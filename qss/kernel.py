@@ -30,7 +30,8 @@ editing it, delete ``qss/__pycache__/*.nb*`` (and change this file, e.g. the lin
 so that every installed copy recompiles: its cache is keyed by this file's time stamp).
 
 Axle solvers compiled in: regula falsi from the fixed-load bracket (issue 15); the point
-mass's loops with its closed-form limit ``axles.point_mass_fx_limit`` (``_pm_lap``).
+mass's loops with fx_map inlined (``_pm_lap``) and with its closed-form limit
+``axles.point_mass_fx_limit`` (``_pmc_lap``, for lap_grid).
 """
 
 from __future__ import annotations
@@ -276,19 +277,30 @@ def _lap(ds: np.ndarray, kappa: np.ndarray, vcorner: np.ndarray, v0: float, v_en
     return t
 
 
-# the point mass's loops: the same source with ``_fx_limit`` bound to the point mass's
-# closed form (axles.point_mass_fx_limit: no iteration, no load split) and ``_per_m`` to a
-# multiply by 1/m, inlined. Equal to the general loops to rounding (about 1e-15 relative,
-# tests/test_qss_channels.py). A limit solver called in the loop, even on a branch never
-# taken, makes the loop about twice as slow (docs/qss_speed.md).
+# the point mass's loops: the same source with ``_fx_limit`` bound to what it computes for
+# the point mass, inlined (a limit solver called in the loop, even on a branch never
+# taken, makes the loop about twice as slow: docs/qss_speed.md). Two sets:
+# ``_pm*`` (lap, forward, backward: qss.solve and the OCP's start from it): ``fmin(xmax,
+# fx_map(...))``, fx_limit's own operations, so the same bits as the general loops;
+# ``_pmc*`` (lap_grid: qss.sweep's lap times): the closed form
+# axles.point_mass_fx_limit and a multiply by 1/m, equal to rounding (3e-16 relative)
+# and about twice as fast again. qss.solve keeps the exact bits because an OCP started
+# from its lap lands in another local minimum when they move by a rounding
+# (tests/test_energy.py::test_ocp_unlimited_budget_is_the_lap_without_budget, 2026-12-17).
 @njit(inline="always", **_JIT)
 def _pm_limit(v2: float, fy: float, xmax: float, sign: float, C: tuple) -> float:
+    """:func:`hybridlap.axles.fx_limit` of the point mass (``C[17]`` 1), its operations."""
+    return min(xmax, _fx_map(v2, fy, 0.0, sign, C))
+
+
+@njit(inline="always", **_JIT)
+def _pmc_limit(v2: float, fy: float, xmax: float, sign: float, C: tuple) -> float:
     """:func:`hybridlap.axles.fx_limit` of the point mass (``C[17]`` 1): closed form."""
     return min(xmax, _pm_fx(v2, fy, C))
 
 
 @njit(inline="always", **_JIT)
-def _pm_per_m(f: float, C: tuple) -> float:
+def _pmc_per_m(f: float, C: tuple) -> float:
     """Force over mass (m/s^2) as ``f (1/m)`` (a multiply in the loop's chain)."""
     return f * (1.0 / C[0])
 
@@ -296,21 +308,22 @@ def _pm_per_m(f: float, C: tuple) -> float:
 _PM_LOOP = ("_acc", "_dec", "_fstep", "_bstep", "_lap", "_fwd", "_bwd")
 
 
-def _point_mass_loops() -> dict[str, Any]:
+def _point_mass_loops(prefix: str, limit: Any, per_m: Any) -> dict[str, Any]:
     ns: dict[str, Any] = dict(globals())
-    ns["_fx_limit"] = _pm_limit
-    ns["_per_m"] = _pm_per_m
+    ns["_fx_limit"] = limit
+    ns["_per_m"] = per_m
     out = {}
     for k in _PM_LOOP:
         f = globals()[k].py_func
-        g = types.FunctionType(f.__code__, ns, "_pm" + k, f.__defaults__, f.__closure__)
-        g.__qualname__ = "_pm" + k  # its own numba cache file
+        g = types.FunctionType(f.__code__, ns, prefix + k, f.__defaults__, f.__closure__)
+        g.__qualname__ = prefix + k  # its own numba cache file
         ns[k] = out[k] = njit(**_JIT)(g)
     return out
 
 
-_PM = _point_mass_loops()
+_PM = _point_mass_loops("_pm", _pm_limit, _per_m)
 _pm_lap, _pm_fwd, _pm_bwd = _PM["_lap"], _PM["_fwd"], _PM["_bwd"]
+_pmc_lap = _point_mass_loops("_pmc", _pmc_limit, _pmc_per_m)["_lap"]
 
 
 @njit(**_JIT)
@@ -345,7 +358,7 @@ def lap(ds: np.ndarray, kappa: np.ndarray, vcorner: np.ndarray, v0: float, v_end
     v = np.empty(n)
     vb2 = np.empty(n)
     P, C = _pcoef(pt), _ccoef(c)
-    if C[17] > 0.5:  # the point mass: the loops with its closed-form limit (_pm_lap)
+    if C[17] > 0.5:  # the point mass: its own loops, the same bits (_pm_lap)
         t = _pm_lap(ds, kappa, vcorner, v0, v_end, gtab, htab, P, C, vtop, v, vb2)
     else:
         t = _lap(ds, kappa, vcorner, v0, v_end, gtab, htab, P, C, vtop, v, vb2)
@@ -390,8 +403,8 @@ def lap_grid(ds: np.ndarray, kappa: np.ndarray, vcorner: np.ndarray, fds: np.nda
                 vs = v_given
             else:
                 vs = u_launch / fd
-            if C[17] > 0.5:  # as lap
-                t = _pm_lap(ds, kappa, vcorner, vs, v_end, gtab, htab, P, C, vtop, v, vb2)
+            if C[17] > 0.5:  # the point mass's closed-form loops (see _pm_limit)
+                t = _pmc_lap(ds, kappa, vcorner, vs, v_end, gtab, htab, P, C, vtop, v, vb2)
             else:
                 t = _lap(ds, kappa, vcorner, vs, v_end, gtab, htab, P, C, vtop, v, vb2)
             if math.isfinite(t):

@@ -469,14 +469,15 @@ def test_ocp_unlimited_budget_is_the_lap_without_budget(p800):
     # not to the last digit: the two NLPs regularise differently (the block forbids load-
     # point shifting exactly, and with it the engine/regeneration overlap by which the lap
     # without it splits a switch; 24 kJ by ocp.budget.lps_energy here), and the energy NLP
-    # has local minima: from the lap without budget it ends 1.2 ms slower (2026-12-17,
-    # within the tolerance), but a QSS lap moved by rounding (1e-14 m/s) once sent it 22 ms
-    # slower (docs/qss_speed.md); from the cross-start below, 0.003 ms. The claim is
-    # about the optimum, not about one start: where the first solve ends slower than the
-    # tolerance, both problems are started from the same point, the energy lap (the lap
-    # without budget from there, then the energy block from that lap), and the better
-    # energy lap is compared. Neither problem may end slower than the other from a shared
-    # start, so the check is as strict as before, and no longer hostage to one start.
+    # has local minima 10-25 ms slower, which a start moved by a rounding can reach
+    # (measured 2026-12-17 with the engine_use tie-break, docs/qss_speed.md: from the lap
+    # without budget +1.2 ms, from the QSS lap +10.6 ms, from the cross-start below
+    # +22 ms; from a QSS lap moved by 3e-16, +25 ms from the lap without budget and
+    # +1.2 ms from the QSS lap). The claim is about the optimum, not one start: where the
+    # first solve ends slower than the tolerance, both problems are started from the
+    # same point, the energy lap (the lap without budget from there must come back to
+    # it, then the energy block from that lap), and the better energy lap is compared.
+    # The tolerance is unchanged; this lowers, not removes, the dependence on the start.
     rel = 5e-5
     if e.lap_time > free.lap_time * (1.0 + rel):
         plain = get_problem(veh, tr.n, True, energy=False)

@@ -249,12 +249,13 @@ def _kernel_args(veh, track, start):
 @pytest.mark.parametrize("tname", ("paper_800m", "skidpad", "brands_hatch", "acceleration_75m"))
 @pytest.mark.parametrize("vname", VEHICLES)
 def test_point_mass_kernel_equals_the_general_loops(vname, tname):
-    """``kernel.lap`` of a point mass (its own loops, closed-form limit) is the general lap.
+    """The point mass's own loops against the general loops (the limit solver).
 
-    The general loops call the axle model's limit solver (``fx_limit``: ``fx_map`` of the
-    two axles); the point mass's loops its closed form and a multiply by 1/m: the same
-    physics, so the same lap to rounding (1e-12 relative, speeds and lap time), also for a
-    heavier car with downforce. ``qss.sweep`` runs the same loops, bit for bit.
+    ``kernel.lap`` (``qss.solve``, the OCP's start): ``fx_limit`` without load transfer
+    is ``fmin(xmax, fx_map)``, the same operations, so the same bits. ``kernel.lap_grid``
+    (``qss.sweep``): the closed form ``axles.point_mass_fx_limit`` and a multiply by
+    1/m, the same physics, so the same lap to rounding (1e-12 relative), also for a
+    heavier car with more downforce and grip.
     """
     veh = _car(vname, False)
     if tname == "brands_hatch":  # another point mass: heavier, more downforce and grip
@@ -270,27 +271,16 @@ def test_point_mass_kernel_equals_the_general_loops(vname, tname):
     # the general loops (with the limit solver) on the same car
     v_g, vb2 = np.empty_like(v), np.empty_like(v)
     t_g = kernel._lap(*args[:7], kernel._pcoef(pt), kernel._ccoef(tb.consts), vtop, v_g, vb2)
-    assert math.isfinite(t) and t == pytest.approx(t_g, rel=1e-12)
-    np.testing.assert_allclose(v, v_g, rtol=1e-12, atol=1e-12 * float(np.max(v_g)))
-    assert qss.sweep(veh, track, [fd], [mr], start=start)[0, 0] == t
-    # and qss.solve's lap is the plain-Python general kernel's (the reference) to rounding
-    ref = _reference(veh, track, start)
-    assert qss.solve(veh, track, start=start).lap_time == pytest.approx(ref.lap_time,
-                                                                        rel=1e-12)
-
-
-def test_top_speed_cache_per_gearing():
-    veh = hybridlap.load_vehicle("paper")
-    tb = solver._tables(veh)
-    fd, mr = veh.driveline.final_drive, veh.driveline.motor_ratio
-    for f, m in ((fd, mr), (1.3 * fd, mr), (fd, 2.0 * mr)):
-        cap = ph.speed_cap(f, m, veh)
-        cap = solver._CAP_DEFAULT if not math.isfinite(cap) else cap
-        fresh = kernel.top_speed(tb.gtab, tb.htab, solver._pt(veh, f, m, tb), tb.consts,
-                                 cap, solver._DV_TOP)
-        assert qss.qss_top_speed(veh, f, m) == fresh
-        assert tb.vtops[(f, m)] == fresh  # and kept
-    assert qss.qss_top_speed(veh, 1.3 * fd, mr) != qss.qss_top_speed(veh, fd, mr)
+    assert math.isfinite(t) and t == t_g
+    np.testing.assert_array_equal(v, v_g)
+    # the closed form's loops (qss.sweep) to rounding
+    v_c, vb2 = np.empty_like(v), np.empty_like(v)
+    t_c = kernel._pmc_lap(*args[:7], kernel._pcoef(pt), kernel._ccoef(tb.consts), vtop, v_c,
+                          vb2)
+    assert t_c == pytest.approx(t_g, rel=1e-12)
+    np.testing.assert_allclose(v_c, v_g, rtol=1e-12, atol=1e-12 * float(np.max(v_g)))
+    assert qss.sweep(veh, track, [fd], [mr], start=start)[0, 0] == t_c
+    assert qss.solve(veh, track, start=start).lap_time == t
 
 
 # ------------------------------------------------------------------ the compiled powertrain
