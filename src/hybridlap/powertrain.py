@@ -20,7 +20,12 @@ order of operations, so they give the same bits as the numpy functions (checked 
 The car's parameters go in as float arrays built by :func:`pack` (cached per car), and
 into the functions as tuples (:func:`etuple`, :func:`mtuple`; entries of an array read
 in a loop cost several times more); each function reads the entries it needs (see
-:data:`E_FIELDS`, :data:`M_FIELDS`). Every function but :func:`interp` is inlined into its caller.
+:data:`E_FIELDS`, :data:`M_FIELDS`). Arrays are not passed on through inlined functions
+(in numba that costs reference counts in the loop, about ten times the arithmetic):
+the table searches are written out where they are needed. Every function but
+:func:`interp` (a call: it borrows its arrays) is inlined into its caller. Also
+``gear_in_use`` (the gear alone, cheaper with ``shift="rpm"``) and ``energy_flows``
+(the battery and fuel flows of :func:`hybridlap.energy.add_energy`, in one pass).
 """
 
 from __future__ import annotations
@@ -134,24 +139,6 @@ def mtuple(M: np.ndarray) -> tuple:
 # ---------------------------------------------------------------------------------
 # tables
 # ---------------------------------------------------------------------------------
-@njit(**_INL)
-def _right(xp: np.ndarray, x: float) -> int:
-    """``searchsorted(xp, x, side="right")``: the number of entries <= x.
-
-    (Written out again in :func:`interp` and :func:`spline`: an array passed on through
-    two levels of inlined functions costs numba reference counts in the caller's loop,
-    about ten times the arithmetic.)
-    """
-    lo, hi = 0, xp.shape[0]
-    while lo < hi:
-        mid = (lo + hi) >> 1
-        if xp[mid] <= x:
-            lo = mid + 1
-        else:
-            hi = mid
-    return lo
-
-
 @njit(**_JIT)
 def interp(x: float, xp: np.ndarray, fp: np.ndarray) -> float:
     """``numpy.interp(x, xp, fp)`` at one point (numpy's algorithm, the same bits).
@@ -167,7 +154,7 @@ def interp(x: float, xp: np.ndarray, fp: np.ndarray) -> float:
     if x > xp[n - 1]:
         return fp[n - 1]
     # the interval with xp[j] <= x < xp[j + 1] (unique: xp increases strictly), as numpy's
-    # searchsorted(xp, x, side="right") - 1, written out (see _right); a short table by a
+    # searchsorted(xp, x, side="right") - 1, written out (see the module's note); a short table by a
     # scan from the left (predictable branches), a long one by bisection
     if n <= 16:
         j = 0
@@ -199,7 +186,7 @@ def interp(x: float, xp: np.ndarray, fp: np.ndarray) -> float:
 def spline(u: float, t: np.ndarray, c: np.ndarray) -> float:
     """Cubic B-spline at ``u``: :class:`hybridlap.physics.CubicBSpline` (de Boor)."""
     nc = c.shape[0]
-    lo, hi = 0, t.shape[0]  # searchsorted(t, u, side="right"), written out (see _right)
+    lo, hi = 0, t.shape[0]  # searchsorted(t, u, side="right"), written out
     while lo < hi:
         mid = (lo + hi) >> 1
         if t[mid] <= u:
@@ -234,14 +221,6 @@ def _cut(omega: float, limit: float, band: float) -> float:
 
 
 @njit(**_INL)
-def _torque(omega: float, E: tuple, speed: np.ndarray, torque: np.ndarray) -> float:
-    """:func:`hybridlap.physics.engine_torque` (N*m) at crank speed ``omega`` (rad/s)."""
-    w = max(omega, E[4])
-    t = interp(w, speed, torque)
-    return t if w <= E[5] * (1 + 1e-12) else 0.0
-
-
-@njit(**_INL)
 def gear_force(u: float, E: tuple, ratios: np.ndarray, speed: np.ndarray,
                torque: np.ndarray, om: np.ndarray, cut: np.ndarray,
                f: np.ndarray) -> tuple[int, float]:
@@ -258,7 +237,7 @@ def gear_force(u: float, E: tuple, ratios: np.ndarray, speed: np.ndarray,
     for k in range(ng):
         o = u * primary * ratios[k] / r
         om[k] = o
-        w = max(min(o, rev), E[4])  # physics.engine_torque (no call: see _right)
+        w = max(min(o, rev), E[4])  # physics.engine_torque, written out
         tq = interp(w, speed, torque) if w <= E[5] * (1 + 1e-12) else 0.0
         f[k] = tq * primary * ratios[k] * eta / r
         if k == top:
@@ -383,7 +362,8 @@ def motor_torque(omega: float, M: tuple, regen: bool) -> float:
     """Return the analytic ``motor_torque_max`` (or ``motor_regen_torque_max``), N*m.
 
     A motor with a table: ``max(interp(omega, mx, my), 0)`` (:func:`pack`'s ``mx``, ``my``)
-    instead, in the caller (see :func:`_right`).
+    instead, in the caller (an array passed on into inlined code costs reference
+    counts).
     """
     w0 = M[4]
     p_over_w = M[3] / max(omega, 1e-6)
