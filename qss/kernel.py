@@ -30,7 +30,8 @@ editing it, delete ``qss/__pycache__/*.nb*`` (and change this file, e.g. the lin
 so that every installed copy recompiles: its cache is keyed by this file's time stamp).
 
 Axle solvers compiled in: regula falsi from the fixed-load bracket (issue 15); the point
-mass's loops with fx_map inlined (``_pm_lap``).
+mass's loops with fx_map inlined (``_pm_lap``) and with its closed-form limit
+``axles.point_mass_fx_limit`` (``_pmc_lap``, for lap_grid).
 """
 
 from __future__ import annotations
@@ -44,12 +45,16 @@ from numba import njit
 from numba.core.registry import CPUDispatcher
 
 from hybridlap import axles
+from hybridlap import powertrain as pw
 
 _AX = axles.backend("numba")
 _fx_limit = _AX.fx_limit
 _fx_map = _AX.fx_map
+_pm_fx = _AX.point_mass_fx_limit
 _res = _AX.resistance
 _pres = _AX.path_resistance  # resistance (+ the steer drag, chassis.steer_drag)
+_loads, _latsplit, _pots = _AX.axle_loads, _AX.tyre_lateral_split, _AX.axle_potentials
+_lsplit, _fxcap, _usage = _AX.longitudinal_split, _AX.axle_fx_capacity, _AX.axle_usage
 
 # error_model="numpy": a division by zero gives inf/nan instead of raising, and numba
 # need not guard every division (the loops here never divide by a speed).
@@ -101,13 +106,19 @@ def drive_force(v: float, gtab: np.ndarray, htab: np.ndarray, pt: np.ndarray) ->
     return _drive(v, gtab, htab, _pcoef(pt))
 
 
+@njit(inline="always", **_JIT)
+def _per_m(f: float, C: tuple) -> float:
+    """Force over mass (m/s^2): ``f / m``."""
+    return f / C[0]
+
+
 @njit(**_JIT)
 def _acc(v: float, v2: float, k: float, gtab: np.ndarray, htab: np.ndarray, P: tuple,
          C: tuple) -> float:
     """Full-throttle acceleration (m/s^2): drive within the axles' limits minus resistance."""
     fy = C[0] * v2 * abs(k)
     fx = _fx_limit(v2, fy, _drive(v, gtab, htab, P), 1.0, C)
-    return (fx - _pres(v2, fy, C)) / C[0]
+    return _per_m(fx - _pres(v2, fy, C), C)
 
 
 @njit(**_JIT)
@@ -115,7 +126,7 @@ def _dec(v2: float, k: float, C: tuple) -> float:
     """Full-braking deceleration (m/s^2, > 0): the axles' braking limit plus resistance."""
     fy = C[0] * v2 * abs(k)
     fx = _fx_limit(v2, fy, math.inf, -1.0, C)
-    return (fx + _pres(v2, fy, C)) / C[0]
+    return _per_m(fx + _pres(v2, fy, C), C)
 
 
 @njit(**_JIT)
@@ -170,10 +181,8 @@ def _bstep(v2: float, h: float, k0: float, k1: float, lim: float, C: tuple) -> f
 
 
 @njit(**_JIT)
-def forward(ds: np.ndarray, kappa: np.ndarray, vlim: np.ndarray, v0: float,
-            gtab: np.ndarray, htab: np.ndarray, pt: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """Full-throttle pass from ``v0`` (m/s) along ``len(ds)`` steps; returns v at points."""
-    P, C = _pcoef(pt), _ccoef(c)
+def _fwd(ds: np.ndarray, kappa: np.ndarray, vlim: np.ndarray, v0: float,
+         gtab: np.ndarray, htab: np.ndarray, P: tuple, C: tuple) -> np.ndarray:
     n = kappa.shape[0]
     v = np.empty(n)
     vi = min(v0, vlim[0])
@@ -187,10 +196,8 @@ def forward(ds: np.ndarray, kappa: np.ndarray, vlim: np.ndarray, v0: float,
 
 
 @njit(**_JIT)
-def backward(ds: np.ndarray, kappa: np.ndarray, vlim: np.ndarray, v_end: float,
-             c: np.ndarray) -> np.ndarray:
-    """Full-braking pass backwards from ``v_end`` (m/s); returns v at points."""
-    C = _ccoef(c)
+def _bwd(ds: np.ndarray, kappa: np.ndarray, vlim: np.ndarray, v_end: float,
+         C: tuple) -> np.ndarray:
     n = kappa.shape[0]
     v = np.empty(n)
     ve = min(v_end, vlim[n - 1])
@@ -271,31 +278,72 @@ def _lap(ds: np.ndarray, kappa: np.ndarray, vcorner: np.ndarray, v0: float, v_en
 
 
 # the point mass's loops: the same source with ``_fx_limit`` bound to what it computes for
-# the point mass (no load transfer, so no iteration: ``fmin(xmax, fx_map(...))``, the same
-# operations, so the same bits), inlined. A limit solver called in the loop, even on a
-# branch never taken, makes the loop about twice as slow (docs/qss_speed.md).
+# the point mass, inlined (a limit solver called in the loop, even on a branch never
+# taken, makes the loop about twice as slow: docs/qss_speed.md). Two sets:
+# ``_pm*`` (lap, forward, backward: qss.solve and the OCP's start from it): ``fmin(xmax,
+# fx_map(...))``, fx_limit's own operations, so the same bits as the general loops;
+# ``_pmc*`` (lap_grid: qss.sweep's lap times): the closed form
+# axles.point_mass_fx_limit and a multiply by 1/m, equal to rounding (3e-16 relative)
+# and about twice as fast again. qss.solve keeps the exact bits because an OCP started
+# from its lap lands in another local minimum when they move by a rounding
+# (tests/test_energy.py::test_ocp_unlimited_budget_is_the_lap_without_budget, 2026-12-17).
 @njit(inline="always", **_JIT)
 def _pm_limit(v2: float, fy: float, xmax: float, sign: float, C: tuple) -> float:
-    """:func:`hybridlap.axles.fx_limit` of the point mass (``C[17]`` 1, ``C[4]`` 0)."""
+    """:func:`hybridlap.axles.fx_limit` of the point mass (``C[17]`` 1), its operations."""
     return min(xmax, _fx_map(v2, fy, 0.0, sign, C))
 
 
-_PM_LOOP = ("_acc", "_dec", "_fstep", "_bstep", "_lap")
+@njit(inline="always", **_JIT)
+def _pmc_limit(v2: float, fy: float, xmax: float, sign: float, C: tuple) -> float:
+    """:func:`hybridlap.axles.fx_limit` of the point mass (``C[17]`` 1): closed form."""
+    return min(xmax, _pm_fx(v2, fy, C))
 
 
-def _point_mass_loops() -> dict[str, Any]:
+@njit(inline="always", **_JIT)
+def _pmc_per_m(f: float, C: tuple) -> float:
+    """Force over mass (m/s^2) as ``f (1/m)`` (a multiply in the loop's chain)."""
+    return f * (1.0 / C[0])
+
+
+_PM_LOOP = ("_acc", "_dec", "_fstep", "_bstep", "_lap", "_fwd", "_bwd")
+
+
+def _point_mass_loops(prefix: str, limit: Any, per_m: Any) -> dict[str, Any]:
     ns: dict[str, Any] = dict(globals())
-    ns["_fx_limit"] = _pm_limit
+    ns["_fx_limit"] = limit
+    ns["_per_m"] = per_m
     out = {}
     for k in _PM_LOOP:
         f = globals()[k].py_func
-        g = types.FunctionType(f.__code__, ns, "_pm" + k, f.__defaults__, f.__closure__)
-        g.__qualname__ = "_pm" + k  # its own numba cache file
+        g = types.FunctionType(f.__code__, ns, prefix + k, f.__defaults__, f.__closure__)
+        g.__qualname__ = prefix + k  # its own numba cache file
         ns[k] = out[k] = njit(**_JIT)(g)
     return out
 
 
-_pm_lap = _point_mass_loops()["_lap"]
+_PM = _point_mass_loops("_pm", _pm_limit, _per_m)
+_pm_lap, _pm_fwd, _pm_bwd = _PM["_lap"], _PM["_fwd"], _PM["_bwd"]
+_pmc_lap = _point_mass_loops("_pmc", _pmc_limit, _pmc_per_m)["_lap"]
+
+
+@njit(**_JIT)
+def forward(ds: np.ndarray, kappa: np.ndarray, vlim: np.ndarray, v0: float,
+            gtab: np.ndarray, htab: np.ndarray, pt: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Full-throttle pass from ``v0`` (m/s) along ``len(ds)`` steps; returns v at points."""
+    P, C = _pcoef(pt), _ccoef(c)
+    if C[17] > 0.5:  # the point mass's loops, as lap
+        return _pm_fwd(ds, kappa, vlim, v0, gtab, htab, P, C)
+    return _fwd(ds, kappa, vlim, v0, gtab, htab, P, C)
+
+
+@njit(**_JIT)
+def backward(ds: np.ndarray, kappa: np.ndarray, vlim: np.ndarray, v_end: float,
+             c: np.ndarray) -> np.ndarray:
+    """Full-braking pass backwards from ``v_end`` (m/s); returns v at points."""
+    C = _ccoef(c)
+    if C[17] > 0.5:
+        return _pm_bwd(ds, kappa, vlim, v_end, C)
+    return _bwd(ds, kappa, vlim, v_end, C)
 
 
 @njit(**_JIT)
@@ -310,7 +358,7 @@ def lap(ds: np.ndarray, kappa: np.ndarray, vcorner: np.ndarray, v0: float, v_end
     v = np.empty(n)
     vb2 = np.empty(n)
     P, C = _pcoef(pt), _ccoef(c)
-    if C[17] > 0.5:  # the point mass: the loops with its closed-form limit (_pm_lap)
+    if C[17] > 0.5:  # the point mass: its own loops, the same bits (_pm_lap)
         t = _pm_lap(ds, kappa, vcorner, v0, v_end, gtab, htab, P, C, vtop, v, vb2)
     else:
         t = _lap(ds, kappa, vcorner, v0, v_end, gtab, htab, P, C, vtop, v, vb2)
@@ -355,8 +403,8 @@ def lap_grid(ds: np.ndarray, kappa: np.ndarray, vcorner: np.ndarray, fds: np.nda
                 vs = v_given
             else:
                 vs = u_launch / fd
-            if C[17] > 0.5:  # as lap
-                t = _pm_lap(ds, kappa, vcorner, vs, v_end, gtab, htab, P, C, vtop, v, vb2)
+            if C[17] > 0.5:  # the point mass's closed-form loops (see _pm_limit)
+                t = _pmc_lap(ds, kappa, vcorner, vs, v_end, gtab, htab, P, C, vtop, v, vb2)
             else:
                 t = _lap(ds, kappa, vcorner, vs, v_end, gtab, htab, P, C, vtop, v, vb2)
             if math.isfinite(t):
@@ -417,6 +465,129 @@ def track_kinematics(ds: np.ndarray, v_path: np.ndarray, order: np.ndarray, clos
     return v, a, tp, ay
 
 
+@njit(**_JIT)
+def _ellipse(fx: float, fy: float, v2: float, C: tuple) -> float:
+    """:func:`hybridlap.physics.ellipse_usage` (-) at one point (the larger axle's use)."""
+    ax = (fx - _pres(v2, fy, C)) / C[0]
+    fzf, fzr = _loads(v2, ax, C)
+    fyf, fyr = _latsplit(v2, fy, C)
+    pxf, pyf = _pots(fzf, fyf, C)
+    pxr, pyr = _pots(fzr, fyr, C)
+    fxf, fxr = _lsplit(fx, fzf, fzr, _fxcap(fyf, pxf, pyf), _fxcap(fyr, pxr, pyr), C)
+    return max(_usage(fxf, fyf, pxf, pyf), _usage(fxr, fyr, pxr, pyr))
+
+
+@njit(**_JIT)
+def capped_steps(s: np.ndarray, v: np.ndarray, v_at: float,
+                 length: float) -> tuple[float, np.ndarray]:
+    """Return the lap's top speed (m/s) and the steps (m) of the points at ``v >= v_at``.
+
+    As :func:`hybridlap.result.capped_share` takes them (each point's step to the next,
+    the last one's to ``length``), in track order, so that ``numpy.sum`` of them is its
+    sum, bit for bit.
+    """
+    n = v.shape[0]
+    vmax = -math.inf
+    out = np.empty(n)
+    k = 0
+    for i in range(n):
+        vmax = max(vmax, v[i])
+        if v[i] >= v_at:
+            out[k] = (s[i + 1] if i + 1 < n else max(length, s[n - 1])) - s[i]
+            k += 1
+    return vmax, out[:k]
+
+
+#: rows of :func:`channel_pass`'s float output
+CHANNEL_ROWS = ("ax", "engine_speed", "motor_speed", "engine_force", "motor_force",
+                "brake_force", "engine_share", "motor_share", "ellipse", "battery_power",
+                "fuel_power")
+
+
+@njit(**_JIT)
+def channel_pass(v: np.ndarray, a: np.ndarray, kappa: np.ndarray, fd: float, mr: float,
+                 vtop: float, hold_on: bool, c: np.ndarray, E: np.ndarray,
+                 ratios: np.ndarray, speed: np.ndarray, torque: np.ndarray,
+                 knots: np.ndarray, coef: np.ndarray, M: np.ndarray, mx: np.ndarray,
+                 my: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Compute the force split and the powertrain channels at each point, in one pass.
+
+    From the speed ``v`` (m/s), the point acceleration ``a`` (m/s^2) and ``kappa`` (1/m)
+    in track order: ``a`` clipped to the point's drive and braking limits, the tyre force
+    ``fx = m a + R`` split between engine and motor in proportion to their full-load
+    forces (at the speed cap ``vtop``, with ``hold_on``, the engine first), braking to
+    regeneration first, the gear, speeds, ellipse use, motor electrical and fuel power.
+    The rules of ``qss.solver._channels`` as it was in numpy, point by point, with the
+    powertrain of :mod:`hybridlap.powertrain` (``E``, ``M`` and the tables:
+    :func:`hybridlap.powertrain.pack`). Returns the float rows :data:`CHANNEL_ROWS`
+    (shape (11, n)) and the gear (int, 1-based, 0 where none).
+    """
+    n = v.shape[0]
+    C = _ccoef(c)
+    Et, Mt = pw.etuple(E), pw.mtuple(M)
+    om, cut, fg = np.empty(ratios.shape[0]), np.empty(ratios.shape[0]), np.empty(ratios.shape[0])
+    m = C[0]
+    out = np.empty((11, n))
+    gear = np.empty(n, dtype=np.int64)
+    cap = vtop * (1.0 - 1e-9)
+    for i in range(n):
+        vi = v[i]
+        v2 = vi * vi
+        fy = m * v2 * kappa[i]
+        res = _pres(v2, fy, C)
+        fe_max = pw.engine_force(vi, fd, Et, knots, coef)
+        # the motor's full-load and regeneration torques (its table, or the envelope)
+        if Mt[0] < 0.5:
+            fm_max, fr_max = 0.0 * vi, 0.0 * vi
+        else:
+            wm = pw.motor_speed(vi, fd, mr, Et)
+            if Mt[1] > 0.5:
+                tm = max(pw.interp(wm, mx, my), 0.0)
+                fm_max = pw.motor_force(tm, fd, mr, Et)
+                fr_max = pw.regen_force(tm, fd, mr, Et)
+            else:
+                fm_max = pw.motor_force(pw.motor_torque(wm, Mt, False), fd, mr, Et)
+                fr_max = pw.regen_force(pw.motor_torque(wm, Mt, True), fd, mr, Et)
+            if Mt[8] < 0.5:  # no regeneration
+                fr_max = 0.0 * vi
+        fdrv = fe_max + fm_max
+        afy = abs(fy)
+        if C[17] > 0.5:  # the point mass: fx_limit's own operations, inlined
+            f_hi = min(fdrv, _fx_map(v2, afy, 0.0, 1.0, C))
+            f_lo = min(math.inf, _fx_map(v2, afy, 0.0, -1.0, C))
+        else:
+            f_hi = _fx_limit(v2, afy, fdrv, 1.0, C)
+            f_lo = _fx_limit(v2, afy, math.inf, -1.0, C)
+        ai = min(max(a[i], -(f_lo + res) / m), (f_hi - res) / m)
+        fx = m * ai + res  # tyre longitudinal force needed
+        drive = max(fx, 0.0)
+        lam = min(drive / fdrv if fdrv > 0 else 0.0, 1.0)
+        fe, fm = lam * fe_max, lam * fm_max
+        if hold_on and vi >= cap:  # held at the speed cap: the engine first
+            fe = min(drive, fe_max)
+            fm = min(drive - fe, fm_max)
+        brake = max(-fx, 0.0)
+        regen = min(brake, fr_max)
+        fm = fm - regen
+        fm_pos = max(fm, 0.0)
+        tot = fe + fm_pos
+        g = pw.gear_in_use(vi * fd, Et, ratios, speed, torque, om, cut, fg) \
+            if Et[0] > 0.5 else 0
+        gear[i] = g
+        out[0, i] = ai
+        out[1, i] = pw.engine_speed(vi, fd, g, Et, ratios)
+        out[2, i] = pw.motor_speed(vi, fd, mr, Et) if Mt[0] > 0.5 else 0.0
+        out[3, i] = fe
+        out[4, i] = fm
+        out[5, i] = brake - regen
+        out[6, i] = fe / tot if tot > 0 else 0.0
+        out[7, i] = fm_pos / tot if tot > 0 else 0.0
+        out[8, i] = _ellipse(fx, fy, v2, C)
+        out[9, i] = pw.electrical_power(fm, vi, Et, Mt)
+        out[10, i] = pw.fuel_power(fe, vi, Et)
+    return out, gear
+
+
 # ---------------------------------------------------------------------------------
 # the plain-Python reference
 # ---------------------------------------------------------------------------------
@@ -439,6 +610,7 @@ def plain_python() -> types.SimpleNamespace:
         ns["_fx_limit"], ns["_res"] = py.fx_limit, py.resistance
         ns["_pres"] = py.path_resistance
         ns["_fx_map"] = py.fx_map
+        ns["_pm_fx"] = py.point_mass_fx_limit
         for k in names:
             f = ns[k].py_func
             ns[k] = types.FunctionType(f.__code__, ns, f.__name__, f.__defaults__,

@@ -41,7 +41,7 @@ def _reference(veh, track, start):
     ch = reference_channels(veh, track, path, v, fd, mr, vtop)
     res = LapResult("qss", True, "ok", "", lap, ch,
                     stats={"closed": len(path.order) == track.n + 1})
-    return energy.add_energy(res, veh)
+    return energy._add_energy_numpy(res, veh)  # numpy, as before the compiled pass
 
 
 def _close(a, b, what):
@@ -218,41 +218,204 @@ def test_bracketed_solvers_find_the_cold_bisection_roots():
 
 
 # ------------------------------------------------------------------ the point mass's loops
-@pytest.mark.parametrize("vname", VEHICLES)
-def test_point_mass_kernel_equals_the_general_loops(vname):
-    """``kernel.lap`` of a point mass (its own compiled loops) is the general loops' lap.
+def test_point_mass_closed_form_is_the_axle_split():
+    """``axles.point_mass_fx_limit`` is ``fx_map`` of the point mass to rounding."""
+    rng = np.random.default_rng(3)
+    for vname in VEHICLES:
+        veh = _car(vname, False)
+        P = axles.pack(veh)
+        assert P[axles.PM] == 1.0
+        fzmax = axles.total_load(80.0**2, P)
+        for _ in range(300):
+            v2 = rng.uniform(0.0, 80.0) ** 2
+            fy = rng.uniform(0.0, 1.1) * P[axles.MUY] * axles.total_load(v2, P)
+            for sign in (1.0, -1.0):
+                pm = axles.point_mass_fx_limit(v2, fy, P)
+                gen = axles.fx_map(v2, fy, 0.0, sign, P)
+                assert pm == pytest.approx(gen, rel=1e-12, abs=1e-12 * fzmax)
+                assert axles.backend("numba").point_mass_fx_limit(v2, fy, P) == pm
 
-    The same operations (``fx_limit`` without load transfer is ``fmin(xmax, fx_map)``), so
-    the same bits: the OCP's start from QSS does not move.
-    """
-    veh = _car(vname, False)
-    track = hybridlap.load_track("paper_800m", ds=1.0)
+
+def _kernel_args(veh, track, start):
     fd, mr = veh.driveline.final_drive, veh.driveline.motor_ratio
     tb = solver._tables(veh)
     pt = solver._pt(veh, fd, mr, tb)
     vtop = qss.qss_top_speed(veh, fd, mr)
-    path = solver._path(veh, track, "flying")
-    vs, ve = solver._start_speed("flying", veh, fd, path, None, vtop)
-    args = (path.ds, path.kappa, path.vcorner, vs, ve, tb.gtab, tb.htab, pt)
+    path = solver._path(veh, track, start)
+    vs, ve = solver._start_speed(start, veh, fd, path, None, vtop)
+    return (path.ds, path.kappa, path.vcorner, vs, ve, tb.gtab, tb.htab, pt), tb, vtop
+
+
+@pytest.mark.parametrize("tname", ("paper_800m", "skidpad", "brands_hatch", "acceleration_75m"))
+@pytest.mark.parametrize("vname", VEHICLES)
+def test_point_mass_kernel_equals_the_general_loops(vname, tname):
+    """The point mass's own loops against the general loops (the limit solver).
+
+    ``kernel.lap`` (``qss.solve``, the OCP's start): ``fx_limit`` without load transfer
+    is ``fmin(xmax, fx_map)``, the same operations, so the same bits. ``kernel.lap_grid``
+    (``qss.sweep``): the closed form ``axles.point_mass_fx_limit`` and a multiply by
+    1/m, the same physics, so the same lap to rounding (1e-12 relative), also for a
+    heavier car with more downforce and grip.
+    """
+    veh = _car(vname, False)
+    if tname == "brands_hatch":  # another point mass: heavier, more downforce and grip
+        veh = veh.with_({"mass": 1.3 * veh.mass, "aero.cl_a": 2.0 * veh.aero.cl_a + 1.0,
+                         "tyre.mu_y": 1.2 * veh.tyre.mu_y})
+    track = hybridlap.load_track(tname, ds=1.0 if tname == "paper_800m" else None)
+    start = "flying" if track.closed else "standing"
+    args, tb, vtop = _kernel_args(veh, track, start)
+    fd, mr = veh.driveline.final_drive, veh.driveline.motor_ratio
+    pt = args[-1]
     v, t = kernel.lap(*args, tb.consts, vtop)
     assert tb.consts[axles.PM] == 1.0
     # the general loops (with the limit solver) on the same car
     v_g, vb2 = np.empty_like(v), np.empty_like(v)
     t_g = kernel._lap(*args[:7], kernel._pcoef(pt), kernel._ccoef(tb.consts), vtop, v_g, vb2)
-    assert t == t_g
+    assert math.isfinite(t) and t == t_g
     np.testing.assert_array_equal(v, v_g)
-    assert qss.sweep(veh, track, [fd], [mr])[0, 0] == t
+    # the closed form's loops (qss.sweep) to rounding
+    v_c, vb2 = np.empty_like(v), np.empty_like(v)
+    t_c = kernel._pmc_lap(*args[:7], kernel._pcoef(pt), kernel._ccoef(tb.consts), vtop, v_c,
+                          vb2)
+    assert t_c == pytest.approx(t_g, rel=1e-12)
+    np.testing.assert_allclose(v_c, v_g, rtol=1e-12, atol=1e-12 * float(np.max(v_g)))
+    assert qss.sweep(veh, track, [fd], [mr], start=start)[0, 0] == t_c
+    assert qss.solve(veh, track, start=start).lap_time == t
 
 
-def test_top_speed_cache_per_gearing():
-    veh = hybridlap.load_vehicle("paper")
-    tb = solver._tables(veh)
-    fd, mr = veh.driveline.final_drive, veh.driveline.motor_ratio
-    for f, m in ((fd, mr), (1.3 * fd, mr), (fd, 2.0 * mr)):
-        cap = ph.speed_cap(f, m, veh)
-        cap = solver._CAP_DEFAULT if not math.isfinite(cap) else cap
-        fresh = kernel.top_speed(tb.gtab, tb.htab, solver._pt(veh, f, m, tb), tb.consts,
-                                 cap, solver._DV_TOP)
-        assert qss.qss_top_speed(veh, f, m) == fresh
-        assert tb.vtops[(f, m)] == fresh  # and kept
-    assert qss.qss_top_speed(veh, 1.3 * fd, mr) != qss.qss_top_speed(veh, fd, mr)
+# ------------------------------------------------------------------ the compiled powertrain
+#: gearbox, motor and driveline variants of the paper car (every branch of the channel pass)
+VARIANTS = {
+    "rpm below (paper)": {},
+    "rpm centred, rev cap": {"gearbox.shift_band": "centred", "gearbox.rev_cut": "cap"},
+    "best below": {"gearbox.shift": "best"},
+    "best centred": {"gearbox.shift": "best", "gearbox.shift_band": "centred"},
+    "best, rev cap": {"gearbox.shift": "best", "gearbox.rev_cut": "cap"},
+    "motor table, no regen": {"motor.table_speed": (500.0, 1500.0, 3000.0, 4500.0, 5000.0),
+                              "motor.table_torque": (90.0, 90.0, 70.0, 40.0, 20.0),
+                              "driveline.regen": False},
+    "load-point shifting, steer drag": {"driveline.load_point_shifting": True,
+                                        "chassis.steer_drag": True},
+}
+
+
+@pytest.mark.parametrize("name", list(VARIANTS) + ["fs_combustion"])
+def test_compiled_powertrain_equals_physics(name):
+    """``hybridlap.powertrain``'s scalar functions give numpy's bits at every point."""
+    from hybridlap import powertrain as pw
+
+    veh = hybridlap.load_vehicle("fs_combustion") if name == "fs_combustion" else \
+        hybridlap.load_vehicle("paper", VARIANTS[name])
+    pk = pw.pack(veh)
+    E, M = tuple(pk.E), tuple(pk.M)
+    et = ph.engine_tables(veh)
+    # shaft speeds across every gear, shift band and the rev cut, and exactly at knots
+    u = np.concatenate([np.linspace(0.0, 1.05 * et.u_end, 4001), et.spline.t[3:-3],
+                        et.force.x[:-1:97]])
+    gear, g = ph.gear_choice(u, veh)
+    ng = len(veh.gearbox.ratios)
+    s1, s2, s3 = np.empty(ng), np.empty(ng), np.empty(ng)
+    got = [pw.gear_force(x, E, pk.ratios, pk.speed, pk.torque, s1, s2, s3) for x in u]
+    np.testing.assert_array_equal([q[0] for q in got], gear)
+    np.testing.assert_array_equal([q[1] for q in got], g)
+    np.testing.assert_array_equal(
+        [pw.gear_in_use(x, E, pk.ratios, pk.speed, pk.torque, s1, s2, s3) for x in u], gear)
+    np.testing.assert_array_equal([pw.spline(x, pk.knots, pk.coef) for x in u],
+                                  et.spline(u))
+    w = np.concatenate([np.linspace(0.0, 1.1 * veh.engine.rev_limit, 2001),
+                        np.asarray(veh.engine.speed)])
+    np.testing.assert_array_equal([pw.interp(x, pk.speed, pk.torque) for x in w],
+                                  np.interp(w, veh.engine.speed, veh.engine.torque))
+    if veh.motor is not None:
+        wm = np.linspace(0.0, 1.2 * veh.motor.speed_zero_torque, 3001)
+        if veh.motor.table_speed:
+            tm = np.maximum([pw.interp(x, pk.mx, pk.my) for x in wm], 0.0)
+            np.testing.assert_array_equal(tm, ph.motor_torque_max(wm, veh.motor))
+        else:
+            np.testing.assert_array_equal([pw.motor_torque(x, M, False) for x in wm],
+                                          ph.motor_torque_max(wm, veh.motor))
+            np.testing.assert_array_equal([pw.motor_torque(x, M, True) for x in wm],
+                                          ph.motor_regen_torque_max(wm, veh.motor))
+
+
+@pytest.mark.parametrize("name", list(VARIANTS))
+def test_channel_pass_equals_the_reference_on_variants(name):
+    """The full channel table on each variant, with and without load transfer.
+
+    Among them the motor's speed cap (the paper car's top speed: the engine holds it),
+    a motor table without regeneration, load-point shifting and the steer drag.
+    """
+    track = hybridlap.load_track("paper_800m", ds=2.0)
+    for lt in (False, True):
+        veh = hybridlap.load_vehicle("paper", VARIANTS[name])
+        veh = axles.with_load_transfer(veh, 0.3) if lt else veh.with_(
+            {"chassis.cog_height": 0.0})
+        new = qss.solve(veh, track)
+        ref = _reference(veh, track, "flying")
+        assert new.success and new.lap_time == pytest.approx(ref.lap_time, rel=1e-12)
+        assert list(new.channels) == list(ref.channels)
+        for ch in ref.channels:
+            _close(new.channels[ch], ref.channels[ch], f"{name}, {lt}: {ch}")
+        for key in energy.TOTALS:
+            assert new.stats[key] == pytest.approx(ref.stats[key], rel=1e-12, abs=1e-9), key
+    # the paper car reaches the motor's speed cap on this track (the hold rule runs)
+    assert new.stats["top_speed_share"] > 0 or name.startswith("motor table")
+
+
+@pytest.mark.parametrize("over", [
+    {}, {"battery.internal_resistance": 0.05, "battery.aux_power": 500.0},
+    {"battery.max_charge_power": 5000.0}, {"driveline.regen": False}, "no battery",
+    "fs_combustion"])
+def test_compiled_energy_equals_numpy(over):
+    """``energy.add_energy`` (one compiled pass) gives the numpy path's bits.
+
+    Channels and totals, on a closed and an open lap, with the charge limit clipping the
+    regeneration, a battery with loss and auxiliary load, no regeneration, no battery
+    section and no motor.
+    """
+    if over == "fs_combustion":
+        veh = hybridlap.load_vehicle("fs_combustion")
+    elif over == "no battery":
+        d = hybridlap.load_vehicle("paper").to_dict()
+        d.pop("battery", None)
+        veh = hybridlap.vehicle_from_dict(d, source="no battery")
+    else:
+        veh = hybridlap.load_vehicle("paper", over)
+    clipped = []
+    for tname, start in (("paper_800m", "flying"), ("acceleration_75m", "standing")):
+        track = hybridlap.load_track(tname, ds=2.0)
+        # (the lap of the car without the charge limit: its regeneration is clipped here)
+        lap = qss.solve(veh.with_({"battery.max_charge_power": 42350.0})
+                        if veh.battery is not None else veh, track, start=start)
+        base = {k: lap.channels[k] for k in solver.LAP_CHANNELS + (
+            "engine_force", "motor_force", "brake_force", "motor_share")}
+        for stats in ({"closed": lap.stats["closed"]}, {}):  # (an OCP lap has no "closed")
+            a = LapResult("qss", True, "ok", "", lap.lap_time,
+                          {k: np.array(x) for k, x in base.items()}, stats=dict(stats))
+            b = LapResult("qss", True, "ok", "", lap.lap_time,
+                          {k: np.array(x) for k, x in base.items()}, stats=dict(stats))
+            energy.add_energy(a, veh)
+            energy._add_energy_numpy(b, veh)
+            assert list(a.channels) == list(b.channels)
+            for k in b.channels:
+                np.testing.assert_array_equal(a.channels[k], b.channels[k], err_msg=k)
+            assert a.stats == b.stats
+            clipped.append(a.stats["regen_clipped"])
+    assert any(clipped) == (over == {"battery.max_charge_power": 5000.0})
+
+
+@pytest.mark.parametrize("vname", VEHICLES)
+@pytest.mark.parametrize("tname", ("paper_800m", "acceleration_75m", "brands_hatch"))
+def test_top_speed_share_is_capped_share(vname, tname):
+    """The share at the speed cap (compiled steps, numpy's sum) is ``capped_share``'s."""
+    from hybridlap.result import capped_share
+
+    veh = hybridlap.load_vehicle(vname)
+    track = hybridlap.load_track(tname)
+    start = "flying" if track.closed else "standing"
+    for fd in (1.0, 2.0, 3.145):  # short gearings spend most of the lap at the cap
+        res = qss.solve(veh.with_({"driveline.final_drive": fd}), track, start=start,
+                        channels="lap")
+        share = capped_share(res.channels["s"], res.channels["v"], res.stats["vtop_mps"],
+                             track.length)
+        assert res.stats["top_speed_share"] == share
