@@ -283,8 +283,8 @@ def _channels(veh: Vehicle, track: Track, path: _Path, v_path: np.ndarray, fd: f
     Drive is shared by engine and motor in proportion to their full-load forces, except
     where the car is held at its top speed ``vtop`` (m/s; the motor's speed cap or the
     rev limit): there, without load-point shifting, the engine alone holds the speed if
-    it can, and the motor idles (as the OCP's split; issue 14). ``full`` False: only
-    :data:`LAP_CHANNELS`.
+    it can, and the motor idles (issue 14; the OCP breaks this tie by its own
+    ``SolverOptions.split_tie_break``). ``full`` False: only :data:`LAP_CHANNELS`.
     """
     n = track.n
     kappa = track.kappa

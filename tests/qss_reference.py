@@ -32,7 +32,8 @@ def reference_channels(veh, track, path, v_path, fd, mr, vtop=math.inf):
     Drive is shared by engine and motor in proportion to their full-load forces, except
     where the car is held at its top speed ``vtop`` (m/s; the motor's speed cap or the
     rev limit): there, without load-point shifting, the engine alone holds the speed if
-    it can, and the motor idles (as the OCP's split; issue 14).
+    it can, and the motor idles (issue 14; the OCP breaks this tie by its own
+    ``SolverOptions.split_tie_break``).
     """
     n = track.n
     closed_unrolled = len(path.order) == n + 1
