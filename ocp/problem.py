@@ -100,11 +100,11 @@ class SolverOptions:
         Which of the equally fast laps a hybrid without an energy budget (and without
         ``driveline.load_point_shifting``) gets, where the engine/motor split does not
         change the lap time: ``"engine_use"`` (default) the least engine (a convex cost
-        of 1e-3 times the mean engine fraction, so the motor drives first and the engine
-        never charges the battery through it), ``"motor_idle"`` the motor idle while the
-        engine drives (1e-2 times the mean of engine fraction x motor force squared: the
-        term before 2026-12-17, non-convex, up to 1.6x the iterations and more charging
-        through the engine).
+        of 1e-3 times the mean engine fraction: the motor drives first, and charging the
+        battery through the engine costs more engine, so it is avoided, though only as a
+        preference), ``"motor_idle"`` the motor idle while the engine drives (1e-2 times
+        the mean of engine fraction x motor force squared: the term before 2026-12-17,
+        non-convex, up to 1.6x the iterations and more charging through the engine).
     verbose : bool
         Print Ipopt's iteration log.
     extra : dict
