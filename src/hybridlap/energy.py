@@ -266,7 +266,6 @@ class _Flows:
     motor_force: np.ndarray
     brake_force: np.ndarray
     regen_clipped: bool
-    over_discharge: bool
 
 
 def _flows(ch: dict[str, np.ndarray], veh: Vehicle) -> _Flows:
@@ -276,7 +275,7 @@ def _flows(ch: dict[str, np.ndarray], veh: Vehicle) -> _Flows:
     fb = np.asarray(ch.get("brake_force", np.zeros(n)), dtype=float).copy()
     fe = np.asarray(ch.get("engine_force", np.zeros(n)), dtype=float)
     bat = veh.battery
-    p_dis, p_chg = terminal_limits(bat)
+    _, p_chg = terminal_limits(bat)
     aux = bat.aux_power if bat is not None else 0.0
     clipped = False
     if veh.motor is not None and math.isfinite(p_chg):
@@ -293,9 +292,7 @@ def _flows(ch: dict[str, np.ndarray], veh: Vehicle) -> _Flows:
     p_term = p_motor + aux
     current = battery_current(p_term, bat)
     p_batt = battery_power(p_term, bat)
-    over_dis = bool(np.any(p_term > p_dis * (1 + 1e-6)))
-    return _Flows(p_term, p_motor, current, p_batt, fuel_power(fe, v, veh), fm, fb, clipped,
-                  over_dis)
+    return _Flows(p_term, p_motor, current, p_batt, fuel_power(fe, v, veh), fm, fb, clipped)
 
 
 def _closed(result: LapResult, n: int) -> bool:
@@ -342,11 +339,17 @@ def _totals(result: LapResult, veh: Vehicle, fl: _Flows) -> dict[str, Any]:
         y0 = y if closed else y[:-1]
         return float(np.sum(0.5 * (y0 + y1) * dt))
 
-    used = integ(np.maximum(fl.p_batt, 0.0))
-    regen = integ(np.maximum(-fl.p_batt, 0.0))
-    p_term_int = integ(fl.p_term)
+    return _totals_dict(veh, T, integ(np.maximum(fl.p_batt, 0.0)),
+                        integ(np.maximum(-fl.p_batt, 0.0)), integ(fl.p_term),
+                        integ(fl.p_fuel), integ(fl.p_motor), fl.p_batt, fl.current,
+                        fl.p_term)
+
+
+def _totals_dict(veh: Vehicle, T: float, used: float, regen: float, p_term_int: float,
+                 fuel_j: float, motor_j: float, p_batt: np.ndarray, current: np.ndarray,
+                 p_term: np.ndarray) -> dict[str, Any]:
+    """Return the totals of :data:`TOTALS` from the lap's integrals (J) and power channels."""
     aux = veh.battery.aux_power if veh.battery is not None else 0.0
-    fuel_j = integ(fl.p_fuel)
     lhv = veh.engine.fuel_lhv if veh.engine is not None else math.inf
     p_dis, _ = terminal_limits(veh.battery)
     return {
@@ -354,16 +357,26 @@ def _totals(result: LapResult, veh: Vehicle, fl: _Flows) -> dict[str, Any]:
         "battery_regen_j": regen,
         "battery_net_j": used - regen,
         "battery_loss_j": (used - regen) - p_term_int,
-        "motor_energy_j": integ(fl.p_motor),
+        "motor_energy_j": motor_j,
         "aux_energy_j": aux * T,
-        "battery_peak_power_w": float(np.max(fl.p_batt)) if fl.p_batt.size else 0.0,
-        "battery_peak_current_a": float(np.max(fl.current)) if fl.current.size else 0.0,
+        "battery_peak_power_w": float(np.max(p_batt)) if p_batt.size else 0.0,
+        "battery_peak_current_a": float(np.max(current)) if current.size else 0.0,
         "fuel_mass_kg": fuel_j / lhv if math.isfinite(lhv) else 0.0,
         "fuel_energy_j": fuel_j,
-        "battery_within_limits": bool(not fl.over_discharge
-                                      and float(np.max(fl.p_term, initial=0.0))
+        "battery_within_limits": bool(float(np.max(p_term, initial=0.0))
                                       <= p_dis * (1 + 1e-6)),
     }
+
+
+def _set_forces(ch: dict[str, np.ndarray], fm: np.ndarray, fb: np.ndarray) -> None:
+    """Put the motor and brake forces after regeneration clipping, and the motor's share."""
+    ch["motor_force"] = fm
+    ch["brake_force"] = fb
+    if "motor_share" in ch and "engine_force" in ch:
+        fe = np.asarray(ch["engine_force"], dtype=float)
+        tot = fe + np.maximum(fm, 0.0)
+        ch["motor_share"] = np.divide(np.maximum(fm, 0.0), tot, out=np.zeros_like(fe),
+                                      where=tot > 1e-9)
 
 
 def add_energy(result: LapResult, vehicle: Vehicle) -> LapResult:
@@ -406,7 +419,7 @@ def add_energy(result: LapResult, vehicle: Vehicle) -> LapResult:
         return np.ascontiguousarray(ch[name], dtype=float) if name in ch else np.zeros(n)
 
     bat, pk = vehicle.battery, pw.pack(vehicle)
-    p_dis, p_chg = terminal_limits(bat)
+    _, p_chg = terminal_limits(bat)
     aux = bat.aux_power if bat is not None else 0.0
     lhv = vehicle.engine.fuel_lhv if vehicle.engine is not None else math.inf
     B = np.array([0.0 if bat is None else 1.0, 1.0 if bat is None else bat.voltage,
@@ -417,13 +430,7 @@ def add_energy(result: LapResult, vehicle: Vehicle) -> LapResult:
                                        col("engine_force"), t, T, closed, B, pk.E, pk.M)
     fm, fb, p_term, p_motor, current, p_batt, p_fuel = rows[:7]
     if clipped:
-        ch["motor_force"] = fm
-        ch["brake_force"] = fb
-        if "motor_share" in ch and "engine_force" in ch:
-            fe = np.asarray(ch["engine_force"], dtype=float)
-            tot = fe + np.maximum(fm, 0.0)
-            ch["motor_share"] = np.divide(np.maximum(fm, 0.0), tot,
-                                          out=np.zeros_like(fe), where=tot > 1e-9)
+        _set_forces(ch, fm, fb)
     ch["battery_power"] = p_batt
     ch["battery_current"] = current
     ch["battery_energy"] = rows[7]
@@ -432,20 +439,8 @@ def add_energy(result: LapResult, vehicle: Vehicle) -> LapResult:
     # the totals: numpy's sums of the same interval terms as _totals (the same bits)
     used, regen, p_term_int, fuel_j, motor_j = (float(np.sum(rows[k, :m]))
                                                 for k in range(9, 14))
-    result.stats.update({
-        "battery_used_j": used,
-        "battery_regen_j": regen,
-        "battery_net_j": used - regen,
-        "battery_loss_j": (used - regen) - p_term_int,
-        "motor_energy_j": motor_j,
-        "aux_energy_j": aux * T,
-        "battery_peak_power_w": float(np.max(p_batt)),
-        "battery_peak_current_a": float(np.max(current)),
-        "fuel_mass_kg": fuel_j / lhv if math.isfinite(lhv) else 0.0,
-        "fuel_energy_j": fuel_j,
-        "battery_within_limits": bool(float(np.max(p_term, initial=0.0))
-                                      <= p_dis * (1 + 1e-6)),
-    })
+    result.stats.update(_totals_dict(vehicle, T, used, regen, p_term_int, fuel_j, motor_j,
+                                     p_batt, current, p_term))
     result.stats["regen_clipped"] = clipped
     return result
 
@@ -458,13 +453,7 @@ def _add_energy_numpy(result: LapResult, vehicle: Vehicle) -> LapResult:
     fl = _flows(ch, vehicle)
     t = np.asarray(ch["t"], dtype=float)
     if fl.regen_clipped:
-        ch["motor_force"] = fl.motor_force
-        ch["brake_force"] = fl.brake_force
-        if "motor_share" in ch and "engine_force" in ch:
-            fe = np.asarray(ch["engine_force"], dtype=float)
-            tot = fe + np.maximum(fl.motor_force, 0.0)
-            ch["motor_share"] = np.divide(np.maximum(fl.motor_force, 0.0), tot,
-                                          out=np.zeros_like(fe), where=tot > 1e-9)
+        _set_forces(ch, fl.motor_force, fl.brake_force)
     lhv = vehicle.engine.fuel_lhv if vehicle.engine is not None else math.inf
     ch["battery_power"] = fl.p_batt
     ch["battery_current"] = fl.current
