@@ -226,7 +226,11 @@ class StagewiseProblem:
         e, fm_s, fb_s = z[3], z[4], z[5]
         reg = 1e-4 * fb_s / self.n
         if veh.motor is not None and not veh.driveline.load_point_shifting:
-            reg = reg + 1e-2 * e * fm_s ** 2 / self.n
+            # OCPProblem's tie-break of the split (SolverOptions.split_tie_break)
+            if self.options.split_tie_break == "engine_use":
+                reg = reg + 1e-3 * e / self.n
+            else:
+                reg = reg + 1e-2 * e * fm_s ** 2 / self.n
         return reg
 
     def _make_solver(self, nlp: dict) -> Any:

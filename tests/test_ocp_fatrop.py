@@ -52,7 +52,9 @@ def _guess(tr: Track) -> hybridlap.LapResult:
 @functools.cache
 def _ipopt_lap() -> hybridlap.LapResult:
     tr = _oval()
-    prob = ocp.OCPProblem(_veh(), tr.n, True)
+    # Ipopt as the stage-wise NLP runs it: bounds as constraints, a cold start
+    opts = ocp.SolverOptions(simple_bounds=False, warm_start=False)
+    prob = ocp.OCPProblem(_veh(), tr.n, True, options=opts)
     return prob.solve(tr, 1.8, 1.0, _guess(tr))
 
 
