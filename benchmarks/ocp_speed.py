@@ -42,10 +42,15 @@ BOTH = ("driveline.final_drive", "driveline.motor_ratio")
 #: variant name -> SolverOptions keywords
 VARIANTS = {
     "today": {},
+    # the defaults before 2026-12-17 session 9 (simple bounds and warm starts off)
+    "s8": {"simple_bounds": False, "warm_start": False},
     # the split's tie-break before 2026-12-17 (docs/ocp_speed.md, session 8)
     "motor_idle": {"split_tie_break": "motor_idle"},
     "new": {"spline_pieces": True},
     "warm": {"warm_start": True},
+    # single-variable bounds as Ipopt's variable bounds, alone and with warm multipliers
+    "sb": {"simple_bounds": True},
+    "sbwarm": {"simple_bounds": True, "warm_start": True},
     "joint": {"stages": "joint", "warm_start": True},
     "amd": {"warm_start": True, "mumps_pivot_order": 0},
     # a sweep's inner solve: warm multipliers, a small initial barrier, tight pushes

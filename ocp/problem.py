@@ -77,18 +77,20 @@ class SolverOptions:
     mu_globalization : str or None
         Ipopt's ``adaptive_mu_globalization``; None picks per problem (with the energy
         block ``"never-monotone-mode"``).
-    simple_bounds : bool
+    simple_bounds : bool or None
         Hand bounds on single variables to Ipopt as variable bounds (CasADi's
-        ``detect_simple_bounds``).
+        ``detect_simple_bounds``). None (default): on without the energy block, off with
+        it (where it moved the start off its bounds: docs/decisions/0002).
     linear_solver : str
         Ipopt's linear solver (``"mumps"``; ``"spral"`` ships in the same wheel).
     stages : str
         With free ratios: ``"two_stage"`` (a lap at fixed ratios, then the joint solve from
         it) or ``"joint"`` (one run from the refined QSS optimum of the ratios, falling
         back to two stages if it fails or is slower than the QSS check allows).
-    warm_start : bool
+    warm_start : bool or None
         Start a re-solve from an earlier lap's primal values and constraint multipliers
-        (Ipopt's ``warm_start_init_point``).
+        (Ipopt's ``warm_start_init_point``). None (default): on without the energy block,
+        off with it. With free ratios this is what the second stage starts from.
     spline_pieces : bool
         Evaluate the engine envelope's spline in the NLP as SX polynomial pieces (a table
         lookup at ``floor`` of the shaft speed, zero derivative) instead of the B-spline
@@ -120,10 +122,10 @@ class SolverOptions:
     smoothing: float = 1e-6
     mumps_pivot_order: int | None = None
     mu_globalization: str | None = None
-    simple_bounds: bool = False
+    simple_bounds: bool | None = None
     linear_solver: str = "mumps"
     stages: str = "two_stage"
-    warm_start: bool = False
+    warm_start: bool | None = None
     spline_pieces: bool = False
     split_tie_break: str = "engine_use"
     verbose: bool = False
@@ -145,9 +147,12 @@ class SolverOptions:
         if isinstance(self.smoothing, bool) or not isinstance(self.smoothing, int | float) \
                 or not (math.isfinite(self.smoothing) and self.smoothing >= 0):
             raise bad("smoothing", "a number >= 0")
-        for name in ("expand", "simple_bounds", "verbose", "warm_start", "spline_pieces"):
+        for name in ("expand", "verbose", "spline_pieces"):
             if not isinstance(getattr(self, name), bool):
                 raise bad(name, "true or false")
+        for name in ("simple_bounds", "warm_start"):
+            if getattr(self, name) is not None and not isinstance(getattr(self, name), bool):
+                raise bad(name, "true, false or none")
         if self.mumps_pivot_order is not None and (
                 isinstance(self.mumps_pivot_order, bool)
                 or self.mumps_pivot_order not in range(8)):
@@ -201,6 +206,19 @@ class SolverOptions:
                         if isinstance(v, dict) else v))
         return tuple(out)
 
+    def uses(self, name: str, energy: bool = False) -> bool:
+        """Return whether ``simple_bounds`` or ``warm_start`` is on for a problem.
+
+        Parameters
+        ----------
+        name : {"simple_bounds", "warm_start"}
+            The option.
+        energy : bool
+            For the problem with the energy block (None means off there, on elsewhere).
+        """
+        v = getattr(self, name)
+        return (not energy) if v is None else bool(v)
+
     def casadi(self, energy: bool = False) -> dict[str, Any]:
         """Return the options dict for ``opti.solver("ipopt", ...)``.
 
@@ -226,9 +244,9 @@ class SolverOptions:
             "ipopt.sb": "yes",
             "print_time": bool(self.verbose),
             "expand": bool(self.expand),
-            "detect_simple_bounds": bool(self.simple_bounds),
+            "detect_simple_bounds": self.uses("simple_bounds", energy),
         }
-        if self.warm_start:
+        if self.uses("warm_start", energy):
             opts["ipopt.warm_start_init_point"] = "yes"
         if self.linear_solver == "mumps":
             opts["ipopt.mumps_pivot_order"] = int(order)
@@ -444,7 +462,7 @@ class OCPProblem:
         def start_from(lap: LapResult) -> tuple[np.ndarray, np.ndarray]:
             xg, ug, pg = _guess_arrays(veh, tr, lap)
             self.dis.set_guess(o, xg, ug)
-            if self.options.warm_start:
+            if self.options.uses("warm_start", self.energy is not None):
                 last = self._last
                 if last is not None and lap.stats.get("solution_id") == last[0] \
                         and last[1] == fingerprint:
@@ -534,7 +552,7 @@ class OCPProblem:
         msg = "optimal lap found" if success else (
             f"Ipopt did not converge: {status}; the lap time is not valid")
         res_stats["closed"] = self.closed
-        if success and self.options.warm_start:
+        if success and self.options.uses("warm_start", self.energy is not None):
             self._last = (sid, _fingerprint(tr), np.asarray(getv(o.x)).ravel().copy(),
                           np.asarray(getv(o.lam_g)).ravel().copy())
         res = LapResult("ocp", success, status, msg, lap if success else math.nan, ch,

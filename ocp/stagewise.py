@@ -245,6 +245,8 @@ class StagewiseProblem:
             return ca.nlpsol("fatrop_lap", "fatrop", nlp, opts)
         opts = o.casadi(False)
         opts.pop("detect_simple_bounds", None)
+        if o.warm_start is None:  # OCPProblem's default; this NLP passes no multipliers
+            opts.pop("ipopt.warm_start_init_point", None)
         return ca.nlpsol("ipopt_lap", "ipopt", nlp, opts)
 
     # ------------------------------------------------------------------ bounds, guess

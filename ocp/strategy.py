@@ -14,9 +14,12 @@ Stages with free ratios (``SolverOptions.stages``):
   kept if it converged and is no slower than the QSS centreline lap at the start's ratios
   (a lap with width can only be faster; a slower one is a local optimum where the motor is
   geared out of use); otherwise the two stages below run as the fallback.
-* ``"two_stage"``: the lap at the start's ratios first, then the ratios released from it;
-  the joint lap is kept only if it is no slower than the first stage's
-  (``fixed_stage_kept`` otherwise).
+* ``"two_stage"``: the lap at the start's ratios first, then the ratios released from it
+  (with ``warm_start``, from its multipliers too); the joint lap is kept only if it is no
+  slower than the first stage's (``fixed_stage_kept`` otherwise). With ``simple_bounds``
+  on, a result that is not a converged joint lap is followed by both stages on the problem
+  with the bounds as constraints and cold starts (attempts tagged ``(bounds as
+  constraints)``), and the faster lap is kept.
 
 Recovery when Ipopt fails (``recover``):
 
@@ -304,6 +307,22 @@ class Strategy:
         return self._maybe_recover(prob, res, guess)
 
     def _two_stage(self, prob: OCPProblem, guess: LapResult, label: str) -> LapResult:
+        res = self._stages(prob, guess, label, "")
+        if res.success and res.status != "fixed_stage_kept" \
+                or not prob.options.uses("simple_bounds", prob.energy is not None):
+            return res
+        # with the bounds as variable bounds, the joint run can end at a slower stationary
+        # point than the problem with them as constraints finds (paul_ricard_logged,
+        # docs/ocp_speed.md session 9): both stages again on that problem, cold
+        alt = replace(self.req.options, simple_bounds=False, warm_start=False)
+        again = self._stages(self.problem(options=alt), guess, label,
+                             " (bounds as constraints)")
+        if again.success and (not res.success or again.lap_time < res.lap_time):
+            return again
+        return res
+
+    def _stages(self, prob: OCPProblem, guess: LapResult, label: str,
+                tag: str) -> LapResult:
         r = self.req
         fd_a, mr_a = r.ratio_args
         p0 = guess.params
@@ -312,11 +331,12 @@ class Strategy:
         mr0 = float(np.clip(p0.get("motor_ratio", r.vehicle.driveline.motor_ratio),
                             *np.atleast_1d(mr_a)[[0, -1]]))
         s1 = self._solve(prob, guess, fd0, mr0)
-        self.attempts.append(attempt("fixed_ratio_stage", s1))
+        self.attempts.append(attempt("fixed_ratio_stage" + tag, s1))
         stage1 = s1 if s1.success else None
         start = s1 if s1.success else guess
         res = self._solve(prob, start)
-        self.attempts.append(attempt(label if stage1 is None else "joint_from_stage", res))
+        self.attempts.append(attempt((label if stage1 is None else "joint_from_stage") + tag,
+                                     res))
         res = self._maybe_recover(prob, res, start)
         if stage1 is not None and (not res.success or res.lap_time > stage1.lap_time):
             # keep the converged lap at the starting ratios, and say why

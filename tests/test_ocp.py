@@ -310,9 +310,14 @@ def test_simple_bounds_option_gives_the_same_lap():
     g = _qss("oval", 2.0)
     fd, mr = veh.driveline.final_drive, veh.driveline.motor_ratio
     opts = ocp.SolverOptions(simple_bounds=True)
+    off = ocp.SolverOptions(simple_bounds=False)
     assert opts.casadi()["detect_simple_bounds"] is True
-    assert ocp.SolverOptions().casadi()["detect_simple_bounds"] is False
-    a = _ok(ocp.OCPProblem(veh, tr.n, tr.closed, "trapezoidal").solve(tr, fd, mr, g))
+    assert opts.casadi(energy=True)["detect_simple_bounds"] is True
+    assert off.casadi()["detect_simple_bounds"] is False
+    # the default: on without the energy block, off with it (docs/decisions/0002)
+    assert ocp.SolverOptions().casadi()["detect_simple_bounds"] is True
+    assert ocp.SolverOptions().casadi(energy=True)["detect_simple_bounds"] is False
+    a = _ok(ocp.OCPProblem(veh, tr.n, tr.closed, "trapezoidal", off).solve(tr, fd, mr, g))
     b = _ok(ocp.OCPProblem(veh, tr.n, tr.closed, "trapezoidal", opts).solve(tr, fd, mr, g))
     assert b.lap_time == pytest.approx(a.lap_time, rel=1e-6)
     np.testing.assert_allclose(b.stats["ratio_gradient"], a.stats["ratio_gradient"],
@@ -388,6 +393,25 @@ def test_unknown_or_bad_solver_options_are_errors_naming_the_key():
             ocp.SolverOptions(**bad)
     ok = ocp.SolverOptions.from_dict({"max_iter": 50, "extra": {"max_wall_time": 5.0}})
     assert ok.casadi()["ipopt.max_wall_time"] == 5.0
+
+
+def test_default_simple_bounds_and_warm_start_are_per_problem():
+    """None (the default): on without the energy block, off with it; booleans as given."""
+    d = ocp.SolverOptions()
+    assert d.simple_bounds is None and d.warm_start is None
+    assert d.uses("warm_start") and d.uses("simple_bounds")
+    assert not d.uses("warm_start", energy=True) and not d.uses("simple_bounds", energy=True)
+    assert d.casadi()["ipopt.warm_start_init_point"] == "yes"
+    assert "ipopt.warm_start_init_point" not in d.casadi(energy=True)
+    off = ocp.SolverOptions(warm_start=False, simple_bounds=False)
+    assert "ipopt.warm_start_init_point" not in off.casadi()
+    assert ocp.SolverOptions(warm_start=True).uses("warm_start", energy=True)
+    for name in ("warm_start", "simple_bounds"):
+        with pytest.raises(hybridlap.InputError, match=name):
+            ocp.SolverOptions(**{name: "yes"})
+        with pytest.raises(hybridlap.InputError, match=name):
+            ocp.SolverOptions.from_dict({name: 1})
+    assert ocp.SolverOptions(warm_start=False).build_key() != d.build_key()
 
 
 def test_problem_cache_key_is_the_structure_mesh_and_options():
@@ -479,3 +503,60 @@ def test_rev_limit_in_top_gear_caps_the_ocp_as_the_qss():
     assert ro.lap_time == pytest.approx(rq.lap_time, rel=1e-3)
     w = ph.engine_speed(ro.v, fd, veh)
     assert np.max(w) <= veh.engine.rev_limit * (1 + 1e-6)
+
+
+class _ScriptedProblem:
+    """Stands in for a built OCPProblem: returns the given laps in turn, logs each start."""
+
+    def __init__(self, laps: list[hybridlap.LapResult], options: ocp.SolverOptions,
+                 log: list):
+        self.laps, self.options, self.energy, self.log = laps, options, None, log
+
+    def solve(self, track, fd, mr, guess, v0=0.0, **kw):  # noqa: ANN001, ANN201
+        self.log.append((self.options.simple_bounds, guess.stats.get("solution_id"),
+                         np.ndim(fd) == 0))
+        return self.laps.pop(0)
+
+
+class _ScriptedCache:
+    """Hands out scripted problems for whatever options are asked."""
+
+    def __init__(self, laps: list[hybridlap.LapResult]):
+        self.laps, self.log = laps, []
+
+    def get(self, vehicle, n, closed, transcription, options, energy):  # noqa: ANN001, ANN201
+        return _ScriptedProblem(self.laps, options, self.log)
+
+
+def _lap(t: float, sid: int) -> hybridlap.LapResult:
+    return hybridlap.LapResult("ocp", True, "Solve_Succeeded", "optimal lap found", t, {},
+                               {"final_drive": 1.0, "motor_ratio": 1.0},
+                               {"solution_id": sid, "iterations": 3})
+
+
+@pytest.mark.parametrize("simple", [None, False])
+def test_two_stages_run_again_with_bounds_as_constraints_when_the_fixed_stage_is_kept(simple):
+    """With simple bounds (the default), a joint run slower than the first stage (the fixed
+    stage kept) is followed by both stages on the problem with the bounds as constraints;
+    the faster lap is kept. Without simple bounds there is no second pass."""
+    from hybridlap.ocp.strategy import Request, Strategy
+
+    opts = ocp.SolverOptions(simple_bounds=simple)
+    req = Request(_veh(), _oval(), BOTH, dict(ocp.DEFAULT_BOUNDS),
+                  ocp.make_transcription("trapezoidal"), opts, 0.0, None, "flying", False,
+                  False, {})
+    cache = _ScriptedCache([_lap(10.0, 1), _lap(10.1, 2), _lap(9.95, 3), _lap(9.9, 4)])
+    strat = Strategy(req, cache)  # type: ignore[arg-type]
+    res = strat._two_stage(strat.problem(), _qss("oval", 2.0), "qss_start")  # noqa: SLF001
+    names = [a["strategy"] for a in strat.attempts]
+    if simple is None:
+        tag = " (bounds as constraints)"
+        assert names == ["fixed_ratio_stage", "joint_from_stage", "fixed_ratio_stage" + tag,
+                         "joint_from_stage" + tag]
+        # (simple_bounds, start's solution id, ratios fixed) of each run
+        assert cache.log == [(None, None, True), (None, 1, False), (False, None, True),
+                             (False, 3, False)]
+        assert res.lap_time == 9.9 and res.status == "Solve_Succeeded"
+    else:
+        assert names == ["fixed_ratio_stage", "joint_from_stage"]
+        assert res.status == "fixed_stage_kept" and res.lap_time == 10.0
