@@ -16,10 +16,10 @@ Stages with free ratios (``SolverOptions.stages``):
   geared out of use); otherwise the two stages below run as the fallback.
 * ``"two_stage"``: the lap at the start's ratios first, then the ratios released from it
   (with ``warm_start``, from its multipliers too); the joint lap is kept only if it is no
-  slower than the first stage's (``fixed_stage_kept`` otherwise). With ``simple_bounds``
-  on, a result that is not a converged joint lap is followed by both stages on the problem
-  with the bounds as constraints and cold starts (attempts tagged ``(bounds as
-  constraints)``), and the faster lap is kept.
+  slower than the first stage's, to :data:`STAGE_TIE` (``fixed_stage_kept`` otherwise).
+  With ``simple_bounds`` on, a result that is not a converged joint lap is followed by both
+  stages on the problem with the bounds as constraints and cold starts (attempts tagged
+  ``(bounds as constraints)``), and the faster lap is kept.
 
 Recovery when Ipopt fails (``recover``):
 
@@ -48,6 +48,9 @@ from .transcription import Transcription
 #: a joint lap slower than the QSS centreline lap at the start's ratios by more than this
 #: (relative) is not kept by the ``"joint"`` strategy: the two stages run instead
 JOINT_SLACK = 1e-4
+#: a joint lap slower than its first stage by less than this (relative: Ipopt's tolerance
+#: on the lap, ratios pinned at their bounds) is a tie, and the joint lap is kept
+STAGE_TIE = 1e-6
 #: QSS grid sizes: the coarse grid (final drive, motor reduction) and the refinement
 COARSE_GRID = (25, 15)
 REFINE_POINTS = 9  #: points per free axis of each refinement grid
@@ -338,7 +341,8 @@ class Strategy:
         self.attempts.append(attempt((label if stage1 is None else "joint_from_stage") + tag,
                                      res))
         res = self._maybe_recover(prob, res, start)
-        if stage1 is not None and (not res.success or res.lap_time > stage1.lap_time):
+        if stage1 is not None and (not res.success
+                                   or res.lap_time > stage1.lap_time * (1 + STAGE_TIE)):
             # keep the converged lap at the starting ratios, and say why
             return stage1.replace(
                 status="fixed_stage_kept",

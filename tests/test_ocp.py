@@ -560,3 +560,19 @@ def test_two_stages_run_again_with_bounds_as_constraints_when_the_fixed_stage_is
     else:
         assert names == ["fixed_ratio_stage", "joint_from_stage"]
         assert res.status == "fixed_stage_kept" and res.lap_time == 10.0
+
+
+def test_a_joint_lap_within_the_stage_tie_of_the_first_stage_is_kept():
+    """Ratios pinned at their bounds: the joint lap equals the first stage's to Ipopt's
+    tolerance, so it is kept (no fixed_stage_kept and no second pass)."""
+    from hybridlap.ocp.strategy import STAGE_TIE, Request, Strategy
+
+    opts = ocp.SolverOptions()
+    req = Request(_veh(), _oval(), BOTH, dict(ocp.DEFAULT_BOUNDS),
+                  ocp.make_transcription("trapezoidal"), opts, 0.0, None, "flying", False,
+                  False, {})
+    cache = _ScriptedCache([_lap(10.0, 1), _lap(10.0 * (1 + 0.5 * STAGE_TIE), 2)])
+    strat = Strategy(req, cache)  # type: ignore[arg-type]
+    res = strat._two_stage(strat.problem(), _qss("oval", 2.0), "qss_start")  # noqa: SLF001
+    assert [a["strategy"] for a in strat.attempts] == ["fixed_ratio_stage", "joint_from_stage"]
+    assert res.status == "Solve_Succeeded" and res.stats["solution_id"] == 2
