@@ -79,8 +79,9 @@ class SolverOptions:
         block ``"never-monotone-mode"``).
     simple_bounds : bool or None
         Hand bounds on single variables to Ipopt as variable bounds (CasADi's
-        ``detect_simple_bounds``). None (default): on without the energy block, off with
-        it (where it moved the start off its bounds: docs/decisions/0002).
+        ``detect_simple_bounds``). None: on without the energy block, off with it (where
+        it moved the start off its bounds: docs/decisions/0002). Off by default
+        (docs/decisions/0008).
     linear_solver : str
         Ipopt's linear solver (``"mumps"``; ``"spral"`` ships in the same wheel).
     stages : str
@@ -89,8 +90,8 @@ class SolverOptions:
         back to two stages if it fails or is slower than the QSS check allows).
     warm_start : bool or None
         Start a re-solve from an earlier lap's primal values and constraint multipliers
-        (Ipopt's ``warm_start_init_point``). None (default): on without the energy block,
-        off with it. With free ratios this is what the second stage starts from.
+        (Ipopt's ``warm_start_init_point``); with free ratios, the second stage from the
+        first's. None: on without the energy block, off with it. Off by default.
     spline_pieces : bool
         Evaluate the engine envelope's spline in the NLP as SX polynomial pieces (a table
         lookup at ``floor`` of the shaft speed, zero derivative) instead of the B-spline
@@ -122,10 +123,10 @@ class SolverOptions:
     smoothing: float = 1e-6
     mumps_pivot_order: int | None = None
     mu_globalization: str | None = None
-    simple_bounds: bool | None = None
+    simple_bounds: bool | None = False
     linear_solver: str = "mumps"
     stages: str = "two_stage"
-    warm_start: bool | None = None
+    warm_start: bool | None = False
     spline_pieces: bool = False
     split_tie_break: str = "engine_use"
     verbose: bool = False

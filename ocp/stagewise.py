@@ -245,7 +245,7 @@ class StagewiseProblem:
             return ca.nlpsol("fatrop_lap", "fatrop", nlp, opts)
         opts = o.casadi(False)
         opts.pop("detect_simple_bounds", None)
-        if o.warm_start is None:  # OCPProblem's default; this NLP passes no multipliers
+        if o.warm_start is None:  # "where it helps" means OCPProblem; no multipliers here
             opts.pop("ipopt.warm_start_init_point", None)
         return ca.nlpsol("ipopt_lap", "ipopt", nlp, opts)
 

@@ -314,9 +314,10 @@ def test_simple_bounds_option_gives_the_same_lap():
     assert opts.casadi()["detect_simple_bounds"] is True
     assert opts.casadi(energy=True)["detect_simple_bounds"] is True
     assert off.casadi()["detect_simple_bounds"] is False
-    # the default: on without the energy block, off with it (docs/decisions/0002)
-    assert ocp.SolverOptions().casadi()["detect_simple_bounds"] is True
-    assert ocp.SolverOptions().casadi(energy=True)["detect_simple_bounds"] is False
+    assert ocp.SolverOptions().casadi()["detect_simple_bounds"] is False  # the default
+    per = ocp.SolverOptions(simple_bounds=None)  # on without the energy block only
+    assert per.casadi()["detect_simple_bounds"] is True
+    assert per.casadi(energy=True)["detect_simple_bounds"] is False
     a = _ok(ocp.OCPProblem(veh, tr.n, tr.closed, "trapezoidal", off).solve(tr, fd, mr, g))
     b = _ok(ocp.OCPProblem(veh, tr.n, tr.closed, "trapezoidal", opts).solve(tr, fd, mr, g))
     assert b.lap_time == pytest.approx(a.lap_time, rel=1e-6)
@@ -395,9 +396,12 @@ def test_unknown_or_bad_solver_options_are_errors_naming_the_key():
     assert ok.casadi()["ipopt.max_wall_time"] == 5.0
 
 
-def test_default_simple_bounds_and_warm_start_are_per_problem():
-    """None (the default): on without the energy block, off with it; booleans as given."""
-    d = ocp.SolverOptions()
+def test_simple_bounds_and_warm_start_none_means_per_problem():
+    """None: on without the energy block, off with it; booleans as given; off by default."""
+    assert ocp.SolverOptions().simple_bounds is False
+    assert ocp.SolverOptions().warm_start is False
+    assert "ipopt.warm_start_init_point" not in ocp.SolverOptions().casadi()
+    d = ocp.SolverOptions(simple_bounds=None, warm_start=None)
     assert d.simple_bounds is None and d.warm_start is None
     assert d.uses("warm_start") and d.uses("simple_bounds")
     assert not d.uses("warm_start", energy=True) and not d.uses("simple_bounds", energy=True)
@@ -536,9 +540,9 @@ def _lap(t: float, sid: int) -> hybridlap.LapResult:
 
 @pytest.mark.parametrize("simple", [None, False])
 def test_two_stages_run_again_with_bounds_as_constraints_when_the_fixed_stage_is_kept(simple):
-    """With simple bounds (the default), a joint run slower than the first stage (the fixed
-    stage kept) is followed by both stages on the problem with the bounds as constraints;
-    the faster lap is kept. Without simple bounds there is no second pass."""
+    """With simple bounds (None: on without the energy block), a joint run slower than the
+    first stage (the fixed stage kept) is followed by both stages on the problem with the
+    bounds as constraints; the faster lap is kept. Without simple bounds, no second pass."""
     from hybridlap.ocp.strategy import Request, Strategy
 
     opts = ocp.SolverOptions(simple_bounds=simple)
