@@ -649,15 +649,21 @@ def _work_balance(rec: vc.LapRecord) -> tuple[float, float]:
 
 
 def _own_dt(rec: vc.LapRecord) -> np.ndarray:
-    """Interval times (s) from the speed and the path steps (not the t channel)."""
+    """Interval times (s) from the speed and the path (not the t channel).
+
+    QSS: ``2 h / (v_k + v_{k+1})``. OCP: the transcription's own step, ``2 h / (sdot_k +
+    sdot_{k+1})`` with the centreline's progress rate ``sdot = v cos(xi) / (1 - n kappa)``
+    (the mean path step over the mean speed differs from it by up to 12 % on an interval
+    where the line kinks: docs/ocp_speed.md, session 9).
+    """
     res, req = rec.result, rec.request
     closed = vc.request_closed(req)
+    ch = res.channels
+    s = ch["s"]
+    h = np.diff(np.append(s, s[0] + req.track.length)) if closed else np.diff(s)
+    v = ch["v"]
     if res.solver == "ocp":
-        h = vc.path_steps(res, req.track, closed)
-    else:
-        s = res.channels["s"]
-        h = np.diff(np.append(s, s[0] + req.track.length)) if closed else np.diff(s)
-    v = res.channels["v"]
+        v = v * np.cos(ch["xi"]) / (1.0 - ch["n"] * vc.centreline_kappa(req.track, s))
     v1 = np.roll(v, -1) if closed else v[1:]
     v0 = v if closed else v[:-1]
     return 2.0 * h / (v0 + v1)
