@@ -13,7 +13,7 @@ from hybridlap.studies.validate import checks as vchecks
 from hybridlap.studies.validate import core as vc
 
 import hybridlap
-from hybridlap import ocp, qss
+from hybridlap import axles, ocp, qss
 from hybridlap import physics as ph
 
 
@@ -125,8 +125,10 @@ def test_doubled_drag_on_the_qss_side_fails(tmp_path, monkeypatch):
 
 @pytest.mark.slow  # the broken OCP struggles for minutes; the QSS-side test runs in CI
 def test_doubled_drag_in_physics_fails_the_ocp_side(tmp_path, monkeypatch):
-    real = ph.drag
-    monkeypatch.setattr(ph, "drag", lambda v, veh: 2.0 * real(v, veh))
+    # the OCP takes its resistance from hybridlap.axles (its CasADi backend reads the
+    # module's functions when the problem is built; the QSS kernels are compiled already)
+    real = axles.drag_force
+    monkeypatch.setattr(axles, "drag_force", lambda v2, P: 2.0 * real(v2, P))
     monkeypatch.setattr(ocp.solver, "PROBLEMS", ocp.ProblemCache())  # rebuild: broken drag
     rc = validate.main(["--quick", "--only", "exact", "--out", str(tmp_path), "--quiet",
                         "--jobs", "1"])
