@@ -281,6 +281,24 @@ def test_point_mass_kernel_equals_the_general_loops(vname, tname):
     np.testing.assert_allclose(v_c, v_g, rtol=1e-12, atol=1e-12 * float(np.max(v_g)))
     assert qss.sweep(veh, track, [fd], [mr], start=start)[0, 0] == t_c
     assert qss.solve(veh, track, start=start).lap_time == t
+    # and qss.solve's lap is the plain-Python general kernel's (the reference) to rounding
+    ref = _reference(veh, track, start)
+    assert qss.solve(veh, track, start=start).lap_time == pytest.approx(ref.lap_time,
+                                                                        rel=1e-12)
+
+
+def test_top_speed_cache_per_gearing():
+    veh = hybridlap.load_vehicle("paper")
+    tb = solver._tables(veh)
+    fd, mr = veh.driveline.final_drive, veh.driveline.motor_ratio
+    for f, m in ((fd, mr), (1.3 * fd, mr), (fd, 2.0 * mr)):
+        cap = ph.speed_cap(f, m, veh)
+        cap = solver._CAP_DEFAULT if not math.isfinite(cap) else cap
+        fresh = kernel.top_speed(tb.gtab, tb.htab, solver._pt(veh, f, m, tb), tb.consts,
+                                 cap, solver._DV_TOP)
+        assert qss.qss_top_speed(veh, f, m) == fresh
+        assert tb.vtops[(f, m)] == fresh  # and kept
+    assert qss.qss_top_speed(veh, 1.3 * fd, mr) != qss.qss_top_speed(veh, fd, mr)
 
 
 # ------------------------------------------------------------------ the compiled powertrain
