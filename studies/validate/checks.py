@@ -628,8 +628,7 @@ def _work_balance(rec: vc.LapRecord) -> tuple[float, float]:
     fx = ch["engine_force"] + ch["motor_force"] - ch["brake_force"]
     net = fx - ph.resistance(v, veh)
     if res.solver == "ocp":
-        k = vc.centreline_kappa(tr, ch["s"])
-        fac = (1.0 - ch["n"] * k) / np.cos(ch["xi"])
+        fac = vc.path_factor(res, tr)
     else:
         fac = np.ones_like(v)
     g = fac * net
@@ -663,7 +662,7 @@ def _own_dt(rec: vc.LapRecord) -> np.ndarray:
     h = np.diff(np.append(s, s[0] + req.track.length)) if closed else np.diff(s)
     v = ch["v"]
     if res.solver == "ocp":
-        v = v * np.cos(ch["xi"]) / (1.0 - ch["n"] * vc.centreline_kappa(req.track, s))
+        v = v / vc.path_factor(res, req.track)
     v1 = np.roll(v, -1) if closed else v[1:]
     v0 = v if closed else v[:-1]
     return 2.0 * h / (v0 + v1)

@@ -744,6 +744,16 @@ def centreline_kappa(track: Track, s: np.ndarray) -> np.ndarray:
     return np.interp(s, track.s, track.kappa)
 
 
+def path_factor(res: LapResult, track: Track) -> np.ndarray:
+    """Path length per centreline length at each point of an OCP lap (-).
+
+    ``(1 - n kappa) / cos(xi)``, ``kappa`` the centreline's (the transcription's
+    ``1 / sdot`` times ``v``).
+    """
+    ch = res.channels
+    return (1.0 - ch["n"] * centreline_kappa(track, ch["s"])) / np.cos(ch["xi"])
+
+
 def path_steps(res: LapResult, track: Track, closed: bool) -> np.ndarray:
     """Path arc length of each interval of an OCP lap (m).
 
@@ -751,10 +761,8 @@ def path_steps(res: LapResult, track: Track, closed: bool) -> np.ndarray:
     of each interval (trapezoidal, as the transcription), ``kappa`` the centreline's.
     A closed lap has one interval more, from the last point back to the first.
     """
-    ch = res.channels
-    s = ch["s"]
-    k = centreline_kappa(track, s)
-    fac = (1.0 - ch["n"] * k) / np.cos(ch["xi"])
+    s = res.channels["s"]
+    fac = path_factor(res, track)
     if closed:
         ds = np.diff(np.append(s, track.length))
         return ds * 0.5 * (fac + np.roll(fac, -1))
