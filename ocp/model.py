@@ -85,6 +85,27 @@ def n_controls(veh: Vehicle) -> int:
     return 5 if axles.has_free_split(veh) else 4
 
 
+def split_tie_break(kind: str, e: Any, fm_per_mg: Any) -> tuple[float, Any]:
+    """Return the tie-break of the engine/motor split (``SolverOptions.split_tie_break``).
+
+    Parameters
+    ----------
+    kind : {"engine_use", "motor_idle"}
+        ``"engine_use"``: the engine fraction ``e`` (convex: the motor drives first);
+        ``"motor_idle"``: ``e (F_m / m g)^2`` (the motor idle while the engine drives).
+    e, fm_per_mg : CasADi expressions
+        Engine fraction (-) and motor force per ``m g`` (-) at the nodes.
+
+    Returns
+    -------
+    tuple
+        ``(weight, per_node)``: the cost is ``weight`` times the mean of ``per_node``.
+    """
+    if kind == "engine_use":
+        return 1e-3, e
+    return 1e-2, e * fm_per_mg ** 2
+
+
 def split_guess(veh: Vehicle, v: Any, fx: Any, fy: Any) -> Any:
     """Return the front share (-) of the capacity split, the OCP's initial guess for ``w``.
 

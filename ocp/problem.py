@@ -29,7 +29,7 @@ from hybridlap.result import LapResult
 from hybridlap.track import Track
 
 from .budget import LPS_TOL_J, RHO_0, RHO_MAX, EnergyBlock, lps_energy
-from .model import build_model, n_controls, split_guess
+from .model import build_model, n_controls, split_guess, split_tie_break
 from .transcription import Transcription, make_transcription
 
 RATIO_PATHS = ("driveline.final_drive", "driveline.motor_ratio")
@@ -371,11 +371,9 @@ class OCPProblem:
             # where the split does not change the lap (part load, a speed limit), break the
             # tie so that the engine does not charge through the motor (docs/ocp_speed.md,
             # session 8); the energy block forbids that outright and needs neither term
-            e = dis.u_nodes[0, :]
-            if self.options.split_tie_break == "engine_use":
-                reg = reg + 1e-3 * ca.sum2(e) / self.n
-            else:
-                reg = reg + 1e-2 * ca.sum2(e * (dis.u_nodes[1, :] / mg) ** 2) / self.n
+            w_tb, per_node = split_tie_break(self.options.split_tie_break, dis.u_nodes[0, :],
+                                             dis.u_nodes[1, :] / mg)
+            reg = reg + w_tb * ca.sum2(per_node) / self.n
         self.energy: EnergyBlock | None = None
         if energy:  # battery and fuel states, budgets as parameters (ocp.budget)
             self.energy = EnergyBlock(self)

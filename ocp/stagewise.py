@@ -49,7 +49,7 @@ from hybridlap.params import G, Vehicle
 from hybridlap.result import LapResult
 from hybridlap.track import Track
 
-from .model import build_model
+from .model import build_model, split_tie_break
 from .problem import (
     RATIO_SCALE,
     V_SCALE,
@@ -226,11 +226,8 @@ class StagewiseProblem:
         e, fm_s, fb_s = z[3], z[4], z[5]
         reg = 1e-4 * fb_s / self.n
         if veh.motor is not None and not veh.driveline.load_point_shifting:
-            # OCPProblem's tie-break of the split (SolverOptions.split_tie_break)
-            if self.options.split_tie_break == "engine_use":
-                reg = reg + 1e-3 * e / self.n
-            else:
-                reg = reg + 1e-2 * e * fm_s ** 2 / self.n
+            w_tb, per_node = split_tie_break(self.options.split_tie_break, e, fm_s)
+            reg = reg + w_tb * per_node / self.n
         return reg
 
     def _make_solver(self, nlp: dict) -> Any:
