@@ -42,8 +42,6 @@ BOTH = ("driveline.final_drive", "driveline.motor_ratio")
 #: variant name -> SolverOptions keywords
 VARIANTS = {
     "today": {},
-    # simple bounds and warm starts off (the defaults; session 9 compared them with sbwarm)
-    "s8": {"simple_bounds": False, "warm_start": False},
     # the split's tie-break before 2026-12-17 (docs/ocp_speed.md, session 8)
     "motor_idle": {"split_tie_break": "motor_idle"},
     "new": {"spline_pieces": True},
