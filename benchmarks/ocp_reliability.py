@@ -241,9 +241,15 @@ def main(argv: list[str] | None = None) -> int:
     print(f"\n{len(rows) - len(failed)}/{len(rows)} converged and checked; total {total:.0f} s; "
           f"load average at the end {load_end[0]:.2f} {load_end[1]:.2f} {load_end[2]:.2f}")
     if args.json:
+        import dataclasses
+
+        from hybridlap import ocp, provenance
+
         body = {"rows": rows, "load_average_start": load, "load_average_end": load_end,
                 "solver_options": solver_options,
-                "total_wall_s": total, "date": time.strftime("%Y-%m-%d")}
+                "resolved_options": dataclasses.asdict(ocp.SolverOptions(**solver_options)),
+                "total_wall_s": total, "date": time.strftime("%Y-%m-%dT%H:%M%z"),
+                "git": provenance.git_commit()}
         Path(args.json).write_text(json.dumps(body, indent=2, default=str) + "\n",
                                    encoding="utf-8")
     for r in failed:

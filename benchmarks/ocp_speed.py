@@ -4,10 +4,12 @@
     python benchmarks/ocp_speed.py --variants today new --json out.json
 
 Each variant is a :class:`ocp.SolverOptions`; ``today`` is the default code path (the
-engine B-spline as a call node, two stages, Ipopt + MUMPS, cold starts), ``new`` the
-engine spline as SX pieces (``spline_pieces=True``). The variants run interleaved, case
-by case (each case once per variant before the next case), after one untimed QSS lap
-that pays numba's and the tables' warm-up. Cases, in this order:
+engine B-spline as a call node, two stages, Ipopt + MUMPS, simple bounds and warm starts
+without the energy block), ``before`` the defaults through session 9 (bounds as
+constraints, cold starts), ``new`` the engine spline as SX pieces
+(``spline_pieces=True``). The variants run interleaved, case by case (each case once per
+variant before the next case), after one untimed QSS lap that pays numba's and the
+tables' warm-up. Cases, in this order:
 
 - ``free first``: ``ocp.solve`` with final drive and motor reduction free, its problem not
   built yet (set-up, CasADi's derivative generation, every Ipopt run);
@@ -17,9 +19,10 @@ that pays numba's and the tables' warm-up. Cases, in this order:
   solve of a sweep).
 
 Columns: CPU time of the process over the call (``time.process_time``, s), wall time
-(s), Ipopt iterations over every run, the lap (s), and the CPU ratio today / variant of
-the same case (> 1: faster). On a shared machine the CPU ratio is the figure to read; the
-load average is printed. BLAS threads are limited to one.
+(s), Ipopt iterations over every run, the lap (s), and the CPU ratio base / variant of
+the same case (> 1: faster; ``--base``, default ``today``; ``before`` is the defaults
+through session 9, the issue's baseline). On a shared machine the CPU ratio is the figure
+to read; the load average is printed. BLAS threads are limited to one.
 """
 
 from __future__ import annotations
@@ -42,12 +45,14 @@ BOTH = ("driveline.final_drive", "driveline.motor_ratio")
 #: variant name -> SolverOptions keywords
 VARIANTS = {
     "today": {},
+    # the defaults through session 9: bounds as constraints, cold starts (decision 0009)
+    "before": {"simple_bounds": False, "warm_start": False},
     # the split's tie-break before 2026-12-17 (docs/ocp_speed.md, session 8)
     "motor_idle": {"split_tie_break": "motor_idle"},
     "new": {"spline_pieces": True},
-    "warm": {"warm_start": True},
+    "warm": {"simple_bounds": False, "warm_start": True},
     # single-variable bounds as Ipopt's variable bounds, alone and with warm multipliers
-    "sb": {"simple_bounds": True},
+    "sb": {"simple_bounds": True, "warm_start": False},
     "sbwarm": {"simple_bounds": True, "warm_start": True},
     "joint": {"stages": "joint", "warm_start": True},
     "amd": {"warm_start": True, "mumps_pivot_order": 0},
@@ -113,6 +118,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     p.add_argument("--track", default="paper_800m")
     p.add_argument("--ds", type=float, default=1.0, help="mesh spacing (m)")
+    p.add_argument("--base", default="today", choices=list(VARIANTS),
+                   help="the variant the CPU ratios are taken against (default today)")
     p.add_argument("--json", default=None, metavar="FILE")
     args = p.parse_args(argv)
     load0 = os.getloadavg()
@@ -122,15 +129,17 @@ def main(argv: list[str] | None = None) -> int:
             "track": args.track, "ds_m": args.ds}
     print(f"{head['date']} commit {head['commit']} load average {load0[0]:.2f} "
           f"{load0[1]:.2f} {load0[2]:.2f} on {os.cpu_count()} cores")
-    rows = run_all(list(args.variants), args.track, args.ds)
+    names = list(dict.fromkeys([args.base, *args.variants]))
+    rows = run_all(names, args.track, args.ds)
     head["load_average_end"] = os.getloadavg()
-    base = {r["case"]: r for r in rows if r["variant"] == "today"}
+    base = {r["case"]: r for r in rows if r["variant"] == args.base}
+    head["base"] = args.base
     print(f"\n{'variant':<7} {'case':<15} {'cpu':>7} {'wall':>7} {'iter':>5} {'lap':>9} "
           f"{'cpu ratio':>9}")
     for r in rows:
         b = base.get(r["case"])
         ratio = b["cpu_s"] / r["cpu_s"] if b and r["cpu_s"] > 0 else math.nan
-        r["cpu_ratio_vs_today"] = ratio
+        r["cpu_ratio_vs_base"] = ratio
         lap = "-" if r["lap_time_s"] is None else f"{r['lap_time_s']:.5f}"
         print(f"{r['variant']:<7} {r['case']:<15} {r['cpu_s']:7.2f} {r['wall_s']:7.2f} "
               f"{r['iterations']!s:>5} {lap:>9} {ratio:9.2f}")

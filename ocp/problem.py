@@ -15,7 +15,7 @@ import signal
 import threading
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import casadi as ca
@@ -79,9 +79,10 @@ class SolverOptions:
         block ``"never-monotone-mode"``).
     simple_bounds : bool or None
         Hand bounds on single variables to Ipopt as variable bounds (CasADi's
-        ``detect_simple_bounds``). None: on without the energy block, off with it (where
-        it moved the start off its bounds: docs/decisions/0002). Off by default
-        (docs/decisions/0008).
+        ``detect_simple_bounds``), the result projected back into them (Ipopt's
+        ``honor_original_bounds``). None, the default (``"auto"`` in a job file): on
+        without the energy block, off with it, where it moved the start off its bounds
+        (docs/decisions/0002, 0009).
     linear_solver : str
         Ipopt's linear solver (``"mumps"``; ``"spral"`` ships in the same wheel).
     stages : str
@@ -91,7 +92,8 @@ class SolverOptions:
     warm_start : bool or None
         Start a re-solve from an earlier lap's primal values and constraint multipliers
         (Ipopt's ``warm_start_init_point``); with free ratios, the second stage from the
-        first's. None: on without the energy block, off with it. Off by default.
+        first's. None, the default (``"auto"``): on without the energy block, off with
+        it (docs/decisions/0009).
     spline_pieces : bool
         Evaluate the engine envelope's spline in the NLP as SX polynomial pieces (a table
         lookup at ``floor`` of the shaft speed, zero derivative) instead of the B-spline
@@ -123,10 +125,10 @@ class SolverOptions:
     smoothing: float = 1e-6
     mumps_pivot_order: int | None = None
     mu_globalization: str | None = None
-    simple_bounds: bool | None = False
+    simple_bounds: bool | None = None
     linear_solver: str = "mumps"
     stages: str = "two_stage"
-    warm_start: bool | None = False
+    warm_start: bool | None = None
     spline_pieces: bool = False
     split_tie_break: str = "engine_use"
     verbose: bool = False
@@ -152,8 +154,10 @@ class SolverOptions:
             if not isinstance(getattr(self, name), bool):
                 raise bad(name, "true or false")
         for name in ("simple_bounds", "warm_start"):
+            if getattr(self, name) == "auto":  # a job file's spelling of None
+                object.__setattr__(self, name, None)
             if getattr(self, name) is not None and not isinstance(getattr(self, name), bool):
-                raise bad(name, "true, false or none")
+                raise bad(name, 'true, false, "auto" or none')
         if self.mumps_pivot_order is not None and (
                 isinstance(self.mumps_pivot_order, bool)
                 or self.mumps_pivot_order not in range(8)):
@@ -220,6 +224,23 @@ class SolverOptions:
         v = getattr(self, name)
         return (not energy) if v is None else bool(v)
 
+    def resolved(self, energy: bool) -> SolverOptions:
+        """Return these options with ``None`` resolved for one kind of problem.
+
+        ``None`` in ``simple_bounds`` and ``warm_start`` becomes its value for a problem
+        with (``energy``) or without the energy block. ``resolved(energy=True)`` gives
+        the options of the lap without budget that starts a budgeted solve: the budgeted
+        solve depends on its start, and was measured from that lap solved with both off
+        (docs/decisions/0009).
+
+        Parameters
+        ----------
+        energy : bool
+            For the problem with the energy block.
+        """
+        return replace(self, simple_bounds=self.uses("simple_bounds", energy),
+                       warm_start=self.uses("warm_start", energy))
+
     def casadi(self, energy: bool = False) -> dict[str, Any]:
         """Return the options dict for ``opti.solver("ipopt", ...)``.
 
@@ -247,6 +268,9 @@ class SolverOptions:
             "expand": bool(self.expand),
             "detect_simple_bounds": self.uses("simple_bounds", energy),
         }
+        if self.uses("simple_bounds", energy):
+            # Ipopt relaxes variable bounds by bound_relax_factor; project the result back
+            opts["ipopt.honor_original_bounds"] = "yes"
         if self.uses("warm_start", energy):
             opts["ipopt.warm_start_init_point"] = "yes"
         if self.linear_solver == "mumps":

@@ -259,10 +259,12 @@ def solve(vehicle: Vehicle, track: Track, free: tuple[str, ...] | list[str] = ()
     start_label = "qss_start" if warm_start is None else "given_start"
     if req.energy and warm_start is None:
         # the lap without a budget first (its racing line and gearing): a far better
-        # start than QSS for the budgeted solve (docs/decisions/0005)
+        # start than QSS for the budgeted solve (docs/decisions/0005); solved with the
+        # energy problem's simple bounds and warm starts, from which lap the budgeted
+        # solve was measured (0009)
         base = solve(vehicle, req.track, free, req.transcription, width=True, ds=None,
-                     bounds=bounds, start=start, v0=v0, options=req.options,
-                     recover=recover)
+                     bounds=bounds, start=start, v0=v0,
+                     options=req.options.resolved(energy=True), recover=recover)
         attempts.extend({**a, "strategy": f"no_budget:{a['strategy']}"}
                         for a in base.stats.get("attempts", []))
         if base.success:

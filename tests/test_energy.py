@@ -460,11 +460,16 @@ def test_ocp_unlimited_budget_is_the_lap_without_budget(p800):
     unl = ocp.solve(veh, p800, width=False, ds=4.0, battery_budget=math.inf,
                     fuel_budget=math.inf)
     assert unl.success and unl.lap_time == free.lap_time  # inf is no budget
-    # the energy block itself at an unlimited budget, started at the lap without budget,
-    # stays there
+    # the energy block itself at an unlimited budget, started at the lap without budget
+    # that ocp.solve starts a budgeted solve from (simple bounds and warm starts off:
+    # SolverOptions.resolved), stays there. (From the lap with both on, 4.8e-4 slower:
+    # its split ends at other ties, and this NLP has the local minima described below.)
+    start_opts = ocp.SolverOptions().resolved(energy=True)
+    start = ocp.solve(veh, p800, width=False, ds=4.0, options=start_opts)
+    assert start.lap_time == pytest.approx(free.lap_time, rel=1e-8)
     tr = _centreline(p800, 4.0, veh)
     prob = get_problem(veh, tr.n, True, energy=True)
-    e = prob.solve(tr, 2.0, 1.0, free, battery_budget=math.inf)
+    e = prob.solve(tr, 2.0, 1.0, start, battery_budget=math.inf)
     assert e.success, e.message
     # not to the last digit: the two NLPs regularise differently (the block forbids load-
     # point shifting exactly, and with it the engine/regeneration overlap by which the lap
@@ -480,7 +485,7 @@ def test_ocp_unlimited_budget_is_the_lap_without_budget(p800):
     # The tolerance is unchanged; this lowers, not removes, the dependence on the start.
     rel = 5e-5
     if e.lap_time > free.lap_time * (1.0 + rel):
-        plain = get_problem(veh, tr.n, True, energy=False)
+        plain = get_problem(veh, tr.n, True, options=start_opts, energy=False)
         f2 = plain.solve(tr, 2.0, 1.0, e)
         assert f2.success, f2.message
         # the lap without budget from the energy lap: the lap without budget again

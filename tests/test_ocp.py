@@ -314,8 +314,9 @@ def test_simple_bounds_option_gives_the_same_lap():
     assert opts.casadi()["detect_simple_bounds"] is True
     assert opts.casadi(energy=True)["detect_simple_bounds"] is True
     assert off.casadi()["detect_simple_bounds"] is False
-    assert ocp.SolverOptions().casadi()["detect_simple_bounds"] is False  # the default
-    per = ocp.SolverOptions(simple_bounds=None)  # on without the energy block only
+    assert opts.casadi()["ipopt.honor_original_bounds"] == "yes"
+    assert "ipopt.honor_original_bounds" not in off.casadi()
+    per = ocp.SolverOptions()  # the default: on without the energy block only
     assert per.casadi()["detect_simple_bounds"] is True
     assert per.casadi(energy=True)["detect_simple_bounds"] is False
     a = _ok(ocp.OCPProblem(veh, tr.n, tr.closed, "trapezoidal", off).solve(tr, fd, mr, g))
@@ -324,6 +325,19 @@ def test_simple_bounds_option_gives_the_same_lap():
     np.testing.assert_allclose(b.stats["ratio_gradient"], a.stats["ratio_gradient"],
                                rtol=1e-3, atol=1e-6)
     _check_inside(b, tr)
+
+
+def test_simple_bounds_result_is_inside_the_original_bounds():
+    """The corner-limited paper car on the skidpad drives on the motor alone: the engine
+    fraction sits on its lower bound, and Ipopt's relaxed bound (``bound_relax_factor``)
+    would leave it at -3e-9 (fuel energy -0.0016 J) without the projection."""
+    veh = hybridlap.load_vehicle("paper").with_({"driveline.final_drive": 1.98,
+                                                 "driveline.motor_ratio": 1.0})
+    tr = hybridlap.load_track("skidpad").resample(0.5)
+    r = _ok(ocp.solve(veh, tr, width=False, ds=None, options=ocp.SolverOptions()))
+    assert r.stats["fuel_energy_j"] >= 0.0
+    assert np.min(r.channels["engine_force"]) >= 0.0
+    assert np.max(r.channels["engine_force"]) < 1e-3  # the case: the engine off
 
 
 def test_ocp_result_has_the_racing_line_channels():
@@ -397,12 +411,20 @@ def test_unknown_or_bad_solver_options_are_errors_naming_the_key():
 
 
 def test_simple_bounds_and_warm_start_none_means_per_problem():
-    """None: on without the energy block, off with it; booleans as given; off by default."""
-    assert ocp.SolverOptions().simple_bounds is False
-    assert ocp.SolverOptions().warm_start is False
-    assert "ipopt.warm_start_init_point" not in ocp.SolverOptions().casadi()
+    """None (the default, "auto" in a job file): on without the energy block, off with
+    it; booleans as given."""
+    assert ocp.SolverOptions().simple_bounds is None
+    assert ocp.SolverOptions().warm_start is None
     d = ocp.SolverOptions(simple_bounds=None, warm_start=None)
     assert d.simple_bounds is None and d.warm_start is None
+    assert d == ocp.SolverOptions.from_dict({"simple_bounds": "auto", "warm_start": "auto"})
+    assert d.build_key() == ocp.SolverOptions(simple_bounds="auto").build_key()
+    # resolved: None replaced by its value per problem, booleans kept
+    for energy in (False, True):
+        r = d.resolved(energy)
+        assert r.simple_bounds is (not energy) and r.warm_start is (not energy)
+        assert ocp.SolverOptions(warm_start=True, simple_bounds=False).resolved(energy) \
+            == ocp.SolverOptions(warm_start=True, simple_bounds=False)
     assert d.uses("warm_start") and d.uses("simple_bounds")
     assert not d.uses("warm_start", energy=True) and not d.uses("simple_bounds", energy=True)
     assert d.casadi()["ipopt.warm_start_init_point"] == "yes"

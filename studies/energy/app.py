@@ -310,7 +310,9 @@ def run(veh: Vehicle, track: Track, budgets_j: Sequence[float] | None = None,
         from hybridlap import ocp
 
         t2 = time.perf_counter()
-        study.ocp_free = ocp.solve(car, track, width=width, ds=None)
+        # as ocp.solve's own start of a budgeted solve (SolverOptions.resolved)
+        study.ocp_free = ocp.solve(car, track, width=width, ds=None,
+                                   options=ocp.SolverOptions().resolved(energy=True))
         tick("ocp without budget")
         for b in budgets:
             study.rows.append(Row("ocp", b, _ocp_lap(study, car, track, b, width)))
