@@ -410,6 +410,11 @@ class OCPProblem:
         self._last: tuple[int, bytes, np.ndarray, np.ndarray] | None = None
 
     # ------------------------------------------------------------------ solving
+    @property
+    def warm(self) -> bool:
+        """Whether a solve starts from the last lap's multipliers (``warm_start``)."""
+        return self.options.uses("warm_start", self.energy is not None)
+
     def set_solver_options(self, options: SolverOptions) -> None:
         """Replace the Ipopt options (rebuilds the solver, not the problem).
 
@@ -485,7 +490,7 @@ class OCPProblem:
         def start_from(lap: LapResult) -> tuple[np.ndarray, np.ndarray]:
             xg, ug, pg = _guess_arrays(veh, tr, lap)
             self.dis.set_guess(o, xg, ug)
-            if self.options.uses("warm_start", self.energy is not None):
+            if self.warm:
                 last = self._last
                 if last is not None and lap.stats.get("solution_id") == last[0] \
                         and last[1] == fingerprint:
@@ -575,7 +580,7 @@ class OCPProblem:
         msg = "optimal lap found" if success else (
             f"Ipopt did not converge: {status}; the lap time is not valid")
         res_stats["closed"] = self.closed
-        if success and self.options.uses("warm_start", self.energy is not None):
+        if success and self.warm:
             self._last = (sid, _fingerprint(tr), np.asarray(getv(o.x)).ravel().copy(),
                           np.asarray(getv(o.lam_g)).ravel().copy())
         res = LapResult("ocp", success, status, msg, lap if success else math.nan, ch,
