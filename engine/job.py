@@ -905,6 +905,9 @@ def _check_solver_options(ctx: _Ctx, so: dict[str, Any]) -> None:
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) \
                     or v < 0:
                 raise ctx.error(where, f"expected a finite number >= 0, got {v!r}", k)
+        elif kinds == {"bool"} and "None" in ann.split("|"):  # None is "auto" in TOML
+            if not isinstance(v, bool) and v != "auto":
+                raise ctx.error(where, f"expected true, false or \"auto\", got {v!r}", k)
         elif kinds == {"bool"}:
             if not isinstance(v, bool):
                 raise ctx.error(where, f"expected true or false, got {v!r}", k)

@@ -471,6 +471,7 @@ CHECKED = [
     (OCP_JOB + '[ocp.options]\nmu_strategy = "fast"\n', "mu_strategy", "adaptive"),
     (OCP_JOB + "[ocp.options]\nexpand = 1\n", "expand", "true or false"),
     (OCP_JOB + "[ocp.options]\nextra = 3\n", "extra", "table"),
+    (OCP_JOB + '[ocp.options]\nwarm_start = "yes"\n', "warm_start", 'true, false or "auto"'),
     (OCP_JOB + "[ocp]\ncharge_sustaining = 1\n", "charge_sustaining", "true or false"),
     (OCP_JOB + '[ocp]\nbattery_budget = "lots"\n', "battery_budget", "J"),
     (OCP_JOB + "[ocp]\nfuel_budget = -1\n", "fuel_budget", "kg"),
@@ -501,7 +502,8 @@ def test_valid_ocp_options_pass_check(tmp_path, capsys):
     pytest.importorskip("casadi")
     job = write(tmp_path, OCP_JOB + "[ocp]\nn = 200\nfuel_budget = inf\n"
                 "[ocp.options]\nmax_iter = 500\ntol = 1e-6\nmu_strategy = \"monotone\"\n"
-                "expand = false\nmumps_pivot_order = 0\nextra = { \"ipopt.print_level\" = 0 }\n")
+                "expand = false\nmumps_pivot_order = 0\nextra = { \"ipopt.print_level\" = 0 }\n"
+                "simple_bounds = \"auto\"\nwarm_start = false\n")
     assert run([str(job), "--check"]) == 0
     assert "1 tasks (0 QSS, 1 OCP)" in capsys.readouterr().out
 
