@@ -221,6 +221,10 @@ def main(argv: list[str] | None = None) -> int:
         except json.JSONDecodeError:
             solver_options[key] = val
     load = os.getloadavg()
+    from hybridlap import provenance
+
+    git = provenance.git_commit()  # at the start: the code the run imported
+    started = time.strftime("%Y-%m-%dT%H:%M%z")
     print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on {os.cpu_count()} cores; "
           f"ocp.solve with width, free ratios, recovery {'off' if args.no_recover else 'on'}",
           flush=True)
@@ -243,13 +247,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         import dataclasses
 
-        from hybridlap import ocp, provenance
+        from hybridlap import ocp
 
         body = {"rows": rows, "load_average_start": load, "load_average_end": load_end,
                 "solver_options": solver_options,
                 "resolved_options": dataclasses.asdict(ocp.SolverOptions(**solver_options)),
-                "total_wall_s": total, "date": time.strftime("%Y-%m-%dT%H:%M%z"),
-                "git": provenance.git_commit()}
+                "total_wall_s": total, "date": started,
+                "finished": time.strftime("%Y-%m-%dT%H:%M%z"), "git": git}
         Path(args.json).write_text(json.dumps(body, indent=2, default=str) + "\n",
                                    encoding="utf-8")
     for r in failed:
