@@ -561,7 +561,9 @@ class OCPProblem:
                      "ipopt_time_s": float(stats.get("t_wall_total", math.nan)),
                      "build_time_s": self.build_time, "n_points": self.m,
                      "transcription": repr(self.transcription), "solution_id": sid,
-                     "linear_solver": self.options.linear_solver}
+                     "linear_solver": self.options.linear_solver,
+                     "simple_bounds": self.options.uses("simple_bounds", self.energy is not None),
+                     "warm_start": self.warm}
         try:
             # d(objective)/d(ratio): the multiplier of the ratio bounds (equal bounds fix
             # the ratio); CasADi's sign convention makes it -lambda

@@ -322,6 +322,9 @@ def test_simple_bounds_option_gives_the_same_lap():
     a = _ok(ocp.OCPProblem(veh, tr.n, tr.closed, "trapezoidal", off).solve(tr, fd, mr, g))
     b = _ok(ocp.OCPProblem(veh, tr.n, tr.closed, "trapezoidal", opts).solve(tr, fd, mr, g))
     assert b.lap_time == pytest.approx(a.lap_time, rel=1e-6)
+    # the options as applied are in the result (the defaults changed in 0.2.0)
+    assert b.stats["simple_bounds"] is True and a.stats["simple_bounds"] is False
+    assert a.stats["warm_start"] is True and b.stats["warm_start"] is True  # None: on
     np.testing.assert_allclose(b.stats["ratio_gradient"], a.stats["ratio_gradient"],
                                rtol=1e-3, atol=1e-6)
     _check_inside(b, tr)
