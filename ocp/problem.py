@@ -255,6 +255,7 @@ class SolverOptions:
         glob = self.mu_globalization
         if glob is None and energy:
             glob = "never-monotone-mode"
+        simple = self.uses("simple_bounds", energy)
         opts = {
             "ipopt.max_iter": self.max_iter,
             "ipopt.tol": self.tol,
@@ -266,9 +267,9 @@ class SolverOptions:
             "ipopt.sb": "yes",
             "print_time": bool(self.verbose),
             "expand": bool(self.expand),
-            "detect_simple_bounds": self.uses("simple_bounds", energy),
+            "detect_simple_bounds": simple,
         }
-        if self.uses("simple_bounds", energy):
+        if simple:
             # Ipopt relaxes variable bounds by bound_relax_factor; project the result back
             opts["ipopt.honor_original_bounds"] = "yes"
         if self.uses("warm_start", energy):
@@ -414,6 +415,11 @@ class OCPProblem:
     def warm(self) -> bool:
         """Whether a solve starts from the last lap's multipliers (``warm_start``)."""
         return self.options.uses("warm_start", self.energy is not None)
+
+    @property
+    def simple_bounds(self) -> bool:
+        """Whether single-variable bounds are Ipopt's variable bounds (``simple_bounds``)."""
+        return self.options.uses("simple_bounds", self.energy is not None)
 
     def set_solver_options(self, options: SolverOptions) -> None:
         """Replace the Ipopt options (rebuilds the solver, not the problem).
@@ -562,8 +568,7 @@ class OCPProblem:
                      "build_time_s": self.build_time, "n_points": self.m,
                      "transcription": repr(self.transcription), "solution_id": sid,
                      "linear_solver": self.options.linear_solver,
-                     "simple_bounds": self.options.uses("simple_bounds", self.energy is not None),
-                     "warm_start": self.warm}
+                     "simple_bounds": self.simple_bounds, "warm_start": self.warm}
         try:
             # d(objective)/d(ratio): the multiplier of the ratio bounds (equal bounds fix
             # the ratio); CasADi's sign convention makes it -lambda

@@ -312,7 +312,7 @@ class Strategy:
     def _two_stage(self, prob: OCPProblem, guess: LapResult, label: str) -> LapResult:
         res = self._stages(prob, guess, label, "")
         if res.success and res.status != "fixed_stage_kept" \
-                or not prob.options.uses("simple_bounds", prob.energy is not None):
+                or not prob.simple_bounds:
             return res
         # with the bounds as variable bounds, the joint run can end at a slower stationary
         # point than the problem with them as constraints finds (paul_ricard_logged,

@@ -333,7 +333,7 @@ def test_simple_bounds_option_gives_the_same_lap():
 def test_simple_bounds_result_is_inside_the_original_bounds():
     """The corner-limited paper car on the skidpad drives on the motor alone: the engine
     fraction sits on its lower bound, and Ipopt's relaxed bound (``bound_relax_factor``)
-    would leave it at -3e-9 (fuel energy -0.0016 J) without the projection."""
+    left the engine force at -8.6e-6 N (fuel energy -0.0016 J) without the projection."""
     veh = hybridlap.load_vehicle("paper").with_({"driveline.final_drive": 1.98,
                                                  "driveline.motor_ratio": 1.0})
     tr = hybridlap.load_track("skidpad").resample(0.5)
@@ -536,6 +536,8 @@ def test_rev_limit_in_top_gear_caps_the_ocp_as_the_qss():
 
 class _ScriptedProblem:
     """Stands in for a built OCPProblem: returns the given laps in turn, logs each start."""
+
+    simple_bounds = ocp.OCPProblem.simple_bounds  # the real property, on these options
 
     def __init__(self, laps: list[hybridlap.LapResult], options: ocp.SolverOptions,
                  log: list):
