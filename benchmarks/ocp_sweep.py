@@ -33,15 +33,13 @@ import json  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
+import ocp_speed  # noqa: E402  (the sibling script: its option sets, written once)
+
 from hybridlap import provenance  # noqa: E402
 
-#: variant -> (SolverOptions keywords, start each step from the previous lap)
-VARIANTS = {
-    "before": ({"simple_bounds": False, "warm_start": False}, False),
-    "today": ({}, True),
-    "resolve": ({"warm_start": True, "extra": {"mu_init": 1e-6, "warm_start_bound_push": 1e-9,
-                                               "warm_start_mult_bound_push": 1e-9}}, True),
-}
+#: variant (its SolverOptions keywords: ocp_speed.VARIANTS) -> start each step from the
+#: previous lap
+VARIANTS = {"before": False, "today": True, "resolve": True}
 
 
 def run(name: str, fds: list[float], mr: float, ds: float) -> list[dict]:
@@ -49,8 +47,8 @@ def run(name: str, fds: list[float], mr: float, ds: float) -> list[dict]:
     import hybridlap
     from hybridlap import ocp
 
-    kw, chain = VARIANTS[name]
-    opts = ocp.SolverOptions(**kw)
+    chain = VARIANTS[name]
+    opts = ocp.SolverOptions(**ocp_speed.VARIANTS[name])
     veh = hybridlap.load_vehicle("paper")
     track = hybridlap.load_track("paper_800m").resample(ds)
     prev = None
