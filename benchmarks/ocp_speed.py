@@ -50,6 +50,9 @@ VARIANTS = {
     # the split's tie-break before 2026-12-17 (docs/ocp_speed.md, session 8)
     "motor_idle": {"split_tie_break": "motor_idle"},
     "new": {"spline_pieces": True},
+    # the NLP's derivatives with the engine spline as a Taylor polynomial (no call nodes)
+    "taylor": {"spline_taylor": True},
+    "before_taylor": {"simple_bounds": False, "warm_start": False, "spline_taylor": True},
     "warm": {"simple_bounds": False, "warm_start": True},
     # single-variable bounds as Ipopt's variable bounds, alone and with warm multipliers
     "sb": {"simple_bounds": True, "warm_start": False},

@@ -202,7 +202,51 @@ def _spline_table(t_bytes: bytes, c_bytes: bytes) -> tuple[Any, float, float, in
     return lookup, float(x[0]), dx, n_cells
 
 
-def build_model(veh: Vehicle, spline_pieces: bool = False) -> LapModel:
+@functools.lru_cache(maxsize=16)
+def _spline_g3(t_bytes: bytes, c_bytes: bytes) -> Any:
+    """``u -> (G, G', G'')`` of the engine spline as one call node (three B-splines)."""
+    bs = ca.Function.bspline("engine_G_bspline", [np.frombuffer(t_bytes).tolist()],
+                             np.frombuffer(c_bytes).tolist(), [3], 1, {})
+    u = ca.MX.sym("u")
+    g = bs(u)
+    g1 = ca.jacobian(g, u)
+    return ca.Function("engine_G3", [u], [ca.vertcat(g, g1, ca.jacobian(g1, u))], ["u"],
+                       ["G3"], {"never_inline": True})
+
+
+class TaylorODE:
+    """The model ODE with the engine spline's value and derivatives as an input.
+
+    ``ode`` takes ``(x, u, p, kappa, q)`` where ``q = (w0, G(w0), G'(w0), G''(w0))`` at
+    the clamped shaft speed ``w0``, and evaluates the spline as its second-order Taylor
+    polynomial about ``w0``; ``q_fun`` gives ``q`` from ``(x, p)``. Called through
+    :meth:`map` as the transcription calls a mapped ODE, it computes ``q`` from the same
+    arguments (so the values are the exact ones) and keeps each ``q`` expression in
+    ``q_exprs``, which the problem replaces by symbols to differentiate the NLP without
+    the spline's call nodes (:func:`ocp.problem.taylor_derivatives`).
+    """
+
+    def __init__(self, ode: Any, q_fun: Any, q_full: Any):
+        self.ode = ode
+        self.q_fun = q_fun
+        self.q_full = q_full
+        self.q_exprs: list[Any] = []
+        self.q_full_exprs: list[Any] = []
+
+    def map(self, m: int) -> Any:
+        """Return ``(x, u, p, kappa) -> outputs`` over ``m`` points, as ``Function.map``."""
+        f, fq = self.ode.map(m), self.q_fun.map(m)
+
+        def call(x: Any, u: Any, p: Any, kappa: Any) -> Any:
+            q = fq(x, p)
+            self.q_exprs.append(q)
+            self.q_full_exprs.append(self.q_full.map(m)(x, p))
+            return f(x, u, p, kappa, q)
+
+        return call
+
+
+def build_model(veh: Vehicle, spline_pieces: bool = False, taylor: bool = False) -> LapModel:
     """Build the CasADi model of ``veh`` from the shared physics functions.
 
     Parameters
@@ -228,7 +272,22 @@ def build_model(veh: Vehicle, spline_pieces: bool = False) -> LapModel:
     fd, mr = p[0], p[1]
     mg = veh.mass * G
 
-    fe = e * engine_force_max(v, fd, veh, spline_pieces)
+    taylor = taylor and veh.engine is not None
+    if taylor:
+        et = ph.engine_tables(veh)
+        q = ca.SX.sym("q", 4)
+        w_u = ca.fmin(ca.fmax(v * fd, 0.0), et.u_end)
+        dw = w_u - q[0]
+        fe = e * fd * ca.fmax(q[1] + dw * (q[2] + 0.5 * dw * q[3]), 0.0)
+        g3 = _spline_g3(et.spline.t.tobytes(), et.spline.c.tobytes())
+        # the NLP's values need G alone (the polynomial at its own point); its
+        # derivatives take the full data from q_full (ocp.problem.taylor_derivatives)
+        q_fun = ca.Function("lap_q", [x, p], [ca.vertcat(w_u, et.casadi()(w_u), 0.0, 0.0)],
+                            ["x", "p"], ["q"])
+        q_full = ca.Function("lap_q_full", [x, p], [ca.vertcat(w_u, g3(w_u))], ["x", "p"],
+                             ["q"])
+    else:
+        fe = e * engine_force_max(v, fd, veh, spline_pieces)
     fx = fe + fm - fb  # tyre longitudinal force
     fy = veh.mass * v**2 * c
     # drag + rolling resistance (+ the steer drag with chassis.steer_drag: hybridlap.axles)
@@ -276,8 +335,16 @@ def build_model(veh: Vehicle, spline_pieces: bool = False) -> LapModel:
     g = ca.vertcat(g_ell, g_drive, g_regen, g_speed)
     if ph.has_rev_cap(veh):  # the engine's rev limit in top gear as a speed cap
         g = ca.vertcat(g, v / ph.rev_speed_cap(fd, veh) - 1)
-    ode = ca.Function("lap_ode", [x, u, p, kappa], [dx, dphi, sdot, g, fe],
-                      ["x", "u", "p", "kappa"], ["dx", "dphi", "sdot", "g", "fe"])
-    outputs = ca.Function("lap_out", [x, u, p, kappa], [fe, fx, fy, ellipse, ax],
+    if taylor:
+        ode: Any = TaylorODE(ca.Function(
+            "lap_ode_q", [x, u, p, kappa, q], [dx, dphi, sdot, g, fe],
+            ["x", "u", "p", "kappa", "q"], ["dx", "dphi", "sdot", "g", "fe"]), q_fun, q_full)
+    else:
+        ode = ca.Function("lap_ode", [x, u, p, kappa], [dx, dphi, sdot, g, fe],
+                          ["x", "u", "p", "kappa"], ["dx", "dphi", "sdot", "g", "fe"])
+    out = [fe, fx, fy, ellipse, ax]
+    if taylor:  # reported at the exact spline: q at the point itself
+        out = ca.substitute(out, [q], [q_fun(x, p)])
+    outputs = ca.Function("lap_out", [x, u, p, kappa], out,
                           ["x", "u", "p", "kappa"], ["fe", "fx", "fy", "ellipse", "ax"])
     return LapModel(veh, ode, outputs, mg, nu)

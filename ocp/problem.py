@@ -29,7 +29,7 @@ from hybridlap.result import LapResult
 from hybridlap.track import Track
 
 from .budget import LPS_TOL_J, RHO_0, RHO_MAX, EnergyBlock, lps_energy
-from .model import build_model, n_controls, split_guess, split_tie_break
+from .model import TaylorODE, build_model, n_controls, split_guess, split_tie_break
 from .transcription import Transcription, make_transcription
 
 RATIO_PATHS = ("driveline.final_drive", "driveline.motor_ratio")
@@ -130,6 +130,7 @@ class SolverOptions:
     stages: str = "two_stage"
     warm_start: bool | None = None
     spline_pieces: bool = False
+    spline_taylor: bool | None = None
     split_tie_break: str = "engine_use"
     verbose: bool = False
     extra: dict[str, Any] = field(default_factory=dict)
@@ -153,11 +154,14 @@ class SolverOptions:
         for name in ("expand", "verbose", "spline_pieces"):
             if not isinstance(getattr(self, name), bool):
                 raise bad(name, "true or false")
-        for name in ("simple_bounds", "warm_start"):
+        for name in ("simple_bounds", "warm_start", "spline_taylor"):
             if getattr(self, name) == "auto":  # a job file's spelling of None
                 object.__setattr__(self, name, None)
             if getattr(self, name) is not None and not isinstance(getattr(self, name), bool):
                 raise bad(name, 'true, false, "auto" or none')
+        if self.spline_taylor and self.spline_pieces:
+            raise bad("spline_taylor", "false or \"auto\" with spline_pieces = true (two "
+                      "ways of evaluating the same spline)")
         if self.mumps_pivot_order is not None and (
                 isinstance(self.mumps_pivot_order, bool)
                 or self.mumps_pivot_order not in range(8)):
@@ -222,6 +226,8 @@ class SolverOptions:
             For the problem with the energy block (None means off there, on elsewhere).
         """
         v = getattr(self, name)
+        if v is None and name == "spline_taylor":
+            return not energy and not self.spline_pieces
         return (not energy) if v is None else bool(v)
 
     def resolved(self, energy: bool) -> SolverOptions:
@@ -239,7 +245,8 @@ class SolverOptions:
             For the problem with the energy block.
         """
         return replace(self, simple_bounds=self.uses("simple_bounds", energy),
-                       warm_start=self.uses("warm_start", energy))
+                       warm_start=self.uses("warm_start", energy),
+                       spline_taylor=self.uses("spline_taylor", energy))
 
     def casadi(self, energy: bool = False) -> dict[str, Any]:
         """Return the options dict for ``opti.solver("ipopt", ...)``.
@@ -334,7 +341,8 @@ class OCPProblem:
         self.n = self.m if self.closed else self.m - 1
         self.transcription = make_transcription(transcription)
         self.options = options or SolverOptions()
-        self.model = build_model(vehicle, self.options.spline_pieces)
+        self.model = build_model(vehicle, self.options.spline_pieces,
+                                 self.options.uses("spline_taylor", energy))
         veh, mg = vehicle, vehicle.mass * G
         opti = ca.Opti()
         self.opti = opti
@@ -405,7 +413,11 @@ class OCPProblem:
             reg = reg + self.energy.objective
         self.reg = reg
         opti.minimize(T / self.P_tref + reg)
-        opti.solver("ipopt", self.options.casadi(energy))
+        self._derivs: dict[str, Any] = {}
+        if isinstance(self.model.ode, TaylorODE):
+            self._derivs = taylor_derivatives(opti, self.model.ode.q_exprs,
+                                              self.model.ode.q_full_exprs)
+        opti.solver("ipopt", self._solver_options(self.options))
         self.build_time = time.perf_counter() - t0
         #: the last converged solution: (solution id, track fingerprint, x, lam_g)
         self._last: tuple[int, bytes, np.ndarray, np.ndarray] | None = None
@@ -430,7 +442,13 @@ class OCPProblem:
             The new options.
         """
         self.options = options
-        self.opti.solver("ipopt", options.casadi(self.energy is not None))
+        self.opti.solver("ipopt", self._solver_options(options))
+
+    def _solver_options(self, options: SolverOptions) -> dict[str, Any]:
+        opts = options.casadi(self.energy is not None)
+        if self._derivs:
+            opts["cache"] = dict(self._derivs)
+        return opts
 
     def _set_track(self, track: Track) -> Track:
         tr = track if track.n == self.m else _resample_to(track, self.m)
@@ -568,7 +586,8 @@ class OCPProblem:
                      "build_time_s": self.build_time, "n_points": self.m,
                      "transcription": repr(self.transcription), "solution_id": sid,
                      "linear_solver": self.options.linear_solver,
-                     "simple_bounds": self.simple_bounds, "warm_start": self.warm}
+                     "simple_bounds": self.simple_bounds, "warm_start": self.warm,
+                     "spline_taylor": isinstance(self.model.ode, TaylorODE)}
         try:
             # d(objective)/d(ratio): the multiplier of the ratio bounds (equal bounds fix
             # the ratio); CasADi's sign convention makes it -lambda
@@ -725,6 +744,42 @@ def _resample_to(track: Track, m: int) -> Track:
         tr = replace(track, s=s_new, kappa=f(track.kappa), w_left=f(track.w_left),
                      w_right=f(track.w_right), x=f(track.x), y=f(track.y))
     return tr
+
+
+def taylor_derivatives(opti: Any, q_exprs: list[Any], q_full: list[Any]) -> dict[str, Any]:
+    """Return ``nlp_grad_f``, ``nlp_jac_g`` and ``nlp_hess_l`` without spline call nodes.
+
+    ``q_exprs`` are the engine spline's Taylor data in the NLP (:class:`ocp.model.
+    TaylorODE`); each is replaced by a symbol, the derivatives of the result are taken
+    with that symbol held fixed (SX, no call nodes), and the data are then evaluated
+    at the point itself. The polynomial's value, slope and curvature there are the
+    spline's, so these are the exact first and second derivatives of the NLP.
+    """
+    x, p = opti.x, opti.p
+    qs = [ca.MX.sym(f"q{i}", q.sparsity()) for i, q in enumerate(q_exprs)]
+    f_q, g_q = ca.graph_substitute([opti.f, opti.g], q_exprs, qs)
+    lam_f = ca.MX.sym("lam_f")
+    lam_g = ca.MX.sym("lam_g", g_q.sparsity())
+    q_of = ca.Function("taylor_q", [x, p], q_full).expand()
+    jg = ca.Function("taylor_jac_g", [x, p, *qs], [g_q, ca.jacobian(g_q, x)]).expand()
+    gf = ca.Function("taylor_grad_f", [x, p, *qs], [f_q, ca.gradient(f_q, x)]).expand()
+    hess = ca.triu(ca.hessian(lam_f * f_q + ca.dot(lam_g, g_q), x)[0])
+    hl = ca.Function("taylor_hess_l", [x, p, *qs, lam_f, lam_g], [hess]).expand()
+    xs, ps = ca.MX.sym("x", x.sparsity()), ca.MX.sym("p", p.sparsity())
+    lf, lg = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g_q.sparsity())
+    q = q_of(xs, ps)
+    q = list(q) if isinstance(q, (list, tuple)) else [q]
+    out = {}
+    if ca.depends_on(f_q, ca.vcat([ca.vec(s) for s in qs])):
+        out["nlp_grad_f"] = ca.Function("nlp_grad_f", [xs, ps], gf(xs, ps, *q), ["x", "p"],
+                                        ["f", "grad_f_x"])
+    return out | {
+        "nlp_jac_g": ca.Function("nlp_jac_g", [xs, ps], jg(xs, ps, *q), ["x", "p"],
+                                 ["g", "jac_g_x"]),
+        "nlp_hess_l": ca.Function("nlp_hess_l", [xs, ps, lf, lg],
+                                  [hl(xs, ps, *q, lf, lg)],
+                                  ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"]),
+    }
 
 
 def _guess_arrays(veh: Vehicle, tr: Track, guess: LapResult) -> tuple[np.ndarray, np.ndarray,
