@@ -69,7 +69,7 @@ def _ipopt_time(prob, options) -> None:  # noqa: ANN001
     CasADi fills ``t_wall_total`` only with ``record_time`` (or ``print_time``); the
     problem's own options may not set it, so the solver is re-created here with it.
     """
-    prob.opti.solver("ipopt", {**options.casadi(prob.energy is not None), "record_time": True})
+    prob.opti.solver("ipopt", {**prob.casadi_options(options), "record_time": True})
 
 
 def run_case(case: str, ds: float, method: str, max_iter: int, recover: bool,

@@ -89,7 +89,7 @@ def _record_ipopt_time(vehicle: Any, track: Any, options: Any) -> float:
     from hybridlap import ocp
 
     prob = ocp.get_problem(vehicle, track.n, track.closed, "trapezoidal", options)
-    prob.opti.solver("ipopt", {**options.casadi(prob.energy is not None), "record_time": True})
+    prob.opti.solver("ipopt", {**prob.casadi_options(options), "record_time": True})
     return prob.build_time
 
 

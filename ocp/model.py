@@ -256,6 +256,9 @@ def build_model(veh: Vehicle, spline_pieces: bool = False, taylor: bool = False)
     spline_pieces : bool
         The engine envelope as SX polynomial pieces (:func:`engine_force_max`); False
         (default): the physics' B-spline call node.
+    taylor : bool
+        With an engine: ``ode`` a :class:`TaylorODE` (the spline's Taylor data as an
+        input, for :func:`ocp.problem.taylor_derivatives`); ``outputs`` unchanged.
 
     Returns
     -------

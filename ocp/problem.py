@@ -101,6 +101,15 @@ class SolverOptions:
         to 1e-12 relative); the Hessian evaluation is 1.6x faster, the solver's creation
         2.5 s slower, and the rounding differences change Ipopt's path, so it is an
         option, not the default (docs/ocp_speed.md).
+    spline_taylor : bool or None
+        Take the NLP's Jacobian and Hessian with the engine envelope's spline as its
+        second-order Taylor polynomial about each point's own shaft speed, whose value,
+        slope and curvature are the spline's there, so the derivatives are the exact ones
+        (equal to rounding), computed as SX arithmetic without the spline's call nodes
+        (:func:`taylor_derivatives`; an iteration 1.3-1.45x cheaper at 800 points,
+        docs/ocp_speed.md). None, the default (``"auto"``): on without the energy block
+        and without ``spline_pieces``, off with either (the energy NLP's local minima are
+        reached from starts moved by a rounding: docs/decisions/0010).
     split_tie_break : str
         Which of the equally fast laps a hybrid without an energy budget (and without
         ``driveline.load_point_shifting``) gets, where the engine/motor split does not
@@ -216,11 +225,11 @@ class SolverOptions:
         return tuple(out)
 
     def uses(self, name: str, energy: bool = False) -> bool:
-        """Return whether ``simple_bounds`` or ``warm_start`` is on for a problem.
+        """Return whether ``simple_bounds``, ``warm_start`` or ``spline_taylor`` is on.
 
         Parameters
         ----------
-        name : {"simple_bounds", "warm_start"}
+        name : {"simple_bounds", "warm_start", "spline_taylor"}
             The option.
         energy : bool
             For the problem with the energy block (None means off there, on elsewhere).
@@ -233,10 +242,11 @@ class SolverOptions:
     def resolved(self, energy: bool) -> SolverOptions:
         """Return these options with ``None`` resolved for one kind of problem.
 
-        ``None`` in ``simple_bounds`` and ``warm_start`` becomes its value for a problem
-        with (``energy``) or without the energy block. ``resolved(energy=True)`` gives
-        the options of the lap without budget that starts a budgeted solve: the budgeted
-        solve depends on its start, and was measured from that lap solved with both off
+        ``None`` in ``simple_bounds``, ``warm_start`` and ``spline_taylor`` becomes its
+        value for a problem with (``energy``) or without the energy block.
+        ``resolved(energy=True)`` gives the options of the lap without budget that starts
+        a budgeted solve: the budgeted solve depends on its start, and was measured from
+        that lap solved with all three off
         (docs/decisions/0009).
 
         Parameters
@@ -417,7 +427,7 @@ class OCPProblem:
         if isinstance(self.model.ode, TaylorODE):
             self._derivs = taylor_derivatives(opti, self.model.ode.q_exprs,
                                               self.model.ode.q_full_exprs)
-        opti.solver("ipopt", self._solver_options(self.options))
+        opti.solver("ipopt", self.casadi_options())
         self.build_time = time.perf_counter() - t0
         #: the last converged solution: (solution id, track fingerprint, x, lam_g)
         self._last: tuple[int, bytes, np.ndarray, np.ndarray] | None = None
@@ -442,10 +452,21 @@ class OCPProblem:
             The new options.
         """
         self.options = options
-        self.opti.solver("ipopt", self._solver_options(options))
+        self.opti.solver("ipopt", self.casadi_options(options))
 
-    def _solver_options(self, options: SolverOptions) -> dict[str, Any]:
-        opts = options.casadi(self.energy is not None)
+    def casadi_options(self, options: SolverOptions | None = None) -> dict[str, Any]:
+        """Return the dict for ``opti.solver("ipopt", ...)`` of this problem.
+
+        :meth:`SolverOptions.casadi` for this problem, with its own derivative functions
+        (``spline_taylor``) in CasADi's ``cache`` option: a solver re-created without
+        them would differentiate through the spline's call nodes again.
+
+        Parameters
+        ----------
+        options : SolverOptions, optional
+            Default: the problem's.
+        """
+        opts = (options or self.options).casadi(self.energy is not None)
         if self._derivs:
             opts["cache"] = dict(self._derivs)
         return opts
@@ -747,39 +768,53 @@ def _resample_to(track: Track, m: int) -> Track:
 
 
 def taylor_derivatives(opti: Any, q_exprs: list[Any], q_full: list[Any]) -> dict[str, Any]:
-    """Return ``nlp_grad_f``, ``nlp_jac_g`` and ``nlp_hess_l`` without spline call nodes.
+    """Return Ipopt's derivative functions of an NLP built with a :class:`TaylorODE`.
 
-    ``q_exprs`` are the engine spline's Taylor data in the NLP (:class:`ocp.model.
-    TaylorODE`); each is replaced by a symbol, the derivatives of the result are taken
-    with that symbol held fixed (SX, no call nodes), and the data are then evaluated
-    at the point itself. The polynomial's value, slope and curvature there are the
-    spline's, so these are the exact first and second derivatives of the NLP.
+    Each of ``q_exprs`` (the Taylor data the NLP's values use) is replaced by a symbol,
+    and the derivatives are taken with the symbols held fixed: SX arithmetic, without the
+    spline's call nodes. At evaluation the symbols take ``q_full`` at the point itself,
+    where the polynomial's value, slope and curvature are the spline's, so these are the
+    NLP's exact first and second derivatives.
+
+    Parameters
+    ----------
+    opti : casadi.Opti
+        The built problem (its ``x``, ``p``, ``f``, ``g``).
+    q_exprs, q_full : list of MX
+        :attr:`TaylorODE.q_exprs` and :attr:`TaylorODE.q_full_exprs`.
+
+    Returns
+    -------
+    dict
+        ``{"nlp_jac_g": ..., "nlp_hess_l": ...[, "nlp_grad_f": ...]}`` for the solver's
+        ``cache`` option (CasADi compacts them with ``detect_simple_bounds``);
+        ``nlp_grad_f`` only where the objective depends on the spline.
     """
     x, p = opti.x, opti.p
     qs = [ca.MX.sym(f"q{i}", q.sparsity()) for i, q in enumerate(q_exprs)]
     f_q, g_q = ca.graph_substitute([opti.f, opti.g], q_exprs, qs)
-    lam_f = ca.MX.sym("lam_f")
-    lam_g = ca.MX.sym("lam_g", g_q.sparsity())
-    q_of = ca.Function("taylor_q", [x, p], q_full).expand()
-    jg = ca.Function("taylor_jac_g", [x, p, *qs], [g_q, ca.jacobian(g_q, x)]).expand()
-    gf = ca.Function("taylor_grad_f", [x, p, *qs], [f_q, ca.gradient(f_q, x)]).expand()
+    lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g_q.sparsity())
     hess = ca.triu(ca.hessian(lam_f * f_q + ca.dot(lam_g, g_q), x)[0])
-    hl = ca.Function("taylor_hess_l", [x, p, *qs, lam_f, lam_g], [hess]).expand()
+    inner = {
+        "nlp_jac_g": (ca.Function("taylor_jac_g", [x, p, *qs], [g_q, ca.jacobian(g_q, x)]),
+                      ["g", "jac_g_x"], []),
+        "nlp_hess_l": (ca.Function("taylor_hess_l", [x, p, *qs, lam_f, lam_g], [hess]),
+                       ["triu_hess_gamma_x_x"], [lam_f, lam_g]),
+    }
+    if ca.depends_on(f_q, ca.vcat([ca.vec(q) for q in qs])):
+        inner["nlp_grad_f"] = (ca.Function("taylor_grad_f", [x, p, *qs],
+                                           [f_q, ca.gradient(f_q, x)]), ["f", "grad_f_x"], [])
+    q_of = ca.Function("taylor_q", [x, p], q_full).expand()
     xs, ps = ca.MX.sym("x", x.sparsity()), ca.MX.sym("p", p.sparsity())
     lf, lg = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g_q.sparsity())
-    q = q_of(xs, ps)
-    q = list(q) if isinstance(q, (list, tuple)) else [q]
+    q = q_of.call([xs, ps])
     out = {}
-    if ca.depends_on(f_q, ca.vcat([ca.vec(s) for s in qs])):
-        out["nlp_grad_f"] = ca.Function("nlp_grad_f", [xs, ps], gf(xs, ps, *q), ["x", "p"],
-                                        ["f", "grad_f_x"])
-    return out | {
-        "nlp_jac_g": ca.Function("nlp_jac_g", [xs, ps], jg(xs, ps, *q), ["x", "p"],
-                                 ["g", "jac_g_x"]),
-        "nlp_hess_l": ca.Function("nlp_hess_l", [xs, ps, lf, lg],
-                                  [hl(xs, ps, *q, lf, lg)],
-                                  ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"]),
-    }
+    for name, (fun, names_out, lams) in inner.items():
+        args_in = [xs, ps] + ([lf, lg] if lams else [])
+        res = fun.expand().call([xs, ps, *q] + ([lf, lg] if lams else []))
+        out[name] = ca.Function(name, args_in, res,
+                                ["x", "p"] + (["lam_f", "lam_g"] if lams else []), names_out)
+    return out
 
 
 def _guess_arrays(veh: Vehicle, tr: Track, guess: LapResult) -> tuple[np.ndarray, np.ndarray,

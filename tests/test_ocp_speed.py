@@ -104,3 +104,99 @@ def test_a_failure_with_spline_pieces_is_a_failure_with_no_lap():
     r2 = ocp.solve(veh, tr, ds=None, recover=False,
                    options=ocp.SolverOptions(max_iter=3, spline_pieces=True))
     assert r2.success is False and math.isnan(r2.lap_time)
+
+
+# ---------------------------------------------------------------- spline_taylor
+def _solver_functions(prob: ocp.OCPProblem) -> tuple[ca.Function, ...]:
+    s = prob.opti.debug.casadi_solver
+    return tuple(s.get_function(n) for n in ("nlp_jac_g", "nlp_grad_f", "nlp_hess_l"))
+
+
+@pytest.mark.parametrize("simple_bounds", [False, True])
+def test_spline_taylor_derivatives_are_casadi_s_own(simple_bounds):
+    """The Jacobian, gradient and Hessian Ipopt gets, with and without the Taylor data.
+
+    Same sparsity and the same values to rounding, at a point off the optimum with
+    random multipliers; with simple bounds, CasADi's compaction of the cached functions.
+    """
+    veh = hybridlap.load_vehicle("paper").with_({"driveline.final_drive": 1.8})
+    tr = hybridlap.load_track("paper_800m").resample(8.0)
+    g = qss.solve(veh, tr)
+    probs = {}
+    for taylor in (False, True):
+        opts = ocp.SolverOptions(spline_taylor=taylor, simple_bounds=simple_bounds,
+                                 max_iter=5)
+        prob = ocp.OCPProblem(veh, tr.n, tr.closed, "trapezoidal", opts)
+        r = prob.solve(tr, 1.8, 1.0, g)
+        assert r.stats["spline_taylor"] is taylor
+        probs[taylor] = prob
+    o = probs[True].opti
+    rng = np.random.default_rng(1)
+    x = np.asarray(o.debug.value(o.x)).ravel() * (1 + 1e-2 * rng.standard_normal(o.nx))
+    p = np.asarray(o.debug.value(o.p)).ravel()
+    a, b = _solver_functions(probs[False]), _solver_functions(probs[True])
+    assert "taylor" not in str(a[2]) and "taylor" in str(b[2].find_functions())
+    ng = a[0].size1_out(0)
+    args = ([x, p], [x, p], [x, p, 1.0, rng.standard_normal(ng)])
+    for fa, fb, arg in zip(a, b, args, strict=True):
+        for ya, yb in zip(fa.call(arg), fb.call(arg), strict=True):
+            assert ya.sparsity() == yb.sparsity()
+            ya, yb = np.asarray(ya.full()), np.asarray(yb.full())
+            assert np.max(np.abs(ya - yb)) <= 1e-12 * max(1.0, np.max(np.abs(ya)))
+
+
+def test_spline_taylor_solve_is_the_lap_of_the_call_nodes():
+    veh = hybridlap.load_vehicle("paper")
+    tr = hybridlap.load_track("paper_800m").resample(8.0)
+    # the cold path takes the same steps: the derivatives differ by rounding only
+    cold = dict(simple_bounds=False, warm_start=False)
+    new = _solve(veh, tr, spline_taylor=True, **cold)
+    old = _solve(veh, tr, spline_taylor=False, **cold)
+    assert new.success and old.success, (new.status, old.status)
+    assert new.stats["spline_taylor"] and not old.stats["spline_taylor"]
+    assert new.lap_time == pytest.approx(old.lap_time, rel=1e-9)
+    assert new.stats["iterations"] == old.stats["iterations"]
+    for ch in ("engine_force", "v", "motor_force"):
+        np.testing.assert_allclose(new.channels[ch], old.channels[ch], rtol=0,
+                                   atol=1e-6 * np.max(np.abs(old.channels[ch])))
+    # the defaults: simple bounds, warm starts, the Taylor data
+    dflt = _solve(veh, tr)
+    assert dflt.success and dflt.stats["spline_taylor"]
+    assert dflt.lap_time == pytest.approx(old.lap_time, rel=SAME_LAP)
+
+
+def test_spline_taylor_option_auto_and_its_conflicts():
+    o = ocp.SolverOptions()
+    assert o.spline_taylor is None
+    assert o.uses("spline_taylor") and not o.uses("spline_taylor", energy=True)
+    assert not ocp.SolverOptions(spline_pieces=True).uses("spline_taylor")
+    assert ocp.SolverOptions(spline_taylor="auto").spline_taylor is None
+    assert ocp.SolverOptions().resolved(energy=True).spline_taylor is False
+    assert ocp.SolverOptions().resolved(energy=False).spline_taylor is True
+    with pytest.raises(InputError) as exc:
+        ocp.SolverOptions(spline_taylor=True, spline_pieces=True)
+    assert "spline_taylor" in str(exc.value) and "spline_pieces" in str(exc.value)
+    with pytest.raises(InputError):
+        ocp.SolverOptions(spline_taylor="yes")
+    veh = hybridlap.load_vehicle("paper")
+    assert ocp.ProblemKey.of(veh, 50, True) != ocp.ProblemKey.of(
+        veh, 50, True, options=ocp.SolverOptions(spline_taylor=False))
+
+
+def test_spline_taylor_with_radau_and_the_energy_block():
+    veh = hybridlap.load_vehicle("paper").with_({"driveline.final_drive": 2.0})
+    tr = hybridlap.load_track("paper_800m").resample(8.0)
+    laps = [ocp.solve(veh, tr, ds=None, transcription="radau", recover=False,
+                      options=ocp.SolverOptions(spline_taylor=t)) for t in (False, True)]
+    assert all(r.success for r in laps), [r.status for r in laps]
+    assert laps[1].lap_time == pytest.approx(laps[0].lap_time, rel=1e-9)
+    # explicitly on with the energy block: a converged lap at the budget
+    e = ocp.solve(veh, tr, ds=None, battery_budget=30e3, recover=False,
+                  options=ocp.SolverOptions(spline_taylor=True))
+    assert e.success, e.status
+    assert e.stats["spline_taylor"] is True
+    assert e.stats["battery_net_j"] <= 30e3 * (1 + 1e-6)
+    # and off by default there
+    d = ocp.solve(veh, tr, ds=None, battery_budget=30e3, recover=False)
+    assert d.success and d.stats["spline_taylor"] is False
+    assert e.lap_time == pytest.approx(d.lap_time, rel=1e-3)
