@@ -316,8 +316,10 @@ class Strategy:
             return res
         # with the bounds as variable bounds, the joint run can end at a slower stationary
         # point than the problem with them as constraints finds (paul_ricard_logged,
-        # docs/ocp_speed.md session 9): both stages again on that problem, cold
-        alt = replace(self.req.options, simple_bounds=False, warm_start=False)
+        # docs/ocp_speed.md session 9): both stages again on that problem, cold, and with
+        # the spline's call nodes: the path before issue 15's options (decision 0010)
+        alt = replace(self.req.options, simple_bounds=False, warm_start=False,
+                      spline_taylor=False)
         again = self._stages(self.problem(options=alt), guess, label,
                              " (bounds as constraints)")
         if again.success and (not res.success or again.lap_time < res.lap_time):

@@ -544,8 +544,8 @@ class _ScriptedProblem:
         self.laps, self.options, self.energy, self.log = laps, options, None, log
 
     def solve(self, track, fd, mr, guess, v0=0.0, **kw):  # noqa: ANN001, ANN201
-        self.log.append((self.options.simple_bounds, guess.stats.get("solution_id"),
-                         np.ndim(fd) == 0))
+        self.log.append((self.options.simple_bounds, self.options.spline_taylor,
+                         guess.stats.get("solution_id"), np.ndim(fd) == 0))
         return self.laps.pop(0)
 
 
@@ -569,7 +569,8 @@ def _lap(t: float, sid: int) -> hybridlap.LapResult:
 def test_two_stages_run_again_with_bounds_as_constraints_when_the_fixed_stage_is_kept(simple):
     """With simple bounds (None: on without the energy block), a joint run slower than the
     first stage (the fixed stage kept) is followed by both stages on the problem with the
-    bounds as constraints; the faster lap is kept. Without simple bounds, no second pass."""
+    bounds as constraints, cold, with the spline's call nodes (the path before issue 15's
+    options); the faster lap is kept. Without simple bounds, no second pass."""
     from hybridlap.ocp.strategy import Request, Strategy
 
     opts = ocp.SolverOptions(simple_bounds=simple)
@@ -584,9 +585,9 @@ def test_two_stages_run_again_with_bounds_as_constraints_when_the_fixed_stage_is
         tag = " (bounds as constraints)"
         assert names == ["fixed_ratio_stage", "joint_from_stage", "fixed_ratio_stage" + tag,
                          "joint_from_stage" + tag]
-        # (simple_bounds, start's solution id, ratios fixed) of each run
-        assert cache.log == [(None, None, True), (None, 1, False), (False, None, True),
-                             (False, 3, False)]
+        # (simple_bounds, spline_taylor, start's solution id, ratios fixed) of each run
+        assert cache.log == [(None, None, None, True), (None, None, 1, False),
+                             (False, False, None, True), (False, False, 3, False)]
         assert res.lap_time == 9.9 and res.status == "Solve_Succeeded"
     else:
         assert names == ["fixed_ratio_stage", "joint_from_stage"]
