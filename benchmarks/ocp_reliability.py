@@ -5,6 +5,7 @@
     python benchmarks/ocp_reliability.py --ds 2                # one mesh for every circuit
     python benchmarks/ocp_reliability.py --json out.json       # also write the rows as JSON
     python benchmarks/ocp_reliability.py --option spline_pieces=true    # an option set
+    python benchmarks/ocp_reliability.py --base-option spline_taylor=false  # paired, per case
 
 For every bundled circuit (``hybridlap.bundled_tracks()``) and each car (``paper``, the
 paper's hybrid, and ``fs_combustion``, the engine-only example car), one
@@ -40,6 +41,13 @@ ratios. With the track's width it may not be slower (issue 4; slack ``WIDTH_SLAC
 the centreline the two must agree within ``CENTRELINE_TOL`` (1e-3, the README's
 validation tolerance). Ipopt reporting success at a point that fails this is a spurious
 stationary point: the row is marked ``SUSPECT`` and counts as a failure.
+
+Paired runs (``--base-option KEY=VALUE``, repeatable): each case is solved first with the
+base options and then with ``--option``'s, in the same process, one after the other, so
+the two see the same machine. Both rows are kept (``variant`` ``"base"`` or ``"main"``);
+``cpu_with_build_s`` is the CPU time including the problem's build (an option that moves
+derivative generation from the first solve into the build is otherwise favoured), and
+a summary gives the lap changes and the CPU ratio base / main per car and in all.
 
 The process exits non-zero if any case failed to converge or failed the check. BLAS
 threads are limited to one; the machine's load average is printed.
@@ -191,6 +199,31 @@ def print_table(rows: list[dict[str, Any]], file: Any = None) -> None:
               file=file)
 
 
+def print_pairs(rows: list[dict[str, Any]], file: Any = None) -> None:
+    """Print each case's lap change and CPU ratio (with the build) base / main."""
+    file = file or sys.stdout
+    base = {(r["circuit"], r["car"]): r for r in rows if r["variant"] == "base"}
+    tot: dict[str, list[float]] = {}
+    print(f"\n{'circuit':<19} {'car':<13} {'lap change':>11} {'iter':>11} {'cpu base':>9} "
+          f"{'cpu main':>9} {'ratio':>6}", file=file)
+    for r in rows:
+        b = base.get((r["circuit"], r["car"]))
+        if r["variant"] != "main" or b is None:
+            continue
+        change = math.nan if r["lap_time_s"] is None or b["lap_time_s"] is None else \
+            (r["lap_time_s"] - b["lap_time_s"]) / b["lap_time_s"]
+        cb, cm = b["cpu_with_build_s"], r["cpu_with_build_s"]
+        for k in (r["car"], "all"):
+            t = tot.setdefault(k, [0.0, 0.0])
+            t[0] += cb
+            t[1] += cm
+        print(f"{r['circuit']:<19} {r['car']:<13} {change:>+11.1e} "
+              f"{b['iterations_total']:>5}/{r['iterations_total']:<5} {cb:>9.1f} {cm:>9.1f} "
+              f"{cb / cm:>5.2f}x", file=file)
+    for k, (cb, cm) in tot.items():
+        print(f"CPU with build, {k}: {cb:.0f} s -> {cm:.0f} s ({cb / cm:.2f}x)", file=file)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the cases; print a table (and write JSON with ``--json``); 1 if any failed."""
     import hybridlap
@@ -210,16 +243,28 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", default=None, metavar="FILE", help="write the rows as JSON")
     p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                    help="a SolverOptions field (VALUE as JSON), e.g. spline_pieces=true")
+    p.add_argument("--base-option", action="append", default=None, metavar="KEY=VALUE",
+                   help="paired run: each case first with these options, then with "
+                        "--option's (see the module docstring)")
     args = p.parse_args(argv)
-    solver_options = {}
-    for item in args.option:
-        key, sep, val = item.partition("=")
-        if not sep:
-            p.error(f"--option {item!r}: expected KEY=VALUE")
-        try:
-            solver_options[key] = json.loads(val)
-        except json.JSONDecodeError:
-            solver_options[key] = val
+
+    def parse(items: list[str], flag: str) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for item in items:
+            key, sep, val = item.partition("=")
+            if not sep:
+                p.error(f"{flag} {item!r}: expected KEY=VALUE")
+            try:
+                out[key] = json.loads(val)
+            except json.JSONDecodeError:
+                out[key] = val
+        return out
+
+    solver_options = parse(args.option, "--option")
+    base_options = None if args.base_option is None else parse(args.base_option,
+                                                                "--base-option")
+    variants = [("main", solver_options)] if base_options is None else \
+        [("base", base_options), ("main", solver_options)]
     load = os.getloadavg()
     from hybridlap import provenance
 
@@ -232,15 +277,23 @@ def main(argv: list[str] | None = None) -> int:
     t_all = time.perf_counter()
     for circuit in args.circuits:
         for car in args.cars:
-            row = run_case(circuit, car, args.ds, args.max_points, not args.no_recover,
-                           args.verbose, solver_options)
-            rows.append(row)
-            print(f"  {circuit} / {car}: {row['status']} in {row['solve_wall_s']:.1f} s",
-                  flush=True)
+            for name, opts in variants:
+                c0 = time.process_time()
+                row = run_case(circuit, car, args.ds, args.max_points, not args.no_recover,
+                               args.verbose, opts)
+                row["cpu_with_build_s"] = time.process_time() - c0
+                row["variant"] = name
+                rows.append(row)
+                tag = f" [{name}]" if base_options is not None else ""
+                print(f"  {circuit} / {car}{tag}: {row['status']} in "
+                      f"{row['solve_wall_s']:.1f} s", flush=True)
     total = time.perf_counter() - t_all
     load_end = os.getloadavg()
-    print()
-    print_table(rows)
+    for name, _ in variants:
+        print(f"\n{name} options" if base_options is not None else "")
+        print_table([r for r in rows if r["variant"] == name])
+    if base_options is not None:
+        print_pairs(rows)
     failed = [r for r in rows if not r["ok"]]
     print(f"\n{len(rows) - len(failed)}/{len(rows)} converged and checked; total {total:.0f} s; "
           f"load average at the end {load_end[0]:.2f} {load_end[1]:.2f} {load_end[2]:.2f}")
@@ -250,7 +303,7 @@ def main(argv: list[str] | None = None) -> int:
         from hybridlap import ocp
 
         body = {"rows": rows, "load_average_start": load, "load_average_end": load_end,
-                "solver_options": solver_options,
+                "solver_options": solver_options, "base_options": base_options,
                 "resolved_options": dataclasses.asdict(ocp.SolverOptions(**solver_options)),
                 "total_wall_s": total, "date": started,
                 "finished": time.strftime("%Y-%m-%dT%H:%M%z"), "git": git}

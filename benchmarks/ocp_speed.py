@@ -3,10 +3,11 @@
     python benchmarks/ocp_speed.py                        # paper_800m, 1 m, every variant
     python benchmarks/ocp_speed.py --variants today new --json out.json
 
-Each variant is a :class:`ocp.SolverOptions`; ``today`` is the default code path (the
-engine B-spline as a call node, two stages, Ipopt + MUMPS, simple bounds and warm starts
-without the energy block), ``before`` the defaults through session 9 (bounds as
-constraints, cold starts), ``new`` the engine spline as SX pieces
+Each variant is a :class:`ocp.SolverOptions`; ``today`` is the default code path (two
+stages, Ipopt + MUMPS; without the energy block simple bounds, warm starts and the NLP's
+derivatives with the engine spline's Taylor data), ``s10`` the defaults of session 10 (the
+spline's call nodes in the derivatives), ``before`` the defaults through session 9
+(bounds as constraints, cold starts, call nodes), ``new`` the engine spline as SX pieces
 (``spline_pieces=True``). The variants run interleaved, case by case (each case once per
 variant before the next case), after one untimed QSS lap that pays numba's and the
 tables' warm-up. Cases, in this order:
@@ -45,14 +46,14 @@ BOTH = ("driveline.final_drive", "driveline.motor_ratio")
 #: variant name -> SolverOptions keywords
 VARIANTS = {
     "today": {},
-    # the defaults through session 9: bounds as constraints, cold starts (decision 0009)
-    "before": {"simple_bounds": False, "warm_start": False},
+    # the defaults through session 9: bounds as constraints, cold starts (decision 0009),
+    # the spline's call nodes (decision 0010)
+    "before": {"simple_bounds": False, "warm_start": False, "spline_taylor": False},
+    # the defaults of session 10: the spline's call nodes (decision 0010)
+    "s10": {"spline_taylor": False},
     # the split's tie-break before 2026-12-17 (docs/ocp_speed.md, session 8)
     "motor_idle": {"split_tie_break": "motor_idle"},
     "new": {"spline_pieces": True},
-    # the NLP's derivatives with the engine spline as a Taylor polynomial (no call nodes)
-    "taylor": {"spline_taylor": True},
-    "before_taylor": {"simple_bounds": False, "warm_start": False, "spline_taylor": True},
     "warm": {"simple_bounds": False, "warm_start": True},
     # single-variable bounds as Ipopt's variable bounds, alone and with warm multipliers
     "sb": {"simple_bounds": True, "warm_start": False},

@@ -1,16 +1,19 @@
 """OCP sweep steps: a fixed-ratio lap solved across a final-drive sweep (issue 15).
 
-    python benchmarks/ocp_sweep.py                               # before, today, resolve
+    python benchmarks/ocp_sweep.py                          # before, s10, today, resolve
     python benchmarks/ocp_sweep.py --variants before today --json out.json
 
 The paper car on ``paper_800m`` at ``--ds`` (default 1 m), motor reduction ``--mr``
 (default 1), final drive ``--fd-start`` to ``--fd-stop`` in steps of ``--fd-step``
 (defaults 1.80 to 2.10 by 0.05). This is the inner solve of a sweep, measured as a sweep:
 
-- ``before``: the defaults through session 9 (bounds as constraints, cold starts); each
-  step from QSS, since a primal-only start from the neighbouring lap took more iterations
+- ``before``: the defaults through session 9 (bounds as constraints, cold starts, the
+  spline's call nodes); each step from QSS, since a primal-only start from the neighbouring lap took more iterations
   than QSS (docs/ocp_speed.md);
-- ``today``: the defaults; each step from the previous step's lap (its multipliers);
+- ``s10``: the defaults of session 10 (the spline's call nodes in the derivatives); each
+  step from the previous step's lap (its multipliers);
+- ``today``: the defaults (the spline's Taylor data, decision 0010); each step from the
+  previous step's lap;
 - ``resolve``: ``warm_start`` with ``mu_init`` 1e-6 and warm-start pushes 1e-9 (the
   README's sweep options); each step from the previous lap.
 
@@ -39,7 +42,7 @@ from hybridlap import provenance  # noqa: E402
 
 #: variant (its SolverOptions keywords: ocp_speed.VARIANTS) -> start each step from the
 #: previous lap
-VARIANTS = {"before": False, "today": True, "resolve": True}
+VARIANTS = {"before": False, "s10": True, "today": True, "resolve": True}
 
 
 def run(name: str, fds: list[float], mr: float, ds: float) -> list[dict]:

@@ -83,3 +83,21 @@ def test_every_bundled_circuit_both_cars(tmp_path: Path) -> None:
     for r in rows:
         _check_row(r)
     assert rc == 0
+
+
+def test_paired_run_solves_each_case_with_both_option_sets(tmp_path: Path,
+                                                           capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "pair.json"
+    rc = _bench().main(["--circuits", "skidpad", "--cars", "paper", "--json", str(out),
+                        "--base-option", "spline_taylor=false"])
+    assert rc == 0
+    body = json.loads(out.read_text(encoding="utf-8"))
+    assert body["base_options"] == {"spline_taylor": False} and body["solver_options"] == {}
+    rows = body["rows"]
+    assert [r["variant"] for r in rows] == ["base", "main"]
+    for r in rows:
+        _check_row(r)
+        assert r["cpu_with_build_s"] >= r["solve_cpu_s"] > 0
+    assert abs(rows[1]["lap_time_s"] - rows[0]["lap_time_s"]) <= 1e-4 * rows[0]["lap_time_s"]
+    text = capsys.readouterr().out
+    assert "CPU with build, all:" in text and "base options" in text
