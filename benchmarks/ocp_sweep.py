@@ -8,8 +8,8 @@ The paper car on ``paper_800m`` at ``--ds`` (default 1 m), motor reduction ``--m
 (defaults 1.80 to 2.10 by 0.05). This is the inner solve of a sweep, measured as a sweep:
 
 - ``before``: the defaults through session 9 (bounds as constraints, cold starts, the
-  spline's call nodes); each step from QSS, since a primal-only start from the neighbouring lap took more iterations
-  than QSS (docs/ocp_speed.md);
+  spline's call nodes); each step from QSS, since a primal-only start from the
+  neighbouring lap took more iterations than QSS (docs/ocp_speed.md);
 - ``s10``: the defaults of session 10 (the spline's call nodes in the derivatives); each
   step from the previous step's lap (its multipliers);
 - ``today``: the defaults (the spline's Taylor data, decision 0010); each step from the
