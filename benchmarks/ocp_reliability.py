@@ -295,7 +295,9 @@ def main(argv: list[str] | None = None) -> int:
     if base_options is not None:
         print_pairs(rows)
     failed = [r for r in rows if not r["ok"]]
-    print(f"\n{len(rows) - len(failed)}/{len(rows)} converged and checked; total {total:.0f} s; "
+    what = "solves" if base_options is not None else "cases"
+    print(f"\n{len(rows) - len(failed)}/{len(rows)} {what} converged and checked; total "
+          f"{total:.0f} s; "
           f"load average at the end {load_end[0]:.2f} {load_end[1]:.2f} {load_end[2]:.2f}")
     if args.json:
         import dataclasses
