@@ -424,7 +424,7 @@ class OCPProblem:
         self.reg = reg
         opti.minimize(T / self.P_tref + reg)
         self._derivs: dict[str, Any] = {}
-        if isinstance(self.model.ode, TaylorODE):
+        if self.spline_taylor:
             self._derivs = taylor_derivatives(opti, self.model.ode.q_exprs,
                                               self.model.ode.q_full_exprs)
         opti.solver("ipopt", self.casadi_options())
@@ -442,6 +442,11 @@ class OCPProblem:
     def simple_bounds(self) -> bool:
         """Whether single-variable bounds are Ipopt's variable bounds (``simple_bounds``)."""
         return self.options.uses("simple_bounds", self.energy is not None)
+
+    @property
+    def spline_taylor(self) -> bool:
+        """Whether the derivatives use the spline's Taylor data (``spline_taylor``)."""
+        return isinstance(self.model.ode, TaylorODE)
 
     def set_solver_options(self, options: SolverOptions) -> None:
         """Replace the Ipopt options (rebuilds the solver, not the problem).
@@ -608,7 +613,7 @@ class OCPProblem:
                      "transcription": repr(self.transcription), "solution_id": sid,
                      "linear_solver": self.options.linear_solver,
                      "simple_bounds": self.simple_bounds, "warm_start": self.warm,
-                     "spline_taylor": isinstance(self.model.ode, TaylorODE)}
+                     "spline_taylor": self.spline_taylor}
         try:
             # d(objective)/d(ratio): the multiplier of the ratio bounds (equal bounds fix
             # the ratio); CasADi's sign convention makes it -lambda
@@ -795,25 +800,28 @@ def taylor_derivatives(opti: Any, q_exprs: list[Any], q_full: list[Any]) -> dict
     f_q, g_q = ca.graph_substitute([opti.f, opti.g], q_exprs, qs)
     lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g_q.sparsity())
     hess = ca.triu(ca.hessian(lam_f * f_q + ca.dot(lam_g, g_q), x)[0])
+    # name -> (the function of (x, p, q..., [lam_f, lam_g]), its output names, with lams)
     inner = {
         "nlp_jac_g": (ca.Function("taylor_jac_g", [x, p, *qs], [g_q, ca.jacobian(g_q, x)]),
-                      ["g", "jac_g_x"], []),
+                      ["g", "jac_g_x"], False),
         "nlp_hess_l": (ca.Function("taylor_hess_l", [x, p, *qs, lam_f, lam_g], [hess]),
-                       ["triu_hess_gamma_x_x"], [lam_f, lam_g]),
+                       ["triu_hess_gamma_x_x"], True),
     }
     if ca.depends_on(f_q, ca.vcat([ca.vec(q) for q in qs])):
         inner["nlp_grad_f"] = (ca.Function("taylor_grad_f", [x, p, *qs],
-                                           [f_q, ca.gradient(f_q, x)]), ["f", "grad_f_x"], [])
+                                           [f_q, ca.gradient(f_q, x)]), ["f", "grad_f_x"],
+                               False)
     q_of = ca.Function("taylor_q", [x, p], q_full).expand()
     xs, ps = ca.MX.sym("x", x.sparsity()), ca.MX.sym("p", p.sparsity())
-    lf, lg = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g_q.sparsity())
+    lams = [ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g_q.sparsity())]
     q = q_of.call([xs, ps])
     out = {}
-    for name, (fun, names_out, lams) in inner.items():
-        args_in = [xs, ps] + ([lf, lg] if lams else [])
-        res = fun.expand().call([xs, ps, *q] + ([lf, lg] if lams else []))
-        out[name] = ca.Function(name, args_in, res,
-                                ["x", "p"] + (["lam_f", "lam_g"] if lams else []), names_out)
+    for name, (fun, names_out, with_lams) in inner.items():
+        extra = lams if with_lams else []
+        res = fun.expand().call([xs, ps, *q, *extra])
+        out[name] = ca.Function(name, [xs, ps, *extra], res,
+                                ["x", "p"] + (["lam_f", "lam_g"] if with_lams else []),
+                                names_out)
     return out
 
 
