@@ -132,8 +132,8 @@ class Request:
         LapResult
         """
         veh = self.vehicle.with_({"driveline.final_drive": fd, "driveline.motor_ratio": mr})
-        return qss.solve(veh, self.track if track is None else track, start=self.qstart,
-                         v0=self.v0 if self.v0 else None)
+        return qss.start_lap(veh, self.track if track is None else track, start=self.qstart,
+                             v0=self.v0 if self.v0 else None)
 
 
 def attempt(strategy: str, res: LapResult) -> dict[str, Any]:
@@ -274,7 +274,7 @@ class Strategy:
             if not math.isfinite(t_best):
                 return None, "infeasible_bounds", math.nan
             veh = veh.with_({"driveline.final_drive": fd_g, "driveline.motor_ratio": mr_g})
-        guess = qss.solve(veh, r.track, start=r.qstart, v0=r.v0 if r.v0 else None)
+        guess = qss.start_lap(veh, r.track, start=r.qstart, v0=r.v0 if r.v0 else None)
         if not guess.success:
             return None, f"infeasible_start: {guess.message}", math.nan
         return guess, "qss_start", guess.lap_time
@@ -371,7 +371,7 @@ class Strategy:
         if res.success:
             return res
         # 2. QSS at the vehicle's own gearing
-        own = qss.solve(r.vehicle, r.track, start=r.qstart)
+        own = qss.start_lap(r.vehicle, r.track, start=r.qstart)
         if own.success and own.params != guess.params:
             res = self._solve(prob, own)
             self.attempts.append(attempt("qss_start_own_gearing", res))

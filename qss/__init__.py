@@ -10,7 +10,7 @@ if __name__ != "hybridlap.qss":  # pragma: no cover - ``import qss`` from a chec
     _sys.modules[__name__] = _importlib.import_module("hybridlap.qss")
 else:
     from .optimize import RatioOptimum, optimize_ratios
-    from .solver import START_MODES, ggv, qss_top_speed, solve, sweep
+    from .solver import START_MODES, ggv, qss_top_speed, solve, start_lap, sweep
 
     __all__ = ["START_MODES", "RatioOptimum", "ggv", "optimize_ratios", "qss_top_speed",
-               "solve", "sweep"]
+               "solve", "start_lap", "sweep"]

@@ -280,12 +280,13 @@ def _lap(ds: np.ndarray, kappa: np.ndarray, vcorner: np.ndarray, v0: float, v_en
 # the point mass's loops: the same source with ``_fx_limit`` bound to what it computes for
 # the point mass, inlined (a limit solver called in the loop, even on a branch never
 # taken, makes the loop about twice as slow: docs/qss_speed.md). Two sets:
-# ``_pm*`` (lap, forward, backward: qss.solve and the OCP's start from it): ``fmin(xmax,
+# ``_pm*`` (lap with ``general``, forward, backward: the OCP's start): ``fmin(xmax,
 # fx_map(...))``, fx_limit's own operations, so the same bits as the general loops;
-# ``_pmc*`` (lap_grid: qss.sweep's lap times): the closed form
+# ``_pmc*`` (lap, lap_grid): the closed form
 # axles.point_mass_fx_limit and a multiply by 1/m, equal to rounding (3e-16 relative)
-# and about twice as fast again. qss.solve keeps the exact bits because an OCP started
-# from its lap lands in another local minimum when they move by a rounding
+# and about twice as fast again (qss.solve, and lap_grid: qss.sweep's lap times). The
+# OCP's start (qss.start_lap) keeps the exact bits: an OCP started from a lap moved by a
+# rounding can land in another local minimum
 # (tests/test_energy.py::test_ocp_unlimited_budget_is_the_lap_without_budget, 2026-12-17).
 @njit(inline="always", **_JIT)
 def _pm_limit(v2: float, fy: float, xmax: float, sign: float, C: tuple) -> float:
@@ -349,16 +350,20 @@ def backward(ds: np.ndarray, kappa: np.ndarray, vlim: np.ndarray, v_end: float,
 @njit(**_JIT)
 def lap(ds: np.ndarray, kappa: np.ndarray, vcorner: np.ndarray, v0: float, v_end: float,
         gtab: np.ndarray, htab: np.ndarray, pt: np.ndarray, c: np.ndarray,
-        vtop: float) -> tuple[np.ndarray, float]:
+        vtop: float, general: bool = False) -> tuple[np.ndarray, float]:
     """One lap on an unrolled path: returns v at points (m/s) and the lap time (s).
 
-    Equals ``min(forward(...), backward(...))`` with ``vlim = min(vcorner, vtop)``.
+    Equals ``min(forward(...), backward(...))`` with ``vlim = min(vcorner, vtop)``: bit
+    for bit with ``general`` True; otherwise the point mass runs its closed-form loops
+    (``_pmc_lap``, equal to rounding and about 2.5x faster).
     """
     n = kappa.shape[0]
     v = np.empty(n)
     vb2 = np.empty(n)
     P, C = _pcoef(pt), _ccoef(c)
-    if C[17] > 0.5:  # the point mass: its own loops, the same bits (_pm_lap)
+    if C[17] > 0.5 and not general:  # the point mass's closed form
+        t = _pmc_lap(ds, kappa, vcorner, v0, v_end, gtab, htab, P, C, vtop, v, vb2)
+    elif C[17] > 0.5:  # the point mass: its own loops, the same bits (_pm_lap)
         t = _pm_lap(ds, kappa, vcorner, v0, v_end, gtab, htab, P, C, vtop, v, vb2)
     else:
         t = _lap(ds, kappa, vcorner, v0, v_end, gtab, htab, P, C, vtop, v, vb2)
@@ -475,6 +480,17 @@ def _ellipse(fx: float, fy: float, v2: float, C: tuple) -> float:
     pxr, pyr = _pots(fzr, fyr, C)
     fxf, fxr = _lsplit(fx, fzf, fzr, _fxcap(fyf, pxf, pyf), _fxcap(fyr, pxr, pyr), C)
     return max(_usage(fxf, fyf, pxf, pyf), _usage(fxr, fyr, pxr, pyr))
+
+
+@njit(**_JIT)
+def same(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether two 1-D float arrays hold the same values (``numpy.array_equal``, compiled)."""
+    if a.shape[0] != b.shape[0]:
+        return False
+    for i in range(a.shape[0]):
+        if a[i] != b[i]:
+            return False
+    return True
 
 
 @njit(**_JIT)

@@ -119,8 +119,7 @@ def _path(veh: Vehicle, track: Track, start: str) -> _Path:
     key = (axles.pack(veh), start)
     per_track = _PATHS.get(track)
     hit = per_track.get(key) if per_track is not None else None
-    if hit is not None and np.array_equal(hit[0], track.kappa) \
-            and np.array_equal(hit[1], track.s):
+    if hit is not None and kernel.same(hit[0], track.kappa) and kernel.same(hit[1], track.s):
         return hit[2]
     path = _build_path(veh, track, start)
     if per_track is None:
@@ -229,6 +228,25 @@ def solve(vehicle: Vehicle, track: Track, start: str = "flying", ds: float | Non
         With ``lap_time`` (s) and channels along ``s``; ``success`` is False (and
         ``lap_time`` NaN) if the car cannot complete the lap.
     """
+    return _solve(vehicle, track, start, ds, v0, channels, general=False)
+
+
+def start_lap(vehicle: Vehicle, track: Track, start: str = "flying", ds: float | None = None,
+              v0: float | None = None, channels: str | Iterable[str] = "all") -> LapResult:
+    """:func:`solve` on the point mass's general loops: the lap an OCP starts from.
+
+    The same lap as :func:`solve` to rounding (3e-16 relative), and the same bits as the
+    forward and backward passes (:func:`hybridlap.qss.kernel.forward`). ``ocp`` and the
+    studies start their OCP solves from this lap, so that an OCP lap does not move with
+    the rounding of :func:`solve`'s faster loops: an OCP started from a lap moved by a
+    rounding can end in another local minimum (``docs/qss_speed.md``). Arguments and
+    result as :func:`solve`.
+    """
+    return _solve(vehicle, track, start, ds, v0, channels, general=True)
+
+
+def _solve(vehicle: Vehicle, track: Track, start: str, ds: float | None, v0: float | None,
+           channels: str | Iterable[str], general: bool) -> LapResult:
     t_start = time.perf_counter()
     full = _wants_all(channels)
     if ds is not None:
@@ -247,7 +265,7 @@ def solve(vehicle: Vehicle, track: Track, start: str = "flying", ds: float | Non
     path = _path(vehicle, track, start)
     vs, ve = _start_speed(start, vehicle, fd, path, v0, vtop)
     v, lap_time = kernel.lap(path.ds, path.kappa, path.vcorner, vs, ve, tb.gtab, tb.htab, pt,
-                             tb.consts, vtop)
+                             tb.consts, vtop, general)
     if not math.isfinite(lap_time):
         return LapResult("qss", False, "stalled", "the car stops on the lap (speed 0)",
                          math.nan, **common)

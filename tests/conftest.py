@@ -3,12 +3,36 @@
 from __future__ import annotations
 
 import math
+import os
+import shutil
+import tempfile
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 import hybridlap
 from hybridlap import Track
+
+_CACHE_ENV = "HYBRIDLAP_CACHE_DIR"
+_saved_env: dict[str, str | None] = {}
+
+
+def pytest_configure(config):
+    """Keep the tests out of the user's disk cache (:mod:`hybridlap.diskcache`)."""
+    _saved_env[_CACHE_ENV] = os.environ.get(_CACHE_ENV)
+    os.environ[_CACHE_ENV] = tempfile.mkdtemp(prefix="hybridlap_test_cache_")
+
+
+def pytest_unconfigure(config):
+    own = os.environ.get(_CACHE_ENV)
+    if own and Path(own).name.startswith("hybridlap_test_cache_"):
+        shutil.rmtree(own, ignore_errors=True)
+    old = _saved_env.get(_CACHE_ENV)
+    if old is None:
+        os.environ.pop(_CACHE_ENV, None)
+    else:
+        os.environ[_CACHE_ENV] = old
 
 
 def circle(radius: float = 20.0, ds: float = 0.5, width: float = 3.0,

@@ -795,3 +795,74 @@ def test_unreadable_track_files(tmp_path: Path, content, needle: str) -> None:
         p.write_bytes(content)
     expect_error(p, "t.csv", needle)
     expect_error(str(p), "t.csv", needle)
+
+
+# ----------------------------------------------------------------- the disk cache
+def _same_track(a: Track, b: Track) -> None:
+    for k in ("s", "kappa", "w_left", "w_right", "x", "y"):
+        np.testing.assert_array_equal(getattr(a, k), getattr(b, k), err_msg=k)
+    assert (a.name, a.source, a.closed, a.length, a.closure_gap) == \
+        (b.name, b.source, b.closed, b.length, b.closure_gap)
+    assert a.meta.keys() == b.meta.keys()
+    for k, v in a.meta.items():
+        assert v == b.meta[k] or (v != v and b.meta[k] != b.meta[k]), k  # NaN is NaN
+        assert type(v) is type(b.meta[k]), k
+
+
+@pytest.mark.parametrize("name", ["fsds_competition_1", "toijala_lonlat", "paul_ricard_logged"])
+def test_track_cache_gives_the_loaded_track(name: str, tmp_path: Path,
+                                                  monkeypatch) -> None:
+    import hybridlap.importers as imp
+
+    monkeypatch.setenv("HYBRIDLAP_CACHE_DIR", "")
+    ref = load_track(name)
+    monkeypatch.setenv("HYBRIDLAP_CACHE_DIR", str(tmp_path))
+    first = load_track(name)  # fitted, then written
+    entries = list(tmp_path.glob("tracks/*.npz"))
+    assert len(entries) == 1
+    kind = ref.meta["format"]
+
+    def refuse(*a, **k):
+        raise AssertionError("the loader ran on a cached track")
+
+    monkeypatch.setitem(imp._LOADERS, kind, refuse)
+    again = load_track(name)  # read back, the loader not called
+    for t in (first, again):
+        _same_track(ref, t)
+    # another spacing or smoothing is another entry (the loader runs, here: refuses)
+    for kw in ({"ds": 2.0},) + (() if kind == "logged" else ({"smoothing": 0.05},)):
+        with pytest.raises(AssertionError, match="loader ran"):
+            load_track(name, **kw)
+    # an unreadable entry is a miss: fitted again and replaced
+    monkeypatch.undo()
+    monkeypatch.setenv("HYBRIDLAP_CACHE_DIR", str(tmp_path))
+    entries[0].write_bytes(b"not an npz")
+    _same_track(ref, load_track(name))
+    from hybridlap import diskcache
+
+    assert diskcache.load(entries[0]) is not None
+
+
+def test_track_cache_keys_the_text_and_limits(tmp_path: Path, monkeypatch) -> None:
+    import hybridlap.importers as imp
+
+    monkeypatch.setenv("HYBRIDLAP_CACHE_DIR", str(tmp_path / "cache"))
+    path = write_tum(tmp_path / "c.csv", *circle_xy(60))
+    a = load_track(path)
+    # an edited file (one point moved) is fitted again, not read from the old entry
+    text = path.read_text().splitlines()
+    text[5] = text[5].replace(text[5].split(",")[0], "19.0", 1)
+    path.write_text("\n".join(text) + "\n")
+    b = load_track(path)
+    assert not np.array_equal(a.x, b.x)
+    assert len(list((tmp_path / "cache").glob("tracks/*.npz"))) == 2
+    # a lower limit refuses the file although an entry for it exists
+    monkeypatch.setattr(imp, "MAX_POINTS", 20)
+    expect_error(path, "60 data rows; expected at most 20 points")
+    monkeypatch.undo()
+    monkeypatch.setenv("HYBRIDLAP_CACHE_DIR", str(tmp_path / "cache"))
+    # a bad file is never kept: it raises every time
+    bad = write_tum(tmp_path / "far.csv", *(np.asarray(circle_xy(26)) + 2e7))
+    for _ in range(2):
+        expect_error(bad, "far.csv", "from the origin")
+    assert len(list((tmp_path / "cache").glob("tracks/*.npz"))) == 2

@@ -563,12 +563,16 @@ def test_kernel_equals_plain_python(fd, mr, start):
     assert t == pytest.approx(t_py, rel=1e-12)
     v_pf, t_pf = kernel.lap.py_func(*args)  # py_func alone: compiled helpers inside
     np.testing.assert_allclose(v_pf, v, rtol=1e-12)
-    # the fused lap is exactly min(forward, backward)
+    # the fused lap on the general loops is exactly min(forward, backward); the default
+    # (the point mass's closed form) to rounding
     ds, kappa, vc, vs, ve, gtab, htab, pt, c, vtop = args
     vlim = np.minimum(vc, vtop)
     vf = kernel.forward(ds, kappa, vlim, vs, gtab, htab, pt, c)
     vb = kernel.backward(ds, kappa, vlim, ve, c)
-    np.testing.assert_array_equal(v, np.minimum(vf, vb))
+    v_g, t_g = kernel.lap(*args, True)
+    np.testing.assert_array_equal(v_g, np.minimum(vf, vb))
+    np.testing.assert_allclose(v, v_g, rtol=1e-12, atol=0)
+    assert t == pytest.approx(t_g, rel=1e-12)
     np.testing.assert_allclose(vf, plain.forward(ds, kappa, vlim, vs, gtab, htab, pt, c),
                                rtol=1e-12)
     cap = ph.speed_cap(fd, mr, veh)

@@ -251,11 +251,12 @@ def _kernel_args(veh, track, start):
 def test_point_mass_kernel_equals_the_general_loops(vname, tname):
     """The point mass's own loops against the general loops (the limit solver).
 
-    ``kernel.lap`` (``qss.solve``, the OCP's start): ``fx_limit`` without load transfer
-    is ``fmin(xmax, fx_map)``, the same operations, so the same bits. ``kernel.lap_grid``
-    (``qss.sweep``): the closed form ``axles.point_mass_fx_limit`` and a multiply by
-    1/m, the same physics, so the same lap to rounding (1e-12 relative), also for a
-    heavier car with more downforce and grip.
+    ``kernel.lap(..., general=True)`` (``qss.start_lap``, the OCP's start): ``fx_limit``
+    without load transfer is ``fmin(xmax, fx_map)``, the same operations, so the same
+    bits. ``kernel.lap`` and ``kernel.lap_grid`` (``qss.solve``, ``qss.sweep``): the
+    closed form ``axles.point_mass_fx_limit`` and a multiply by 1/m, the same physics,
+    so the same lap to rounding (1e-12 relative), also for a heavier car with more
+    downforce and grip.
     """
     veh = _car(vname, False)
     if tname == "brands_hatch":  # another point mass: heavier, more downforce and grip
@@ -266,7 +267,7 @@ def test_point_mass_kernel_equals_the_general_loops(vname, tname):
     args, tb, vtop = _kernel_args(veh, track, start)
     fd, mr = veh.driveline.final_drive, veh.driveline.motor_ratio
     pt = args[-1]
-    v, t = kernel.lap(*args, tb.consts, vtop)
+    v, t = kernel.lap(*args, tb.consts, vtop, True)
     assert tb.consts[axles.PM] == 1.0
     # the general loops (with the limit solver) on the same car
     v_g, vb2 = np.empty_like(v), np.empty_like(v)
@@ -280,11 +281,15 @@ def test_point_mass_kernel_equals_the_general_loops(vname, tname):
     assert t_c == pytest.approx(t_g, rel=1e-12)
     np.testing.assert_allclose(v_c, v_g, rtol=1e-12, atol=1e-12 * float(np.max(v_g)))
     assert qss.sweep(veh, track, [fd], [mr], start=start)[0, 0] == t_c
-    assert qss.solve(veh, track, start=start).lap_time == t
+    v_f, t_f = kernel.lap(*args, tb.consts, vtop)  # the default: the closed form
+    assert t_f == t_c
+    np.testing.assert_array_equal(v_f, v_c)
+    assert qss.start_lap(veh, track, start=start).lap_time == t
+    fast = qss.solve(veh, track, start=start)
+    assert fast.lap_time == t_c
     # and qss.solve's lap is the plain-Python general kernel's (the reference) to rounding
     ref = _reference(veh, track, start)
-    assert qss.solve(veh, track, start=start).lap_time == pytest.approx(ref.lap_time,
-                                                                        rel=1e-12)
+    assert fast.lap_time == pytest.approx(ref.lap_time, rel=1e-12)
 
 
 def test_top_speed_cache_per_gearing():

@@ -65,8 +65,12 @@ curvature tables a net heading within ``HEADING_CLOSURE_TOL_DEG`` of +-360 deg. 
 
 from __future__ import annotations
 
+import functools
+import importlib.util
+import json
 import math
 import re
+import sys
 from collections.abc import Mapping
 from dataclasses import replace
 from pathlib import Path
@@ -74,6 +78,7 @@ from typing import Any
 
 import numpy as np
 
+from . import diskcache
 from . import smoothing as _smoothing
 from .errors import InputError, read_input
 from .track import (
@@ -197,14 +202,67 @@ def load_track(name_or_path: str | Path, ds: float | None = None,
     if kind not in FORMATS:
         raise InputError(f"unknown format {kind!r}; expected one of {', '.join(FORMATS)}",
                          label, "fmt")
-    loader = _LOADERS[kind]
     if kind in POINT_FORMATS:
         sm = DEFAULT_SMOOTHING_BY_FORMAT[kind] if smoothing is None else smoothing
-        track = loader(f, ds=ds, smoothing=sm)
+        track = _load_cached(f, kind, ds, sm)
+    elif kind == "logged":  # its filter is scipy's: cached too
+        track = _load_cached(f, kind, ds, None)
     else:
-        track = loader(f, ds=ds)
+        track = _LOADERS[kind](f, ds=ds)
     track.meta["format"] = kind
     _check_track(f, track, kind)
+    return track
+
+
+#: bumped when a cached track's layout changes (part of the disk cache's key)
+_TRACK_CACHE_FORMAT = 1
+_TRACK_ARRAYS = ("s", "kappa", "w_left", "w_right", "x", "y")
+
+
+@functools.lru_cache(maxsize=1)
+def _code_key() -> bytes:
+    """Return the package's source and numpy's and scipy's versions (a fitted track's inputs)."""
+    files = sorted(Path(__file__).resolve().parent.glob("*.py"))
+    parts = [p.read_bytes() for p in files] + [np.__version__.encode()]
+    spec = importlib.util.find_spec("scipy")  # its version file, without importing scipy
+    if spec is not None and spec.origin:
+        ver = Path(spec.origin).parent / "version.py"
+        parts.append(ver.read_bytes() if ver.is_file() else spec.origin.encode())
+    return b"\0".join(parts)
+
+
+def _load_cached(f: _File, kind: str, ds: float | None, sm: float | str | None) -> Track:
+    """Run a point-format or logged-lap loader through the disk cache (:mod:`.diskcache`).
+
+    Fitting a point track (the smoother's cross-validation, scipy's spline) or filtering
+    a logged lap (scipy's moving average) costs 0.2-1 s, mostly scipy's import; the
+    track depends only on the file's text and label, the format, ``ds``, the smoothing
+    (``sm``, None for a logged lap), this package's source and numpy's and scipy's
+    versions, which together
+    name the entry, with the limits the loader checks (the modules' constants). Only a
+    track that loaded is kept: a bad file raises every time.
+    """
+    from . import track as _track
+
+    # the limits the loader checks are module constants: a changed one is another entry
+    limits = [(m.__name__, k, getattr(m, k)) for m in (_track, _smoothing, sys.modules[__name__])
+              for k in sorted(vars(m)) if k.isupper() and not k.startswith("_")]
+    path = diskcache.entry("tracks", _code_key(),
+                           repr((_TRACK_CACHE_FORMAT, kind, ds, sm, f.label, limits)), f.text)
+    z = diskcache.load(path)
+    if z is not None:
+        try:
+            return Track(str(z["name"]), *(z[k] for k in _TRACK_ARRAYS), bool(z["closed"]),
+                         float(z["length"]), str(z["source"]), float(z["closure_gap"]),
+                         json.loads(str(z["meta"])))
+        except (KeyError, ValueError, TypeError):
+            pass  # an entry of another layout: fit again, and replace it
+    track = _LOADERS[kind](f, ds=ds) if sm is None else _LOADERS[kind](f, ds=ds, smoothing=sm)
+    arrays: dict[str, Any] = {k: getattr(track, k) for k in _TRACK_ARRAYS}
+    arrays.update(name=track.name, closed=track.closed, length=track.length,
+                  source=track.source, closure_gap=track.closure_gap,
+                  meta=json.dumps(track.meta, default=lambda v: v.item()))
+    diskcache.save(path, arrays)
     return track
 
 

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from . import axles
+from . import axles, diskcache
 from .params import Motor, Vehicle
 
 
@@ -393,46 +393,12 @@ _TABLES_FORMAT = 1
 
 def _tables_cache_path(veh: Vehicle, du: float) -> Any:
     """Return the engine tables' file in the disk cache (None if off), keyed by all inputs."""
-    import hashlib
-    import os
     from pathlib import Path
 
-    root = os.environ.get("HYBRIDLAP_CACHE_DIR")
-    if root == "":
-        return None
-    base = Path(root) if root else Path(os.environ.get("XDG_CACHE_HOME")
-                                        or Path.home() / ".cache") / "hybridlap"
-    code = Path(__file__).read_bytes()  # any change of the physics rebuilds the tables
     key = repr((_TABLES_FORMAT, veh.engine, veh.gearbox, veh.tyre.radius,
                 veh.driveline.efficiency, float(du), np.__version__.split(".")[0]))
-    h = hashlib.sha256(code + key.encode()).hexdigest()[:32]
-    return base / "engine_tables" / f"{h}.npz"
-
-
-def _load_tables(path: Any) -> dict[str, np.ndarray] | None:
-    if path is None:
-        return None
-    try:
-        with np.load(path) as z:
-            return {k: z[k] for k in z.files}
-    except (OSError, ValueError, KeyError, EOFError):
-        return None
-
-
-def _save_tables(path: Any, arrays: dict[str, np.ndarray]) -> None:
-    import os
-    import tempfile
-
-    if path is None:
-        return
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)  # type: ignore[arg-type]  # numpy's stub: allow_pickle
-        os.replace(tmp, path)  # atomic: parallel processes never read half a file
-    except OSError:
-        pass  # a read-only home: build the tables every time
+    # any change of the physics (this file) rebuilds the tables
+    return diskcache.entry("engine_tables", Path(__file__).read_bytes(), key)
 
 
 @functools.lru_cache(maxsize=64)
@@ -458,10 +424,10 @@ def _engine_tables(veh: Vehicle, du: float = 0.005) -> EngineTables:
         (e.rev_limit + gb.rev_blend) * r / (gb.primary * gb.ratios[-1])
     u_launch = e.idle_speed * r / (gb.primary * gb.ratios[0])
     path = _tables_cache_path(veh, du)
-    z = _load_tables(path)
+    z = diskcache.load(path)
     if z is None:
         z = _build_engine_tables(veh, du, u_zero)
-        _save_tables(path, z)
+        diskcache.save(path, z)
     spline = CubicBSpline(z["t"], z["c"])
     return EngineTables(Table(f"engine_G_{id(veh)}", z["ux"], z["fx"]), z["gear"], u_max,
                         u_launch, spline, float(z["u_end"]))

@@ -348,7 +348,7 @@ def _ocp_lap(study: Study, car: Vehicle, track: Track, b: float, width: bool) ->
         laps.append(("ocp_no_budget", ocp.solve(car, track, warm_start=study.ocp_free, **kw)))
     if best is not None and not any(r.success and r.lap_time <= best.lap_time
                                     for _, r in laps):
-        laps.append(("qss", ocp.solve(car, track, warm_start=qss.solve(car, track), **kw)))
+        laps.append(("qss", ocp.solve(car, track, warm_start=qss.start_lap(car, track), **kw)))
     ok = [(n, r) for n, r in laps if r.success]
     name, out = min(ok, key=lambda x: x[1].lap_time) if ok else laps[0]
     out.stats["ocp_start"] = name

@@ -332,13 +332,13 @@ def ocp_joint_job(veh: Vehicle, track: Track, mode: str, ds: float,
     runs: list[tuple[str, hybridlap.LapResult]] = []
     warm_refined = None
     for label, (fd, mr) in starts:
-        ws = qss.solve(geared(veh, fd, mr), track, start=mode)
+        ws = qss.start_lap(geared(veh, fd, mr), track, start=mode)
         if (fd, mr) == tuple(refined_point):
             warm_refined = ws
         if free:
             runs.append((label, _ocp_solve(veh, track, mode, ds, fd, mr, ws, free, bounds)))
     if warm_refined is None:
-        warm_refined = qss.solve(geared(veh, *refined_point), track, start=mode)
+        warm_refined = qss.start_lap(geared(veh, *refined_point), track, start=mode)
     best = _best(runs)
     width = _ocp_solve(veh, track, mode, ds, *refined_point,
                        best[1] if best is not None else warm_refined)
@@ -362,7 +362,7 @@ def ocp_zero_job(veh: Vehicle, track: Track, mode: str, ds: float,
         ``zero``: the LapResult; ``wall_s``, ``cpu_s``: the job's wall and CPU time (s).
     """
     t0, c0 = time.perf_counter(), time.process_time()
-    ws = qss.solve(geared(veh, *refined_point), track, start=mode)
+    ws = qss.start_lap(geared(veh, *refined_point), track, start=mode)
     zero = _ocp_solve(veh, track, mode, ds, *refined_point, ws, width=False)
     return {"zero": zero, "wall_s": time.perf_counter() - t0,
             "cpu_s": time.process_time() - c0}
