@@ -252,9 +252,10 @@ def _load_cached(f: _File, kind: str, ds: float | None, sm: float | str | None) 
     z = diskcache.load(path)
     if z is not None:
         try:
-            return Track(str(z["name"]), *(z[k] for k in _TRACK_ARRAYS), bool(z["closed"]),
-                         float(z["length"]), str(z["source"]), float(z["closure_gap"]),
-                         json.loads(str(z["meta"])))
+            arr = {k: z[k] for k in _TRACK_ARRAYS}
+            return Track(name=str(z["name"]), **arr, closed=bool(z["closed"]),
+                         length=float(z["length"]), source=str(z["source"]),
+                         closure_gap=float(z["closure_gap"]), meta=json.loads(str(z["meta"])))
         except (KeyError, ValueError, TypeError):
             pass  # an entry of another layout: fit again, and replace it
     track = _LOADERS[kind](f, ds=ds) if sm is None else _LOADERS[kind](f, ds=ds, smoothing=sm)
