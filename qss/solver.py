@@ -239,8 +239,17 @@ def start_lap(vehicle: Vehicle, track: Track, start: str = "flying", ds: float |
     forward and backward passes (:func:`hybridlap.qss.kernel.forward`). ``ocp`` and the
     studies start their OCP solves from this lap, so that an OCP lap does not move with
     the rounding of :func:`solve`'s faster loops: an OCP started from a lap moved by a
-    rounding can end in another local minimum (``docs/qss_speed.md``). Arguments and
-    result as :func:`solve`.
+    rounding can end in another local minimum (``docs/qss_speed.md``).
+
+    Parameters
+    ----------
+    vehicle, track, start, ds, v0, channels
+        As :func:`solve`.
+
+    Returns
+    -------
+    LapResult
+        As :func:`solve`.
     """
     return _solve(vehicle, track, start, ds, v0, channels, general=True)
 
