@@ -465,7 +465,14 @@ def track_kinematics(ds: np.ndarray, v_path: np.ndarray, order: np.ndarray, clos
         v[j], a[j], tp[j] = v_path[i], a_pt[i], t_path[i]
     t0, lap = tp[0], t_path[m - 1]
     for j in range(n):
-        tp[j] = (tp[j] - t0) % lap
+        # (tp - t0) % lap for -lap < tp - t0 < 2 lap, exactly (a "%" in the loop, even on
+        # a branch never taken, costs 15 us per lap of 1,613 points)
+        d = tp[j] - t0
+        if d < 0.0:
+            d += lap
+        elif d >= lap:
+            d -= lap
+        tp[j] = d
         ay[j] = v[j] * v[j] * kappa[j]
     return v, a, tp, ay
 
