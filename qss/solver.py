@@ -182,11 +182,11 @@ LAP_CHANNELS = ("s", "t", "v", "ay", "kappa", "n", "xi", "x", "y", "psi")
 
 def _wants_all(channels: str | Iterable[str]) -> bool:
     """Whether ``channels`` (see :func:`solve`) needs the powertrain and energy channels."""
+    if isinstance(channels, str) and channels in ("all", "lap"):
+        return channels == "all"
     from hybridlap.result import CHANNELS
 
     if isinstance(channels, str):
-        if channels in ("all", "lap"):
-            return channels == "all"
         names: tuple[str, ...] = (channels,)
     else:
         names = tuple(channels)
