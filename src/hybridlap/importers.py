@@ -237,10 +237,9 @@ def _load_cached(f: _File, kind: str, ds: float | None, sm: float | str | None) 
     Fitting a point track (the smoother's cross-validation, scipy's spline) or filtering
     a logged lap (scipy's moving average) costs 0.2-1 s, mostly scipy's import; the
     track depends only on the file's text and label, the format, ``ds``, the smoothing
-    (``sm``, None for a logged lap), this package's source and numpy's and scipy's
-    versions, which together
-    name the entry, with the limits the loader checks (the modules' constants). Only a
-    track that loaded is kept: a bad file raises every time.
+    (``sm``, None for a logged lap), the limits the loader checks (the modules'
+    constants), this package's source and numpy's and scipy's versions, which together
+    name the entry. Only a track that loaded is kept: a bad file raises every time.
     """
     from . import track as _track
 
@@ -259,10 +258,13 @@ def _load_cached(f: _File, kind: str, ds: float | None, sm: float | str | None) 
         except (KeyError, ValueError, TypeError):
             pass  # an entry of another layout: fit again, and replace it
     track = _LOADERS[kind](f, ds=ds) if sm is None else _LOADERS[kind](f, ds=ds, smoothing=sm)
+    try:  # numpy scalars as numbers; a value JSON cannot hold: not kept
+        meta = json.dumps(track.meta, default=lambda v: v.item())
+    except (TypeError, ValueError, AttributeError):
+        return track
     arrays: dict[str, Any] = {k: getattr(track, k) for k in _TRACK_ARRAYS}
     arrays.update(name=track.name, closed=track.closed, length=track.length,
-                  source=track.source, closure_gap=track.closure_gap,
-                  meta=json.dumps(track.meta, default=lambda v: v.item()))
+                  source=track.source, closure_gap=track.closure_gap, meta=meta)
     diskcache.save(path, arrays)
     return track
 
