@@ -420,7 +420,8 @@ def ggv(vehicle: Vehicle, speeds: Any = None, n_ay: int = 41) -> dict[str, np.nd
     dict
         ``v`` (m/s, shape (nv,)), ``ay`` (m/s^2, (nv, n_ay)), ``ax_drive`` and
         ``ax_brake`` (m/s^2, (nv, n_ay)): the largest acceleration and deceleration at
-        each lateral acceleration, drag and rolling resistance included.
+        each lateral acceleration, drag and rolling resistance included (and the steer
+        drag with ``chassis.steer_drag``).
     """
     fd, mr = vehicle.driveline.final_drive, vehicle.driveline.motor_ratio
     vtop = qss_top_speed(vehicle, fd, mr)
@@ -444,6 +445,8 @@ def ggv(vehicle: Vehicle, speeds: Any = None, n_ay: int = 41) -> dict[str, np.nd
     lim = axles.backend("numba").fx_limits
     drive = lim(v2, fy, fpt, 1.0, P).reshape(ay.shape)
     brake = lim(v2, fy, np.full(v2.shape, np.inf), -1.0, P).reshape(ay.shape)
-    res = ph.resistance(v, vehicle)[:, None]
+    # drag and rolling resistance, and with chassis.steer_drag the steered axle's drag at
+    # this lateral force (the path resistance the kernel's passes use)
+    res = axles.backend("numpy").path_resistance(v2, fy, P).reshape(ay.shape)
     return {"v": v, "ay": ay, "ax_drive": (drive - res) / vehicle.mass,
             "ax_brake": -(brake + res) / vehicle.mass}

@@ -521,6 +521,32 @@ def test_ggv_envelope():
     assert g_default["v"][-1] == pytest.approx(qss.qss_top_speed(veh, fd, mr))
 
 
+@pytest.mark.parametrize("over", [{"chassis.steer_drag": True},
+                                  {"chassis.steer_drag": True, "chassis.cog_height": 0.3,
+                                   "driveline.driven_axle": "rear"}])
+def test_ggv_is_the_kernels_envelope_with_steer_drag(over):
+    """With the steer drag the envelope is still the passes' own acceleration limits."""
+    veh = _paper().with_(over)
+    fd, mr = veh.driveline.final_drive, veh.driveline.motor_ratio
+    speeds = np.array([2.0, 6.0, 10.0, 14.0])
+    g = qss.ggv(veh, speeds, n_ay=21)
+    plain = qss.ggv(veh.with_({"chassis.steer_drag": False}), speeds, n_ay=21)
+    tb = solver._tables(veh)
+    pt = solver._pt(veh, fd, mr, tb)
+    for i, v in enumerate(speeds):
+        for k in (0, 4, 10, 16, 20):
+            kap = g["ay"][i, k] / v**2
+            assert kernel._accel(v, kap, tb.gtab, tb.htab, pt, tb.consts) == pytest.approx(
+                g["ax_drive"][i, k], rel=1e-6, abs=1e-9)
+            assert kernel._decel(v, kap, tb.consts) == pytest.approx(-g["ax_brake"][i, k],
+                                                                     rel=1e-6, abs=1e-9)
+    # the drag costs drive where there is lateral force, and nothing without it
+    assert np.all(g["ax_drive"][:, 10] == plain["ax_drive"][:, 10])
+    side = [0, 4, 16, 20]
+    assert np.all(g["ax_drive"][:, side] <= plain["ax_drive"][:, side])
+    assert np.any(g["ax_drive"][:, side] < plain["ax_drive"][:, side])
+
+
 # ------------------------------------------------------------------ the kernel
 @pytest.mark.parametrize("name,ov", [("paper", {}), ("fs_combustion", {}),
                                      ("paper", {"motor.table_speed_rpm": [0.0, 2000.0, 4000.0],
