@@ -191,6 +191,12 @@ def load_track(name_or_path: str | Path, ds: float | None = None,
     InputError
         Unknown name, unreadable file, unknown format or bad content (file and line
         named).
+
+    Notes
+    -----
+    A point-format track or logged lap that loaded is kept in the disk cache
+    (:mod:`hybridlap.diskcache`, ``~/.cache/hybridlap``): loading the same file with the
+    same options again reads it back (the same arrays, bit for bit) without scipy.
     """
     path, label = _resolve(name_or_path)
     if ds is not None and not (isinstance(ds, int | float) and math.isfinite(ds) and ds > 0):
