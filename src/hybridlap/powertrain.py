@@ -221,6 +221,46 @@ def _cut(omega: float, limit: float, band: float) -> float:
 
 
 @njit(**_INL)
+def _cuts(u: float, E: tuple, ratios: np.ndarray, om: np.ndarray, cut: np.ndarray) -> None:
+    """Fill each gear's crank speed ``om`` (rad/s) and cut weight ``cut`` at shaft speed ``u``."""
+    ng = ratios.shape[0]
+    primary, r, rev, band, off = E[1], E[2], E[5], E[6], E[7]
+    rpm_shift = int(E[8]) == 2
+    top = ng - 1
+    for k in range(ng):
+        o = u * primary * ratios[k] / r
+        om[k] = o
+        if k == top:
+            if E[9] > 0.5:
+                cut[k] = _cut(o, rev + E[10], E[10])
+            else:
+                cut[k] = _cut(o, rev, band)
+        elif rpm_shift:  # shift="rpm": the weight kept before passing on
+            cut[k] = _cut(o, E[11] + off, band)
+        else:
+            cut[k] = _cut(o, rev + off, band)
+
+
+@njit(**_INL)
+def _largest_share(cut: np.ndarray) -> tuple[float, int]:
+    """Return the largest share of a gear in the ``shift="rpm"`` blend and its index.
+
+    Each gear passes to the next over the band at the shift speed; the shares are
+    multiplied as :func:`hybridlap.physics.gear_choice` builds them.
+    """
+    ng = cut.shape[0]
+    top = ng - 1
+    best, idx = -1.0, 0
+    for j in range(ng):
+        s = cut[j] if j < top else 1.0
+        for k in range(j - 1, -1, -1):
+            s = (1.0 - cut[k]) * s
+        if s > best:
+            best, idx = s, j
+    return best, idx
+
+
+@njit(**_INL)
 def gear_force(u: float, E: tuple, ratios: np.ndarray, speed: np.ndarray,
                torque: np.ndarray, om: np.ndarray, cut: np.ndarray,
                f: np.ndarray) -> tuple[int, float]:
@@ -230,37 +270,20 @@ def gear_force(u: float, E: tuple, ratios: np.ndarray, speed: np.ndarray,
     carrying most of the force (1-based, 0 where none) and ``G(u)`` (N).
     """
     ng = ratios.shape[0]
-    primary, r, eta, rev, band, off = E[1], E[2], E[3], E[5], E[6], E[7]
+    primary, r, eta, rev = E[1], E[2], E[3], E[5]
     mode = int(E[8])
     top = ng - 1
-    # each gear's crank speed, force (the rev-limit torque past it) and cut weight
+    _cuts(u, E, ratios, om, cut)
+    # each gear's force (the rev-limit torque past it)
     for k in range(ng):
-        o = u * primary * ratios[k] / r
-        om[k] = o
-        w = max(min(o, rev), E[4])  # physics.engine_torque, written out
+        w = max(min(om[k], rev), E[4])  # physics.engine_torque, written out
         tq = interp(w, speed, torque) if w <= E[5] * (1 + 1e-12) else 0.0
         f[k] = tq * primary * ratios[k] * eta / r
-        if k == top:
-            if E[9] > 0.5:
-                cut[k] = _cut(o, rev + E[10], E[10])
-            else:
-                cut[k] = _cut(o, rev, band)
-        elif mode == 2:  # shift="rpm": the weight kept before passing on
-            cut[k] = _cut(o, E[11] + off, band)
-        else:
-            cut[k] = _cut(o, rev + off, band)
     if mode == 2:  # each gear passes to the next over the band at the shift speed
         g = f[top] * cut[top]
         for k in range(ng - 2, -1, -1):
             g = cut[k] * f[k] + (1.0 - cut[k]) * g
-        # the share of each gear in the blend, multiplied as gear_choice builds it
-        best, idx = -1.0, 0
-        for j in range(ng):
-            s = cut[j] if j < top else 1.0
-            for k in range(j - 1, -1, -1):
-                s = (1.0 - cut[k]) * s
-            if s > best:
-                best, idx = s, j
+        best, idx = _largest_share(cut)
     elif mode == 1:  # best, centred: a gear competes with the higher gears' envelope
         g = f[top] * cut[top]
         for k in range(ng - 2, -1, -1):
@@ -295,26 +318,9 @@ def gear_in_use(u: float, E: tuple, ratios: np.ndarray, speed: np.ndarray,
     """
     if int(E[8]) != 2:
         return gear_force(u, E, ratios, speed, torque, om, cut, f)[0]
-    ng = ratios.shape[0]
-    primary, r, rev, band, off = E[1], E[2], E[5], E[6], E[7]
-    top = ng - 1
-    for k in range(ng):
-        o = u * primary * ratios[k] / r
-        if k == top:
-            if E[9] > 0.5:
-                cut[k] = _cut(o, rev + E[10], E[10])
-            else:
-                cut[k] = _cut(o, rev, band)
-        else:
-            cut[k] = _cut(o, E[11] + off, band)
-        om[k] = o
-    best, idx = -1.0, 0
-    for j in range(ng):
-        s = cut[j] if j < top else 1.0
-        for k in range(j - 1, -1, -1):
-            s = (1.0 - cut[k]) * s
-        if s > best:
-            best, idx = s, j
+    primary, r, rev = E[1], E[2], E[5]
+    _cuts(u, E, ratios, om, cut)
+    best, idx = _largest_share(cut)
     w = max(min(om[idx], rev), E[4])
     tq = interp(w, speed, torque) if w <= E[5] * (1 + 1e-12) else 0.0
     fi = tq * primary * ratios[idx] * E[3] / r
