@@ -227,6 +227,10 @@ def solve(vehicle: Vehicle, track: Track, start: str = "flying", ds: float | Non
     LapResult
         With ``lap_time`` (s) and channels along ``s``; ``success`` is False (and
         ``lap_time`` NaN) if the car cannot complete the lap.
+
+    See Also
+    --------
+    start_lap : the same lap on the general loops, the start of an OCP solve.
     """
     return _solve(vehicle, track, start, ds, v0, channels, general=False)
 
