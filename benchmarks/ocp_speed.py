@@ -63,6 +63,9 @@ VARIANTS = {
     # a sweep's inner solve: warm multipliers, a small initial barrier, tight pushes
     "resolve": {"warm_start": True, "extra": {"mu_init": 1e-6, "warm_start_bound_push": 1e-9,
                                               "warm_start_mult_bound_push": 1e-9}},
+    # the multipliers' step: the one that minimises the new dual infeasibility (session 12)
+    "alpha_y": {"extra": {"alpha_for_y": "min-dual-infeas"}},
+    "alpha_ys": {"extra": {"alpha_for_y": "safer-min-dual-infeas"}},
 }
 CASES = ("free first", "free again", "fixed first", "fixed re-solve")
 FIXED = (1.8, 1.0)  #: final drive, motor reduction of the fixed case
