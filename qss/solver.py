@@ -218,7 +218,7 @@ def solve(vehicle: Vehicle, track: Track, start: str = "flying", ds: float | Non
     channels : "all", "lap" or iterable of str
         ``"all"`` (default): every channel of :data:`hybridlap.CHANNELS` a QSS lap has
         and the energy totals in ``stats``. ``"lap"``: only :data:`LAP_CHANNELS` (path,
-        time and speed; no powertrain, energy or totals), about a third of the cost.
+        time and speed; no powertrain, energy or totals), about a quarter of the cost.
         Channel names: ``"lap"`` if they are all lap channels, else ``"all"``. The lap
         and the channels computed are the same either way.
 
