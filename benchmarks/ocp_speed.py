@@ -66,6 +66,8 @@ VARIANTS = {
     # the multipliers' step: the one that minimises the new dual infeasibility (session 12)
     "alpha_y": {"extra": {"alpha_for_y": "min-dual-infeas"}},
     "alpha_ys": {"extra": {"alpha_for_y": "safer-min-dual-infeas"}},
+    # the adaptive barrier without its switch to the monotone mode (session 12)
+    "nmm": {"extra": {"adaptive_mu_globalization": "never-monotone-mode"}},
 }
 CASES = ("free first", "free again", "fixed first", "fixed re-solve")
 FIXED = (1.8, 1.0)  #: final drive, motor reduction of the fixed case
