@@ -454,6 +454,27 @@ def cmd_vehicle_show(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_cache(args: argparse.Namespace) -> int:
+    """Show or clear the disk cache of engine tables and fitted tracks."""
+    from hybridlap import diskcache
+
+    base = diskcache.root()
+    if base is None:
+        print("the disk cache is off (HYBRIDLAP_CACHE_DIR is empty)")
+        return 0
+    if args.cache_command == "clear":
+        n, size = diskcache.clear()
+        print(f"removed {n} files ({size / 1e6:.2f} MB) from {base}")
+        return 0
+    use = diskcache.usage()
+    print(f"disk cache {base}")
+    for kind, (n, size) in sorted(use.items()):
+        print(f"  {kind:<14} {n:5d} files  {size / 1e6:8.2f} MB")
+    if not use:
+        print("  (empty)")
+    return 0
+
+
 # ---------------------------------------------------------------------------------
 # forwarded subcommands
 # ---------------------------------------------------------------------------------
@@ -531,6 +552,12 @@ def build_parser() -> argparse.ArgumentParser:
     vs.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a parameter by dotted path; repeatable")
     vs.set_defaults(func=cmd_vehicle_show)
+
+    c = sub.add_parser("cache", help="the disk cache of engine tables and fitted tracks")
+    csub = c.add_subparsers(dest="cache_command", metavar="ACTION", required=True)
+    csub.add_parser("info", help="where it is, and its files and size by kind")
+    csub.add_parser("clear", help="remove its entries (they are rebuilt when needed)")
+    c.set_defaults(func=cmd_cache)
 
     for name, (_, help_text) in FORWARDED.items():
         f = sub.add_parser(name, help=help_text, add_help=False)

@@ -286,6 +286,34 @@ def test_vehicle_list(capsys):
     assert "paper" in out and "fs_combustion" in out and "engine + motor" in out
 
 
+def test_cache_info_and_clear(capsys, tmp_path, monkeypatch):
+    """``hybridlap cache``: its entries by kind; ``clear`` removes them and nothing else."""
+    from hybridlap import physics
+
+    monkeypatch.setenv("HYBRIDLAP_CACHE_DIR", str(tmp_path))
+    (tmp_path / "tracks").mkdir()
+    keep = [tmp_path / "notes.txt", tmp_path / "tracks" / "notes.txt"]
+    for p in keep:
+        p.write_text("the user's own file")
+    rc, out, _ = run(capsys, "cache", "info")
+    assert rc == 0 and str(tmp_path) in out and "(empty)" in out
+    load_track("fsds_competition_1")  # a fitted track
+    physics._engine_tables.__wrapped__(load_vehicle("paper"), 0.005)  # engine tables
+    rc, out, _ = run(capsys, "cache", "info")
+    assert rc == 0
+    lines = {ln.split()[0]: ln.split()[1] for ln in out.splitlines()[1:]}
+    assert lines == {"engine_tables": "1", "tracks": "1"}, out
+    rc, out, _ = run(capsys, "cache", "clear")
+    assert rc == 0 and out.startswith("removed 2 files")
+    assert not list(tmp_path.glob("*/*.npz"))
+    assert all(p.read_text() == "the user's own file" for p in keep)
+    rc, out, _ = run(capsys, "cache", "info")
+    assert "(empty)" in out
+    monkeypatch.setenv("HYBRIDLAP_CACHE_DIR", "")
+    rc, out, _ = run(capsys, "cache", "clear")
+    assert rc == 0 and "off" in out
+
+
 def test_vehicle_show_is_toml_that_loads_back(capsys, tmp_path):
     rc, out, err = run(capsys, "vehicle", "show", "paper", "--set", "driveline.final_drive=12",
                        "--set", "engine.rev_limit_rpm=9500")

@@ -18,6 +18,9 @@ from typing import Any
 
 import numpy as np
 
+#: the kinds of entry (one folder each); only files in these are ever removed
+KINDS = ("engine_tables", "tracks")
+
 
 def root() -> Path | None:
     """Return the cache folder, or None if ``HYBRIDLAP_CACHE_DIR`` is set to ``""``."""
@@ -31,6 +34,8 @@ def root() -> Path | None:
 
 def entry(kind: str, *parts: bytes | str) -> Path | None:
     """Return the file of one entry: ``<root>/<kind>/<sha256 of parts>.npz`` (None if off)."""
+    if kind not in KINDS:
+        raise ValueError(f"unknown cache kind {kind!r}; expected one of {KINDS}")
     base = root()
     if base is None:
         return None
@@ -59,7 +64,7 @@ def save(path: Path | None, arrays: dict[str, Any]) -> None:
         return
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="tmp", suffix=".tmp")
         try:
             with os.fdopen(fd, "wb") as f:
                 np.savez(f, **arrays)
@@ -69,3 +74,44 @@ def save(path: Path | None, arrays: dict[str, Any]) -> None:
             raise
     except OSError:
         pass  # a read-only home: rebuild every time
+
+
+def _entries(base: Path) -> list[Path]:
+    """Return the cache's own files: ``<kind>/<32 hex>.npz`` and unfinished ``tmp*.tmp``."""
+    out = []
+    for kind in KINDS:
+        for p in sorted((base / kind).glob("*")):
+            hexname = len(p.stem) == 32 and all(ch in "0123456789abcdef" for ch in p.stem)
+            ours = (p.suffix == ".npz" and hexname) or \
+                (p.suffix == ".tmp" and p.name.startswith("tmp"))
+            if ours and p.is_file():
+                out.append(p)
+    return out
+
+
+def usage() -> dict[str, tuple[int, int]]:
+    """Return the files and bytes of each kind of entry (``{}`` if the cache is off)."""
+    base = root()
+    if base is None or not base.is_dir():
+        return {}
+    out: dict[str, tuple[int, int]] = {}
+    for p in _entries(base):
+        n, size = out.get(p.parent.name, (0, 0))
+        out[p.parent.name] = (n + 1, size + p.stat().st_size)
+    return out
+
+
+def clear() -> tuple[int, int]:
+    """Remove every entry (only the cache's own files); return the files and bytes removed."""
+    base = root()
+    if base is None or not base.is_dir():
+        return 0, 0
+    n = size = 0
+    for p in _entries(base):
+        try:
+            s = p.stat().st_size
+            p.unlink()
+        except OSError:
+            continue  # removed meanwhile by another process
+        n, size = n + 1, size + s
+    return n, size
