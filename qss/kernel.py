@@ -25,13 +25,15 @@ Inside, these become tuples of scalars: ``P = (fd, kg, kh, cm)`` with ``kg = fd 
 and ``kh = mr fd / (r dw)`` (table index per m/s) and ``cm = mr fd eta / r`` (motor
 wheel force per N*m); ``C`` is ``c`` as a tuple (the axle model's ``P``).
 
-numba's cache does not see changes to :mod:`hybridlap.axles` (another file): after
-editing it, delete ``qss/__pycache__/*.nb*`` (and change this file, e.g. the line below,
-so that every installed copy recompiles: its cache is keyed by this file's time stamp).
+numba's cache does not see changes to :mod:`hybridlap.axles` or
+:mod:`hybridlap.powertrain` (other files): after editing them, delete
+``qss/__pycache__/*.nb*`` (and change this file, e.g. the lines below, so that every
+installed copy recompiles: its cache is keyed by this file's time stamp).
 
 Axle solvers compiled in: regula falsi from the fixed-load bracket (issue 15); the point
-mass's loops with fx_map inlined (``_pm_lap``) and with its closed-form limit
-``axles.point_mass_fx_limit`` (``_pmc_lap``, for lap_grid).
+mass's loops with fx_map inlined (``_pm_lap``, for ``lap(..., general=True)``) and with its
+closed-form limit ``axles.point_mass_fx_limit`` (``_pmc_lap``, for ``lap`` and
+``lap_grid``). Powertrain: the gear loops of 2026-12-18 (``powertrain._cuts``).
 """
 
 from __future__ import annotations
