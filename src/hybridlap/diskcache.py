@@ -10,7 +10,9 @@ skipped (the data is then rebuilt every time).
 
 from __future__ import annotations
 
+import functools
 import hashlib
+import importlib.util
 import os
 import tempfile
 from pathlib import Path
@@ -30,6 +32,22 @@ def root() -> Path | None:
     if env:
         return Path(env)
     return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "hybridlap"
+
+
+@functools.lru_cache(maxsize=1)
+def code_key() -> bytes:
+    """Return the package's source and numpy's and scipy's versions, for an entry's key.
+
+    What the cached data is computed by: any change of hybridlap's model code or of those
+    libraries names new entries.
+    """
+    files = sorted(Path(__file__).resolve().parent.glob("*.py"))
+    parts = [p.read_bytes() for p in files] + [np.__version__.encode()]
+    spec = importlib.util.find_spec("scipy")  # its version file, without importing scipy
+    if spec is not None and spec.origin:
+        ver = Path(spec.origin).parent / "version.py"
+        parts.append(ver.read_bytes() if ver.is_file() else spec.origin.encode())
+    return b"\0".join(parts)
 
 
 def entry(kind: str, *parts: bytes | str) -> Path | None:

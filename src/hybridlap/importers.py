@@ -65,8 +65,6 @@ curvature tables a net heading within ``HEADING_CLOSURE_TOL_DEG`` of +-360 deg. 
 
 from __future__ import annotations
 
-import functools
-import importlib.util
 import json
 import math
 import re
@@ -80,6 +78,7 @@ import numpy as np
 
 from . import diskcache
 from . import smoothing as _smoothing
+from . import track as _track
 from .errors import InputError, read_input
 from .track import (
     CLOSURE_GAP_MAX,
@@ -225,18 +224,6 @@ _TRACK_CACHE_FORMAT = 1
 _TRACK_ARRAYS = ("s", "kappa", "w_left", "w_right", "x", "y")
 
 
-@functools.lru_cache(maxsize=1)
-def _code_key() -> bytes:
-    """Return the package's source and numpy's and scipy's versions (a fitted track's inputs)."""
-    files = sorted(Path(__file__).resolve().parent.glob("*.py"))
-    parts = [p.read_bytes() for p in files] + [np.__version__.encode()]
-    spec = importlib.util.find_spec("scipy")  # its version file, without importing scipy
-    if spec is not None and spec.origin:
-        ver = Path(spec.origin).parent / "version.py"
-        parts.append(ver.read_bytes() if ver.is_file() else spec.origin.encode())
-    return b"\0".join(parts)
-
-
 def _load_cached(f: _File, kind: str, ds: float | None, sm: float | str | None) -> Track:
     """Run a point-format or logged-lap loader through the disk cache (:mod:`.diskcache`).
 
@@ -247,12 +234,10 @@ def _load_cached(f: _File, kind: str, ds: float | None, sm: float | str | None) 
     constants), this package's source and numpy's and scipy's versions, which together
     name the entry. Only a track that loaded is kept: a bad file raises every time.
     """
-    from . import track as _track
-
     # the limits the loader checks are module constants: a changed one is another entry
     limits = [(m.__name__, k, getattr(m, k)) for m in (_track, _smoothing, sys.modules[__name__])
               for k in sorted(vars(m)) if k.isupper() and not k.startswith("_")]
-    path = diskcache.entry("tracks", _code_key(),
+    path = diskcache.entry("tracks", diskcache.code_key(),
                            repr((_TRACK_CACHE_FORMAT, kind, ds, sm, f.label, limits)), f.text)
     z = diskcache.load(path)
     if z is not None:

@@ -393,12 +393,10 @@ _TABLES_FORMAT = 1
 
 def _tables_cache_path(veh: Vehicle, du: float) -> Any:
     """Return the engine tables' file in the disk cache (None if off), keyed by all inputs."""
-    from pathlib import Path
-
     key = repr((_TABLES_FORMAT, veh.engine, veh.gearbox, veh.tyre.radius,
-                veh.driveline.efficiency, float(du), np.__version__.split(".")[0]))
-    # any change of the physics (this file) rebuilds the tables
-    return diskcache.entry("engine_tables", Path(__file__).read_bytes(), key)
+                veh.driveline.efficiency, float(du)))
+    # any change of the model code, numpy or scipy (the spline's fit) rebuilds the tables
+    return diskcache.entry("engine_tables", diskcache.code_key(), key)
 
 
 @functools.lru_cache(maxsize=64)
@@ -407,8 +405,9 @@ def _engine_tables(veh: Vehicle, du: float = 0.005) -> EngineTables:
 
     Kept in a disk cache (``$HYBRIDLAP_CACHE_DIR``, default ``~/.cache/hybridlap``; set
     it to "" to switch the cache off), keyed by the engine, gearbox, tyre radius,
-    driveline efficiency, ``du`` and this file's source: fitting the spline needs scipy,
-    whose import costs more than a lap.
+    driveline efficiency, ``du``, the package's source and numpy's and scipy's versions
+    (:func:`hybridlap.diskcache.code_key`): fitting the spline needs scipy, whose import
+    costs more than a lap.
 
     Parameters
     ----------
