@@ -68,6 +68,8 @@ VARIANTS = {
     "alpha_ys": {"extra": {"alpha_for_y": "safer-min-dual-infeas"}},
     # the adaptive barrier without its switch to the monotone mode (session 12)
     "nmm": {"extra": {"adaptive_mu_globalization": "never-monotone-mode"}},
+    # one longitudinal force per node, split after the solve (session 13)
+    "total": {"total_force": True},
 }
 CASES = ("free first", "free again", "fixed first", "fixed re-solve")
 FIXED = (1.8, 1.0)  #: final drive, motor reduction of the fixed case

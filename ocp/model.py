@@ -70,19 +70,22 @@ class LapModel:
     n_controls: int = 4
 
 
-def n_controls(veh: Vehicle) -> int:
+def n_controls(veh: Vehicle, total_force: bool = False) -> int:
     """Return the number of controls of the model of ``veh``: 5 with a free split, else 4.
 
     Parameters
     ----------
     veh : Vehicle
         The car (:func:`hybridlap.axles.has_free_split`).
+    total_force : bool
+        The model with one longitudinal force (:func:`build_model`): 3 or 2.
 
     Returns
     -------
     int
     """
-    return 5 if axles.has_free_split(veh) else 4
+    return (3 if axles.has_free_split(veh) else 2) if total_force else \
+        (5 if axles.has_free_split(veh) else 4)
 
 
 def split_tie_break(kind: str, e: Any, fm_per_mg: Any) -> tuple[float, Any]:
@@ -104,6 +107,37 @@ def split_tie_break(kind: str, e: Any, fm_per_mg: Any) -> tuple[float, Any]:
     if kind == "engine_use":
         return 1e-3, e
     return 1e-2, e * fm_per_mg ** 2
+
+
+def split_forces(veh: Vehicle, v: np.ndarray, fx: np.ndarray, fd: float,
+                 mr: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Split a longitudinal tyre force into engine fraction, motor and brake force.
+
+    The split of the ``total_force`` model's lap (:func:`build_model`): the motor first
+    (in drive up to its envelope, in braking up to its regeneration limit), then the
+    engine for the drive it leaves, or the friction brakes for the braking.
+
+    Parameters
+    ----------
+    veh : Vehicle
+        The car.
+    v, fx : ndarray
+        Speed (m/s) and tyre longitudinal force (N, < 0 braking) at the nodes.
+    fd, mr : float
+        Final drive and motor reduction (-).
+
+    Returns
+    -------
+    tuple of ndarray
+        ``(e, F_m, F_b)``: engine fraction (-), motor force and brake force (N).
+    """
+    v = np.asarray(v, dtype=float)
+    fx = np.asarray(fx, dtype=float)
+    fm = np.clip(fx, -ph.regen_force_max(v, fd, mr, veh), ph.motor_force_max(v, fd, mr, veh))
+    rest = fx - fm
+    fe_max = ph.engine_force_max(v, fd, veh)
+    e = np.divide(np.maximum(rest, 0.0), fe_max, out=np.zeros_like(v), where=fe_max > 0)
+    return e, fm, np.maximum(-rest, 0.0)
 
 
 def split_guess(veh: Vehicle, v: Any, fx: Any, fy: Any) -> Any:
@@ -246,7 +280,8 @@ class TaylorODE:
         return call
 
 
-def build_model(veh: Vehicle, spline_pieces: bool = False, taylor: bool = False) -> LapModel:
+def build_model(veh: Vehicle, spline_pieces: bool = False, taylor: bool = False,
+                total_force: bool = False) -> LapModel:
     """Build the CasADi model of ``veh`` from the shared physics functions.
 
     Parameters
@@ -259,6 +294,14 @@ def build_model(veh: Vehicle, spline_pieces: bool = False, taylor: bool = False)
     taylor : bool
         With an engine: ``ode`` a :class:`TaylorODE` (the spline's Taylor data as an
         input, for :func:`ocp.problem.taylor_derivatives`); ``outputs`` unchanged.
+    total_force : bool
+        Controls ``(F_x, c[, w])``: the tyre longitudinal force (N) instead of the engine
+        fraction, the motor and the brake force, bounded above by the engine's and the
+        motor's envelopes together (one row per smooth piece of the motor's). For a car
+        whose split between engine, motor and brakes does not change the lap (no energy
+        budget, no ``load_point_shifting``); :func:`split_forces` gives the split after
+        the solve. ``outputs`` then takes these controls too, with ``F_e`` the engine's
+        full-load force.
 
     Returns
     -------
@@ -266,12 +309,16 @@ def build_model(veh: Vehicle, spline_pieces: bool = False, taylor: bool = False)
     """
     # SX: the engine envelope's B-spline enters as a call node (physics.EngineTables.casadi)
     x = ca.SX.sym("x", 3)
-    nu = n_controls(veh)
+    nu = n_controls(veh, total_force)
     u = ca.SX.sym("u", nu)
     p = ca.SX.sym("p", 2)
     kappa = ca.SX.sym("kappa")
     v, n, xi = x[0], x[1], x[2]
-    e, fm, fb, c = u[0], u[1], u[2], u[3]
+    if total_force:
+        fx, c = u[0], u[1]
+        e = fm = fb = None
+    else:
+        e, fm, fb, c = u[0], u[1], u[2], u[3]
     fd, mr = p[0], p[1]
     mg = veh.mass * G
 
@@ -281,7 +328,10 @@ def build_model(veh: Vehicle, spline_pieces: bool = False, taylor: bool = False)
         q = ca.SX.sym("q", 4)
         w_u = ca.fmin(ca.fmax(v * fd, 0.0), et.u_end)
         dw = w_u - q[0]
-        fe = e * fd * ca.fmax(q[1] + dw * (q[2] + 0.5 * dw * q[3]), 0.0)
+        if total_force:  # fe: the full-load force
+            fe = fd * ca.fmax(q[1] + dw * (q[2] + 0.5 * dw * q[3]), 0.0)
+        else:
+            fe = e * fd * ca.fmax(q[1] + dw * (q[2] + 0.5 * dw * q[3]), 0.0)
         g3 = _spline_g3(et.spline.t.tobytes(), et.spline.c.tobytes())
         # the NLP's values need G alone (the polynomial at its own point); its
         # derivatives take the full data from q_full (ocp.problem.taylor_derivatives)
@@ -289,9 +339,12 @@ def build_model(veh: Vehicle, spline_pieces: bool = False, taylor: bool = False)
                             ["x", "p"], ["q"])
         q_full = ca.Function("lap_q_full", [x, p], [ca.vertcat(w_u, g3(w_u))], ["x", "p"],
                              ["q"])
+    elif total_force:
+        fe = engine_force_max(v, fd, veh, spline_pieces)
     else:
         fe = e * engine_force_max(v, fd, veh, spline_pieces)
-    fx = fe + fm - fb  # tyre longitudinal force
+    if not total_force:
+        fx = fe + fm - fb  # tyre longitudinal force
     fy = veh.mass * v**2 * c
     # drag + rolling resistance (+ the steer drag with chassis.steer_drag: hybridlap.axles)
     ax = (fx - axles.backend("casadi").path_resistance(v**2, fy, axles.pack(veh))) / veh.mass
@@ -305,8 +358,9 @@ def build_model(veh: Vehicle, spline_pieces: bool = False, taylor: bool = False)
     dx = ca.vertcat(dv, dn, dxi)
     # per-axle ellipses (hybridlap.axles): the loads follow a_x = (F_x - R) / m, which the
     # controls give directly, so there is no fixed point to solve here
-    if nu == 5:  # the free side of the split is the optimiser's (hybridlap.axles)
-        w = u[4]
+    free_split = nu == (3 if total_force else 5)
+    if free_split:  # the free side of the split is the optimiser's (hybridlap.axles)
+        w = u[-1]
         use_f, use_r = ph.axle_usages(fx, fy, v, veh, ph.CA, front_share=w)
     else:
         use_f, use_r = ph.axle_usages(fx, fy, v, veh, ph.CA)
@@ -314,7 +368,7 @@ def build_model(veh: Vehicle, spline_pieces: bool = False, taylor: bool = False)
     # the point mass: both rows are the same ellipse; one row keeps the constraints
     # independent (two equal rows would violate LICQ)
     g_ell = use_f - 1 if axles.is_point_mass(veh) else ca.vertcat(use_f - 1, use_r - 1)
-    if nu == 5:
+    if free_split:
         g_ell = ca.vertcat(g_ell, -w, w - 1)
     if veh.motor is not None:
         mot = veh.motor
@@ -328,9 +382,18 @@ def build_model(veh: Vehicle, spline_pieces: bool = False, taylor: bool = False)
         eta, r = veh.driveline.efficiency, veh.tyre.radius
         k_drive = mr * fd * eta / r  # wheel force per motor torque, driving
         k_regen = mr * fd / (eta * r) if veh.driveline.regen else 0.0 * mr
-        g_drive = ca.vertcat(*[(fm - k_drive * t) / mg for t in t_lim])
-        g_regen = ca.vertcat(*[(-fm - k_regen * t) / mg for t in t_reg])
-        g_speed = w / mot.speed_limit - 1 if mot.max_speed is not None else 0 * v
+        if total_force:  # F_x below the engine's and the motor's envelopes together
+            g_drive = ca.vertcat(*[(fx - fe - k_drive * t) / mg for t in t_lim])
+            g_regen = ca.SX(0, 1)
+        else:
+            g_drive = ca.vertcat(*[(fm - k_drive * t) / mg for t in t_lim])
+            g_regen = ca.vertcat(*[(-fm - k_regen * t) / mg for t in t_reg])
+        g_speed = w / mot.speed_limit - 1 if mot.max_speed is not None else \
+            (ca.SX(0, 1) if total_force else 0 * v)
+    elif total_force:
+        g_drive = (fx - fe) / mg
+        g_regen = ca.SX(0, 1)
+        g_speed = ca.SX(0, 1)
     else:
         g_drive = fm / mg
         g_regen = -fm / mg

@@ -29,7 +29,7 @@ from hybridlap.result import LapResult
 from hybridlap.track import Track
 
 from .budget import LPS_TOL_J, RHO_0, RHO_MAX, EnergyBlock, lps_energy
-from .model import TaylorODE, build_model, n_controls, split_guess, split_tie_break
+from .model import TaylorODE, build_model, n_controls, split_forces, split_guess, split_tie_break
 from .transcription import Transcription, make_transcription
 
 RATIO_PATHS = ("driveline.final_drive", "driveline.motor_ratio")
@@ -119,6 +119,16 @@ class SolverOptions:
         preference), ``"motor_idle"`` the motor idle while the engine drives (1e-2 times
         the mean of engine fraction x motor force squared: the term before 2026-12-17,
         non-convex, up to 1.6x the iterations and more charging through the engine).
+    total_force : bool or None
+        Without the energy block: one longitudinal tyre force per node as the NLP's
+        control instead of the engine fraction, the motor force and the brake force
+        (:func:`ocp.model.build_model`), below the engine's and the motor's envelopes
+        together. Without an energy budget the split does not change the lap, so the lap
+        is found without it and split after the solve (:func:`ocp.model.split_forces`:
+        the motor first, regeneration before the friction brakes); ``split_tie_break``
+        is then unused. Always off with the energy block. None (``"auto"``, the
+        default): on without the energy block; :func:`ocp.solve` turns it off where a
+        ratio is free (docs/ocp_speed.md, session 13).
     verbose : bool
         Print Ipopt's iteration log.
     extra : dict
@@ -141,6 +151,7 @@ class SolverOptions:
     spline_pieces: bool = False
     spline_taylor: bool | None = None
     split_tie_break: str = "engine_use"
+    total_force: bool | None = None
     verbose: bool = False
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -163,7 +174,7 @@ class SolverOptions:
         for name in ("expand", "verbose", "spline_pieces"):
             if not isinstance(getattr(self, name), bool):
                 raise bad(name, "true or false")
-        for name in ("simple_bounds", "warm_start", "spline_taylor"):
+        for name in ("simple_bounds", "warm_start", "spline_taylor", "total_force"):
             if getattr(self, name) == "auto":  # a job file's spelling of None
                 object.__setattr__(self, name, None)
             if getattr(self, name) is not None and not isinstance(getattr(self, name), bool):
@@ -235,6 +246,8 @@ class SolverOptions:
             For the problem with the energy block (None means off there, on elsewhere).
         """
         v = getattr(self, name)
+        if name == "total_force" and energy:  # the energy block needs the split
+            return False
         if v is None and name == "spline_taylor":
             return not energy and not self.spline_pieces
         return (not energy) if v is None else bool(v)
@@ -256,7 +269,8 @@ class SolverOptions:
         """
         return replace(self, simple_bounds=self.uses("simple_bounds", energy),
                        warm_start=self.uses("warm_start", energy),
-                       spline_taylor=self.uses("spline_taylor", energy))
+                       spline_taylor=self.uses("spline_taylor", energy),
+                       total_force=self.uses("total_force", energy))
 
     def casadi(self, energy: bool = False) -> dict[str, Any]:
         """Return the options dict for ``opti.solver("ipopt", ...)``.
@@ -351,8 +365,12 @@ class OCPProblem:
         self.n = self.m if self.closed else self.m - 1
         self.transcription = make_transcription(transcription)
         self.options = options or SolverOptions()
+        self.total_force = self.options.uses("total_force", energy)
         self.model = build_model(vehicle, self.options.spline_pieces,
-                                 self.options.uses("spline_taylor", energy))
+                                 self.options.uses("spline_taylor", energy), self.total_force)
+        # the model whose outputs report a lap (the split's controls)
+        self.report_model = build_model(vehicle, self.options.spline_pieces) \
+            if self.total_force else self.model
         veh, mg = vehicle, vehicle.mass * G
         opti = ca.Opti()
         self.opti = opti
@@ -367,7 +385,9 @@ class OCPProblem:
         self.P_tref = opti.parameter()
         # scales: fixed, independent of the ratios, so one built problem serves any gearing
         self.sx = np.array([V_SCALE, 1.0, 0.2])
-        self.su = np.array([1.0, mg, mg, 0.05, 1.0][:self.model.n_controls])
+        nu = self.model.n_controls
+        self.su = np.array([mg, 0.05, 1.0][:nu] if self.total_force else
+                           [1.0, mg, mg, 0.05, 1.0][:nu])
         self.p_scale = np.array(RATIO_SCALE)
         ps = opti.variable(2)
         self.p_var = ps
@@ -391,8 +411,11 @@ class OCPProblem:
                                          ca.vec(dis.wl_path - half)))
         opti.subject_to(opti.bounded(ca.vec(half - self.P_wr), ca.vec(xn[1, :]),
                                      ca.vec(self.P_wl - half)))
-        opti.subject_to(opti.bounded(0.0, ca.vec(up[0, :]), 1.0))
-        opti.subject_to(opti.bounded(0.0, ca.vec(up[2, :]) / mg, 4.0 * veh.tyre.mu_x))
+        if self.total_force:  # braking: the friction brakes' bound (regeneration aside)
+            opti.subject_to(ca.vec(up[0, :]) / mg >= -4.0 * veh.tyre.mu_x)
+        else:
+            opti.subject_to(opti.bounded(0.0, ca.vec(up[0, :]), 1.0))
+            opti.subject_to(opti.bounded(0.0, ca.vec(up[2, :]) / mg, 4.0 * veh.tyre.mu_x))
         opti.subject_to(opti.bounded(-1.2, ca.vec(xn[2, :]), 1.2))
         opti.subject_to(ca.vec(xn[0, :]) >= 0)
         if not self.closed:
@@ -405,12 +428,16 @@ class OCPProblem:
             ca.horzcat(dis.u_nodes[:, 1:], dis.u_nodes[:, 0]) - dis.u_nodes
         # du per node pair, scaled: e (-), F_m and F_b (per m g), c (per 0.05 1/m)
         w = self.options.smoothing
-        reg = w * (ca.sumsqr(du[0, :]) + ca.sumsqr(du[1, :] / mg) + ca.sumsqr(du[2, :] / mg)
-                   + ca.sumsqr(du[3, :] / 0.05)) / self.n + 1e-4 * ca.sum2(
-            dis.u_nodes[2, :] / mg) / self.n
-        if self.model.n_controls == 5:  # the axle split (-), where it is free
-            reg = reg + w * ca.sumsqr(du[4, :]) / self.n
-        if veh.motor is not None and not veh.driveline.load_point_shifting and not energy:
+        if self.total_force:  # F_x (per m g), c (per 0.05 1/m)
+            reg = w * (ca.sumsqr(du[0, :] / mg) + ca.sumsqr(du[1, :] / 0.05)) / self.n
+        else:
+            reg = w * (ca.sumsqr(du[0, :]) + ca.sumsqr(du[1, :] / mg)
+                       + ca.sumsqr(du[2, :] / mg) + ca.sumsqr(du[3, :] / 0.05)) / self.n \
+                + 1e-4 * ca.sum2(dis.u_nodes[2, :] / mg) / self.n
+        if nu == (3 if self.total_force else 5):  # the axle split (-), where it is free
+            reg = reg + w * ca.sumsqr(du[nu - 1, :]) / self.n
+        if veh.motor is not None and not veh.driveline.load_point_shifting and not energy \
+                and not self.total_force:
             # where the split does not change the lap (part load, a speed limit), break the
             # tie so that the engine does not charge through the motor (docs/ocp_speed.md,
             # session 8); the energy block forbids that outright and needs neither term
@@ -539,7 +566,11 @@ class OCPProblem:
 
         def start_from(lap: LapResult) -> tuple[np.ndarray, np.ndarray]:
             xg, ug, pg = _guess_arrays(veh, tr, lap)
-            self.dis.set_guess(o, xg, ug)
+            if self.total_force:  # (F_x, c[, w])
+                fx = ug[0] * ph.engine_force_max(xg[0], pg[0], veh) + ug[1] - ug[2]
+                self.dis.set_guess(o, xg, np.vstack([fx, ug[3:]]))
+            else:
+                self.dis.set_guess(o, xg, ug)
             if self.warm:
                 last = self._last
                 if last is not None and lap.stats.get("solution_id") == last[0] \
@@ -613,7 +644,7 @@ class OCPProblem:
                      "transcription": repr(self.transcription), "solution_id": sid,
                      "linear_solver": self.options.linear_solver,
                      "simple_bounds": self.simple_bounds, "warm_start": self.warm,
-                     "spline_taylor": self.spline_taylor}
+                     "spline_taylor": self.spline_taylor, "total_force": self.total_force}
         try:
             # d(objective)/d(ratio): the multiplier of the ratio bounds (equal bounds fix
             # the ratio); CasADi's sign convention makes it -lambda
@@ -648,7 +679,10 @@ class OCPProblem:
         u = np.atleast_2d(np.asarray(getv(self.dis.u_nodes)))
         p = np.asarray(getv(self.p)).ravel()
         dt = np.asarray(getv(self.dis.dt)).ravel()
-        return lap_channels(self.model, self.vehicle, tr, x, u, p, dt)
+        if self.total_force:  # the split of the lap's force (motor first)
+            e, fm, fb = split_forces(self.vehicle, x[0], u[0], float(p[0]), float(p[1]))
+            u = np.vstack([e, fm, fb, u[1:]])
+        return lap_channels(self.report_model, self.vehicle, tr, x, u, p, dt)
 
 
 def lap_channels(model: Any, veh: Vehicle, tr: Track, x: np.ndarray, u: np.ndarray,

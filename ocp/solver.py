@@ -348,6 +348,10 @@ def _request(vehicle: Vehicle, track: Track, free: Any, transcription: Any, widt
         if why is not None:
             return _fail(INFEASIBLE, why, vehicle, track, **_budget_stats(budgets),
                          screened=True)
+    if options.total_force is None and free:
+        # free ratios: the split model; with one force the joint run from the first stage
+        # ended in a slower local optimum of the ratios (docs/ocp_speed.md, session 13)
+        options = replace(options, total_force=False)
     return Request(vehicle, track, free, bnd, make_transcription(transcription), options,
                    0.0 if v0 is None else float(v0), v0,
                    "flying" if track.closed else "standing", bool(recover), energy, budgets)

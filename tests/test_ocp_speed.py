@@ -112,12 +112,15 @@ def _solver_functions(prob: ocp.OCPProblem) -> tuple[ca.Function, ...]:
     return tuple(s.get_function(n) for n in ("nlp_jac_g", "nlp_grad_f", "nlp_hess_l"))
 
 
-@pytest.mark.parametrize("simple_bounds", [False, True])
-def test_spline_taylor_derivatives_are_casadi_s_own(simple_bounds):
+@pytest.mark.parametrize("simple_bounds,total_force", [(False, False), (True, False),
+                                                        (True, True)])
+def test_spline_taylor_derivatives_are_casadi_s_own(simple_bounds, total_force):
     """The Jacobian, gradient and Hessian Ipopt gets, with and without the Taylor data.
 
-    Same sparsity and the same values to rounding, at a point off the optimum with
-    random multipliers; with simple bounds, CasADi's compaction of the cached functions.
+    The same values to rounding, at a point off the optimum with random multipliers, and
+    for the split model the same sparsity; with simple bounds, CasADi's compaction of the
+    cached functions. (With one force the Hessian of the call nodes has fewer structural
+    entries: entries the Taylor form keeps are zeros there.)
     """
     veh = hybridlap.load_vehicle("paper").with_({"driveline.final_drive": 1.8})
     tr = hybridlap.load_track("paper_800m").resample(8.0)
@@ -125,7 +128,7 @@ def test_spline_taylor_derivatives_are_casadi_s_own(simple_bounds):
     probs = {}
     for taylor in (False, True):
         opts = ocp.SolverOptions(spline_taylor=taylor, simple_bounds=simple_bounds,
-                                 max_iter=5)
+                                 total_force=total_force, max_iter=5)
         prob = ocp.OCPProblem(veh, tr.n, tr.closed, "trapezoidal", opts)
         r = prob.solve(tr, 1.8, 1.0, g)
         assert r.stats["spline_taylor"] is taylor
@@ -140,7 +143,10 @@ def test_spline_taylor_derivatives_are_casadi_s_own(simple_bounds):
     args = ([x, p], [x, p], [x, p, 1.0, rng.standard_normal(ng)])
     for fa, fb, arg in zip(a, b, args, strict=True):
         for ya, yb in zip(fa.call(arg), fb.call(arg), strict=True):
-            assert ya.sparsity() == yb.sparsity()
+            if not total_force:
+                assert ya.sparsity() == yb.sparsity()
+            else:  # the Taylor form's pattern holds the call nodes'
+                assert ya.nnz() <= yb.nnz() and ya.shape == yb.shape
             ya, yb = np.asarray(ya.full()), np.asarray(yb.full())
             assert np.max(np.abs(ya - yb)) <= 1e-12 * max(1.0, np.max(np.abs(ya)))
 

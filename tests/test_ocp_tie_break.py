@@ -30,7 +30,10 @@ SAME_LAP = 1e-5  #: relative; the two costs are 1e-3 and 1e-2 of a lap-time obje
 def _solve(name: str, tie_break: str) -> hybridlap.LapResult:
     tr = hybridlap.load_track(name).resample(4.0)
     veh = without_load_transfer(hybridlap.load_vehicle("paper"))
-    r = ocp.solve(veh, tr, ds=None, options=ocp.SolverOptions(split_tie_break=tie_break))
+    # the tie-break is a term of the split model (with one force the split is chosen
+    # after the solve: tests/test_ocp_total_force.py)
+    r = ocp.solve(veh, tr, ds=None, options=ocp.SolverOptions(split_tie_break=tie_break,
+                                                              total_force=False))
     assert r.success, (r.status, r.message)
     return r
 

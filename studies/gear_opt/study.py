@@ -273,7 +273,11 @@ def ocp_spacing(track: Track, override: float | None = None, quick: bool = False
 def _ocp_options() -> Any:
     from hybridlap import ocp
 
-    return ocp.SolverOptions(max_iter=OCP_MAX_ITER, extra={"max_cpu_time": OCP_MAX_CPU_S})
+    # every lap of the study on the split model, the joint solves' (ocp.solve turns one
+    # force off where a ratio is free), so that its fixed-ratio and joint laps compare
+    # like with like (docs/ocp_speed.md, session 13)
+    return ocp.SolverOptions(max_iter=OCP_MAX_ITER, total_force=False,
+                             extra={"max_cpu_time": OCP_MAX_CPU_S})
 
 
 def _ocp_solve(veh: Vehicle, track: Track, mode: str, ds: float, fd: float, mr: float,
