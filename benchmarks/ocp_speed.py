@@ -5,17 +5,20 @@
 
 Each variant is a :class:`ocp.SolverOptions`; ``today`` is the default code path (two
 stages, Ipopt + MUMPS; without the energy block simple bounds, warm starts and the NLP's
-derivatives with the engine spline's Taylor data), ``s10`` the defaults of session 10 (the
-spline's call nodes in the derivatives), ``before`` the defaults through session 9
+derivatives with the engine spline's Taylor data; at fixed ratios one longitudinal
+force), ``s12`` the defaults of session 12 (the split model at fixed ratios too), ``s10``
+the defaults of session 10 (the spline's call nodes in the derivatives), ``before`` the defaults through session 9
 (bounds as constraints, cold starts, call nodes), ``new`` the engine spline as SX pieces
 (``spline_pieces=True``). The variants run interleaved, case by case (each case once per
 variant before the next case), after one untimed QSS lap that pays numba's and the
-tables' warm-up. Cases, in this order:
+tables' warm-up. Cases, in this order (``--cases`` picks some):
 
 - ``free first``: ``ocp.solve`` with final drive and motor reduction free, its problem not
   built yet (set-up, CasADi's derivative generation, every Ipopt run);
 - ``free again``: the same call again (the problem built; starts from QSS again);
-- ``fixed first``: the ratios fixed at FD 1.8 / MR 1 (the problem is the one built);
+- ``fixed first``: the ratios fixed at FD 1.8 / MR 1 (the problem is the one built if
+  the variant's fixed-ratio problem is its free-ratio one; with one force at fixed
+  ratios, ``total_force``, it is built here: a first call);
 - ``fixed re-solve``: the fixed case again with ``warm_start`` the previous lap (the inner
   solve of a sweep).
 
@@ -68,7 +71,9 @@ VARIANTS = {
     "alpha_ys": {"extra": {"alpha_for_y": "safer-min-dual-infeas"}},
     # the adaptive barrier without its switch to the monotone mode (session 12)
     "nmm": {"extra": {"adaptive_mu_globalization": "never-monotone-mode"}},
-    # one longitudinal force per node, split after the solve (session 13)
+    # the defaults of session 12: the split model at fixed ratios too (session 13)
+    "s12": {"total_force": False},
+    # one longitudinal force per node, split after the solve, free ratios too (session 13)
     "total": {"total_force": True},
 }
 CASES = ("free first", "free again", "fixed first", "fixed re-solve")
@@ -81,7 +86,8 @@ def _timed(fn):  # noqa: ANN001, ANN202
     return res, time.process_time() - c0, time.perf_counter() - t0
 
 
-def run_all(names: list[str], track_name: str, ds: float) -> list[dict]:
+def run_all(names: list[str], track_name: str, ds: float,
+            cases: tuple[str, ...] = CASES) -> list[dict]:
     """Run every case for every variant, interleaved case by case; return the rows."""
     import hybridlap
     from hybridlap import ocp, qss
@@ -114,7 +120,7 @@ def run_all(names: list[str], track_name: str, ds: float) -> list[dict]:
         start = last.get(name) if case == "fixed re-solve" else None
         return ocp.solve(fixed, track, ds=None, options=o, recover=False, warm_start=start)
 
-    for case in CASES:
+    for case in cases:
         for name in names:
             res, c, w = _timed(lambda: call(name, case))  # noqa: B023
             if case == "fixed first":
@@ -131,6 +137,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--ds", type=float, default=1.0, help="mesh spacing (m)")
     p.add_argument("--base", default="today", choices=list(VARIANTS),
                    help="the variant the CPU ratios are taken against (default today)")
+    p.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES),
+                   help="the cases to run, in this order (default all; 'fixed re-solve' "
+                        "needs 'fixed first'); without the free cases a fixed first call "
+                        "builds its problem")
     p.add_argument("--json", default=None, metavar="FILE")
     args = p.parse_args(argv)
     load0 = os.getloadavg()
@@ -141,7 +151,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{head['date']} commit {head['commit']} load average {load0[0]:.2f} "
           f"{load0[1]:.2f} {load0[2]:.2f} on {os.cpu_count()} cores")
     names = list(dict.fromkeys([args.base, *args.variants]))
-    rows = run_all(names, args.track, args.ds)
+    cases = tuple(c for c in CASES if c in args.cases)
+    if "fixed re-solve" in cases and "fixed first" not in cases:
+        p.error("'fixed re-solve' needs 'fixed first'")
+    head["cases"] = list(cases)
+    rows = run_all(names, args.track, args.ds, cases)
     head["load_average_end"] = os.getloadavg()
     base = {r["case"]: r for r in rows if r["variant"] == args.base}
     head["base"] = args.base
