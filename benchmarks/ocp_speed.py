@@ -7,11 +7,11 @@ Each variant is a :class:`ocp.SolverOptions`; ``today`` is the default code path
 stages, Ipopt + MUMPS; without the energy block simple bounds, warm starts and the NLP's
 derivatives with the engine spline's Taylor data; at fixed ratios one longitudinal
 force), ``s12`` the defaults of session 12 (the split model at fixed ratios too), ``s10``
-the defaults of session 10 (the spline's call nodes in the derivatives), ``before`` the defaults through session 9
-(bounds as constraints, cold starts, call nodes), ``new`` the engine spline as SX pieces
-(``spline_pieces=True``). The variants run interleaved, case by case (each case once per
-variant before the next case), after one untimed QSS lap that pays numba's and the
-tables' warm-up. Cases, in this order (``--cases`` picks some):
+the defaults of session 10 (the spline's call nodes in the derivatives), ``before`` the
+defaults through session 9 (bounds as constraints, cold starts, call nodes), ``new``
+the engine spline as SX pieces (``spline_pieces=True``). The variants run interleaved,
+case by case (each case once per variant before the next case), after one untimed QSS
+lap that pays numba's and the tables' warm-up. Cases, in this order (``--cases`` picks some):
 
 - ``free first``: ``ocp.solve`` with final drive and motor reduction free, its problem not
   built yet (set-up, CasADi's derivative generation, every Ipopt run);

@@ -565,12 +565,8 @@ class OCPProblem:
         fingerprint = _fingerprint(tr)
 
         def start_from(lap: LapResult) -> tuple[np.ndarray, np.ndarray]:
-            xg, ug, pg = _guess_arrays(veh, tr, lap)
-            if self.total_force:  # (F_x, c[, w])
-                fx = ug[0] * ph.engine_force_max(xg[0], pg[0], veh) + ug[1] - ug[2]
-                self.dis.set_guess(o, xg, np.vstack([fx, ug[3:]]))
-            else:
-                self.dis.set_guess(o, xg, ug)
+            xg, ug, pg = _guess_arrays(veh, tr, lap, self.total_force)
+            self.dis.set_guess(o, xg, ug)
             if self.warm:
                 last = self._last
                 if last is not None and lap.stats.get("solution_id") == last[0] \
@@ -859,9 +855,13 @@ def taylor_derivatives(opti: Any, q_exprs: list[Any], q_full: list[Any]) -> dict
     return out
 
 
-def _guess_arrays(veh: Vehicle, tr: Track, guess: LapResult) -> tuple[np.ndarray, np.ndarray,
-                                                                       np.ndarray]:
-    """Return the initial guess on the problem's nodes from a lap result (QSS or OCP)."""
+def _guess_arrays(veh: Vehicle, tr: Track, guess: LapResult, total_force: bool = False
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return the initial guess on the problem's nodes from a lap result (QSS or OCP).
+
+    States (3, M), controls (nu, M) and ratios (2,); with ``total_force`` the controls
+    of the one-force model, ``(F_x, c[, w])``.
+    """
     ch = guess.channels
     s = ch["s"]
     L = tr.length
@@ -889,4 +889,6 @@ def _guess_arrays(veh: Vehicle, tr: Track, guess: LapResult) -> tuple[np.ndarray
     if n_controls(veh) == 5:  # the axle split: the capacity split of the guess's forces
         fx = e * fe_max + ug[1] - ug[2]
         ug = np.vstack([ug, split_guess(veh, v, fx, veh.mass * v**2 * c)])
+    if total_force:
+        ug = np.vstack([e * fe_max + ug[1] - ug[2], ug[3:]])
     return xg, ug, np.array([fd, mr], dtype=float)

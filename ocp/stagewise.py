@@ -49,7 +49,7 @@ from hybridlap.params import G, Vehicle
 from hybridlap.result import LapResult
 from hybridlap.track import Track
 
-from .model import build_model, split_tie_break
+from .model import build_model, split_forces, split_tie_break
 from .problem import (
     RATIO_SCALE,
     V_SCALE,
@@ -101,12 +101,17 @@ class StagewiseProblem:
         self.fatrop_options = dict(fatrop_options or {})
         if self.solver not in SOLVERS:
             raise ValueError(f"solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
-        self.model = build_model(vehicle, self.options.spline_pieces)
+        self.total_force = self.options.uses("total_force")
+        self.model = build_model(vehicle, self.options.spline_pieces,
+                                 total_force=self.total_force)
+        self.report_model = build_model(vehicle, self.options.spline_pieces) \
+            if self.total_force else self.model
         mg = vehicle.mass * G
         nu = self.model.n_controls
         self.nu = nu
         self.sx = np.array([V_SCALE, 1.0, 0.2])
-        self.su = np.array([1.0, mg, mg, 0.05, 1.0][:nu])
+        self.su = np.array([mg, 0.05, 1.0][:nu] if self.total_force else
+                           [1.0, mg, mg, 0.05, 1.0][:nu])
         self.p_scale = np.array(RATIO_SCALE)
         nz = 3 + nu
         self.nz = nz
@@ -223,6 +228,8 @@ class StagewiseProblem:
     def _node_reg(self, z: Any, mg: float) -> Any:
         """Per-node terms of the objective: brakes after regeneration, no LPS charging."""
         veh = self.vehicle
+        if self.total_force:  # no split in the NLP (ocp.model.split_forces after it)
+            return 0.0 * z[0]
         e, fm_s, fb_s = z[3], z[4], z[5]
         reg = 1e-4 * fb_s / self.n
         if veh.motor is not None and not veh.driveline.load_point_shifting:
@@ -261,8 +268,11 @@ class StagewiseProblem:
             lbx[o + 1] = (half - tr.w_right[k]) / self.sx[1]
             ubx[o + 1] = (tr.w_left[k] - half) / self.sx[1]
             lbx[o + 2], ubx[o + 2] = -1.2 / self.sx[2], 1.2 / self.sx[2]
-            lbx[o + 3], ubx[o + 3] = 0.0, 1.0  # engine fraction
-            lbx[o + 5], ubx[o + 5] = 0.0, 4.0 * veh.tyre.mu_x  # brake force / mg
+            if self.total_force:  # longitudinal force / mg: the friction brakes' bound
+                lbx[o + 3] = -4.0 * veh.tyre.mu_x
+            else:
+                lbx[o + 3], ubx[o + 3] = 0.0, 1.0  # engine fraction
+                lbx[o + 5], ubx[o + 5] = 0.0, 4.0 * veh.tyre.mu_x  # brake force / mg
         lbx[nz + (nz if self.closed else 0):nxs] = np.asarray(lo) / self.p_scale
         ubx[nz + (nz if self.closed else 0):nxs] = np.asarray(hi) / self.p_scale
         if not self.closed:
@@ -324,7 +334,7 @@ class StagewiseProblem:
             a, b = (val, val) if np.isscalar(val) else val
             lo.append(float(a))
             hi.append(float(b))
-        xg, ug, pg = _guess_arrays(self.vehicle, tr, guess)
+        xg, ug, pg = _guess_arrays(self.vehicle, tr, guess, self.total_force)
         pg = np.clip(pg, lo, hi)
         lbx, ubx = self._bounds(tr, lo, hi, v0)
         w0 = np.clip(self._guess(xg, ug, pg), lbx, ubx)
@@ -368,7 +378,12 @@ class StagewiseProblem:
                 wopt = np.asarray(out["x"]).ravel()
                 res_stats["objective"] = float(out["f"]) * float(tr.length / self.sx[0])
                 x, u, p, dt = self._unpack(wopt, P)
-                ch, params, lap = lap_channels(self.model, self.vehicle, tr, x, u, p, dt)
+                if self.total_force:
+                    e, fm, fb = split_forces(self.vehicle, x[0], u[0], float(p[0]),
+                                             float(p[1]))
+                    u = np.vstack([e, fm, fb, u[1:]])
+                ch, params, lap = lap_channels(self.report_model, self.vehicle, tr, x, u, p,
+                                               dt)
                 if not success:  # diagnostics only: where the solver stopped
                     res_stats["unconverged_lap_time_s"] = lap
                 gv = np.asarray(self._gfun(wopt, P)).ravel()

@@ -7,10 +7,11 @@ Claims:
 - its layout is the one fatrop's CasADi interface accepts (the solver is created, which
   checks the Jacobian's block structure) and its Lagrangian Hessian is block-diagonal by
   stage (fatrop keeps only those blocks);
-- a fatrop run is honest: converged, its lap equals Ipopt's within 1e-4; not converged
-  (at Ipopt's tolerance it stops with ``StopAtTinyStep``: docs/ocp_speed.md), ``success``
-  False, a NaN lap and fatrop's flag as the status; an option fatrop rejects is a failed
-  solve too, never a lap.
+- with one longitudinal force per node (``SolverOptions.total_force``) fatrop converges
+  to Ipopt's lap; a fatrop run is honest: converged, its lap equals Ipopt's within 1e-4;
+  not converged (on the split model, at Ipopt's tolerance, it stops with
+  ``StopAtTinyStep``: docs/ocp_speed.md), ``success`` False, a NaN lap and fatrop's flag
+  as the status; an option fatrop rejects is a failed solve too, never a lap.
 """
 
 from __future__ import annotations
@@ -86,12 +87,19 @@ def test_stagewise_layout_is_fatrop_s(closed):
     assert np.all(block[np.array(rows)] == block[np.array(cols)])
 
 
-def test_fatrop_lap_equals_ipopt_or_is_reported_as_failure():
+@pytest.mark.parametrize("total_force", [True, False])
+def test_fatrop_lap_equals_ipopt_or_is_reported_as_failure(total_force):
+    """With one longitudinal force (the default at fixed ratios) fatrop converges to
+    Ipopt's lap (7.5e-8 here); on the split model it stops short (the either-or)."""
     tr = _oval()
     ref = _ipopt_lap()
-    prob = StagewiseProblem(_veh(), tr.n, True, solver="fatrop")
+    prob = StagewiseProblem(_veh(), tr.n, True, solver="fatrop",
+                            options=ocp.SolverOptions(total_force=total_force))
     res = prob.solve(tr, 1.8, 1.0, _guess(tr))
     assert res.stats["solver"] == "fatrop"
+    if total_force:
+        assert res.success, res.status
+        assert res.lap_time == pytest.approx(ref.lap_time, rel=SAME_NLP)
     if res.success:
         assert res.lap_time == pytest.approx(ref.lap_time, rel=SAME_LAP)
     else:
