@@ -14,7 +14,8 @@ user would call it:
 
 - free ratios: ``paper`` frees the final drive and the motor reduction, ``fs_combustion``
   (no motor) the final drive, within ``ocp.DEFAULT_BOUNDS``; the start is the best point
-  of the coarse QSS grid, as ``ocp.solve`` does by default;
+  of the coarse QSS grid, as ``ocp.solve`` does by default. ``--fixed``: every ratio at
+  the car's own gearing instead (the laps of the one-force model, decision 0011);
 - mesh: 1 m on circuits up to ``--max-points`` (default 2,500) points at 1 m, 2 m on
   longer ones (Brands Hatch, Paul Ricard) to keep the whole table within about 15 min on a
   2-core machine; ``--ds`` sets one spacing for all. The table states each mesh;
@@ -121,7 +122,8 @@ def plausibility(success: bool, lap: float, qss_lap: float | None, width: bool) 
 
 def run_case(circuit: str, car: str, ds: float | None = None, max_points: int = MAX_POINTS,
              recover: bool = True, verbose: bool = False,
-             solver_options: dict[str, Any] | None = None) -> dict[str, Any]:
+             solver_options: dict[str, Any] | None = None,
+             fixed: bool = False) -> dict[str, Any]:
     """Solve one (circuit, car) case as ``ocp.solve`` is called by a user; return its row."""
     import hybridlap
     from hybridlap import ocp
@@ -138,7 +140,7 @@ def run_case(circuit: str, car: str, ds: float | None = None, max_points: int = 
 
         options = replace(options, tol=1e-10, acceptable_tol=1e-10)
     build = _record_ipopt_time(veh, track, options)
-    free = FREE.get(car, ("driveline.final_drive",))
+    free = () if fixed else FREE.get(car, ("driveline.final_drive",))
     t0, c0 = time.perf_counter(), time.process_time()
     res = ocp.solve(veh, track, free=free, width=has_width, ds=None, start=start,
                     options=options, recover=recover)
@@ -239,6 +241,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-points", type=int, default=MAX_POINTS,
                    help=f"points at {FINE_DS:g} m above which {COARSE_DS:g} m is used")
     p.add_argument("--no-recover", action="store_true", help="one Ipopt run per case")
+    p.add_argument("--fixed", action="store_true",
+                   help="every ratio fixed at the car's own (its vehicle file's) instead of "
+                        "free")
     p.add_argument("--verbose", action="store_true", help="Ipopt log")
     p.add_argument("--json", default=None, metavar="FILE", help="write the rows as JSON")
     p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
@@ -271,7 +276,8 @@ def main(argv: list[str] | None = None) -> int:
     git = provenance.git_commit()  # at the start: the code the run imported
     started = time.strftime("%Y-%m-%dT%H:%M%z")
     print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on {os.cpu_count()} cores; "
-          f"ocp.solve with width, free ratios, recovery {'off' if args.no_recover else 'on'}",
+          f"ocp.solve with width, {'fixed' if args.fixed else 'free'} ratios, recovery "
+          f"{'off' if args.no_recover else 'on'}",
           flush=True)
     rows = []
     t_all = time.perf_counter()
@@ -280,7 +286,7 @@ def main(argv: list[str] | None = None) -> int:
             for name, opts in variants:
                 c0 = time.process_time()
                 row = run_case(circuit, car, args.ds, args.max_points, not args.no_recover,
-                               args.verbose, opts)
+                               args.verbose, opts, args.fixed)
                 row["cpu_with_build_s"] = time.process_time() - c0
                 row["variant"] = name
                 rows.append(row)
@@ -307,6 +313,9 @@ def main(argv: list[str] | None = None) -> int:
         body = {"rows": rows, "load_average_start": load, "load_average_end": load_end,
                 "solver_options": solver_options, "base_options": base_options,
                 "resolved_options": dataclasses.asdict(ocp.SolverOptions(**solver_options)),
+                "resolved_base_options": None if base_options is None else
+                dataclasses.asdict(ocp.SolverOptions(**base_options)),
+                "fixed_ratios": bool(args.fixed),
                 "total_wall_s": total, "date": started,
                 "finished": time.strftime("%Y-%m-%dT%H:%M%z"), "git": git}
         Path(args.json).write_text(json.dumps(body, indent=2, default=str) + "\n",

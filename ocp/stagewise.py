@@ -29,10 +29,13 @@ All variables are the scaled ones of :class:`~ocp.problem.OCPProblem` (same scal
 constraint scaling, same objective), and simple bounds are variable bounds. The energy
 block is not available here.
 
-An experiment, not a route of :func:`ocp.solve`: fatrop 1.1.8 stops on this NLP with
-``StopAtTinyStep`` at Ipopt's tolerance, and is slower where it converges
-(docs/ocp_speed.md, "fatrop on a stage-wise trapezoidal lap";
-``benchmarks/fatrop_bench.py``).
+The controls follow ``SolverOptions.total_force`` (on by default here): with one
+longitudinal force per node fatrop converges to Ipopt's lap; on the split model
+(``total_force=False``) fatrop 1.1.8 stops with ``StopAtTinyStep`` at Ipopt's tolerance.
+
+An experiment, not a route of :func:`ocp.solve`: its build is about 4x Ipopt's and its
+functions cost about twice :class:`~ocp.problem.OCPProblem`'s, so a fixed first call is
+slower than Ipopt's (docs/ocp_speed.md, sessions 7 and 13; ``benchmarks/fatrop_bench.py``).
 """
 
 from __future__ import annotations
