@@ -236,14 +236,15 @@ class SolverOptions:
         return tuple(out)
 
     def uses(self, name: str, energy: bool = False) -> bool:
-        """Return whether ``simple_bounds``, ``warm_start`` or ``spline_taylor`` is on.
+        """Return whether one of the per-problem options is on.
 
         Parameters
         ----------
-        name : {"simple_bounds", "warm_start", "spline_taylor"}
+        name : {"simple_bounds", "warm_start", "spline_taylor", "total_force"}
             The option.
         energy : bool
-            For the problem with the energy block (None means off there, on elsewhere).
+            For the problem with the energy block (None means off there, on elsewhere;
+            ``total_force`` is always off there).
         """
         v = getattr(self, name)
         if name == "total_force" and energy:  # the energy block needs the split
@@ -255,12 +256,12 @@ class SolverOptions:
     def resolved(self, energy: bool) -> SolverOptions:
         """Return these options with ``None`` resolved for one kind of problem.
 
-        ``None`` in ``simple_bounds``, ``warm_start`` and ``spline_taylor`` becomes its
-        value for a problem with (``energy``) or without the energy block.
+        ``None`` in ``simple_bounds``, ``warm_start``, ``spline_taylor`` and
+        ``total_force`` becomes its value for a problem with (``energy``) or without the
+        energy block.
         ``resolved(energy=True)`` gives the options of the lap without budget that starts
         a budgeted solve: the budgeted solve depends on its start, and was measured from
-        that lap solved with all three off
-        (docs/decisions/0009).
+        that lap solved with all four off (docs/decisions/0009).
 
         Parameters
         ----------
