@@ -12,7 +12,9 @@ backend; this module only arranges it as ODEs in arc length ``s`` (DESIGN.md):
   :func:`hybridlap.axles.has_free_split`), the front axle's share ``w`` of the
   longitudinal force (-, 0..1; :func:`hybridlap.axles.controlled_split`). With ``w``
   chosen by the optimiser the per-axle ellipses allow exactly the QSS's limit, the sum of
-  the axles' remaining capacities, as smooth rows;
+  the axles' remaining capacities, as smooth rows. With one longitudinal force
+  (``build_model(..., total_force=True)``, where the split does not change the lap) the
+  controls are ``(F_x, c[, w])`` and :func:`split_forces` splits ``F_x`` after the solve;
 * parameters ``p = (fd, mr)``: final drive and motor reduction (-).
 
 ``dt/ds = (1 - n kappa) / (v cos xi)``. The speed equation is also given in energy form,
@@ -39,7 +41,9 @@ CONTROL_NAMES = ("e", "fm", "fb", "c", "w")  # w only with a free split (n_contr
 #: path constraints returned by the model, each feasible when <= 0: the friction ellipse
 #: of each axle (one row for the point mass, where the two coincide), the split's bounds
 #: 0 <= w <= 1 (only with a free split), the motor's drive and regeneration limits as one
-#: row per smooth piece of its envelope, its speed limit, the engine's (rev_cut = 'cap')
+#: row per smooth piece of its envelope, its speed limit, the engine's (rev_cut = 'cap');
+#: with one longitudinal force (build_model's total_force) the drive rows bound F_x by the
+#: engine's and the motor's envelopes together, and there are no regeneration rows
 PATH_NAMES = ("ellipse_front", "ellipse_rear", "split_low", "split_high", "motor_drive...",
               "motor_regen...", "motor_speed", "engine_speed (gearbox.rev_cut = 'cap' only)")
 
@@ -297,11 +301,10 @@ def build_model(veh: Vehicle, spline_pieces: bool = False, taylor: bool = False,
     total_force : bool
         Controls ``(F_x, c[, w])``: the tyre longitudinal force (N) instead of the engine
         fraction, the motor and the brake force, bounded above by the engine's and the
-        motor's envelopes together (one row per smooth piece of the motor's). For a car
-        whose split between engine, motor and brakes does not change the lap (no energy
-        budget, no ``load_point_shifting``); :func:`split_forces` gives the split after
-        the solve. ``outputs`` then takes these controls too, with ``F_e`` the engine's
-        full-load force.
+        motor's envelopes together (one row per smooth piece of the motor's). For a lap
+        whose split between engine, motor and brakes does not change it (no energy
+        budget); :func:`split_forces` gives the split after the solve. ``outputs``
+        then takes these controls too, with ``F_e`` the engine's full-load force.
 
     Returns
     -------
