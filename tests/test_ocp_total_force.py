@@ -121,3 +121,18 @@ def test_none_means_one_force_at_fixed_ratios_only():
     free = ocp.solve(_veh(), tr, ds=1.0, width=False, free=("driveline.final_drive",))
     assert fixed.success and free.success, (fixed.status, free.status)
     assert fixed.stats["total_force"] is True and free.stats["total_force"] is False
+
+
+def test_one_force_without_an_engine_is_the_split_models_lap():
+    """A motor-only car: the drive rows bound F_x by the motor's envelope alone."""
+    d = _veh().to_dict()
+    d.pop("engine")
+    d.pop("gearbox", None)
+    ev = hybridlap.vehicle_from_dict(d, source="motor only")
+    tr = oval(ds=4.0)
+    laps = [ocp.solve(ev, tr, ds=None, options=ocp.SolverOptions(total_force=tf))
+            for tf in (True, False)]
+    assert all(r.success for r in laps), [r.status for r in laps]
+    assert laps[0].lap_time == pytest.approx(laps[1].lap_time, rel=SAME_LAP)
+    assert np.all(laps[0].channels["engine_force"] == 0.0)
+    assert laps[0].stats["fuel_energy_j"] == 0.0
