@@ -5,8 +5,8 @@
 
 Each variant is a :class:`ocp.SolverOptions`; ``today`` is the default code path (two
 stages, Ipopt + MUMPS; without the energy block simple bounds, warm starts and the NLP's
-derivatives with the engine spline's Taylor data; at fixed ratios one longitudinal
-force), ``s12`` the defaults of session 12 (the split model at fixed ratios too), ``s10``
+derivatives with the engine spline's Taylor data), ``s12`` the split model explicitly
+(``total_force=False``, the default), ``total`` one longitudinal force (decision 0011), ``s10``
 the defaults of session 10 (the spline's call nodes in the derivatives), ``before`` the
 defaults through session 9 (bounds as constraints, cold starts, call nodes), ``new``
 the engine spline as SX pieces (``spline_pieces=True``). The variants run interleaved,
@@ -16,9 +16,8 @@ lap that pays numba's and the tables' warm-up. Cases, in this order (``--cases``
 - ``free first``: ``ocp.solve`` with final drive and motor reduction free, its problem not
   built yet (set-up, CasADi's derivative generation, every Ipopt run);
 - ``free again``: the same call again (the problem built; starts from QSS again);
-- ``fixed first``: the ratios fixed at FD 1.8 / MR 1 (the problem is the one built if
-  the variant's fixed-ratio problem is its free-ratio one; with one force at fixed
-  ratios, ``total_force``, it is built here: a first call);
+- ``fixed first``: the ratios fixed at FD 1.8 / MR 1 (the problem is the one the free
+  cases built, unless ``--cases`` leaves them out: then it is built here);
 - ``fixed re-solve``: the fixed case again with ``warm_start`` the previous lap (the inner
   solve of a sweep).
 
@@ -71,7 +70,7 @@ VARIANTS = {
     "alpha_ys": {"extra": {"alpha_for_y": "safer-min-dual-infeas"}},
     # the adaptive barrier without its switch to the monotone mode (session 12)
     "nmm": {"extra": {"adaptive_mu_globalization": "never-monotone-mode"}},
-    # the defaults of session 12: the split model at fixed ratios too (session 13)
+    # the split model, explicitly (session 13; the default)
     "s12": {"total_force": False},
     # one longitudinal force per node, split after the solve, free ratios too (session 13)
     "total": {"total_force": True},

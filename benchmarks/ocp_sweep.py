@@ -12,10 +12,12 @@ The paper car on ``paper_800m`` at ``--ds`` (default 1 m), motor reduction ``--m
   neighbouring lap took more iterations than QSS (docs/ocp_speed.md);
 - ``s10``: the defaults of session 10 (the spline's call nodes in the derivatives); each
   step from the previous step's lap (its multipliers);
-- ``s12``: the defaults of session 12 (the split model: engine fraction, motor and brake
-  force as controls); each step from the previous step's lap;
-- ``today``: the defaults (the spline's Taylor data, decision 0010; one longitudinal force
-  at fixed ratios, decision 0011); each step from the previous step's lap;
+- ``s12``: the split model explicitly (engine fraction, motor and brake force as
+  controls; the default); each step from the previous step's lap;
+- ``today``: the defaults (the spline's Taylor data, decision 0010); each step from the
+  previous step's lap;
+- ``total``: one longitudinal force per node (``total_force=True``, decision 0011); each
+  step from the previous step's lap;
 - ``resolve``: ``warm_start`` with ``mu_init`` 1e-6 and warm-start pushes 1e-9 (the
   README's sweep options); each step from the previous lap.
 
@@ -44,7 +46,8 @@ from hybridlap import provenance  # noqa: E402
 
 #: variant (its SolverOptions keywords: ocp_speed.VARIANTS) -> start each step from the
 #: previous lap
-VARIANTS = {"before": False, "s10": True, "s12": True, "today": True, "resolve": True}
+VARIANTS = {"before": False, "s10": True, "s12": True, "today": True, "total": True,
+            "resolve": True}
 
 
 def run(name: str, fds: list[float], mr: float, ds: float) -> list[dict]:

@@ -126,9 +126,12 @@ class SolverOptions:
         together. Without an energy budget the split does not change the lap, so the lap
         is found without it and split after the solve (:func:`ocp.model.split_forces`:
         the motor first, regeneration before the friction brakes); ``split_tie_break``
-        is then unused. Always off with the energy block. None (``"auto"``, the
-        default): on without the energy block; :func:`ocp.solve` turns it off where a
-        ratio is free (docs/ocp_speed.md, session 13).
+        is then unused. Always off with the energy block. The lap is the split model's
+        (to 1e-4 over the reliability table), but where the force chatters between nodes
+        (a car held at a speed cap) the node-wise split reports regeneration and engine
+        use that the split model does not (docs/decisions/0011), so it is not the
+        default. None (``"auto"``): on without the energy block, and :func:`ocp.solve`
+        turns it off where a ratio is free (another local optimum of the ratios).
     verbose : bool
         Print Ipopt's iteration log.
     extra : dict
@@ -151,7 +154,7 @@ class SolverOptions:
     spline_pieces: bool = False
     spline_taylor: bool | None = None
     split_tie_break: str = "engine_use"
-    total_force: bool | None = None
+    total_force: bool | None = False
     verbose: bool = False
     extra: dict[str, Any] = field(default_factory=dict)
 

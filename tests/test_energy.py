@@ -468,9 +468,7 @@ def test_ocp_unlimited_budget_is_the_lap_without_budget(p800):
     # its split ends at other ties, and this NLP has the local minima described below.)
     start_opts = ocp.SolverOptions().resolved(energy=True)
     start = ocp.solve(veh, p800, width=False, ds=4.0, options=start_opts)
-    # the split model (with its tie-break) against the default's one force: 2.5e-8
-    assert start.lap_time == pytest.approx(free.lap_time, rel=1e-6)
-    assert not start.stats["total_force"] and free.stats["total_force"]
+    assert start.lap_time == pytest.approx(free.lap_time, rel=1e-8)
     tr = _centreline(p800, 4.0, veh)
     prob = get_problem(veh, tr.n, True, energy=True)
     e = prob.solve(tr, 2.0, 1.0, start, battery_budget=math.inf)

@@ -89,7 +89,7 @@ def test_stagewise_layout_is_fatrop_s(closed):
 
 @pytest.mark.parametrize("total_force", [True, False])
 def test_fatrop_lap_equals_ipopt_or_is_reported_as_failure(total_force):
-    """With one longitudinal force (the default at fixed ratios) fatrop converges to
+    """With one longitudinal force (``total_force=True``) fatrop converges to
     Ipopt's lap (7.5e-8 here); on the split model it stops short (the either-or)."""
     tr = _oval()
     ref = _ipopt_lap()

@@ -11,8 +11,10 @@ Claims:
   from a smaller NLP (two controls per node instead of four);
 - at no node does its engine drive while the motor regenerates, and its channels are
   those of the split;
-- ``None`` ("auto") means one force at fixed ratios, the split model with a free ratio
-  or the energy block.
+- it is off by default (where the force chatters between nodes at a speed cap, the
+  node-wise split reports spurious regeneration: docs/decisions/0011); ``None``
+  ("auto") means one force at fixed ratios, the split model with a free ratio or the
+  energy block.
 """
 
 from __future__ import annotations
@@ -107,9 +109,10 @@ def test_one_force_nlp_has_two_controls_per_node():
     assert one.opti.ng < split.opti.ng
 
 
-def test_none_means_one_force_at_fixed_ratios_only():
-    o = ocp.SolverOptions()
-    assert o.total_force is None
+def test_off_by_default_and_none_means_one_force_at_fixed_ratios_only():
+    assert ocp.SolverOptions().total_force is False
+    assert not ocp.SolverOptions().uses("total_force")
+    o = ocp.SolverOptions(total_force=None)
     assert o == ocp.SolverOptions.from_dict({"total_force": "auto"})
     assert o.uses("total_force") and not o.uses("total_force", energy=True)
     assert not ocp.SolverOptions(total_force=True).uses("total_force", energy=True)
@@ -117,8 +120,10 @@ def test_none_means_one_force_at_fixed_ratios_only():
     with pytest.raises(hybridlap.InputError, match="total_force"):
         ocp.SolverOptions(total_force="yes")
     tr = hybridlap.load_track("skidpad")
-    fixed = ocp.solve(_veh(), tr, ds=1.0, width=False)
-    free = ocp.solve(_veh(), tr, ds=1.0, width=False, free=("driveline.final_drive",))
+    assert ocp.solve(_veh(), tr, ds=1.0, width=False).stats["total_force"] is False
+    fixed = ocp.solve(_veh(), tr, ds=1.0, width=False, options=o)
+    free = ocp.solve(_veh(), tr, ds=1.0, width=False, free=("driveline.final_drive",),
+                     options=o)
     assert fixed.success and free.success, (fixed.status, free.status)
     assert fixed.stats["total_force"] is True and free.stats["total_force"] is False
 
