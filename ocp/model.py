@@ -144,6 +144,37 @@ def split_forces(veh: Vehicle, v: np.ndarray, fx: np.ndarray, fd: float,
     return e, fm, np.maximum(-rest, 0.0)
 
 
+def split_controls(veh: Vehicle, x: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Return the split model's controls ``(e, F_m, F_b, c[, w])`` of a one-force solution.
+
+    Parameters
+    ----------
+    veh : Vehicle
+        The car.
+    x, u : ndarray
+        States (3, M) and one-force controls ``(F_x, c[, w])`` (nu, M) at the nodes, SI.
+    p : ndarray
+        Final drive and motor reduction (-).
+    """
+    e, fm, fb = split_forces(veh, x[0], u[0], float(p[0]), float(p[1]))
+    return np.vstack([e, fm, fb, u[1:]])
+
+
+def control_scales(veh: Vehicle, total_force: bool = False) -> np.ndarray:
+    """Return the NLP's control scales: ``e`` 1, forces ``m g``, ``c`` 0.05 1/m, ``w`` 1.
+
+    Parameters
+    ----------
+    veh : Vehicle
+        The car.
+    total_force : bool
+        For the one-force model's controls ``(F_x, c[, w])``.
+    """
+    mg = veh.mass * G
+    full = [mg, 0.05, 1.0] if total_force else [1.0, mg, mg, 0.05, 1.0]
+    return np.array(full[:n_controls(veh, total_force)])
+
+
 def split_guess(veh: Vehicle, v: Any, fx: Any, fy: Any) -> Any:
     """Return the front share (-) of the capacity split, the OCP's initial guess for ``w``.
 

@@ -29,7 +29,15 @@ from hybridlap.result import LapResult
 from hybridlap.track import Track
 
 from .budget import LPS_TOL_J, RHO_0, RHO_MAX, EnergyBlock, lps_energy
-from .model import TaylorODE, build_model, n_controls, split_forces, split_guess, split_tie_break
+from .model import (
+    TaylorODE,
+    build_model,
+    control_scales,
+    n_controls,
+    split_controls,
+    split_guess,
+    split_tie_break,
+)
 from .transcription import Transcription, make_transcription
 
 RATIO_PATHS = ("driveline.final_drive", "driveline.motor_ratio")
@@ -390,8 +398,7 @@ class OCPProblem:
         # scales: fixed, independent of the ratios, so one built problem serves any gearing
         self.sx = np.array([V_SCALE, 1.0, 0.2])
         nu = self.model.n_controls
-        self.su = np.array([mg, 0.05, 1.0][:nu] if self.total_force else
-                           [1.0, mg, mg, 0.05, 1.0][:nu])
+        self.su = control_scales(vehicle, self.total_force)
         self.p_scale = np.array(RATIO_SCALE)
         ps = opti.variable(2)
         self.p_var = ps
@@ -680,8 +687,7 @@ class OCPProblem:
         p = np.asarray(getv(self.p)).ravel()
         dt = np.asarray(getv(self.dis.dt)).ravel()
         if self.total_force:  # the split of the lap's force (motor first)
-            e, fm, fb = split_forces(self.vehicle, x[0], u[0], float(p[0]), float(p[1]))
-            u = np.vstack([e, fm, fb, u[1:]])
+            u = split_controls(self.vehicle, x, u, p)
         return lap_channels(self.report_model, self.vehicle, tr, x, u, p, dt)
 
 
@@ -890,9 +896,9 @@ def _guess_arrays(veh: Vehicle, tr: Track, guess: LapResult, total_force: bool =
     c = at("kappa") if "kappa" in ch else tr.kappa
     xg = np.vstack([v, n, xi])
     ug = np.vstack([e, at("motor_force"), np.maximum(at("brake_force"), 0.0), c])
+    fx = e * fe_max + ug[1] - ug[2]
     if n_controls(veh) == 5:  # the axle split: the capacity split of the guess's forces
-        fx = e * fe_max + ug[1] - ug[2]
         ug = np.vstack([ug, split_guess(veh, v, fx, veh.mass * v**2 * c)])
     if total_force:
-        ug = np.vstack([e * fe_max + ug[1] - ug[2], ug[3:]])
+        ug = np.vstack([fx, ug[3:]])
     return xg, ug, np.array([fd, mr], dtype=float)

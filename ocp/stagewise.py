@@ -52,7 +52,7 @@ from hybridlap.params import G, Vehicle
 from hybridlap.result import LapResult
 from hybridlap.track import Track
 
-from .model import build_model, split_forces, split_tie_break
+from .model import build_model, control_scales, split_controls, split_tie_break
 from .problem import (
     RATIO_SCALE,
     V_SCALE,
@@ -113,8 +113,7 @@ class StagewiseProblem:
         nu = self.model.n_controls
         self.nu = nu
         self.sx = np.array([V_SCALE, 1.0, 0.2])
-        self.su = np.array([mg, 0.05, 1.0][:nu] if self.total_force else
-                           [1.0, mg, mg, 0.05, 1.0][:nu])
+        self.su = control_scales(vehicle, self.total_force)
         self.p_scale = np.array(RATIO_SCALE)
         nz = 3 + nu
         self.nz = nz
@@ -382,9 +381,7 @@ class StagewiseProblem:
                 res_stats["objective"] = float(out["f"]) * float(tr.length / self.sx[0])
                 x, u, p, dt = self._unpack(wopt, P)
                 if self.total_force:
-                    e, fm, fb = split_forces(self.vehicle, x[0], u[0], float(p[0]),
-                                             float(p[1]))
-                    u = np.vstack([e, fm, fb, u[1:]])
+                    u = split_controls(self.vehicle, x, u, p)
                 ch, params, lap = lap_channels(self.report_model, self.vehicle, tr, x, u, p,
                                                dt)
                 if not success:  # diagnostics only: where the solver stopped
