@@ -45,7 +45,17 @@ CONTROL_NAMES = ("e", "fm", "fb", "c", "w")  # w only with a free split (n_contr
 #: with one longitudinal force (build_model's total_force) the drive rows bound F_x by the
 #: engine's and the motor's envelopes together, and there are no regeneration rows
 PATH_NAMES = ("ellipse_front", "ellipse_rear", "split_low", "split_high", "motor_drive...",
-              "motor_regen...", "motor_speed", "engine_speed (gearbox.rev_cut = 'cap' only)")
+              "motor_regen...", "motor_speed", "engine_speed (gearbox.rev_cut = 'cap' only)",
+              "cap_approach... (one per speed cap)")
+#: the speed caps' approach length, as a share of the mesh's longest step (-). Each speed
+#: cap ``v_cap`` (the motor's speed limit, the engine's rev cap) has the row
+#: ``a_x <= v_cap (v_cap - v) / L``, ``L = CAP_APPROACH * max(ds)``: the car reaches a cap
+#: within about one step instead of at full force, and holds it with ``F_x`` equal to the
+#: resistance at every node. Without it the trapezoid fixes only the sum of neighbouring
+#: nodes' forces on a capped arc, and the force rings between them (decision 0012). The
+#: trapezoid's step of ``d(v_cap - v)/dt = -(v_cap - v) v_cap / L`` multiplies the gap by
+#: ``(1 - r) / (1 + r)``, ``r = ds / (2 L)``: it rings for ``L < ds / 2``.
+CAP_APPROACH = 0.6
 
 
 @dataclass(frozen=True, eq=False)
@@ -55,7 +65,8 @@ class LapModel:
     Attributes
     ----------
     ode : casadi.Function
-        ``(x, u, p, kappa) -> (dx/ds, dphi/ds, sdot, g, F_e)`` where
+        ``(x, u, p, kappa) -> (dx/ds, dphi/ds, sdot, g, F_e)``, ``p`` the final drive, the
+        motor reduction and ``1 / L`` (1/m, :data:`CAP_APPROACH`), where
         ``phi = (v^2/2, n, xi)``, ``sdot = ds/dt`` (m/s), ``g`` are the path constraints
         (``<= 0``, scaled to order one, see :data:`PATH_NAMES`) and ``F_e`` is the engine
         force (N), for the energy block where the ODE is evaluated at the nodes.
@@ -72,6 +83,17 @@ class LapModel:
     outputs: Any
     force_scale: float
     n_controls: int = 4
+
+
+def cap_inverse(ds: np.ndarray) -> float:
+    """Return ``1 / L`` (1/m), the speed caps' approach rows' parameter for a mesh.
+
+    Parameters
+    ----------
+    ds : ndarray
+        The mesh's steps (m).
+    """
+    return 1.0 / (CAP_APPROACH * float(np.max(ds)))
 
 
 def n_controls(veh: Vehicle, total_force: bool = False) -> int:
@@ -307,9 +329,10 @@ class TaylorODE:
         f, fq = self.ode.map(m), self.q_fun.map(m)
 
         def call(x: Any, u: Any, p: Any, kappa: Any) -> Any:
-            q = fq(x, p)
+            ratios = p[:2, :]  # the spline's data need the ratios alone
+            q = fq(x, ratios)
             self.q_exprs.append(q)
-            self.q_full_exprs.append(self.q_full.map(m)(x, p))
+            self.q_full_exprs.append(self.q_full.map(m)(x, ratios))
             return f(x, u, p, kappa, q)
 
         return call
@@ -346,6 +369,8 @@ def build_model(veh: Vehicle, spline_pieces: bool = False, taylor: bool = False,
     nu = n_controls(veh, total_force)
     u = ca.SX.sym("u", nu)
     p = ca.SX.sym("p", 2)
+    # the ODE's parameters: the ratios and 1 / the speed caps' approach length (1/m)
+    p_ode = ca.vertcat(p, ca.SX.sym("cap_inv"))
     kappa = ca.SX.sym("kappa")
     v, n, xi = x[0], x[1], x[2]
     if total_force:
@@ -380,6 +405,7 @@ def build_model(veh: Vehicle, spline_pieces: bool = False, taylor: bool = False,
     if not total_force:
         fx = fe + fm - fb  # tyre longitudinal force
     fy = veh.mass * v**2 * c
+    caps: list[Any] = []  # the speed caps (m/s)
     # drag + rolling resistance (+ the steer drag with chassis.steer_drag: hybridlap.axles)
     ax = (fx - axles.backend("casadi").path_resistance(v**2, fy, axles.pack(veh))) / veh.mass
     one_nk = 1 - n * kappa
@@ -424,6 +450,8 @@ def build_model(veh: Vehicle, spline_pieces: bool = False, taylor: bool = False,
             g_regen = ca.vertcat(*[(-fm - k_regen * t) / mg for t in t_reg])
         g_speed = w / mot.speed_limit - 1 if mot.max_speed is not None else \
             (ca.SX(0, 1) if total_force else 0 * v)
+        if mot.max_speed is not None:
+            caps.append(ph.motor_speed_cap(1.0, 1.0, veh) / (fd * mr))
     elif total_force:
         g_drive = (fx - fe) / mg
         g_regen = ca.SX(0, 1)
@@ -435,12 +463,15 @@ def build_model(veh: Vehicle, spline_pieces: bool = False, taylor: bool = False,
     g = ca.vertcat(g_ell, g_drive, g_regen, g_speed)
     if ph.has_rev_cap(veh):  # the engine's rev limit in top gear as a speed cap
         g = ca.vertcat(g, v / ph.rev_speed_cap(fd, veh) - 1)
+        caps.append(ph.rev_speed_cap(fd, veh))
+    for vcap in caps:  # each cap's approach row (CAP_APPROACH)
+        g = ca.vertcat(g, (ax - vcap * (vcap - v) * p_ode[2]) / G)
     if taylor:
         ode: Any = TaylorODE(ca.Function(
-            "lap_ode_q", [x, u, p, kappa, q], [dx, dphi, sdot, g, fe],
+            "lap_ode_q", [x, u, p_ode, kappa, q], [dx, dphi, sdot, g, fe],
             ["x", "u", "p", "kappa", "q"], ["dx", "dphi", "sdot", "g", "fe"]), q_fun, q_full)
     else:
-        ode = ca.Function("lap_ode", [x, u, p, kappa], [dx, dphi, sdot, g, fe],
+        ode = ca.Function("lap_ode", [x, u, p_ode, kappa], [dx, dphi, sdot, g, fe],
                           ["x", "u", "p", "kappa"], ["dx", "dphi", "sdot", "g", "fe"])
     out = [fe, fx, fy, ellipse, ax]
     if taylor:  # reported at the exact spline: q at the point itself

@@ -32,6 +32,7 @@ from .budget import LPS_TOL_J, RHO_0, RHO_MAX, EnergyBlock, lps_energy
 from .model import (
     TaylorODE,
     build_model,
+    cap_inverse,
     control_scales,
     n_controls,
     split_controls,
@@ -389,6 +390,7 @@ class OCPProblem:
         # parameters
         self.P_kappa = opti.parameter(1, self.m)
         self.P_h = opti.parameter(1, self.n)
+        self.P_cap = opti.parameter()  # 1 / the speed caps' approach length (1/m)
         self.P_wl = opti.parameter(1, self.m)
         self.P_wr = opti.parameter(1, self.m)
         self.P_plo = opti.parameter(2)
@@ -408,7 +410,8 @@ class OCPProblem:
         opti.subject_to(ratio_con)
         self.ratio_dual = opti.dual(ratio_con)
         dis = self.transcription.discretise(opti, self.model.ode, self.n, self.closed,
-                                            self.sx, self.su, p, self.P_h, self.P_kappa,
+                                            self.sx, self.su, ca.vertcat(p, self.P_cap),
+                                            self.P_h, self.P_kappa,
                                             self.P_wl, self.P_wr)
         self.dis = dis
         xp, up = dis.x_path, dis.u_path
@@ -521,6 +524,7 @@ class OCPProblem:
         o = self.opti
         o.set_value(self.P_kappa, tr.kappa.reshape(1, -1))
         o.set_value(self.P_h, tr.ds.reshape(1, -1))
+        o.set_value(self.P_cap, cap_inverse(tr.ds))
         o.set_value(self.P_wl, tr.w_left.reshape(1, -1))
         o.set_value(self.P_wr, tr.w_right.reshape(1, -1))
         return tr

@@ -52,7 +52,7 @@ from hybridlap.params import G, Vehicle
 from hybridlap.result import LapResult
 from hybridlap.track import Track
 
-from .model import build_model, control_scales, split_controls, split_tie_break
+from .model import build_model, cap_inverse, control_scales, split_controls, split_tie_break
 from .problem import (
     RATIO_SCALE,
     V_SCALE,
@@ -129,9 +129,9 @@ class StagewiseProblem:
         # ---- one stage, symbolically (SX): X, U, stage parameters q
         X = ca.SX.sym("X", nxs)
         U = ca.SX.sym("U", nz)
-        q = ca.SX.sym("q", 4)  # kappa_k, kappa_{k+1}, h_k, tref
+        q = ca.SX.sym("q", 5)  # kappa_k, kappa_{k+1}, h_k, tref, 1/L (model.CAP_APPROACH)
         zk, zn, ps = X[:nz], U, X[nz + nc:]
-        p = ps_scale * ps
+        p = ca.vertcat(ps_scale * ps, q[4])
 
         def node(z: Any, kappa: Any) -> tuple[Any, ...]:
             x = ca.DM(sx) * z[:3]
@@ -160,8 +160,8 @@ class StagewiseProblem:
         # the copy of node 0 (so no stage carries more equalities than controls); open,
         # the last node's path constraints
         XT = ca.SX.sym("XT", nxs)
-        qT = ca.SX.sym("qT", 4)
-        pT = ps_scale * XT[nz + nc:]
+        qT = ca.SX.sym("qT", 5)
+        pT = ca.vertcat(ps_scale * XT[nz + nc:], qT[4])
         if self.closed:
             _, term_g, term_cost = stage(XT, XT[nz:nz + nc], qT)
         else:
@@ -181,19 +181,21 @@ class StagewiseProblem:
         Xs, Us = body[:nxs, :], body[nxs:, :]
         XN = W[K * (nxs + nz):]
         Xnext = ca.horzcat(Xs[:, 1:], XN)
-        # parameters: kappa at nodes 0..N (closed: kappa_N = kappa_0), h (N), tref
-        P = ca.MX.sym("P", 2 * N + 2)
+        # parameters: kappa at nodes 0..N (closed: kappa_N = kappa_0), h (N), tref, 1/L
+        P = ca.MX.sym("P", 2 * N + 3)
         kap = P[:N + 1].T
         hh = P[N + 1:2 * N + 1].T
         tref = P[2 * N + 1]
-        Q = ca.vertcat(kap[:, :N], kap[:, 1:], hh, ca.repmat(tref, 1, N))  # per interval
+        cap = P[2 * N + 2]
+        Q = ca.vertcat(kap[:, :N], kap[:, 1:], hh, ca.repmat(tref, 1, N),
+                       ca.repmat(cap, 1, N))  # per interval
         F, PATH, COST = stage.map(K)(Xs, Us, Q[:, :K])
         DYN = Xnext - F
         rows = [DYN[:, 0], PATH[:, 0]]
         if self.closed:  # stage 0: c_0 = z_0
             rows.append(Xs[nz:nz + nc, 0] - Xs[:nz, 0])
         rows.append(ca.vec(ca.vertcat(DYN[:, 1:], PATH[:, 1:])))
-        gT, cT = term(XN, Q[:, N - 1] if self.closed else ca.vertcat(kap[:, N], 0, 0, 0))
+        gT, cT = term(XN, Q[:, N - 1] if self.closed else ca.vertcat(kap[:, N], 0, 0, 0, cap))
         rows.append(gT)
         g = ca.vertcat(*rows)
         f = ca.sum2(COST) + cT
@@ -299,7 +301,8 @@ class StagewiseProblem:
     def _params(self, tr: Track) -> np.ndarray:
         kap = tr.kappa
         kapN = np.append(kap, kap[0]) if self.closed else kap
-        return np.concatenate([kapN, tr.ds[:self.N], [tr.length / self.sx[0]]])
+        return np.concatenate([kapN, tr.ds[:self.N], [tr.length / self.sx[0]],
+                               [cap_inverse(tr.ds[:self.N])]])
 
     # ------------------------------------------------------------------ solving
     def solve(self, track: Track, final_drive: float | tuple[float, float],
@@ -412,7 +415,8 @@ class StagewiseProblem:
         x = Z[:3] * self.sx[:, None]
         u = Z[3:] * self.su[:, None]
         p = XN[nxs - 2:] * self.p_scale
-        Q = np.vstack([P[:N], P[1:N + 1], P[N + 1:2 * N + 1], np.full(N, P[-1])])
+        Q = np.vstack([P[:N], P[1:N + 1], P[N + 1:2 * N + 1], np.full(N, P[2 * N + 1]),
+                       np.full(N, P[2 * N + 2])])
         dt = np.asarray(self._dtf.map(K)(body[:nxs, :], body[nxs:, :], Q[:, :K])).ravel()
         if self.closed:
             dt = np.append(dt, float(self._term_dt(XN, Q[:, N - 1])))

@@ -331,16 +331,24 @@ def test_simple_bounds_option_gives_the_same_lap():
 
 
 def test_simple_bounds_result_is_inside_the_original_bounds():
-    """The corner-limited paper car on the skidpad drives on the motor alone: the engine
-    fraction sits on its lower bound, and Ipopt's relaxed bound (``bound_relax_factor``)
-    left the engine force at -8.6e-6 N (fuel energy -0.0016 J) without the projection."""
+    """Ipopt relaxes variable bounds (``bound_relax_factor``); the result is projected
+    back. On the skidpad the motor carries the lap and the engine fraction is near its
+    lower bound (without the projection the engine force was -8.6e-6 N and the fuel
+    energy -0.0016 J); on ``paper_800m`` the friction brakes sit on their lower bound on
+    49 of 200 nodes (-2.6e-5 N there with bounds as constraints)."""
     veh = hybridlap.load_vehicle("paper").with_({"driveline.final_drive": 1.98,
                                                  "driveline.motor_ratio": 1.0})
     tr = hybridlap.load_track("skidpad").resample(0.5)
     r = _ok(ocp.solve(veh, tr, width=False, ds=None, options=ocp.SolverOptions()))
     assert r.stats["fuel_energy_j"] >= 0.0
     assert np.min(r.channels["engine_force"]) >= 0.0
-    assert np.max(r.channels["engine_force"]) < 1e-3  # the case: the engine off
+    assert np.max(r.channels["engine_force"]) < 0.01 * np.min(r.channels["motor_force"])
+    r = _ok(ocp.solve(veh.with_({"driveline.final_drive": 1.8}),
+                      hybridlap.load_track("paper_800m").resample(4.0), ds=None,
+                      options=ocp.SolverOptions()))
+    fb = r.channels["brake_force"]
+    assert np.min(fb) >= 0.0
+    assert np.count_nonzero(fb == 0.0) >= 20  # on the bound, not near it
 
 
 def test_ocp_result_has_the_racing_line_channels():
