@@ -162,6 +162,9 @@ def run_case(circuit: str, car: str, ds: float | None = None, max_points: int = 
         "solve_wall_s": wall, "solve_cpu_s": cpu, "build_time_s": build,
         "lap_time_s": res.lap_time if res.success else None,
         "qss_lap_time_s": st.get("qss_lap_time_s"),
+        # energy totals (J), to compare the split of paired models
+        "fuel_energy_j": st.get("fuel_energy_j") if res.success else None,
+        "battery_net_j": st.get("battery_net_j") if res.success else None,
         "final_drive": res.params.get("final_drive") if res.success else None,
         "motor_ratio": res.params.get("motor_ratio")
         if res.success and veh.motor is not None else None,
@@ -206,20 +209,25 @@ def print_pairs(rows: list[dict[str, Any]], file: Any = None) -> None:
     file = file or sys.stdout
     base = {(r["circuit"], r["car"]): r for r in rows if r["variant"] == "base"}
     tot: dict[str, list[float]] = {}
-    print(f"\n{'circuit':<19} {'car':<13} {'lap change':>11} {'iter':>11} {'cpu base':>9} "
-          f"{'cpu main':>9} {'ratio':>6}", file=file)
+    print(f"\n{'circuit':<19} {'car':<13} {'lap change':>11} {'fuel change':>11} "
+          f"{'battery (kJ)':>15} {'iter':>11} {'cpu base':>9} {'cpu main':>9} {'ratio':>6}",
+          file=file)
     for r in rows:
         b = base.get((r["circuit"], r["car"]))
         if r["variant"] != "main" or b is None:
             continue
         change = math.nan if r["lap_time_s"] is None or b["lap_time_s"] is None else \
             (r["lap_time_s"] - b["lap_time_s"]) / b["lap_time_s"]
+        fb, fm = b.get("fuel_energy_j"), r.get("fuel_energy_j")
+        fuel = (fm - fb) / fb if fb and fm is not None else math.nan
+        eb, em = b.get("battery_net_j"), r.get("battery_net_j")
+        batt = f"{eb / 1e3:.2f}/{em / 1e3:.2f}" if eb is not None and em is not None else "-"
         cb, cm = b["cpu_with_build_s"], r["cpu_with_build_s"]
         for k in (r["car"], "all"):
             t = tot.setdefault(k, [0.0, 0.0])
             t[0] += cb
             t[1] += cm
-        print(f"{r['circuit']:<19} {r['car']:<13} {change:>+11.1e} "
+        print(f"{r['circuit']:<19} {r['car']:<13} {change:>+11.1e} {fuel:>+11.1e} {batt:>15} "
               f"{b['iterations_total']:>5}/{r['iterations_total']:<5} {cb:>9.1f} {cm:>9.1f} "
               f"{cb / cm:>5.2f}x", file=file)
     for k, (cb, cm) in tot.items():

@@ -339,7 +339,7 @@ class TaylorODE:
 
 
 def build_model(veh: Vehicle, spline_pieces: bool = False, taylor: bool = False,
-                total_force: bool = False) -> LapModel:
+                total_force: bool = False, cap_rows: bool = True) -> LapModel:
     """Build the CasADi model of ``veh`` from the shared physics functions.
 
     Parameters
@@ -359,6 +359,9 @@ def build_model(veh: Vehicle, spline_pieces: bool = False, taylor: bool = False,
         whose split between engine, motor and brakes does not change it (no energy
         budget); :func:`split_forces` gives the split after the solve. ``outputs``
         then takes these controls too, with ``F_e`` the engine's full-load force.
+    cap_rows : bool
+        Each speed cap's approach row (:data:`CAP_APPROACH`); False for the energy
+        block, whose NLP keeps the rows it was tuned on (decision 0012).
 
     Returns
     -------
@@ -464,7 +467,7 @@ def build_model(veh: Vehicle, spline_pieces: bool = False, taylor: bool = False,
     if ph.has_rev_cap(veh):  # the engine's rev limit in top gear as a speed cap
         g = ca.vertcat(g, v / ph.rev_speed_cap(fd, veh) - 1)
         caps.append(ph.rev_speed_cap(fd, veh))
-    for vcap in caps:  # each cap's approach row (CAP_APPROACH)
+    for vcap in caps if cap_rows else ():  # each cap's approach row (CAP_APPROACH)
         g = ca.vertcat(g, (ax - vcap * (vcap - v) * p_ode[2]) / G)
     if taylor:
         ode: Any = TaylorODE(ca.Function(

@@ -135,12 +135,18 @@ class SolverOptions:
         together. Without an energy budget the split does not change the lap, so the lap
         is found without it and split after the solve (:func:`ocp.model.split_forces`:
         the motor first, regeneration before the friction brakes); ``split_tie_break``
-        is then unused. Always off with the energy block. The lap is the split model's
-        (to 1e-4 over the reliability table), but where the force chatters between nodes
-        (a car held at a speed cap) the node-wise split reports regeneration and engine
-        use that the split model does not (docs/decisions/0011), so it is not the
-        default. None (``"auto"``): on without the energy block, and :func:`ocp.solve`
-        turns it off where a ratio is free (another local optimum of the ratios).
+        is then unused. Always off with the energy block. None (``"auto"``, the
+        default): on without the energy block, and :func:`ocp.solve` turns it off where
+        a ratio is free (the joint run ended in another local optimum of the ratios,
+        docs/decisions/0011). The laps and energy totals are the split model's (decision
+        0012: the speed caps' approach rows keep the force from ringing between nodes).
+    cap_rows : bool or None
+        Each speed cap's approach row, ``a_x <= v_cap (v_cap - v) / L`` with ``L`` 0.6
+        times the mesh's longest step (:data:`ocp.model.CAP_APPROACH`): the car reaches
+        a cap within about one step and holds it with the force at the resistance at
+        every node, instead of a force that rings between nodes (decision 0012). None
+        (default): on without the energy block, off with it (that NLP, and the lap
+        without budget that starts it, keep the rows they were measured with).
     verbose : bool
         Print Ipopt's iteration log.
     extra : dict
@@ -163,7 +169,8 @@ class SolverOptions:
     spline_pieces: bool = False
     spline_taylor: bool | None = None
     split_tie_break: str = "engine_use"
-    total_force: bool | None = False
+    total_force: bool | None = None
+    cap_rows: bool | None = None
     verbose: bool = False
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -186,7 +193,8 @@ class SolverOptions:
         for name in ("expand", "verbose", "spline_pieces"):
             if not isinstance(getattr(self, name), bool):
                 raise bad(name, "true or false")
-        for name in ("simple_bounds", "warm_start", "spline_taylor", "total_force"):
+        for name in ("simple_bounds", "warm_start", "spline_taylor", "total_force",
+                     "cap_rows"):
             if getattr(self, name) == "auto":  # a job file's spelling of None
                 object.__setattr__(self, name, None)
             if getattr(self, name) is not None and not isinstance(getattr(self, name), bool):
@@ -252,7 +260,7 @@ class SolverOptions:
 
         Parameters
         ----------
-        name : {"simple_bounds", "warm_start", "spline_taylor", "total_force"}
+        name : {"simple_bounds", "warm_start", "spline_taylor", "total_force", "cap_rows"}
             The option.
         energy : bool
             For the problem with the energy block (None means off there, on elsewhere;
@@ -268,12 +276,12 @@ class SolverOptions:
     def resolved(self, energy: bool) -> SolverOptions:
         """Return these options with ``None`` resolved for one kind of problem.
 
-        ``None`` in ``simple_bounds``, ``warm_start``, ``spline_taylor`` and
-        ``total_force`` becomes its value for a problem with (``energy``) or without the
-        energy block.
+        ``None`` in ``simple_bounds``, ``warm_start``, ``spline_taylor``,
+        ``total_force`` and ``cap_rows`` becomes its value for a problem with
+        (``energy``) or without the energy block.
         ``resolved(energy=True)`` gives the options of the lap without budget that starts
         a budgeted solve: the budgeted solve depends on its start, and was measured from
-        that lap solved with all four off (docs/decisions/0009).
+        that lap solved with all five off (docs/decisions/0009, 0012).
 
         Parameters
         ----------
@@ -283,7 +291,8 @@ class SolverOptions:
         return replace(self, simple_bounds=self.uses("simple_bounds", energy),
                        warm_start=self.uses("warm_start", energy),
                        spline_taylor=self.uses("spline_taylor", energy),
-                       total_force=self.uses("total_force", energy))
+                       total_force=self.uses("total_force", energy),
+                       cap_rows=self.uses("cap_rows", energy))
 
     def casadi(self, energy: bool = False) -> dict[str, Any]:
         """Return the options dict for ``opti.solver("ipopt", ...)``.
@@ -380,7 +389,8 @@ class OCPProblem:
         self.options = options or SolverOptions()
         self.total_force = self.options.uses("total_force", energy)
         self.model = build_model(vehicle, self.options.spline_pieces,
-                                 self.options.uses("spline_taylor", energy), self.total_force)
+                                 self.options.uses("spline_taylor", energy), self.total_force,
+                                 self.options.uses("cap_rows", energy))
         # the model whose outputs report a lap (the split's controls)
         self.report_model = build_model(vehicle, self.options.spline_pieces) \
             if self.total_force else self.model

@@ -106,7 +106,8 @@ class StagewiseProblem:
             raise ValueError(f"solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
         self.total_force = self.options.uses("total_force")
         self.model = build_model(vehicle, self.options.spline_pieces,
-                                 total_force=self.total_force)
+                                 total_force=self.total_force,
+                                 cap_rows=self.options.uses("cap_rows"))
         self.report_model = build_model(vehicle, self.options.spline_pieces) \
             if self.total_force else self.model
         mg = vehicle.mass * G

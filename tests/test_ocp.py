@@ -434,7 +434,8 @@ def test_simple_bounds_and_warm_start_none_means_per_problem():
     for energy in (False, True):
         r = d.resolved(energy)
         assert r.simple_bounds is (not energy) and r.warm_start is (not energy)
-        given = ocp.SolverOptions(warm_start=True, simple_bounds=False, spline_taylor=False)
+        given = ocp.SolverOptions(warm_start=True, simple_bounds=False, spline_taylor=False,
+                                  total_force=False, cap_rows=True)
         assert given.resolved(energy) == given
     assert d.uses("warm_start") and d.uses("simple_bounds")
     assert not d.uses("warm_start", energy=True) and not d.uses("simple_bounds", energy=True)

@@ -11,10 +11,12 @@ Claims:
   from a smaller NLP (two controls per node instead of four);
 - at no node does its engine drive while the motor regenerates, and its channels are
   those of the split;
-- it is off by default (where the force chatters between nodes at a speed cap, the
-  node-wise split reports spurious regeneration: docs/decisions/0011); ``None``
-  ("auto") means one force at fixed ratios, the split model with a free ratio or the
-  energy block.
+- it is on by default at fixed ratios (``None``, "auto"), and off with a free ratio or
+  the energy block;
+- on a capped arc (the car held at its motor's speed limit) the force does not ring
+  between nodes, so that the node-wise split gives the split model's energy totals
+  (decision 0012; before the caps' approach rows, one force reported 2.7 times the
+  split model's fuel on the acceleration run: decision 0011).
 """
 
 from __future__ import annotations
@@ -109,21 +111,25 @@ def test_one_force_nlp_has_two_controls_per_node():
     assert one.opti.ng < split.opti.ng
 
 
-def test_off_by_default_and_none_means_one_force_at_fixed_ratios_only():
-    assert ocp.SolverOptions().total_force is False
-    assert not ocp.SolverOptions().uses("total_force")
-    o = ocp.SolverOptions(total_force=None)
+def test_auto_by_default_one_force_at_fixed_ratios_only():
+    o = ocp.SolverOptions()
+    assert o.total_force is None
     assert o == ocp.SolverOptions.from_dict({"total_force": "auto"})
     assert o.uses("total_force") and not o.uses("total_force", energy=True)
+    assert not ocp.SolverOptions(total_force=False).uses("total_force")
     assert not ocp.SolverOptions(total_force=True).uses("total_force", energy=True)
     assert o.resolved(False).total_force is True and o.resolved(True).total_force is False
+    # the speed caps' approach rows (decision 0012): on without the energy block
+    assert o.cap_rows is None and o.uses("cap_rows") and not o.uses("cap_rows", energy=True)
+    assert o.resolved(True).cap_rows is False and o.resolved(False).cap_rows is True
     with pytest.raises(hybridlap.InputError, match="total_force"):
         ocp.SolverOptions(total_force="yes")
     tr = hybridlap.load_track("skidpad")
-    assert ocp.solve(_veh(), tr, ds=1.0, width=False).stats["total_force"] is False
-    fixed = ocp.solve(_veh(), tr, ds=1.0, width=False, options=o)
-    free = ocp.solve(_veh(), tr, ds=1.0, width=False, free=("driveline.final_drive",),
-                     options=o)
+    split = ocp.solve(_veh(), tr, ds=1.0, width=False,
+                      options=ocp.SolverOptions(total_force=False))
+    assert split.stats["total_force"] is False
+    fixed = ocp.solve(_veh(), tr, ds=1.0, width=False)
+    free = ocp.solve(_veh(), tr, ds=1.0, width=False, free=("driveline.final_drive",))
     assert fixed.success and free.success, (fixed.status, free.status)
     assert fixed.stats["total_force"] is True and free.stats["total_force"] is False
 
@@ -141,3 +147,53 @@ def test_one_force_without_an_engine_is_the_split_models_lap():
     assert laps[0].lap_time == pytest.approx(laps[1].lap_time, rel=SAME_LAP)
     assert np.all(laps[0].channels["engine_force"] == 0.0)
     assert laps[0].stats["fuel_energy_j"] == 0.0
+
+
+@functools.cache
+def _capped(name: str, total: bool) -> hybridlap.LapResult:
+    """The paper car at its own gearing, held at the motor's speed limit (10.66 m/s)."""
+    if name == "acceleration_75m":
+        tr, kw = hybridlap.load_track(name).resample(1.0), {"start": "standing"}
+    else:
+        tr, kw = hybridlap.load_track(name).resample(4.0), {}
+    r = ocp.solve(_veh(), tr, ds=None, options=ocp.SolverOptions(total_force=total), **kw)
+    assert r.success, (r.status, r.message)
+    return r
+
+
+@pytest.mark.parametrize("name", ["acceleration_75m", "paper_800m"])
+def test_capped_arc_holds_the_force_and_the_split_models_energy(name):
+    """Decision 0012. Without the caps' approach rows the one-force lap's force swung
+    between -1212 and +1549 N from node to node on the acceleration run (fuel 209 kJ
+    against 78 kJ), and between -34 and +372 N on ``paper_800m`` (461 against 431 kJ)."""
+    assert ocp.model.CAP_APPROACH > 0.5  # the trapezoid's step of the approach rings below
+    vcap = ph.motor_speed_cap(_veh().driveline.final_drive, _veh().driveline.motor_ratio,
+                              _veh())
+    one, split = _capped(name, True), _capped(name, False)
+    assert one.lap_time == pytest.approx(split.lap_time, rel=1e-7)
+    for r in (one, split):
+        ch = r.channels
+        capped = ch["v"] > vcap * (1 - 1e-6)
+        assert np.count_nonzero(capped) > 0.5 * capped.size, "the case: a capped lap"
+        fx = ch["engine_force"] + ch["motor_force"] - ch["brake_force"]
+        both = capped[1:] & capped[:-1]
+        # neighbours on the capped arc: the same force, to 1 % of the resistance there
+        assert np.max(np.abs(np.diff(fx)[both])) < 0.01 * np.median(fx[capped])
+    # the node-wise split of one force now gives the split model's energy
+    assert one.stats["fuel_energy_j"] == pytest.approx(split.stats["fuel_energy_j"], rel=1e-3)
+    assert one.stats["battery_net_j"] == pytest.approx(split.stats["battery_net_j"],
+                                                       rel=2e-2, abs=50.0)
+
+
+def test_without_the_cap_rows_the_force_rings_on_the_capped_arc():
+    """The check above can fail: ``cap_rows=False`` gives back the ringing force."""
+    tr = hybridlap.load_track("acceleration_75m").resample(1.0)
+    r = ocp.solve(_veh(), tr, ds=None, start="standing",
+                  options=ocp.SolverOptions(total_force=True, cap_rows=False))
+    assert r.success, (r.status, r.message)
+    ch = r.channels
+    fx = ch["engine_force"] + ch["motor_force"] - ch["brake_force"]
+    capped = ch["v"] > 0.999 * ch["v"].max()
+    assert np.max(np.abs(np.diff(fx)[capped[1:] & capped[:-1]])) > 500.0  # N
+    assert r.stats["battery_regen_j"] > 1e4  # J: spurious regeneration on the arc
+    assert r.lap_time < _capped("acceleration_75m", True).lap_time  # the rows cost time
