@@ -5,8 +5,10 @@
 
 Each variant is a :class:`ocp.SolverOptions`; ``today`` is the default code path (two
 stages, Ipopt + MUMPS; without the energy block simple bounds, warm starts and the NLP's
-derivatives with the engine spline's Taylor data), ``s12`` the split model explicitly
-(``total_force=False``, the default), ``total`` one longitudinal force (decision 0011), ``s10``
+derivatives with the engine spline's Taylor data), ``s13`` the defaults of session 13
+(the split model, no approach rows at the speed caps; decision 0012), ``split`` the split
+model with the rows, ``s12`` the split model (``total_force=False``), ``total`` one
+longitudinal force (decision 0011, the default at fixed ratios since 0012), ``s10``
 the defaults of session 10 (the spline's call nodes in the derivatives), ``before`` the
 defaults through session 9 (bounds as constraints, cold starts, call nodes), ``new``
 the engine spline as SX pieces (``spline_pieces=True``). The variants run interleaved,
@@ -74,6 +76,10 @@ VARIANTS = {
     "s12": {"total_force": False},
     # one longitudinal force per node, split after the solve, free ratios too (session 13)
     "total": {"total_force": True},
+    # the defaults of session 13: the split model, no approach rows at the speed caps
+    "s13": {"total_force": False, "cap_rows": False},
+    # the split model with the caps' approach rows (decision 0012)
+    "split": {"total_force": False},
 }
 CASES = ("free first", "free again", "fixed first", "fixed re-solve")
 FIXED = (1.8, 1.0)  #: final drive, motor reduction of the fixed case

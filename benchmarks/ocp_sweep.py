@@ -46,8 +46,8 @@ from hybridlap import provenance  # noqa: E402
 
 #: variant (its SolverOptions keywords: ocp_speed.VARIANTS) -> start each step from the
 #: previous lap
-VARIANTS = {"before": False, "s10": True, "s12": True, "today": True, "total": True,
-            "resolve": True}
+VARIANTS = {"before": False, "s10": True, "s12": True, "s13": True, "split": True,
+            "today": True, "total": True, "resolve": True}
 
 
 def run(name: str, fds: list[float], mr: float, ds: float) -> list[dict]:

@@ -30,8 +30,9 @@ constraint scaling, same objective), and simple bounds are variable bounds. The 
 block is not available here.
 
 The controls follow ``SolverOptions.total_force``: with one longitudinal force per node
-(``total_force=True``) fatrop converges to Ipopt's lap; on the split model (the default)
-fatrop 1.1.8 stops with ``StopAtTinyStep`` at Ipopt's tolerance.
+(``total_force=True``, or the default ``None``) fatrop converges to Ipopt's lap; on the
+split model (``total_force=False``) fatrop 1.1.8 stops with ``StopAtTinyStep`` at Ipopt's
+tolerance.
 
 An experiment, not a route of :func:`ocp.solve`: its build is about 4x Ipopt's and its
 functions cost about twice :class:`~ocp.problem.OCPProblem`'s, so a fixed first call is

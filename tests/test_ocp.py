@@ -339,13 +339,14 @@ def test_simple_bounds_result_is_inside_the_original_bounds():
     veh = hybridlap.load_vehicle("paper").with_({"driveline.final_drive": 1.98,
                                                  "driveline.motor_ratio": 1.0})
     tr = hybridlap.load_track("skidpad").resample(0.5)
-    r = _ok(ocp.solve(veh, tr, width=False, ds=None, options=ocp.SolverOptions()))
+    split = ocp.SolverOptions(total_force=False)  # the NLP's own engine and brake forces
+    r = _ok(ocp.solve(veh, tr, width=False, ds=None, options=split))
     assert r.stats["fuel_energy_j"] >= 0.0
     assert np.min(r.channels["engine_force"]) >= 0.0
     assert np.max(r.channels["engine_force"]) < 0.01 * np.min(r.channels["motor_force"])
     r = _ok(ocp.solve(veh.with_({"driveline.final_drive": 1.8}),
                       hybridlap.load_track("paper_800m").resample(4.0), ds=None,
-                      options=ocp.SolverOptions()))
+                      options=split))
     fb = r.channels["brake_force"]
     assert np.min(fb) >= 0.0
     assert np.count_nonzero(fb == 0.0) >= 20  # on the bound, not near it
