@@ -86,11 +86,14 @@ def run_case(case: str, ds: float, method: str, max_iter: int, recover: bool,
     track = hybridlap.load_track("paper_800m").resample(ds)
     tm = ocp.Radau(3) if method == "radau3" else ocp.Trapezoidal()
     options = ocp.SolverOptions(max_iter=max_iter, verbose=verbose)
-    t0 = time.perf_counter()
-    prob = ocp.get_problem(veh, track.n, track.closed, tm, options)
-    build_wall = time.perf_counter() - t0
-    _ipopt_time(prob, options)
     free = BOTH if case == "free" else ()
+    # the problem ocp.solve uses: None resolved for free ratios (ocp.solver.options_for)
+    from hybridlap.ocp.solver import options_for
+
+    t0 = time.perf_counter()
+    prob = ocp.get_problem(veh, track.n, track.closed, tm, options_for(options, free))
+    build_wall = time.perf_counter() - t0
+    _ipopt_time(prob, options_for(options, free))
     t0, c0 = time.perf_counter(), time.process_time()
     res = ocp.solve(veh, track, free=free, transcription=tm, width=True, ds=None,
                     options=options, recover=recover)

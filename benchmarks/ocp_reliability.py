@@ -139,8 +139,11 @@ def run_case(circuit: str, car: str, ds: float | None = None, max_points: int = 
         from dataclasses import replace
 
         options = replace(options, tol=1e-10, acceptable_tol=1e-10)
-    build = _record_ipopt_time(veh, track, options)
     free = () if fixed else FREE.get(car, ("driveline.final_drive",))
+    # the options ocp.solve builds its problem with (None resolved for free ratios)
+    from hybridlap.ocp.solver import options_for
+
+    build = _record_ipopt_time(veh, track, options_for(options, free))
     t0, c0 = time.perf_counter(), time.process_time()
     res = ocp.solve(veh, track, free=free, width=has_width, ds=None, start=start,
                     options=options, recover=recover)

@@ -15,7 +15,9 @@ backend; this module only arranges it as ODEs in arc length ``s`` (DESIGN.md):
   the axles' remaining capacities, as smooth rows. With one longitudinal force
   (``build_model(..., total_force=True)``, where the split does not change the lap) the
   controls are ``(F_x, c[, w])`` and :func:`split_forces` splits ``F_x`` after the solve;
-* parameters ``p = (fd, mr)``: final drive and motor reduction (-).
+* parameters ``p = (fd, mr)``: final drive and motor reduction (-), and for the ODE a
+  third, ``1 / L`` (1/m), the speed caps' approach rows' parameter (:data:`CAP_APPROACH`;
+  ``outputs`` takes the two ratios only).
 
 ``dt/ds = (1 - n kappa) / (v cos xi)``. The speed equation is also given in energy form,
 ``d(v^2/2)/ds = a_x (1 - n kappa) / cos xi``, which has no ``1/v`` and so stays regular
@@ -71,7 +73,8 @@ class LapModel:
         (``<= 0``, scaled to order one, see :data:`PATH_NAMES`) and ``F_e`` is the engine
         force (N), for the energy block where the ODE is evaluated at the nodes.
     outputs : casadi.Function
-        ``(x, u, p, kappa) -> (F_e, F_x, F_y, ellipse, ax)`` for reporting.
+        ``(x, u, p, kappa) -> (F_e, F_x, F_y, ellipse, ax)`` for reporting; ``p`` the two
+        ratios.
     force_scale : float
         ``m g`` (N).
     n_controls : int

@@ -138,15 +138,18 @@ class SolverOptions:
         is then unused. Always off with the energy block. None (``"auto"``, the
         default): on without the energy block, and :func:`ocp.solve` turns it off where
         a ratio is free (the joint run ended in another local optimum of the ratios,
-        docs/decisions/0011). The laps and energy totals are the split model's (decision
-        0012: the speed caps' approach rows keep the force from ringing between nodes).
+        docs/decisions/0011). With ``cap_rows`` on, the laps and energy totals are the
+        split model's (decision 0012: the speed caps' approach rows keep the force from
+        ringing between nodes); without them, do not read its energy channels.
     cap_rows : bool or None
         Each speed cap's approach row, ``a_x <= v_cap (v_cap - v) / L`` with ``L`` 0.6
         times the mesh's longest step (:data:`ocp.model.CAP_APPROACH`): the car reaches
         a cap within about one step and holds it with the force at the resistance at
         every node, instead of a force that rings between nodes (decision 0012). None
         (default): on without the energy block, off with it (that NLP, and the lap
-        without budget that starts it, keep the rows they were measured with).
+        without budget that starts it, keep the rows they were measured with), and
+        :func:`ocp.solve` turns it off where a ratio is free (there it cost CPU and
+        moved ``paper_800m`` to the slower of two optima of the ratios).
     verbose : bool
         Print Ipopt's iteration log.
     extra : dict
@@ -388,9 +391,10 @@ class OCPProblem:
         self.transcription = make_transcription(transcription)
         self.options = options or SolverOptions()
         self.total_force = self.options.uses("total_force", energy)
+        self.cap_rows = self.options.uses("cap_rows", energy)
         self.model = build_model(vehicle, self.options.spline_pieces,
                                  self.options.uses("spline_taylor", energy), self.total_force,
-                                 self.options.uses("cap_rows", energy))
+                                 self.cap_rows)
         # the model whose outputs report a lap (the split's controls)
         self.report_model = build_model(vehicle, self.options.spline_pieces) \
             if self.total_force else self.model
@@ -665,7 +669,8 @@ class OCPProblem:
                      "transcription": repr(self.transcription), "solution_id": sid,
                      "linear_solver": self.options.linear_solver,
                      "simple_bounds": self.simple_bounds, "warm_start": self.warm,
-                     "spline_taylor": self.spline_taylor, "total_force": self.total_force}
+                     "spline_taylor": self.spline_taylor, "total_force": self.total_force,
+                     "cap_rows": self.cap_rows}
         try:
             # d(objective)/d(ratio): the multiplier of the ratio bounds (equal bounds fix
             # the ratio); CasADi's sign convention makes it -lambda

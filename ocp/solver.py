@@ -76,6 +76,28 @@ def get_problem(vehicle: Vehicle, n_points: int, closed: bool,
 _structure = structure  # the name used before the cache module
 
 
+def options_for(options: SolverOptions, free: tuple[str, ...] | list[str]) -> SolverOptions:
+    """Return the options :func:`solve` builds its problem with, for these free ratios.
+
+    Where a ratio is free, ``None`` ("auto") in ``total_force`` and ``cap_rows`` is off:
+    with one force the joint run ended in a slower local optimum of the ratios
+    (decision 0011), and with the caps' approach rows the free-ratio table took 1.16x
+    more CPU and ``paper_800m`` ended in the slower of its two optima (decision 0012).
+
+    Parameters
+    ----------
+    options : SolverOptions
+        As given.
+    free : sequence of str
+        The freed ratios.
+    """
+    if not free:
+        return options
+    return replace(options,
+                   total_force=False if options.total_force is None else options.total_force,
+                   cap_rows=False if options.cap_rows is None else options.cap_rows)
+
+
 def _fail(status: str, message: str, vehicle: Vehicle, track: Track,
           **stats: Any) -> LapResult:
     return LapResult("ocp", False, status, message, math.nan, {},
@@ -348,10 +370,7 @@ def _request(vehicle: Vehicle, track: Track, free: Any, transcription: Any, widt
         if why is not None:
             return _fail(INFEASIBLE, why, vehicle, track, **_budget_stats(budgets),
                          screened=True)
-    if options.total_force is None and free:
-        # free ratios: the split model; with one force the joint run from the first stage
-        # ended in a slower local optimum of the ratios (docs/ocp_speed.md, session 13)
-        options = replace(options, total_force=False)
+    options = options_for(options, free)
     return Request(vehicle, track, free, bnd, make_transcription(transcription), options,
                    0.0 if v0 is None else float(v0), v0,
                    "flying" if track.closed else "standing", bool(recover), energy, budgets)

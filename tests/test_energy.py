@@ -468,9 +468,10 @@ def test_ocp_unlimited_budget_is_the_lap_without_budget(p800):
     # its split ends at other ties, and this NLP has the local minima described below.)
     start_opts = ocp.SolverOptions().resolved(energy=True)
     start = ocp.solve(veh, p800, width=False, ds=4.0, options=start_opts)
-    # the split model's lap (free: one force, decision 0012): they differ by the split's
-    # tie-break, 2.7e-8 here
-    assert start.lap_time == pytest.approx(free.lap_time, rel=1e-6)
+    # the split model's lap without the caps' approach rows (free: one force with them,
+    # decision 0012; the car's cap, 33.5 m/s, is not reached here): 2.7e-8 apart, the
+    # split's tie-break and the rows' path
+    assert start.lap_time == pytest.approx(free.lap_time, rel=1e-7)
     tr = _centreline(p800, 4.0, veh)
     prob = get_problem(veh, tr.n, True, energy=True)
     e = prob.solve(tr, 2.0, 1.0, start, battery_budget=math.inf)

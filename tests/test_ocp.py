@@ -334,8 +334,11 @@ def test_simple_bounds_result_is_inside_the_original_bounds():
     """Ipopt relaxes variable bounds (``bound_relax_factor``); the result is projected
     back. On the skidpad the motor carries the lap and the engine fraction is near its
     lower bound (without the projection the engine force was -8.6e-6 N and the fuel
-    energy -0.0016 J); on ``paper_800m`` the friction brakes sit on their lower bound on
-    49 of 200 nodes (-2.6e-5 N there with bounds as constraints)."""
+    energy -0.0016 J). Since the speed caps' approach rows (decision 0012; the cap,
+    33.8 m/s, is far away) Ipopt stops there after 5 iterations with the fraction 9e-4
+    above its bound (0.17 N, 30.6 J of fuel, within its tolerance), so the bound itself
+    is checked on ``paper_800m``: the friction brakes sit on their lower bound on 49 of
+    200 nodes (-2.6e-5 N there with bounds as constraints)."""
     veh = hybridlap.load_vehicle("paper").with_({"driveline.final_drive": 1.98,
                                                  "driveline.motor_ratio": 1.0})
     tr = hybridlap.load_track("skidpad").resample(0.5)
@@ -542,6 +545,12 @@ def test_rev_limit_in_top_gear_caps_the_ocp_as_the_qss():
     assert ro.lap_time == pytest.approx(rq.lap_time, rel=1e-3)
     w = ph.engine_speed(ro.v, fd, veh)
     assert np.max(w) <= veh.engine.rev_limit * (1 + 1e-6)
+    # the cap's approach row (decision 0012): on the capped arc neighbouring nodes hold
+    # the same force (it rang by 829 N without the row at 2 m)
+    ch = ro.channels
+    fx = ch["engine_force"] + ch["motor_force"] - ch["brake_force"]
+    capped = ro.v >= cap * (1 - 1e-6)
+    assert np.max(np.abs(np.diff(fx)[capped[1:] & capped[:-1]])) < 1.0  # N
 
 
 class _ScriptedProblem:

@@ -132,6 +132,15 @@ def test_auto_by_default_one_force_at_fixed_ratios_only():
     free = ocp.solve(_veh(), tr, ds=1.0, width=False, free=("driveline.final_drive",))
     assert fixed.success and free.success, (fixed.status, free.status)
     assert fixed.stats["total_force"] is True and free.stats["total_force"] is False
+    # the caps' approach rows likewise: at fixed ratios only (decision 0012)
+    assert fixed.stats["cap_rows"] is True and free.stats["cap_rows"] is False
+    from hybridlap.ocp.solver import options_for
+
+    assert options_for(o, ()) is o
+    both = options_for(o, ("driveline.final_drive",))
+    assert both.total_force is False and both.cap_rows is False
+    given = ocp.SolverOptions(total_force=True, cap_rows=True)
+    assert options_for(given, ("driveline.final_drive",)) == given  # as given
 
 
 def test_one_force_without_an_engine_is_the_split_models_lap():
