@@ -447,3 +447,14 @@ def test_launch_at_high_final_drive_is_at_the_tyre_limit(paper):
     assert la["traction_limited"] and la["a0"] == pytest.approx(expected)
     low = go.launch(paper, 1.0, 2.0, "paper")
     assert not low["traction_limited"] and low["a0"] < expected
+
+
+def test_ocp_laps_of_the_study_are_all_on_the_joint_solves_model():
+    """Fixed-ratio and joint laps compare like with like: at fixed ratios ``None`` would
+    mean one force and the caps' approach rows, which a free ratio turns off."""
+    from hybridlap.ocp.solver import options_for
+    from hybridlap.studies.gear_opt import study
+
+    o = study._ocp_options()
+    assert o.total_force is False and o.cap_rows is False
+    assert options_for(o, ("driveline.final_drive",)) == o

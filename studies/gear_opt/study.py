@@ -273,10 +273,10 @@ def ocp_spacing(track: Track, override: float | None = None, quick: bool = False
 def _ocp_options() -> Any:
     from hybridlap import ocp
 
-    # every lap of the study on the split model, the joint solves' (ocp.solve turns one
-    # force off where a ratio is free), so that its fixed-ratio and joint laps compare
-    # like with like (docs/ocp_speed.md, session 13)
-    return ocp.SolverOptions(max_iter=OCP_MAX_ITER, total_force=False,
+    # every lap of the study on the joint solves' model (ocp.solve turns one force and
+    # the speed caps' approach rows off where a ratio is free), so that its fixed-ratio
+    # and joint laps compare like with like (docs/ocp_speed.md, sessions 13 and 14)
+    return ocp.SolverOptions(max_iter=OCP_MAX_ITER, total_force=False, cap_rows=False,
                              extra={"max_cpu_time": OCP_MAX_CPU_S})
 
 
