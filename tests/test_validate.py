@@ -130,6 +130,13 @@ def test_doubled_drag_in_physics_fails_the_ocp_side(tmp_path, monkeypatch):
     real = axles.drag_force
     monkeypatch.setattr(axles, "drag_force", lambda v2, P: 2.0 * real(v2, P))
     monkeypatch.setattr(ocp.solver, "PROBLEMS", ocp.ProblemCache())  # rebuild: broken drag
+    # axles.backend is cached, and its namespace is the module's globals when first built:
+    # an earlier test in this process would leave the CasADi formulas with the real drag
+    # (the test then failed or passed by the order of the test files). A fresh CasADi
+    # backend, built now; the others (the compiled QSS) stay as they are.
+    cached, fresh = axles.backend, {}
+    monkeypatch.setattr(axles, "backend", lambda name: fresh.setdefault(
+        name, cached.__wrapped__(name)) if name == "casadi" else cached(name))
     rc = validate.main(["--quick", "--only", "exact", "--out", str(tmp_path), "--quiet",
                         "--jobs", "1"])
     assert rc == 1
