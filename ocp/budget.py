@@ -218,6 +218,66 @@ class EnergyBlock:
                 "ocp_fuel_mass_kg": float(np.asarray(getv(self.Fs)).ravel()[-1]) * F_REF}
 
 
+def lps_free_start(result: LapResult, vehicle: Any, closed: bool) -> LapResult:
+    """Return ``result`` with no engine/regeneration overlap in any interval.
+
+    Every node whose interval with a neighbour has the engine driving gives its
+    regeneration to the friction brakes: the same force at every node, so the same lap,
+    with the energy channels and totals made again (:func:`hybridlap.energy.add_energy`).
+    :meth:`OCPProblem.solve <ocp.problem.OCPProblem.solve>` starts the energy block from
+    it where it already meets the budgets. From the lap without budget on ``paper_800m``
+    at 4 m (16.5 kJ of overlap) the unlimited-budget solve took 1,750 iterations to a lap
+    1.0e-4 slower; from this start, 240 iterations to the same lap (docs/ocp_speed.md,
+    session 14).
+
+    Parameters
+    ----------
+    result : LapResult
+        A lap with the split's channels (``engine_force``, ``motor_force``,
+        ``brake_force``).
+    vehicle : Vehicle
+        Its car.
+    closed : bool
+        Whether the last node's interval ends at the first.
+    """
+    ch = {k: np.array(v, copy=True) for k, v in result.channels.items()}
+    fm, fb = ch["motor_force"], ch["brake_force"]
+    drive = np.asarray(ch["engine_force"]) > 1e-9 * vehicle.mass
+    near = drive.copy()
+    near[1:] |= drive[:-1]
+    near[:-1] |= drive[1:]
+    if closed and drive.size > 1:
+        near[0] |= drive[-1]
+        near[-1] |= drive[0]
+    move = near & (fm < 0)
+    fb[move] -= fm[move]
+    fm[move] = 0.0
+    stats = {k: v for k, v in result.stats.items() if k not in en.TOTALS}
+    out = LapResult(result.solver, result.success, result.status, result.message,
+                    result.lap_time, ch, dict(result.params), stats, result.track_name,
+                    result.vehicle_name)
+    return en.add_energy(out, vehicle)
+
+
+def meets_budgets(result: LapResult, battery_budget: float | None,
+                  charge_sustaining: bool, fuel_budget: float | None) -> bool:
+    """Whether a lap's energy totals meet the budgets (a charge-sustaining one: never).
+
+    Parameters
+    ----------
+    result : LapResult
+        With the totals of :func:`hybridlap.energy.add_energy`.
+    battery_budget, charge_sustaining, fuel_budget
+        As :meth:`OCPProblem.solve <ocp.problem.OCPProblem.solve>`.
+    """
+    st = result.stats
+    if charge_sustaining or not st.get("battery_within_limits", True):
+        return False
+    if battery_budget is not None and not st.get("battery_net_j", math.inf) <= battery_budget:
+        return False
+    return fuel_budget is None or st.get("fuel_mass_kg", math.inf) <= fuel_budget
+
+
 def lps_energy(result: LapResult, closed: bool) -> float:
     """Energy the engine put into the battery through the motor while driving (J).
 

@@ -28,7 +28,15 @@ from hybridlap.params import G, Vehicle
 from hybridlap.result import LapResult
 from hybridlap.track import Track
 
-from .budget import LPS_TOL_J, RHO_0, RHO_MAX, EnergyBlock, lps_energy
+from .budget import (
+    LPS_TOL_J,
+    RHO_0,
+    RHO_MAX,
+    EnergyBlock,
+    lps_energy,
+    lps_free_start,
+    meets_budgets,
+)
 from .model import (
     TaylorODE,
     build_model,
@@ -607,6 +615,15 @@ class OCPProblem:
             o.set_initial(self.p_var, np.clip(pg, lo, hi) / self.p_scale)
             return xg, ug
 
+        projected = False
+        if self.energy is not None and not veh.driveline.load_point_shifting \
+                and veh.motor is not None and "motor_force" in guess.channels \
+                and guess.channels["motor_force"].size == tr.n:
+            # a start that already meets the budgets: without its overlap of engine and
+            # regeneration, which the block forbids (ocp.budget.lps_free_start)
+            free_start = lps_free_start(guess, veh, self.closed)
+            if meets_budgets(free_start, battery_budget, charge_sustaining, fuel_budget):
+                guess, projected = free_start, True
         xg, ug = start_from(guess)
         if self.energy is None:
             return self._solve_once(tr, t0)
@@ -634,7 +651,7 @@ class OCPProblem:
             guess = res
             xg, ug = start_from(guess)
         return res.replace(stats={"lps_rho": rho if blk.P_rho is not None else math.nan,
-                                  "iterations": iters,
+                                  "lps_free_start": projected, "iterations": iters,
                                   "solve_time_s": time.perf_counter() - t0})
 
     def _solve_once(self, tr: Track, t0: float) -> LapResult:

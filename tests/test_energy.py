@@ -410,6 +410,7 @@ def test_ocp_budget_lap_balance_and_strategies(p800):
     assert budget - 1e3 < st_["battery_net_j"] <= budget + 1.0
     assert st_["ocp_battery_net_j"] >= st_["battery_net_j"] - 1.0
     assert st_["lps_energy_j"] <= LPS_TOL_J  # no load-point shifting, not even by chatter
+    assert st_["lps_free_start"] is False  # the lap without budget does not meet it
     fuel = _lap_integral(res.channels, res.lap_time, "fuel_power", closed=True)
     assert fuel / veh.engine.fuel_lhv == pytest.approx(st_["fuel_mass_kg"], rel=1e-3)
     # no slower than any rule at the same budget on the same points
@@ -476,6 +477,9 @@ def test_ocp_unlimited_budget_is_the_lap_without_budget(p800):
     prob = get_problem(veh, tr.n, True, energy=True)
     e = prob.solve(tr, 2.0, 1.0, start, battery_budget=math.inf)
     assert e.success, e.message
+    # from the start without its engine/regeneration overlap (ocp.budget.lps_free_start;
+    # from the overlapping lap: 1,750 iterations to a lap 1.0e-4 slower)
+    assert e.stats["lps_free_start"] is True
     # not to the last digit: the two NLPs regularise differently (the block forbids load-
     # point shifting exactly, and with it the engine/regeneration overlap by which the lap
     # without it splits a switch; 24 kJ by ocp.budget.lps_energy here), and the energy NLP
@@ -631,3 +635,31 @@ def test_energy_study_ocp_beats_every_rule(tmp_path):
         assert float(o[0]["battery_net_kj"]) <= b + 1e-3
         rules = [float(r["lap_time_s"]) for r in at if r["method"] != "ocp"]
         assert float(o[0]["lap_time_s"]) <= min(rules), (b, o[0]["lap_time_s"], rules)
+
+
+def test_lps_free_start_is_the_same_lap_without_overlap(p800):
+    """The start the energy block takes where a lap meets the budgets: every node's force
+    kept, no interval with the engine driving and the motor regenerating."""
+    from hybridlap.ocp.budget import lps_energy, lps_free_start, meets_budgets
+
+    from hybridlap import ocp
+
+    veh = _car()
+    lap = ocp.solve(veh, p800, width=False, ds=4.0,
+                    options=ocp.SolverOptions().resolved(energy=True))
+    assert lap.success and lps_energy(lap, True) > 1e3  # J: the case has overlap
+    free = lps_free_start(lap, veh, True)
+    a, b = lap.channels, free.channels
+    fx = a["engine_force"] + a["motor_force"] - a["brake_force"]
+    np.testing.assert_allclose(b["engine_force"] + b["motor_force"] - b["brake_force"], fx,
+                               rtol=0, atol=1e-9)
+    assert np.all(b["brake_force"] >= a["brake_force"])
+    assert np.all(b["motor_force"] >= a["motor_force"])
+    assert lps_energy(free, True) == 0.0
+    assert free.lap_time == lap.lap_time and lap.channels["motor_force"] is not b["motor_force"]
+    # less regeneration, so more net battery energy; the totals are made again
+    assert free.stats["battery_net_j"] > lap.stats["battery_net_j"]
+    assert meets_budgets(free, None, False, None)
+    assert not meets_budgets(free, free.stats["battery_net_j"] - 1.0, False, None)
+    assert not meets_budgets(free, None, True, None)  # charge-sustaining: never
+    assert not meets_budgets(free, None, False, free.stats["fuel_mass_kg"] * 0.99)

@@ -104,6 +104,7 @@ class LapResult:
         ``spurious_lap_time_s``   s      a rejected lap slower than QSS              ocp
         ``joint_status``          (-)    status of a joint solve not kept            ocp
         ``lps_rho``, ``lps_*``    (-), J load-point-shifting penalty and its leak    ocp
+        ``lps_free_start``        (-)    started without overlap (budgets met)       ocp
         ``*_budget_j/kg``         J, kg  the energy budgets asked for                ocp
         ``ocp_battery_net_j``     J      the optimiser's own battery total           ocp
         ``ocp_fuel_mass_kg``      kg     the optimiser's own fuel total              ocp
