@@ -450,8 +450,8 @@ def test_ocp_lps_penalty_is_raised_until_exact(p800, monkeypatch):
     assert res.lap_time > weak.stats["lps_spurious_lap_time_s"]
 
 
-@pytest.mark.slow  # 95-144 s: the energy NLP takes 1,646 Ipopt iterations from that lap at
-# 4 m (the same at the code of 2026-12-18 00:00, cabbd5d); the suite's 10-minute budget
+# (marked slow in session 13: 95-144 s, 1,646-1,750 Ipopt iterations from the lap with
+# its overlap; from the start without it, 6-12 s: docs/ocp_speed.md, session 14)
 def test_ocp_unlimited_budget_is_the_lap_without_budget(p800):
     from hybridlap.ocp.solver import get_problem
 
