@@ -90,10 +90,11 @@ def run_case(case: str, ds: float, method: str, max_iter: int, recover: bool,
     # the problem ocp.solve uses: None resolved for free ratios (ocp.solver.options_for)
     from hybridlap.ocp.solver import options_for
 
+    built = options_for(options, free)
     t0 = time.perf_counter()
-    prob = ocp.get_problem(veh, track.n, track.closed, tm, options_for(options, free))
+    prob = ocp.get_problem(veh, track.n, track.closed, tm, built)
     build_wall = time.perf_counter() - t0
-    _ipopt_time(prob, options_for(options, free))
+    _ipopt_time(prob, built)
     t0, c0 = time.perf_counter(), time.process_time()
     res = ocp.solve(veh, track, free=free, transcription=tm, width=True, ds=None,
                     options=options, recover=recover)

@@ -218,6 +218,12 @@ class EnergyBlock:
                 "ocp_fuel_mass_kg": float(np.asarray(getv(self.Fs)).ravel()[-1]) * F_REF}
 
 
+def _intervals(m: int, closed: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Return the first and second node of each of the lap's intervals (``m`` nodes)."""
+    i0 = np.arange(m if closed else m - 1)
+    return i0, (i0 + 1) % m
+
+
 def lps_free_start(result: LapResult, vehicle: Any, closed: bool) -> LapResult:
     """Return ``result`` with no engine/regeneration overlap in any interval.
 
@@ -243,12 +249,10 @@ def lps_free_start(result: LapResult, vehicle: Any, closed: bool) -> LapResult:
     ch = {k: np.array(v, copy=True) for k, v in result.channels.items()}
     fm, fb = ch["motor_force"], ch["brake_force"]
     drive = np.asarray(ch["engine_force"]) > 1e-9 * vehicle.mass
-    near = drive.copy()
-    near[1:] |= drive[:-1]
-    near[:-1] |= drive[1:]
-    if closed and drive.size > 1:
-        near[0] |= drive[-1]
-        near[-1] |= drive[0]
+    i0, i1 = _intervals(drive.size, closed)
+    both = drive[i0] | drive[i1]  # the intervals with the engine driving at an end
+    near = np.zeros_like(drive)
+    near[i0[both]] = near[i1[both]] = True
     move = near & (fm < 0)
     fb[move] -= fm[move]
     fm[move] = 0.0
@@ -291,8 +295,7 @@ def lps_energy(result: LapResult, closed: bool) -> float:
     fe, v = np.asarray(ch["engine_force"]), np.asarray(ch["v"])
     fr = np.maximum(-np.asarray(ch["motor_force"]), 0.0)
     dt = en.interval_times(ch["t"], result.lap_time, closed)
-    i0 = np.arange(v.size if closed else v.size - 1)
-    i1 = (i0 + 1) % v.size
+    i0, i1 = _intervals(v.size, closed)
     fe_i = 0.5 * (fe[i0] + fe[i1])
     fr_i = 0.5 * (fr[i0] + fr[i1])
     return float(np.sum(np.minimum(fe_i, fr_i) * 0.5 * (v[i0] + v[i1]) * dt))

@@ -457,7 +457,7 @@ def build_model(veh: Vehicle, spline_pieces: bool = False, taylor: bool = False,
         g_speed = w / mot.speed_limit - 1 if mot.max_speed is not None else \
             (ca.SX(0, 1) if total_force else 0 * v)
         if mot.max_speed is not None:
-            caps.append(ph.motor_speed_cap(1.0, 1.0, veh) / (fd * mr))
+            caps.append(ph.motor_speed_cap(fd, mr, veh))
     elif total_force:
         g_drive = (fx - fe) / mg
         g_regen = ca.SX(0, 1)
@@ -468,8 +468,8 @@ def build_model(veh: Vehicle, spline_pieces: bool = False, taylor: bool = False,
         g_speed = 0 * v
     g = ca.vertcat(g_ell, g_drive, g_regen, g_speed)
     if ph.has_rev_cap(veh):  # the engine's rev limit in top gear as a speed cap
-        g = ca.vertcat(g, v / ph.rev_speed_cap(fd, veh) - 1)
         caps.append(ph.rev_speed_cap(fd, veh))
+        g = ca.vertcat(g, v / caps[-1] - 1)
     for vcap in caps if cap_rows else ():  # each cap's approach row (CAP_APPROACH)
         g = ca.vertcat(g, (ax - vcap * (vcap - v) * p_ode[2]) / G)
     if taylor:
