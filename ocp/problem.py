@@ -689,12 +689,13 @@ class OCPProblem:
                      "spline_taylor": self.spline_taylor, "total_force": self.total_force,
                      "cap_rows": self.cap_rows}
         try:
-            # d(objective)/d(ratio): the multiplier of the ratio bounds (equal bounds fix
-            # the ratio); CasADi's sign convention makes it -lambda
+            # d(objective)/d(ratio) (s per unit ratio) from the ratio bounds' multipliers:
+            # one row per ratio, its lower bound's then its upper bound's (equal bounds fix
+            # the ratio, and only their difference is defined)
             res_stats["objective"] = float(getv(self.opti.f)) * float(tr.length / self.sx[0])
-            res_stats["ratio_gradient"] = [
-                float(x) * float(tr.length / self.sx[0])
-                for x in -np.asarray(getv(self.ratio_dual)).ravel()]
+            lam = np.asarray(getv(self.ratio_dual), dtype=float).reshape(2, 2)
+            res_stats["ratio_gradient"] = [float(g) * float(tr.length / self.sx[0])
+                                           for g in lam[:, 0] - lam[:, 1]]
         except Exception:  # noqa: BLE001 - diagnostics only
             pass
         try:

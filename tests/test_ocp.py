@@ -290,6 +290,26 @@ def test_re_solve_with_another_final_drive_equals_a_fresh_build():
     np.testing.assert_allclose(r2["v"], fresh["v"], rtol=1e-4, atol=1e-4)
 
 
+def test_ratio_gradient_is_the_lap_time_slope():
+    """``stats["ratio_gradient"]`` (the ratio bounds' multipliers) is d(lap)/d(ratio):
+    the central difference of two re-solves, for the final drive and the motor ratio."""
+    veh, tr = _veh(), _oval()
+    prob = ocp.get_problem(veh, tr.n, tr.closed, "trapezoidal")
+    fd, mr = veh.driveline.final_drive, veh.driveline.motor_ratio
+    base = _ok(prob.solve(tr, fd, mr, _qss("oval", 2.0)))
+    grad = base.stats["ratio_gradient"]
+    assert len(grad) == 2
+    for k, r0 in enumerate((fd, mr)):
+        h = 2e-3 * r0
+        laps = []
+        for r in (r0 - h, r0 + h):
+            args = (r, mr) if k == 0 else (fd, r)
+            laps.append(_ok(prob.solve(tr, *args, base)).stats["objective"])
+        slope = (laps[1] - laps[0]) / (2 * h)
+        assert abs(slope) > 1e-2  # the ratio matters here
+        assert grad[k] == pytest.approx(slope, rel=1e-3), (k, grad, slope)
+
+
 # ------------------------------------------------------------------ result channels
 def _check_inside(r: hybridlap.LapResult, tr: Track) -> None:
     half = 0.5 * _veh().width

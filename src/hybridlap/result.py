@@ -95,7 +95,7 @@ class LapResult:
         ``cap_rows``              (-)    the speed caps' approach rows (as used)     ocp
         ``solution_id``           (-)    token of the Ipopt run (for a warm start)   ocp
         ``objective``             s      lap time plus the regularisation            ocp
-        ``ratio_gradient``        s      d(objective)/d(ratio), final drive, motor   ocp
+        ``ratio_gradient``        s      d(objective)/d(ratio): final drive, motor  ocp
         ``attempts``              (-)    list of {strategy, status, iterations}      ocp
         ``recovered``             (-)    a recovery step gave the lap                ocp
         ``stages``                (-)    the strategy: ``joint`` or ``two_stage``    ocp
