@@ -63,15 +63,6 @@ TUM_MS_PER_POINT = 1e3 * TUM_IPOPT_S / (TUM_LENGTH_M / TUM_STEP_M)
 BOTH = ("driveline.final_drive", "driveline.motor_ratio")
 
 
-def _ipopt_time(prob, options) -> None:  # noqa: ANN001
-    """Make CasADi record Ipopt's wall time (``t_wall_total``) on a built problem.
-
-    CasADi fills ``t_wall_total`` only with ``record_time`` (or ``print_time``); the
-    problem's own options may not set it, so the solver is re-created here with it.
-    """
-    prob.opti.solver("ipopt", {**prob.casadi_options(options), "record_time": True})
-
-
 def run_case(case: str, ds: float, method: str, max_iter: int, recover: bool,
              verbose: bool = False, energy_kj: float | None = None,
              gearing: tuple[float, float] | None = None) -> dict:
@@ -92,9 +83,8 @@ def run_case(case: str, ds: float, method: str, max_iter: int, recover: bool,
 
     built = options_for(options, free)
     t0 = time.perf_counter()
-    prob = ocp.get_problem(veh, track.n, track.closed, tm, built)
+    ocp.get_problem(veh, track.n, track.closed, tm, built)
     build_wall = time.perf_counter() - t0
-    _ipopt_time(prob, built)
     t0, c0 = time.perf_counter(), time.process_time()
     res = ocp.solve(veh, track, free=free, transcription=tm, width=True, ds=None,
                     options=options, recover=recover)

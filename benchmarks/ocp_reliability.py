@@ -88,17 +88,15 @@ def mesh_for(length: float, ds: float | None = None, max_points: int = MAX_POINT
 
 
 def _record_ipopt_time(vehicle: Any, track: Any, options: Any) -> float:
-    """Make CasADi record Ipopt's wall time (``t_wall_total``) on the cached problem.
+    """Build (or fetch) the problem ``ocp.solve`` will use; return its build time (s).
 
     ``ocp.solve`` reuses the problem ``ocp.get_problem`` returns for the same vehicle
-    object, mesh and options; its solver is re-created here with ``record_time``. A
-    recovery attempt that changes the options rebuilds the solver without it, so the
-    Ipopt time of a recovered solve may be missing (NaN).
+    object, mesh and options. Its Ipopt instances record Ipopt's wall time
+    (``record_time``), so ``ipopt_time_s`` is in every result.
     """
     from hybridlap import ocp
 
     prob = ocp.get_problem(vehicle, track.n, track.closed, "trapezoidal", options)
-    prob.opti.solver("ipopt", {**prob.casadi_options(options), "record_time": True})
     return prob.build_time
 
 

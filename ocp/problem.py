@@ -52,6 +52,11 @@ from .transcription import Transcription, make_transcription
 RATIO_PATHS = ("driveline.final_drive", "driveline.motor_ratio")
 V_SCALE = 20.0  #: m/s, speed scale (order one for 5-40 m/s)
 RATIO_SCALE = (5.0, 3.0)  #: scales of final drive and motor reduction (-)
+#: Ipopt options of a re-solve from the problem's own last lap (``fast_resolve``): a small
+#: first barrier and no push of the start off its bounds, so a start at the optimum of a
+#: neighbouring problem stays there (docs/decisions/0013)
+RESOLVE_IPOPT = {"mu_init": 1e-6, "warm_start_bound_push": 1e-9,
+                 "warm_start_mult_bound_push": 1e-9}
 
 
 #: allowed values of the string options of :class:`SolverOptions`
@@ -158,6 +163,13 @@ class SolverOptions:
         without budget that starts it, keep the rows they were measured with), and
         :func:`ocp.solve` turns it off where a ratio is free (there it cost CPU and
         moved ``paper_800m`` to the slower of two optima of the ratios).
+    fast_resolve : bool or None
+        A re-solve from the problem's own last lap (a sweep's next step, or the same lap
+        again), with ``warm_start`` and one force, runs a second Ipopt instance with
+        :data:`RESOLVE_IPOPT` (``mu_init`` 1e-6, no push of the start off its bounds;
+        ``extra`` overrides them): about a third of the iterations. A cold start keeps the
+        options above, where those settings did not help (decision 0013). None (default):
+        on without the energy block. ``stats["fast_resolve"]`` says whether a lap used it.
     verbose : bool
         Print Ipopt's iteration log.
     extra : dict
@@ -182,6 +194,7 @@ class SolverOptions:
     split_tie_break: str = "engine_use"
     total_force: bool | None = None
     cap_rows: bool | None = None
+    fast_resolve: bool | None = None
     verbose: bool = False
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -205,7 +218,7 @@ class SolverOptions:
             if not isinstance(getattr(self, name), bool):
                 raise bad(name, "true or false")
         for name in ("simple_bounds", "warm_start", "spline_taylor", "total_force",
-                     "cap_rows"):
+                     "cap_rows", "fast_resolve"):
             if getattr(self, name) == "auto":  # a job file's spelling of None
                 object.__setattr__(self, name, None)
             if getattr(self, name) is not None and not isinstance(getattr(self, name), bool):
@@ -271,8 +284,9 @@ class SolverOptions:
 
         Parameters
         ----------
-        name : {"simple_bounds", "warm_start", "spline_taylor", "total_force", "cap_rows"}
-            The option.
+        name : str
+            ``"simple_bounds"``, ``"warm_start"``, ``"spline_taylor"``, ``"total_force"``,
+            ``"cap_rows"`` or ``"fast_resolve"``.
         energy : bool
             For the problem with the energy block (None means off there, on elsewhere;
             ``total_force`` is always off there).
@@ -303,7 +317,8 @@ class SolverOptions:
                        warm_start=self.uses("warm_start", energy),
                        spline_taylor=self.uses("spline_taylor", energy),
                        total_force=self.uses("total_force", energy),
-                       cap_rows=self.uses("cap_rows", energy))
+                       cap_rows=self.uses("cap_rows", energy),
+                       fast_resolve=self.uses("fast_resolve", energy))
 
     def casadi(self, energy: bool = False) -> dict[str, Any]:
         """Return the options dict for ``opti.solver("ipopt", ...)``.
@@ -490,10 +505,15 @@ class OCPProblem:
         if self.spline_taylor:
             self._derivs = taylor_derivatives(opti, self.model.ode.q_exprs,
                                               self.model.ode.q_full_exprs)
-        opti.solver("ipopt", self.casadi_options())
+        # the NLP as Opti states it, solved by our own Ipopt instances (built on first use)
+        self._nlp = {"x": opti.x, "p": opti.p, "f": opti.f, "g": opti.g}
+        self._bounds = ca.Function("bounds", [opti.p], [opti.lbg, opti.ubg])
+        self._solvers: dict[str, Any] = {}
         self.build_time = time.perf_counter() - t0
         #: the last converged solution: (solution id, track fingerprint, x, lam_g)
         self._last: tuple[int, bytes, np.ndarray, np.ndarray] | None = None
+        self._exact_start = False  # this solve starts from the last solution itself
+        self._ratios_fixed = True
 
     # ------------------------------------------------------------------ solving
     @property
@@ -520,7 +540,7 @@ class OCPProblem:
             The new options.
         """
         self.options = options
-        self.opti.solver("ipopt", self.casadi_options(options))
+        self._solvers = {}
 
     def casadi_options(self, options: SolverOptions | None = None) -> dict[str, Any]:
         """Return the dict for ``opti.solver("ipopt", ...)`` of this problem.
@@ -535,9 +555,56 @@ class OCPProblem:
             Default: the problem's.
         """
         opts = (options or self.options).casadi(self.energy is not None)
+        opts["record_time"] = True  # Ipopt's wall time in the stats (t_wall_total)
         if self._derivs:
             opts["cache"] = dict(self._derivs)
         return opts
+
+    @property
+    def fast_resolve(self) -> bool:
+        """Whether a re-solve from this problem's last lap uses :data:`RESOLVE_IPOPT`."""
+        return self.options.uses("fast_resolve", self.energy is not None) and self.warm \
+            and self.total_force
+
+    def ipopt_solver(self, resolve: bool = False) -> Any:
+        """Return the CasADi Ipopt instance (``nlpsol``) that solves this problem.
+
+        Built on first use. The re-solve instance (``fast_resolve``) takes every
+        derivative function of the first one, so it is built in about 0.1 s instead of
+        the seconds of a new derivative generation.
+
+        Parameters
+        ----------
+        resolve : bool
+            The instance for a re-solve from the problem's own lap.
+
+        Returns
+        -------
+        casadi.Function
+        """
+        key = "resolve" if resolve else "cold"
+        if key not in self._solvers:
+            opts = {**self.casadi_options(), "error_on_fail": False}
+            if resolve:
+                cold = self.ipopt_solver(False)
+                opts.update({f"ipopt.{k}": v for k, v in RESOLVE_IPOPT.items()
+                             if k not in self.options.extra})
+                opts["cache"] = {nm: cold.get_function(nm) for nm in cold.get_function()}
+                opts["expand"] = False  # the cached functions are already SX
+            self._solvers[key] = ca.nlpsol(f"ocp_{key}", "ipopt", self._nlp, opts)
+        return self._solvers[key]
+
+    def _call(self, resolve: bool) -> tuple[dict[str, Any], dict[str, Any]]:
+        """One Ipopt run from the values and initial guesses set on the Opti stack."""
+        o = self.opti
+        dbg = o.debug
+        p = dbg.value(o.p, dbg.value_parameters())
+        lbg, ubg = self._bounds(p)
+        x0 = dbg.value(o.x, dbg.initial())
+        lam0 = dbg.value(o.lam_g, dbg.initial())
+        solver = self.ipopt_solver(resolve)
+        out = solver(x0=x0, p=p, lbg=lbg, ubg=ubg, lam_g0=lam0)
+        return out, solver.stats()
 
     def _set_track(self, track: Track) -> Track:
         tr = track if track.n == self.m else _resample_to(track, self.m)
@@ -596,6 +663,7 @@ class OCPProblem:
             hi.append(float(b))
         o.set_value(self.P_plo, lo)
         o.set_value(self.P_phi, hi)
+        self._ratios_fixed = lo == hi
         o.set_value(self.P_v0, float(v0))
         o.set_value(self.P_tref, float(tr.length / self.sx[0]))
 
@@ -604,12 +672,14 @@ class OCPProblem:
         def start_from(lap: LapResult) -> tuple[np.ndarray, np.ndarray]:
             xg, ug, pg = _guess_arrays(veh, tr, lap, self.total_force)
             self.dis.set_guess(o, xg, ug)
+            self._exact_start = False
             if self.warm:
                 last = self._last
                 if last is not None and lap.stats.get("solution_id") == last[0] \
                         and last[1] == fingerprint:
                     o.set_initial(o.x, last[2])  # the exact primal point and multipliers
                     o.set_initial(o.lam_g, last[3])
+                    self._exact_start = True
                 else:
                     o.set_initial(o.lam_g, np.zeros(o.ng))
             o.set_initial(self.p_var, np.clip(pg, lo, hi) / self.p_scale)
@@ -658,23 +728,23 @@ class OCPProblem:
         """One Ipopt call from the values set; the result with its stats."""
         veh = self.vehicle
         o = self.opti
-        try:
-            with _sigint_guard() as interrupted:
-                sol = o.solve()
-            stats = sol.stats()
-            getv = sol.value
-            ok = True
-        except RuntimeError as exc:
-            if interrupted:  # Ctrl-C: CasADi turns it into a failed solve; stop here
-                raise KeyboardInterrupt from None
+        resolve = self._exact_start and self.fast_resolve and self.energy is None \
+            and self._ratios_fixed
+        with _sigint_guard() as interrupted:
             try:
-                stats = o.stats()
-            except RuntimeError:  # failed before Ipopt started
+                out, stats = self._call(resolve)
+            except RuntimeError as exc:  # failed before Ipopt started
+                out = None
                 stats = {"return_status": f"solver_error: {str(exc).splitlines()[-1]}"}
-            getv = o.debug.value
-            ok = False
-        if interrupted:
+        if interrupted:  # Ctrl-C: CasADi reports it as a failed solve; stop here
             raise KeyboardInterrupt
+        ok = out is not None
+        if out is not None:  # the values below are read at Ipopt's last point
+            o.set_initial(o.x, out["x"])
+            o.set_initial(o.lam_g, out["lam_g"])
+
+        def getv(expr: Any) -> Any:
+            return o.debug.value(expr, o.debug.initial())
         status = str(stats.get("return_status", "unknown"))
         sid = next(_SOLUTION_IDS)
         success = ok and bool(stats.get("success", False))
@@ -687,7 +757,7 @@ class OCPProblem:
                      "linear_solver": self.options.linear_solver,
                      "simple_bounds": self.simple_bounds, "warm_start": self.warm,
                      "spline_taylor": self.spline_taylor, "total_force": self.total_force,
-                     "cap_rows": self.cap_rows}
+                     "cap_rows": self.cap_rows, "fast_resolve": resolve}
         try:
             # d(objective)/d(ratio) (s per unit ratio) from the ratio bounds' multipliers:
             # one row per ratio, its lower bound's then its upper bound's (equal bounds fix

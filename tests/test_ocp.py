@@ -290,6 +290,57 @@ def test_re_solve_with_another_final_drive_equals_a_fresh_build():
     np.testing.assert_allclose(r2["v"], fresh["v"], rtol=1e-4, atol=1e-4)
 
 
+def test_fast_resolve_is_used_only_from_the_problems_own_lap():
+    """``fast_resolve``: a re-solve from the problem's last lap (a sweep's next step) runs
+    the second Ipopt instance and gives the lap of a cold solve at the new ratio; a cold
+    start, free ratios and the split model keep the first instance."""
+    veh, tr = _veh(), _oval()
+    fd, mr = veh.driveline.final_drive, veh.driveline.motor_ratio
+    prob = ocp.OCPProblem(veh, tr.n, tr.closed, "trapezoidal", ocp.SolverOptions())
+    assert prob.fast_resolve
+    first = _ok(prob.solve(tr, fd, mr, _qss("oval", 2.0)))
+    assert first.stats["fast_resolve"] is False  # from QSS
+    step = _ok(prob.solve(tr, 1.05 * fd, mr, first))
+    assert step.stats["fast_resolve"] is True
+    cold = _ok(ocp.OCPProblem(veh, tr.n, tr.closed, "trapezoidal",
+                              ocp.SolverOptions(fast_resolve=False)).solve(
+        tr, 1.05 * fd, mr, _qss("oval", 2.0, 1.05 * fd, mr)))
+    assert cold.stats["fast_resolve"] is False
+    assert abs(step.lap_time - first.lap_time) > 1e-3 * first.lap_time  # a real step
+    assert step.lap_time == pytest.approx(cold.lap_time, rel=1e-6)
+    np.testing.assert_allclose(step["v"], cold["v"], rtol=1e-4, atol=1e-4)
+    # the same lap from itself: its own optimum again
+    again = _ok(prob.solve(tr, 1.05 * fd, mr, step))
+    assert again.stats["fast_resolve"] is True
+    assert again.lap_time == pytest.approx(step.lap_time, rel=1e-7)
+    # free ratios from that lap, and a lap of another problem: the first instance
+    free = _ok(prob.solve(tr, (1.0, 30.0), (1.0, 15.0), again))
+    assert free.stats["fast_resolve"] is False
+    split = ocp.OCPProblem(veh, tr.n, tr.closed, "trapezoidal",
+                           ocp.SolverOptions(total_force=False))
+    assert not split.fast_resolve
+    s1 = _ok(split.solve(tr, fd, mr, _qss("oval", 2.0)))
+    assert _ok(split.solve(tr, fd, mr, s1)).stats["fast_resolve"] is False
+
+
+def test_fast_resolve_failure_is_a_failure():
+    """An unconverged re-solve on the second instance is ``success=False`` with a NaN
+    lap, like any other."""
+    veh, tr = _veh(), _oval()
+    fd, mr = veh.driveline.final_drive, veh.driveline.motor_ratio
+    prob = ocp.OCPProblem(veh, tr.n, tr.closed, "trapezoidal",
+                          ocp.SolverOptions(max_iter=2))
+    first = prob.solve(tr, fd, mr, _qss("oval", 2.0))
+    assert not first.success
+    prob.set_solver_options(ocp.SolverOptions())
+    good = _ok(prob.solve(tr, fd, mr, _qss("oval", 2.0)))
+    prob.set_solver_options(ocp.SolverOptions(max_iter=1))
+    bad = prob.solve(tr, 1.3 * fd, mr, good)
+    assert bad.stats["fast_resolve"] is True
+    assert not bad.success and math.isnan(bad.lap_time)
+    assert bad.status == "Maximum_Iterations_Exceeded"
+
+
 def test_ratio_gradient_is_the_lap_time_slope():
     """``stats["ratio_gradient"]`` (the ratio bounds' multipliers) is d(lap)/d(ratio):
     the central difference of two re-solves, for the final drive and the motor ratio."""
@@ -459,7 +510,7 @@ def test_simple_bounds_and_warm_start_none_means_per_problem():
         r = d.resolved(energy)
         assert r.simple_bounds is (not energy) and r.warm_start is (not energy)
         given = ocp.SolverOptions(warm_start=True, simple_bounds=False, spline_taylor=False,
-                                  total_force=False, cap_rows=True)
+                                  total_force=False, cap_rows=True, fast_resolve=False)
         assert given.resolved(energy) == given
     assert d.uses("warm_start") and d.uses("simple_bounds")
     assert not d.uses("warm_start", energy=True) and not d.uses("simple_bounds", energy=True)

@@ -108,7 +108,7 @@ def test_a_failure_with_spline_pieces_is_a_failure_with_no_lap():
 
 # ---------------------------------------------------------------- spline_taylor
 def _solver_functions(prob: ocp.OCPProblem) -> tuple[ca.Function, ...]:
-    s = prob.opti.debug.casadi_solver
+    s = prob.ipopt_solver()
     return tuple(s.get_function(n) for n in ("nlp_jac_g", "nlp_grad_f", "nlp_hess_l"))
 
 
@@ -135,8 +135,9 @@ def test_spline_taylor_derivatives_are_casadi_s_own(simple_bounds, total_force):
         probs[taylor] = prob
     o = probs[True].opti
     rng = np.random.default_rng(1)
-    x = np.asarray(o.debug.value(o.x)).ravel() * (1 + 1e-2 * rng.standard_normal(o.nx))
-    p = np.asarray(o.debug.value(o.p)).ravel()
+    at = o.debug.initial()  # the last iterate (OCPProblem leaves it as the initial point)
+    x = np.asarray(o.debug.value(o.x, at)).ravel() * (1 + 1e-2 * rng.standard_normal(o.nx))
+    p = np.asarray(o.debug.value(o.p, at)).ravel()
     a, b = _solver_functions(probs[False]), _solver_functions(probs[True])
     assert "taylor" not in str(a[2]) and "taylor" in str(b[2].find_functions())
     ng = a[0].size1_out(0)

@@ -93,6 +93,7 @@ class LapResult:
         ``spline_taylor``         (-)    derivatives with the spline's Taylor data   ocp
         ``total_force``           (-)    one longitudinal force, split after         ocp
         ``cap_rows``              (-)    the speed caps' approach rows (as used)     ocp
+        ``fast_resolve``          (-)    re-solved on the second Ipopt instance      ocp
         ``solution_id``           (-)    token of the Ipopt run (for a warm start)   ocp
         ``objective``             s      lap time plus the regularisation            ocp
         ``ratio_gradient``        s      d(objective)/d(ratio): final drive, motor  ocp
