@@ -80,6 +80,8 @@ VARIANTS = {
     "s13": {"total_force": False, "cap_rows": False},
     # the split model with the caps' approach rows (decision 0012)
     "split": {"total_force": False},
+    # the defaults of session 14: one Ipopt instance, re-solves too (decision 0013)
+    "s14": {"fast_resolve": False},
 }
 CASES = ("free first", "free again", "fixed first", "fixed re-solve")
 FIXED = (1.8, 1.0)  #: final drive, motor reduction of the fixed case

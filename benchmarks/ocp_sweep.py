@@ -47,7 +47,7 @@ from hybridlap import provenance  # noqa: E402
 #: variant (its SolverOptions keywords: ocp_speed.VARIANTS) -> start each step from the
 #: previous lap
 VARIANTS = {"before": False, "s10": True, "s12": True, "s13": True, "split": True,
-            "today": True, "total": True, "resolve": True}
+            "today": True, "total": True, "resolve": True, "s14": True}
 
 
 def run(name: str, fds: list[float], mr: float, ds: float) -> list[dict]:
