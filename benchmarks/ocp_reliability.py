@@ -87,7 +87,7 @@ def mesh_for(length: float, ds: float | None = None, max_points: int = MAX_POINT
     return FINE_DS if length / FINE_DS <= max_points else COARSE_DS
 
 
-def _record_ipopt_time(vehicle: Any, track: Any, options: Any) -> float:
+def _prebuild(vehicle: Any, track: Any, options: Any) -> float:
     """Build (or fetch) the problem ``ocp.solve`` will use; return its build time (s).
 
     ``ocp.solve`` reuses the problem ``ocp.get_problem`` returns for the same vehicle
@@ -141,7 +141,7 @@ def run_case(circuit: str, car: str, ds: float | None = None, max_points: int = 
     # the options ocp.solve builds its problem with (None resolved for free ratios)
     from hybridlap.ocp.solver import options_for
 
-    build = _record_ipopt_time(veh, track, options_for(options, free))
+    build = _prebuild(veh, track, options_for(options, free))
     t0, c0 = time.perf_counter(), time.process_time()
     res = ocp.solve(veh, track, free=free, width=has_width, ds=None, start=start,
                     options=options, recover=recover)

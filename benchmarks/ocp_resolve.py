@@ -10,9 +10,11 @@ the car's own ratios:
 
 1. ``first``: ``ocp.solve`` from QSS (not timed against anything: it builds the problem);
 2. ``again``: ``ocp.solve`` from that lap, the same ratios (the same lap again);
-3. ``step``: from that lap, the final drive ``--step`` (default 2 %) higher (a sweep's
-   next step);
-4. ``check``: the step's ratios solved from QSS on a fresh problem, as a cold start.
+3. ``step``: from the ``again`` lap (the problem's own last one), the final drive
+   ``--step`` (default 2 %) higher (a sweep's next step);
+4. ``check``: the step's ratios solved from QSS on a problem with ``warm_start`` and
+   ``fast_resolve`` off, a cold start (one such problem per option set's structure, so
+   both rows may share it).
 
 Each case runs with the base options (``--base-option KEY=VALUE``, default
 ``fast_resolve=false``: one Ipopt instance, session 14's path) and then with the main

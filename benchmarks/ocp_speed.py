@@ -5,7 +5,10 @@
 
 Each variant is a :class:`ocp.SolverOptions`; ``today`` is the default code path (two
 stages, Ipopt + MUMPS; without the energy block simple bounds, warm starts and the NLP's
-derivatives with the engine spline's Taylor data), ``s13`` the defaults of session 13
+derivatives with the engine spline's Taylor data), ``s14`` the defaults of session 14
+(one Ipopt instance, re-solves too: ``fast_resolve=False``, decision 0013; every variant
+that leaves ``fast_resolve`` unset re-solves on the second instance), ``s13`` the
+defaults of session 13
 (the split model, no approach rows at the speed caps; decision 0012), ``split`` the split
 model with the rows, ``s12`` the split model (``total_force=False``), ``total`` one
 longitudinal force (decision 0011, the default at fixed ratios since 0012), ``s10``

@@ -19,7 +19,10 @@ The paper car on ``paper_800m`` at ``--ds`` (default 1 m), motor reduction ``--m
 - ``total``: one longitudinal force per node (``total_force=True``, decision 0011); each
   step from the previous step's lap;
 - ``resolve``: ``warm_start`` with ``mu_init`` 1e-6 and warm-start pushes 1e-9 (the
-  README's sweep options); each step from the previous lap.
+  README's sweep options); each step from the previous lap;
+- ``s14``: session 14's defaults, one Ipopt instance (``fast_resolve=False``, decision
+  0013); each step from the previous lap. Every other variant that leaves
+  ``fast_resolve`` unset runs its steps on the second instance.
 
 The first step builds the problem and starts from QSS, so it is reported but left out of
 the totals. Columns: Ipopt iterations and process CPU time (s) per step, the lap (s); the

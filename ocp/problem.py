@@ -164,12 +164,15 @@ class SolverOptions:
         :func:`ocp.solve` turns it off where a ratio is free (there it cost CPU and
         moved ``paper_800m`` to the slower of two optima of the ratios).
     fast_resolve : bool or None
-        A re-solve from the problem's own last lap (a sweep's next step, or the same lap
-        again), with ``warm_start`` and one force, runs a second Ipopt instance with
-        :data:`RESOLVE_IPOPT` (``mu_init`` 1e-6, no push of the start off its bounds;
-        ``extra`` overrides them): about a third of the iterations. A cold start keeps the
-        options above, where those settings did not help (decision 0013). None (default):
-        on without the energy block. ``stats["fast_resolve"]`` says whether a lap used it.
+        A re-solve from the problem's own last lap on the same track (a sweep's next step,
+        or the same lap again), at fixed ratios, with ``warm_start`` and one force, runs a
+        second Ipopt instance with :data:`RESOLVE_IPOPT` (the start not pushed off its
+        bounds; a key of ``extra`` overrides its entry): about a third of the iterations.
+        If it fails, the first instance runs from the same start
+        (``stats["fast_resolve_retry"]`` holds the failed status). Cold starts, free
+        ratios and the split model keep the first instance (decision 0013). None
+        (default): on without the energy block. ``stats["fast_resolve"]`` says whether a
+        lap came from the second instance.
     verbose : bool
         Print Ipopt's iteration log.
     extra : dict
@@ -302,11 +305,12 @@ class SolverOptions:
         """Return these options with ``None`` resolved for one kind of problem.
 
         ``None`` in ``simple_bounds``, ``warm_start``, ``spline_taylor``,
-        ``total_force`` and ``cap_rows`` becomes its value for a problem with
-        (``energy``) or without the energy block.
+        ``total_force``, ``cap_rows`` and ``fast_resolve`` becomes its value for a
+        problem with (``energy``) or without the energy block.
         ``resolved(energy=True)`` gives the options of the lap without budget that starts
         a budgeted solve: the budgeted solve depends on its start, and was measured from
-        that lap solved with all five off (docs/decisions/0009, 0012).
+        that lap solved with the first five off (docs/decisions/0009, 0012; the sixth
+        only acts on re-solves).
 
         Parameters
         ----------
@@ -321,7 +325,7 @@ class SolverOptions:
                        fast_resolve=self.uses("fast_resolve", energy))
 
     def casadi(self, energy: bool = False) -> dict[str, Any]:
-        """Return the options dict for ``opti.solver("ipopt", ...)``.
+        """Return the CasADi options of an Ipopt ``nlpsol`` for these options.
 
         Parameters
         ----------
@@ -543,9 +547,10 @@ class OCPProblem:
         self._solvers = {}
 
     def casadi_options(self, options: SolverOptions | None = None) -> dict[str, Any]:
-        """Return the dict for ``opti.solver("ipopt", ...)`` of this problem.
+        """Return the CasADi options of this problem's Ipopt instances.
 
-        :meth:`SolverOptions.casadi` for this problem, with its own derivative functions
+        :meth:`SolverOptions.casadi` for this problem, with Ipopt's wall time recorded and
+        its own derivative functions
         (``spline_taylor``) in CasADi's ``cache`` option: a solver re-created without
         them would differentiate through the spline's call nodes again.
 
@@ -562,7 +567,7 @@ class OCPProblem:
 
     @property
     def fast_resolve(self) -> bool:
-        """Whether a re-solve from this problem's last lap uses :data:`RESOLVE_IPOPT`."""
+        """Whether re-solves from the last lap at fixed ratios use the second instance."""
         return self.options.uses("fast_resolve", self.energy is not None) and self.warm \
             and self.total_force
 
@@ -584,26 +589,45 @@ class OCPProblem:
         """
         key = "resolve" if resolve else "cold"
         if key not in self._solvers:
-            opts = {**self.casadi_options(), "error_on_fail": False}
+            opts = self.instance_options(resolve)
             if resolve:
                 cold = self.ipopt_solver(False)
-                opts.update({f"ipopt.{k}": v for k, v in RESOLVE_IPOPT.items()
-                             if k not in self.options.extra})
                 opts["cache"] = {nm: cold.get_function(nm) for nm in cold.get_function()}
                 opts["expand"] = False  # the cached functions are already SX
             self._solvers[key] = ca.nlpsol(f"ocp_{key}", "ipopt", self._nlp, opts)
         return self._solvers[key]
 
-    def _call(self, resolve: bool) -> tuple[dict[str, Any], dict[str, Any]]:
-        """One Ipopt run from the values and initial guesses set on the Opti stack."""
+    def instance_options(self, resolve: bool = False) -> dict[str, Any]:
+        """Return the CasADi options of the cold or the re-solve Ipopt instance.
+
+        :meth:`casadi_options`; the re-solve instance adds :data:`RESOLVE_IPOPT` where
+        ``extra`` does not set the same option.
+
+        Parameters
+        ----------
+        resolve : bool
+            The re-solve instance's.
+        """
+        opts = {**self.casadi_options(), "error_on_fail": False}
+        if resolve:
+            for k, v in RESOLVE_IPOPT.items():  # a key of ``extra`` (as given) wins
+                opts.setdefault(f"ipopt.{k}", v)
+        return opts
+
+    def _args(self) -> dict[str, Any]:
+        """Ipopt's inputs from the values and initial guesses set on the Opti stack."""
         o = self.opti
         dbg = o.debug
         p = dbg.value(o.p, dbg.value_parameters())
         lbg, ubg = self._bounds(p)
-        x0 = dbg.value(o.x, dbg.initial())
-        lam0 = dbg.value(o.lam_g, dbg.initial())
+        return {"x0": dbg.value(o.x, dbg.initial()), "p": p, "lbg": lbg, "ubg": ubg,
+                "lam_g0": dbg.value(o.lam_g, dbg.initial())}
+
+    def _call(self, resolve: bool, args: dict[str, Any]) -> tuple[dict[str, Any],
+                                                                   dict[str, Any]]:
+        """One Ipopt run on the cold or the re-solve instance; its output and stats."""
         solver = self.ipopt_solver(resolve)
-        out = solver(x0=x0, p=p, lbg=lbg, ubg=ubg, lam_g0=lam0)
+        out = solver(**args)
         return out, solver.stats()
 
     def _set_track(self, track: Track) -> Track:
@@ -730,20 +754,32 @@ class OCPProblem:
         o = self.opti
         resolve = self._exact_start and self.fast_resolve and self.energy is None \
             and self._ratios_fixed
+        retry = None
         with _sigint_guard() as interrupted:
             try:
-                out, stats = self._call(resolve)
+                args = self._args()
+                out, stats = self._call(resolve, args)
+                if resolve and not stats.get("success", False) and not interrupted:
+                    # the re-solve instance failed: the cold one, from the same start
+                    retry = str(stats.get("return_status", "unknown"))
+                    first = int(stats.get("iter_count", 0))
+                    resolve = False
+                    out, stats = self._call(False, args)
+                    stats = {**stats, "iter_count": first + int(stats.get("iter_count", 0))}
             except RuntimeError as exc:  # failed before Ipopt started
                 out = None
                 stats = {"return_status": f"solver_error: {str(exc).splitlines()[-1]}"}
         if interrupted:  # Ctrl-C: CasADi reports it as a failed solve; stop here
             raise KeyboardInterrupt
-        ok = out is not None
-        if out is not None:  # the values below are read at Ipopt's last point
+        ok = out is not None and all(np.all(np.isfinite(np.asarray(out[k])))
+                                     for k in ("x", "lam_g"))
+        if ok:  # the values below are read at Ipopt's last point
             o.set_initial(o.x, out["x"])
             o.set_initial(o.lam_g, out["lam_g"])
 
         def getv(expr: Any) -> Any:
+            if not ok:
+                raise ValueError("no finite solution values")
             return o.debug.value(expr, o.debug.initial())
         status = str(stats.get("return_status", "unknown"))
         sid = next(_SOLUTION_IDS)
@@ -758,6 +794,8 @@ class OCPProblem:
                      "simple_bounds": self.simple_bounds, "warm_start": self.warm,
                      "spline_taylor": self.spline_taylor, "total_force": self.total_force,
                      "cap_rows": self.cap_rows, "fast_resolve": resolve}
+        if retry is not None:  # the status of the failed re-solve (iterations: both runs)
+            res_stats["fast_resolve_retry"] = retry
         try:
             # d(objective)/d(ratio) (s per unit ratio) from the ratio bounds' multipliers:
             # one row per ratio, its lower bound's then its upper bound's (equal bounds fix

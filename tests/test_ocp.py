@@ -336,9 +336,33 @@ def test_fast_resolve_failure_is_a_failure():
     good = _ok(prob.solve(tr, fd, mr, _qss("oval", 2.0)))
     prob.set_solver_options(ocp.SolverOptions(max_iter=1))
     bad = prob.solve(tr, 1.3 * fd, mr, good)
-    assert bad.stats["fast_resolve"] is True
+    # the second instance failed, then the first from the same start: both recorded
+    assert bad.stats["fast_resolve_retry"] == "Maximum_Iterations_Exceeded"
+    assert bad.stats["fast_resolve"] is False and bad.stats["iterations"] == 2
     assert not bad.success and math.isnan(bad.lap_time)
     assert bad.status == "Maximum_Iterations_Exceeded"
+
+
+def test_fast_resolve_failure_is_retried_on_the_first_instance(monkeypatch):
+    """Where the second instance fails, the first runs from the same start; a key of
+    ``extra``, dotted or not, overrides :data:`RESOLVE_IPOPT`."""
+    from hybridlap.ocp import problem as pm
+
+    veh, tr = _veh(), _oval()
+    fd, mr = veh.driveline.final_drive, veh.driveline.motor_ratio
+    for extra in ({"mu_init": 1e-2}, {"ipopt.mu_init": 1e-2}):
+        p = ocp.OCPProblem(veh, tr.n, tr.closed, "trapezoidal", ocp.SolverOptions(extra=extra))
+        assert p.instance_options(True)["ipopt.mu_init"] == 1e-2
+        assert p.instance_options(True)["ipopt.warm_start_bound_push"] == 1e-9
+    monkeypatch.setitem(pm.RESOLVE_IPOPT, "max_wall_time", 1e-9)  # it cannot converge
+    prob = ocp.OCPProblem(veh, tr.n, tr.closed, "trapezoidal", ocp.SolverOptions())
+    good = _ok(prob.solve(tr, fd, mr, _qss("oval", 2.0)))
+    step = _ok(prob.solve(tr, 1.3 * fd, mr, good))
+    assert step.stats["fast_resolve_retry"] == "Maximum_WallTime_Exceeded"
+    assert step.stats["fast_resolve"] is False
+    cold = _ok(ocp.OCPProblem(veh, tr.n, tr.closed, "trapezoidal").solve(
+        tr, 1.3 * fd, mr, _qss("oval", 2.0, 1.3 * fd, mr)))
+    assert step.lap_time == pytest.approx(cold.lap_time, rel=1e-6)
 
 
 def test_ratio_gradient_is_the_lap_time_slope():

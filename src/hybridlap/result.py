@@ -94,6 +94,7 @@ class LapResult:
         ``total_force``           (-)    one longitudinal force, split after         ocp
         ``cap_rows``              (-)    the speed caps' approach rows (as used)     ocp
         ``fast_resolve``          (-)    re-solved on the second Ipopt instance      ocp
+        ``fast_resolve_retry``    (-)    its failed status, before the first one     ocp
         ``solution_id``           (-)    token of the Ipopt run (for a warm start)   ocp
         ``objective``             s      lap time plus the regularisation            ocp
         ``ratio_gradient``        s      d(objective)/d(ratio): final drive, motor  ocp
