@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import importlib.util
 import math
 import os
 import shutil
+import sys
 import tempfile
 from pathlib import Path
+from types import ModuleType
 
 import numpy as np
 import pytest
@@ -33,6 +36,18 @@ def pytest_unconfigure(config):
         os.environ.pop(_CACHE_ENV, None)
     else:
         os.environ[_CACHE_ENV] = old
+
+
+def load_script(path: Path) -> ModuleType:
+    """Import a script that is not in a package (a benchmark, a generator) from its file.
+
+    It is registered in ``sys.modules`` under its stem (dataclasses look their module up).
+    """
+    spec = importlib.util.spec_from_file_location(path.stem, path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[path.stem] = mod
+    spec.loader.exec_module(mod)
+    return mod
 
 
 def circle(radius: float = 20.0, ds: float = 0.5, width: float = 3.0,

@@ -1,19 +1,14 @@
 """The bad-input audit script (benchmarks/bad_input_audit.py) stays runnable."""
 
-import importlib.util
-import sys
 from pathlib import Path
+
+from conftest import load_script
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
 def _audit():
-    spec = importlib.util.spec_from_file_location("bad_input_audit",
-                                                  ROOT / "benchmarks" / "bad_input_audit.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["bad_input_audit"] = mod  # dataclasses look their module up
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script(ROOT / "benchmarks" / "bad_input_audit.py")
 
 
 def test_cases_build_from_the_bundled_files(tmp_path):

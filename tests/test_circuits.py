@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import importlib.util
 import math
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import load_script
 
 from hybridlap import bundled_tracks, load_track
 from hybridlap.track import _segments_intersect
@@ -69,10 +69,7 @@ def test_paper_800m() -> None:
 
 
 def test_paper_800m_matches_its_generator(tmp_path: Path) -> None:
-    spec = importlib.util.spec_from_file_location("make_paper_800m",
-                                                  CIRCUITS / "make_paper_800m.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_script(CIRCUITS / "make_paper_800m.py")
     out = mod.write(tmp_path / "p.csv")
     assert out.read_text() == (CIRCUITS / "paper_800m.csv").read_text()
 

@@ -8,22 +8,18 @@ circuit, both cars, as in the README) is ``slow``.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 from pathlib import Path
 
 import pytest
+from conftest import load_script
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
 def _bench():  # noqa: ANN202 - the benchmark module, loaded from its file
-    spec = importlib.util.spec_from_file_location(
-        "ocp_reliability", ROOT / "benchmarks" / "ocp_reliability.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script(ROOT / "benchmarks" / "ocp_reliability.py")
 
 
 def _check_row(row: dict) -> None:

@@ -3,21 +3,16 @@ checked against a cold solve at its ratios."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
+
+from conftest import load_script
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
 def _bench():  # noqa: ANN202 - the benchmark module, loaded from its file
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    spec = importlib.util.spec_from_file_location(
-        "ocp_resolve", ROOT / "benchmarks" / "ocp_resolve.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script(ROOT / "benchmarks" / "ocp_resolve.py")
 
 
 def test_resolve_table_on_a_short_circuit(tmp_path: Path) -> None:
