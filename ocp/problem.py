@@ -516,8 +516,6 @@ class OCPProblem:
         self.build_time = time.perf_counter() - t0
         #: the last converged solution: (solution id, track fingerprint, x, lam_g)
         self._last: tuple[int, bytes, np.ndarray, np.ndarray] | None = None
-        self._exact_start = False  # this solve starts from the last solution itself
-        self._ratios_fixed = True
 
     # ------------------------------------------------------------------ solving
     @property
@@ -687,27 +685,27 @@ class OCPProblem:
             hi.append(float(b))
         o.set_value(self.P_plo, lo)
         o.set_value(self.P_phi, hi)
-        self._ratios_fixed = lo == hi
         o.set_value(self.P_v0, float(v0))
         o.set_value(self.P_tref, float(tr.length / self.sx[0]))
 
         fingerprint = _fingerprint(tr)
 
-        def start_from(lap: LapResult) -> tuple[np.ndarray, np.ndarray]:
+        def start_from(lap: LapResult) -> tuple[np.ndarray, np.ndarray, bool]:
+            """Set the start; return it and whether it is the last solution itself."""
             xg, ug, pg = _guess_arrays(veh, tr, lap, self.total_force)
             self.dis.set_guess(o, xg, ug)
-            self._exact_start = False
+            exact = False
             if self.warm:
                 last = self._last
                 if last is not None and lap.stats.get("solution_id") == last[0] \
                         and last[1] == fingerprint:
                     o.set_initial(o.x, last[2])  # the exact primal point and multipliers
                     o.set_initial(o.lam_g, last[3])
-                    self._exact_start = True
+                    exact = True
                 else:
                     o.set_initial(o.lam_g, np.zeros(o.ng))
             o.set_initial(self.p_var, np.clip(pg, lo, hi) / self.p_scale)
-            return xg, ug
+            return xg, ug, exact
 
         projected = False
         if self.energy is not None and not veh.driveline.load_point_shifting \
@@ -718,9 +716,9 @@ class OCPProblem:
             free_start = lps_free_start(guess, veh, self.closed)
             if meets_budgets(free_start, battery_budget, charge_sustaining, fuel_budget):
                 guess, projected = free_start, True
-        xg, ug = start_from(guess)
-        if self.energy is None:
-            return self._solve_once(tr, t0)
+        xg, ug, exact = start_from(guess)
+        if self.energy is None:  # a re-solve from the last lap at fixed ratios: fast_resolve
+            return self._solve_once(tr, t0, exact and lo == hi and self.fast_resolve)
         blk = self.energy
         rho = RHO_0
         iters = 0
@@ -743,17 +741,15 @@ class OCPProblem:
             # the penalty was not exact at this weight: ten times more, from this lap
             rho *= 10.0
             guess = res
-            xg, ug = start_from(guess)
+            xg, ug, _ = start_from(guess)
         return res.replace(stats={"lps_rho": rho if blk.P_rho is not None else math.nan,
                                   "lps_free_start": projected, "iterations": iters,
                                   "solve_time_s": time.perf_counter() - t0})
 
-    def _solve_once(self, tr: Track, t0: float) -> LapResult:
-        """One Ipopt call from the values set; the result with its stats."""
+    def _solve_once(self, tr: Track, t0: float, resolve: bool = False) -> LapResult:
+        """One Ipopt call from the values set (``resolve``: on the second instance first)."""
         veh = self.vehicle
         o = self.opti
-        resolve = self._exact_start and self.fast_resolve and self.energy is None \
-            and self._ratios_fixed
         retry = None
         with _sigint_guard() as interrupted:
             try:
