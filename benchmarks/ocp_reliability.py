@@ -100,6 +100,24 @@ def _prebuild(vehicle: Any, track: Any, options: Any) -> float:
     return prob.build_time
 
 
+def parse_options(items: list[str], flag: str,
+                  parser: argparse.ArgumentParser) -> dict[str, Any]:
+    """Return ``KEY=VALUE`` items as a dict (VALUE as JSON, else as a string).
+
+    A malformed item is ``parser``'s error, naming ``flag``.
+    """
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, val = item.partition("=")
+        if not sep:
+            parser.error(f"{flag} {item!r}: expected KEY=VALUE")
+        try:
+            out[key] = json.loads(val)
+        except json.JSONDecodeError:
+            out[key] = val
+    return out
+
+
 def plausibility(success: bool, lap: float, qss_lap: float | None, width: bool) -> str:
     """Check a converged lap against QSS on the centreline at the same ratios.
 
@@ -262,21 +280,9 @@ def main(argv: list[str] | None = None) -> int:
                         "--option's (see the module docstring)")
     args = p.parse_args(argv)
 
-    def parse(items: list[str], flag: str) -> dict[str, Any]:
-        out: dict[str, Any] = {}
-        for item in items:
-            key, sep, val = item.partition("=")
-            if not sep:
-                p.error(f"{flag} {item!r}: expected KEY=VALUE")
-            try:
-                out[key] = json.loads(val)
-            except json.JSONDecodeError:
-                out[key] = val
-        return out
-
-    solver_options = parse(args.option, "--option")
-    base_options = None if args.base_option is None else parse(args.base_option,
-                                                                "--base-option")
+    solver_options = parse_options(args.option, "--option", p)
+    base_options = None if args.base_option is None else parse_options(
+        args.base_option, "--base-option", p)
     variants = [("main", solver_options)] if base_options is None else \
         [("base", base_options), ("main", solver_options)]
     load = os.getloadavg()

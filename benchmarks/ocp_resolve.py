@@ -48,14 +48,6 @@ import ocp_reliability as rel  # noqa: E402
 SAME_LAP = 1e-4  #: a re-solved lap within this (relative) of the cold solve at its ratios
 
 
-def _parse(pairs: list[str]) -> dict[str, Any]:
-    out = {}
-    for kv in pairs:
-        k, _, v = kv.partition("=")
-        out[k] = json.loads(v)
-    return out
-
-
 def run_case(circuit: str, car: str, step: float, options: dict[str, Any],
              label: str) -> dict[str, Any]:
     """The four solves of one (circuit, car) case with one option set; return its row."""
@@ -114,8 +106,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="the base run's options (default fast_resolve=false)")
     p.add_argument("--json", default=None, metavar="FILE")
     args = p.parse_args(argv)
-    base = _parse(args.base_option or ["fast_resolve=false"])
-    main_opts = _parse(args.option)
+    base = rel.parse_options(args.base_option or ["fast_resolve=false"], "--base-option", p)
+    main_opts = rel.parse_options(args.option, "--option", p)
     circuits = args.circuits or hybridlap.bundled_tracks()
     load0 = os.getloadavg()
     head = {"date": datetime.datetime.now(datetime.UTC).isoformat(timespec="minutes"),
