@@ -256,7 +256,9 @@ def lps_free_start(result: LapResult, vehicle: Any, closed: bool) -> LapResult:
     move = near & (fm < 0)
     fb[move] -= fm[move]
     fm[move] = 0.0
-    stats = {k: v for k, v in result.stats.items() if k not in en.TOTALS}
+    # not the solution it came from: no ``solution_id``, so a warm start takes this lap
+    stats = {k: v for k, v in result.stats.items()
+             if k not in en.TOTALS and k != "solution_id"}
     out = LapResult(result.solver, result.success, result.status, result.message,
                     result.lap_time, ch, dict(result.params), stats, result.track_name,
                     result.vehicle_name)

@@ -657,6 +657,8 @@ def test_lps_free_start_is_the_same_lap_without_overlap(p800):
     assert np.all(b["motor_force"] >= a["motor_force"])
     assert lps_energy(free, True) == 0.0
     assert free.lap_time == lap.lap_time and lap.channels["motor_force"] is not b["motor_force"]
+    # another lap than the solution: a warm start must not take that solution's point
+    assert "solution_id" in lap.stats and "solution_id" not in free.stats
     # less regeneration, so more net battery energy; the totals are made again
     assert free.stats["battery_net_j"] > lap.stats["battery_net_j"]
     assert meets_budgets(free, None, False, None)
