@@ -866,7 +866,7 @@ _IPOPT_CHOICES = {"mu_strategy": ("adaptive", "monotone"),
                   "mu_globalization": ("obj-constr-filter", "kkt-error",
                                        "never-monotone-mode")}
 #: integer Ipopt options and their range
-_IPOPT_INT = {"max_iter": (0, 10_000_000), "mumps_pivot_order": (0, 7)}
+_IPOPT_INT = {"max_iter": (1, 10_000_000), "mumps_pivot_order": (0, 7)}
 
 
 def _solver_option_types() -> dict[str, tuple[str, Any]]:
@@ -922,6 +922,17 @@ def _check_solver_options(ctx: _Ctx, so: dict[str, Any]) -> None:
                 if not isinstance(vv, bool | int | float | str):
                     raise ctx.error(f"{where}.{kk}", f"expected a number, string or true/"
                                     f"false, got {vv!r}", kk)
+    # then the options' own checks (ranges, choices, Ipopt's names), so that a job that
+    # passes --check never fails at run time on its options
+    try:
+        from hybridlap import ocp
+    except Exception:  # noqa: BLE001 - the ocp package is optional at validation time
+        return
+    try:
+        ocp.SolverOptions.from_dict(so)
+    except InputError as exc:
+        key = (exc.where or "").split(".")[-1] or None
+        raise ctx.error(f"[ocp.options] {exc.where}", exc.detail, key) from None
 
 
 def _check_budgets(ctx: _Ctx, flat: dict[str, Any]) -> None:
@@ -929,8 +940,8 @@ def _check_budgets(ctx: _Ctx, flat: dict[str, Any]) -> None:
     for k in ("battery_budget", "fuel_budget"):
         if k in flat:
             v = flat[k]
-            if isinstance(v, bool) or not isinstance(v, int | float) or math.isnan(v) or (
-                    k == "fuel_budget" and v < 0):
+            if isinstance(v, bool) or not isinstance(v, int | float) or math.isnan(v) \
+                    or v == -math.inf or (k == "fuel_budget" and v < 0):
                 unit = "J, inf for none" if k == "battery_budget" else "kg >= 0, inf for none"
                 raise ctx.error(f"[ocp] {k}", f"expected a number ({unit}), got {v!r}", k)
     if "charge_sustaining" in flat and not isinstance(flat["charge_sustaining"], bool):

@@ -116,9 +116,10 @@ def _check_budgets(vehicle: Vehicle, battery_budget: float | None, charge_sustai
                    fuel_budget: float | None) -> bool:
     """Validate the budget arguments; return whether any is given (the energy problem)."""
     if battery_budget is not None:
-        if not isinstance(battery_budget, int | float) or math.isnan(battery_budget):
-            raise InputError(f"battery budget must be a number of J, got {battery_budget!r}",
-                             where="battery_budget")
+        if not isinstance(battery_budget, int | float) or math.isnan(battery_budget) \
+                or battery_budget == -math.inf:
+            raise InputError("battery budget must be a number of J (inf for none), got "
+                             f"{battery_budget!r}", where="battery_budget")
         if charge_sustaining:
             raise InputError("give either a battery budget or charge-sustaining, not both",
                              where="battery_budget")

@@ -386,6 +386,8 @@ def test_ocp_budget_screen_and_bad_input(p800):
         ocp.solve(veh, p800, fuel_budget=-1e-3)
     with pytest.raises(InputError, match="battery budget"):
         ocp.solve(veh, p800, battery_budget=float("nan"))
+    with pytest.raises(InputError, match="inf for none"):  # -inf is no budget either
+        ocp.solve(veh, p800, battery_budget=-math.inf)
 
 
 def _centreline(track: Track, ds: float, veh: hybridlap.Vehicle) -> Track:
