@@ -47,6 +47,37 @@ def test_git_commit_outside_a_checkout_is_none(tmp_path):
     assert git_commit(tmp_path) is None
 
 
+def _git(where: Path, *args: str) -> None:
+    subprocess.run(["git", "-C", str(where), "-c", "user.email=t@t", "-c", "user.name=t",
+                    *args], check=True, capture_output=True)
+
+
+def test_git_commit_of_a_copy_inside_another_checkout_is_none(tmp_path):
+    """A package installed into a venv inside some other project's checkout is not that
+    project's code: no commit (the other project's HEAD was recorded before)."""
+    _git(tmp_path, "init", "-q")
+    (tmp_path / "README").write_text("another project\n")
+    _git(tmp_path, "add", "README")
+    _git(tmp_path, "commit", "-q", "-m", "x")
+    pkg = tmp_path / ".venv" / "lib" / "hybridlap"
+    pkg.mkdir(parents=True)
+    (pkg / "provenance.py").write_text("# a copy\n")
+    assert git_commit(pkg / "provenance.py") is None
+    assert git_commit(tmp_path)["commit"]  # the checkout's own files: its commit
+
+
+def test_git_commit_counts_an_untracked_module_as_dirty(tmp_path):
+    _git(tmp_path, "init", "-q")
+    (tmp_path / "a.py").write_text("x = 1\n")
+    _git(tmp_path, "add", "a.py")
+    _git(tmp_path, "commit", "-q", "-m", "x")
+    (tmp_path / "notes.txt").write_text("not code\n")
+    assert git_commit(tmp_path)["dirty"] is False
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "b.py").write_text("y = 2\n")
+    assert git_commit(tmp_path)["dirty"] is True
+
+
 def test_record_is_plain_json():
     import numpy as np
     rec = run_record("x", {"a": np.float64(1.5), "b": [np.nan], "p": Path("/tmp")})

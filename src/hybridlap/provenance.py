@@ -38,23 +38,31 @@ def git_commit(path: str | Path | None = None) -> dict[str, Any] | None:
     Returns
     -------
     dict or None
-        ``{"commit": sha, "dirty": bool}``, or None where the source is not in a git
-        checkout (an installed wheel) or git is not available.
+        ``{"commit": sha, "dirty": bool}``, or None where the source is not tracked by a
+        git checkout (an installed wheel, also one inside another project's checkout) or
+        git is not available. ``dirty``: a tracked file changed, or an untracked ``.py``
+        file in the checkout.
     """
     where = Path(path) if path is not None else Path(__file__).resolve().parent
     if where.is_file():
         where = where.parent
+
+    def git(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(["git", "-C", str(where), *args], capture_output=True,
+                              text=True, timeout=10)
+
     try:
-        sha = subprocess.run(["git", "-C", str(where), "rev-parse", "HEAD"],
-                             capture_output=True, text=True, timeout=10)
-        if sha.returncode != 0:
+        sha = git("rev-parse", "HEAD")
+        # the source itself must be in that checkout's index: a package installed into a
+        # venv inside some other repository is not that repository's code
+        if sha.returncode != 0 or git("ls-files", "--error-unmatch", "--", ".").returncode:
             return None
-        st = subprocess.run(["git", "-C", str(where), "status", "--porcelain",
-                             "--untracked-files=no"], capture_output=True, text=True,
-                            timeout=10)
+        st = git("status", "--porcelain", "--untracked-files=no")
+        new = git("ls-files", "--others", "--exclude-standard", "--full-name", ":/*.py")
     except (OSError, subprocess.SubprocessError):
         return None
-    return {"commit": sha.stdout.strip(), "dirty": bool(st.stdout.strip())}
+    return {"commit": sha.stdout.strip(),
+            "dirty": bool(st.stdout.strip() or new.stdout.strip())}
 
 
 def machine() -> dict[str, Any]:
