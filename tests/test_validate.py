@@ -356,6 +356,13 @@ def test_quick_run_reports_both_regimes(quick):
     rec = json.loads((out / "run.json").read_text(encoding="utf-8"))
     cg = rec["extra"]["corner_gearing"]
     assert 1.0 <= cg["final_drive"] <= 30.0 and cg["capped_share"] < 0.5
+    # every car as loaded, the corner-limited one too, and the circuits the checks loaded
+    cars = rec["vehicles"]
+    assert {"paper", "paper_aero", "paper_engine_only", "paper_corner"} <= set(cars)
+    assert cars["paper_aero"]["aero"]["cl_a"] == vc.AERO_CL_A and "motor" not in \
+        cars["paper_engine_only"]
+    assert cars["paper_corner"]["driveline"]["final_drive"] == pytest.approx(cg["final_drive"])
+    assert rec["extra"]["circuits"]["paper_800m"]["points"] > 100
     assert "## Two regimes" in text and f"{cg['final_drive']:.4g}" in text
     # every kind of check runs in both regimes
     for what in ("circle R=15 m, paper_corner: OCP lap time",

@@ -48,6 +48,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from hybridlap.errors import InputError
 from hybridlap.options import STUDY_RUN_FILES, add_force, prepare_out
@@ -445,8 +446,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         write_checks_csv(r.checks, out / CHECKS)
         write_report(r, out, argv)
         cg = r.context.corner_chosen
-        write_run_json(out, PROG, args,
-                       extra=None if cg is None else {"corner_gearing": cg.to_dict()})
+        extra: dict[str, Any] = {"circuits": {
+            name: {"length_m": float(tr.length), "points": int(tr.n), "closed": tr.closed}
+            for name, tr in sorted(r.context.circuits.items())}}
+        if cg is not None:
+            extra["corner_gearing"] = cg.to_dict()
+        # every car of the checks as loaded (the corner-limited one if the run chose it)
+        write_run_json(out, PROG, args, vehicles=r.context.cars, extra=extra)
     except OSError as exc:
         print(f"{PROG}: error: cannot write to {out}: {exc.strerror or exc}", file=sys.stderr)
         return 2

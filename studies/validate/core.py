@@ -457,6 +457,11 @@ class Context:
         return self.memo("corner_gearing", build)
 
     @property
+    def circuits(self) -> dict[str, Track]:
+        """The bundled circuits the run loaded, by name."""
+        return {name: tr for (name, _), tr in self._tracks.items()}
+
+    @property
     def corner_chosen(self) -> CornerGearing | None:
         """The corner-limited gearing if the run chose one (else None)."""
         return self._memo.get("corner_gearing")
