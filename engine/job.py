@@ -58,6 +58,7 @@ import numpy as np
 import hybridlap
 from hybridlap import InputError, Track, Vehicle
 from hybridlap.errors import MAX_INPUT_BYTES, read_input
+from hybridlap.params import require_file_key
 from hybridlap.track import MAX_POINTS, MIN_DS, check_mesh
 
 SOLVERS = ("qss", "ocp")
@@ -504,6 +505,7 @@ def _read_vehicles(ctx: _Ctx, data: dict) -> list[tuple[str, Vehicle]]:
                              str(ctx.path), f"{where}.name") from None
         for k, v in ov.items():
             try:
+                require_file_key(k)  # a job file is an edge: file units
                 veh.get(k)
                 veh = veh.with_({k: v})
             except InputError as exc:
@@ -695,6 +697,7 @@ def _read_grid(ctx: _Ctx, specs: list[tuple[str, Any, int]],
             vals = [spec]
         for label, veh in vehicles:
             try:
+                require_file_key(key)
                 veh.get(key)
             except InputError as exc:
                 raise ctx.error(where, f"not a parameter of vehicle {label!r}: {exc.detail}",

@@ -191,6 +191,29 @@ def test_rpm_key_is_stored_in_rad_per_s(paper):
     assert x.engine.speed[0] == pytest.approx((speeds[0] + 1.0) * RPM)
 
 
+@pytest.mark.parametrize("path, value, key, unit", [
+    ("engine.rev_limit", "900", "engine.rev_limit_rpm", "rpm"),
+    ("battery.capacity", "1540", "battery.capacity_wh", "Wh"),
+    ("chassis.max_steer", "25", "chassis.max_steer_deg", "degrees"),
+    ("motor.max_speed", "500", "motor.max_speed_rpm", "rpm"),
+])
+def test_si_names_are_refused_where_file_units_are_expected(tmp_path, path, value, key, unit):
+    """On the command line and in files a unit-suffixed key is spelt with its unit: the
+    SI name would be read in another unit than the one the user has in mind."""
+    with pytest.raises(InputError) as info:
+        load_vehicle("paper", {path: value})
+    assert info.value.source == "--set" and key in str(info.value) and unit in str(info.value)
+    section, name = path.split(".")
+    bad = tmp_path / "si.toml"
+    bad.write_text(_edit(f"\n{key.split('.')[1]} =", f"\n{name} ="))
+    err = _error(bad)
+    assert str(bad) in str(err) and f"[{section}] {name}" in str(err), err
+    assert key.split(".")[1] in str(err) and unit in str(err)
+    # code may still give SI values by the SI name (Vehicle.with_)
+    v0 = load_vehicle("paper").get(path)
+    assert load_vehicle("paper").with_({path: 0.99 * v0}).get(path) == pytest.approx(0.99 * v0)
+
+
 def test_get_dotted_paths(paper):
     assert paper.get("mass") == paper.mass
     assert paper.get("driveline.final_drive") == paper.driveline.final_drive

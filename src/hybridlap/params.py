@@ -454,6 +454,50 @@ def _key(f: dataclasses.Field) -> str:
     return f.metadata.get("toml") or f.name
 
 
+def _si_name_message(f: dataclasses.Field, given: str, path: str | None = None) -> str | None:
+    """Why ``given`` is refused where file units are expected (None if it is fine).
+
+    A field whose file key carries its unit (``rev_limit_rpm``) is spelt that way in files,
+    on the command line and in job files; its SI name (``rev_limit``) is only for
+    :meth:`Vehicle.with_` in code.
+    """
+    key = _key(f)
+    if given != f.name or key == f.name:
+        return None
+    where = path.rsplit(".", 1)[0] + "." if path and "." in path else ""
+    suffix = key[len(f.name) + 1:]
+    unit = _FILE_UNITS.get(suffix, suffix)
+    return (f"{given!r} is the internal SI name (in {f.metadata['unit']}); give "
+            f"{where}{key} (in {unit})")
+
+
+#: the unit suffixes of file keys, as the messages name them
+_FILE_UNITS = {"rpm": "rpm", "nm": "N m", "wh": "Wh", "deg": "degrees", "deg_s": "deg/s"}
+
+
+def require_file_key(path: str, source: str = "--set") -> None:
+    """Raise InputError if ``path`` names a parameter by its SI name instead of its file key.
+
+    Parameters
+    ----------
+    path : str
+        A dotted parameter path, e.g. ``"engine.rev_limit_rpm"``.
+    source : str
+        Where it came from, for the message.
+    """
+    cls: type = Vehicle
+    parts = path.split(".")
+    for p in parts[:-1]:
+        f = _field_by_key(cls, p)
+        if f is None or f.metadata.get("section") is None:
+            return  # an unknown path: the override itself names it
+        cls = f.metadata["section"]
+    f = _field_by_key(cls, parts[-1])
+    msg = None if f is None else _si_name_message(f, parts[-1], path)
+    if msg:
+        raise InputError(msg, source, path)
+
+
 def _field_by_key(cls: type, key: str) -> dataclasses.Field | None:
     for f in fields(cls):
         if key in (f.name, _key(f)):
@@ -621,6 +665,9 @@ def _build(cls: type, data: Any, ctx: _Ctx, section: str | None) -> Any:
         raise ctx.error("expected a table of keys", section, "")
     known = {_key(f): f for f in fields(cls)} | {f.name: f for f in fields(cls)}
     for k in data:
+        msg = _si_name_message(known[k], k) if k in known else None
+        if msg:
+            raise ctx.error(msg, section, k)
         if k not in known:
             expected = ", ".join(sorted(_key(f) for f in fields(cls)))
             raise ctx.error(f"unknown key {k!r}; expected one of: {expected}", section, k)
@@ -788,6 +835,7 @@ def load_vehicle(name_or_path: str | Path, overrides: dict[str, Any] | None = No
     if ov:
         data = veh.to_dict()
         for path, value in ov.items():
+            require_file_key(path)  # the loader is an edge: file units only
             _apply_override(data, path, value, Vehicle)
         veh = vehicle_from_dict(data, source=f"{p} (with overrides)")
     return veh
