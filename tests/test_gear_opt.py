@@ -388,6 +388,8 @@ def test_ocp_spacing():
     ["--ocp-ds", "-1"],
     ["--jobs", "0"],
     ["--no-such-option"],
+    ["--fd-range", "1:30:1001"],       # more values than MAX_RANGE_POINTS
+    ["--fd-range", "0.001:0.01:3", "--no-ocp"],  # no gearing moves the car
 ])
 def test_bad_arguments_exit_2_with_one_line(argv, tmp_path, capsys):
     rc = go.main([*argv, "--quick", "--quiet", "--out", str(tmp_path / "out")])
@@ -402,6 +404,7 @@ def test_parse_range():
     assert np.array_equal(go.parse_range("1:30:30"), np.arange(1.0, 31.0))
     assert np.array_equal(go.parse_range("2"), [2.0])
     assert np.allclose(go.parse_range("0.5:1.5:3"), [0.5, 1.0, 1.5])
+    assert go.parse_range(f"1:2:{go.MAX_RANGE_POINTS}").size == go.MAX_RANGE_POINTS
 
 
 def test_refine_never_worse_than_a_coarse_grid(paper, oval_track):

@@ -38,6 +38,7 @@ else:
         FIGURES,
         GRID_COLUMNS,
         MAIN_FIGURE,
+        MAX_RANGE_POINTS,
         OCP_DS_LIMITS,
         OCP_FREE,
         OCP_MAX_CPU_S,

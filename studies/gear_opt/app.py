@@ -28,6 +28,7 @@ from .config import (
     DEFAULT_TRACKS,
     FIGURES,
     GRID_COLUMNS,
+    MAX_RANGE_POINTS,
     OCP_DS_LIMITS,
     OCP_TABLES,
     OCP_TARGET_POINTS,
@@ -107,6 +108,10 @@ def parse_range(text: str) -> np.ndarray:
         raise argparse.ArgumentTypeError(f"ratios must be finite and > 0, got {text!r}")
     if num < 1:
         raise argparse.ArgumentTypeError(f"empty range {text!r}: NUM must be >= 1")
+    if num > MAX_RANGE_POINTS:
+        raise argparse.ArgumentTypeError(
+            f"range {text!r} has {num:,} values; expected NUM <= {MAX_RANGE_POINTS:,} per "
+            "ratio (refine around an optimum instead: the study refines its grid's best)")
     if stop < start or (num == 1 and stop != start) or (num > 1 and stop == start):
         raise argparse.ArgumentTypeError(
             f"empty range {text!r}: expected START < STOP with NUM >= 2 "
@@ -279,6 +284,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         try:
             study = run(veh, tracks, fds, mrs, quick=args.quick, progress=bar.update,
                         on_case=runner)
+        except InputError as exc:  # no gearing in the ranges moves the car
+            bar.close()
+            print(f"{PROG}: error: {exc}", file=sys.stderr)
+            return 2
         finally:
             bar.close()
         if runner is not None:

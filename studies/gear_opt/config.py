@@ -22,6 +22,11 @@ DEFAULT_MR_RANGE = "2:15:14"  # and the motor reduction over 2, 5, 15
 QUICK_FD_RANGE = "1:30:8"
 
 
+#: the most values a ratio range may have (1,000 x 1,000 gearings: about 10 min of QSS
+#: per circuit and start on one core)
+MAX_RANGE_POINTS = 1000
+
+
 QUICK_MR_RANGE = "2:15:4"
 
 

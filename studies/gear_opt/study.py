@@ -20,7 +20,9 @@ from hybridlap import physics as ph
 from hybridlap.options import whole_number
 
 from .config import (
+    DEFAULT_FD_RANGE,
     DEFAULT_JOBS,
+    DEFAULT_MR_RANGE,
     OCP_DS_LIMITS,
     OCP_FREE,
     OCP_MAX_CPU_S,
@@ -225,6 +227,15 @@ def run(veh: Vehicle, tracks: Sequence[Track], fds: np.ndarray, mrs: np.ndarray,
     for track in tracks:
         for mode in modes_for(track):
             grid = qss.sweep(veh, track, fds, mrs, start=mode, progress=progress)
+            if mode == modes_for(track)[0] and not np.any(np.isfinite(grid)) and not any(
+                    np.any(np.isfinite(qss.sweep(veh, track, fds, mrs, start=m)))
+                    for m in modes_for(track)[1:]):
+                raise InputError(
+                    f"no gearing in the grid completes a lap on circuit {track.name!r}: "
+                    f"final drive {fds[0]:g} to {fds[-1]:g}, motor reduction {mrs[0]:g} to "
+                    f"{mrs[-1]:g}; expected ranges where the car can move (the defaults: "
+                    f"--fd-range {DEFAULT_FD_RANGE} --mr-range {DEFAULT_MR_RANGE})",
+                    "--fd-range")
             opt = optimize_ratios(veh, track, fds, mrs, grid, mode, n_dense)
             case = Case(track, mode, grid, opt)
             for name, car in cars.items():
