@@ -640,7 +640,7 @@ def write_report(study: Study, out: Path, paths: dict[str, Path]) -> Path:
                              f"starts): the {gap0:.3f} s is the gap between the two lap "
                              "models on the same points (trapezoidal collocation against "
                              "QSS's Heun step), not the split. It shrinks with the mesh "
-                             "(README, *Energy*).")
+                             "(docs/energy.md).")
         else:
             L.append("- At every budget the OCP lap is no slower than any rule's "
                      "(to 1 ms).")
