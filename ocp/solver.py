@@ -274,6 +274,14 @@ def solve(vehicle: Vehicle, track: Track, free: tuple[str, ...] | list[str] = ()
         same ratios) and the energy totals (:data:`hybridlap.energy.TOTALS`). A budget
         no lap can meet: ``success`` False, status ``"budget_infeasible"``, NaN lap time.
     """
+    if warm_start is not None and (not isinstance(warm_start, LapResult) or not all(
+            k in warm_start.channels and np.size(warm_start.channels[k]) >= 2
+            for k in ("s", "v"))):
+        what = (f"of type {type(warm_start).__name__}" if not isinstance(warm_start, LapResult)
+                else f"a lap without a path (status {warm_start.status!r})")
+        raise InputError(f"warm_start is {what}; expected a LapResult with its channels "
+                         "(s, v along the track: a QSS or OCP lap, converged or not)",
+                         where="warm_start")
     req = _request(vehicle, track, free, transcription, width, n, ds, bounds, start, v0,
                    options, verbose, recover, battery_budget, charge_sustaining, fuel_budget)
     if isinstance(req, LapResult):
@@ -349,8 +357,9 @@ def _request(vehicle: Vehicle, track: Track, free: Any, transcription: Any, widt
         # point under the default tolerance (engine off at v = 0); a tighter one avoids it
         options = replace(options, tol=1e-10, acceptable_tol=1e-10)
     if n is not None:
-        if n < 10:
-            raise InputError(f"mesh needs at least 10 points, got {n}", where="n")
+        if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 10:
+            raise InputError(f"mesh needs a whole number of at least 10 points, got {n!r}",
+                             where="n")
         track = track.resample(track.length / (n if track.closed else n - 1))
     elif ds is not None:
         track = track.resample(ds)

@@ -259,6 +259,20 @@ def test_bad_free_name_is_an_input_error():
         ocp.solve(_veh(), _track("skidpad", 4.0), free=("gearbox.primary",), ds=None)
 
 
+def test_a_warm_start_without_a_path_or_a_fractional_mesh_is_an_input_error():
+    """A failed QSS lap has no channels to start from: one InputError, not a KeyError
+    from inside the guess; ``n`` is a count of points."""
+    tr = _track("skidpad", 4.0)
+    stuck = qss.solve(_veh().with_({"driveline.final_drive": 0.01}), tr)
+    assert not stuck.success and "s" not in stuck.channels
+    with pytest.raises(hybridlap.InputError, match="warm_start.*cannot_move"):
+        ocp.solve(_veh(), tr, ds=None, warm_start=stuck)
+    with pytest.raises(hybridlap.InputError, match="warm_start.*of type dict"):
+        ocp.solve(_veh(), tr, ds=None, warm_start={})
+    with pytest.raises(hybridlap.InputError, match="whole number"):
+        ocp.solve(_veh(), tr, n=10.5)
+
+
 # ------------------------------------------------------------------ transcriptions
 @pytest.mark.parametrize("degree", [2, 3])
 def test_trapezoidal_and_radau_agree_on_the_oval(degree):
