@@ -18,6 +18,7 @@ from hybridlap.importers import (
     write_curvature_table,
 )
 
+ROOT = Path(__file__).resolve().parents[1]
 R = 20.0  # m, the round-trip circle
 LAP = 2.0 * math.pi * R
 LAT0, LON0 = 61.1, 23.8  # deg, near the Toijala trace
@@ -362,6 +363,20 @@ def test_nan_in_tum_file(tmp_path: Path) -> None:
     lines[3] = "nan,1.0,1.5,1.5"  # file line 4
     p.write_text("\n".join(lines) + "\n")
     expect_error(p, "nan.csv", "line 4", "x_m", "expected a finite number (m)")
+
+
+def test_a_spike_in_a_point_file_names_its_line(tmp_path: Path) -> None:
+    """One point moved 600 m off a bundled circuit (a typo): an error naming its line, not
+    a track 1.1 km longer with every corner smoothed away."""
+    lines = (ROOT / "circuits" / "norisring.csv").read_text().splitlines()
+    cells = lines[99].split(",")
+    cells[0] = str(float(cells[0]) + 600.0)
+    lines[99] = ",".join(cells)  # file line 100
+    p = tmp_path / "spike.csv"
+    p.write_text("\n".join(lines) + "\n")
+    expect_error(p, "spike.csv", "line 100", "from its neighbours (lines 99 and 101)",
+                 "continuous centreline")
+    assert load_track("norisring").n > 2000  # the circuit itself is fine
 
 
 def test_text_in_fs_file(tmp_path: Path) -> None:

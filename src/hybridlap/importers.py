@@ -579,6 +579,30 @@ def _check_track(f: _File, track: Track, kind: str) -> None:
 
 
 # ---------------------------------------------------------------------- point formats
+#: a point is a spike where it lies this many median spacings (and SPIKE_MIN_M) from
+#: both its neighbours while they are close to each other: a typo or a GPS glitch
+SPIKE_FACTOR = 20.0
+SPIKE_MIN_M = 20.0
+
+
+def _check_spikes(f: _File, x: np.ndarray, y: np.ndarray, step: np.ndarray, spacing: float,
+                  linenos: np.ndarray) -> None:
+    """Refuse a point far off the line through its neighbours (naming its line)."""
+    if len(x) < 3:
+        return
+    far = max(SPIKE_FACTOR * spacing, SPIKE_MIN_M)
+    skip = np.hypot(x[2:] - x[:-2], y[2:] - y[:-2])  # the neighbours of points 1..n-2
+    out = np.nonzero((step[:-1] > far) & (step[1:] > far)
+                     & (skip < 0.5 * np.minimum(step[:-1], step[1:])))[0]
+    if out.size:
+        i = int(out[0]) + 1
+        raise f.err(f"the point ({x[i]:.6g}, {y[i]:.6g}) m is {step[i - 1]:.1f} m and "
+                    f"{step[i]:.1f} m from its neighbours (lines {linenos[i - 1]} and "
+                    f"{linenos[i + 1]}), which are {skip[i - 1]:.1f} m apart, against a "
+                    f"median spacing of {spacing:.3g} m; expected a continuous centreline "
+                    "(a mistyped or glitched point?)", int(linenos[i]))
+
+
 def _from_points(f: _File, x: np.ndarray, y: np.ndarray, wr: np.ndarray, wl: np.ndarray,
                  linenos: np.ndarray, *, closed: bool | None, smoothing: float | str,
                  ds: float | None, min_step: float = 1e-9, trim: bool = False,
@@ -609,6 +633,7 @@ def _from_points(f: _File, x: np.ndarray, y: np.ndarray, wr: np.ndarray, wl: np.
     step = np.hypot(np.diff(x), np.diff(y))
     spacing = float(np.median(step))
     total = float(step.sum())
+    _check_spikes(f, x, y, step, spacing, linenos)
     # before smoothing and fitting: a track too long or a mesh too fine is refused first
     if ds is None:
         check_mesh(total, max(min(spacing, 1.0), MIN_DS), f.label,
