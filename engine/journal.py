@@ -247,6 +247,16 @@ class Journal:
                 (job, job_file, job_sha, version, executor, time.time(), tasks, skipped))
         return int(cur.lastrowid)
 
+    def mark_dead_runs(self) -> int:
+        """Mark runs logged as running as ``killed``; return how many (call under the lock).
+
+        A run that holds the folder's lock ends its row; one still ``running`` when the
+        lock is free again was killed (SIGKILL, a power cut) before it could.
+        """
+        with self.conn:
+            cur = self.conn.execute("UPDATE runs SET state = 'killed' WHERE state = 'running'")
+        return int(cur.rowcount)
+
     def end_run(self, run_id: int, done: int, state: str) -> None:
         """Log the end of a run.
 

@@ -121,6 +121,30 @@ class OutputLock:
         self.release()
 
 
+def is_held(out_dir: str | Path) -> bool:
+    """Whether a live process holds the lock of the batch folder ``out_dir`` (no change).
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        The output folder.
+    """
+    path = Path(out_dir) / LOCK_NAME
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except OSError:
+        return True
+    else:
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return False
+    finally:
+        os.close(fd)
+
+
 def _read(fd: int) -> dict[str, Any]:
     try:
         os.lseek(fd, 0, os.SEEK_SET)

@@ -66,14 +66,21 @@ from typing import Any
 import hybridlap
 from hybridlap import InputError
 from hybridlap.progress import Progress
-from hybridlap.provenance import write_run_json
+from hybridlap.provenance import run_record, write_run_json
 
 from .job import MAX_TASKS, Job, Task, code_version, load_job
 from .journal import Journal, damaged, export_frame, journal_path
-from .lock import OutputLock
+from .lock import OutputLock, is_held
 from .worker import pin_threads_env, run_chunk, setup_worker
 
 PROG = "hybridlap batch"
+#: each run's own ``run.json`` record, ``runs/run-<id>.json`` (the id of the journal's runs)
+RUNS_DIR = "runs"
+
+
+def _write_run_copy(path: Path, rec: dict[str, Any]) -> None:
+    path.parent.mkdir(exist_ok=True)
+    path.write_text(json.dumps(rec, indent=2) + "\n", encoding="utf-8")
 EXPORTS = ("parquet", "csv")
 
 
@@ -770,10 +777,10 @@ def _run_locked(args: argparse.Namespace, job: Job, out: Path, jpath: Path,
                              "--out", str(jpath), "--out")
     journal = Journal(jpath)
     try:
-        write_run_json(out, "hybridlap batch", args, dict(job.vehicles),
-                       {"job": str(job.path), "job_sha256": job.text_sha,
-                        "circuits": [c.describe() for c in job.circuits],
-                        "tasks": len(job.tasks)})
+        journal.mark_dead_runs()  # we hold the lock: a run still "running" was killed
+        record = {"job": str(job.path), "job_sha256": job.text_sha,
+                  "circuits": [c.describe() for c in job.circuits], "tasks": len(job.tasks)}
+        write_run_json(out, "hybridlap batch", args, dict(job.vehicles), record)
         skip = journal.finished_keys(("ok",) if args.retry_failed else None)
         keys = {t.key for t in job.tasks}
         other = len(journal.finished_keys() - keys)
@@ -788,6 +795,10 @@ def _run_locked(args: argparse.Namespace, job: Job, out: Path, jpath: Path,
                                    hybridlap.__version__,
                                    "dask" if args.dask else f"process-pool({workers})",
                                    len(job.tasks), len(job.tasks) - len(pending))
+        # run.json is the last run's; each run's own record stays in runs/ (a resume
+        # does not lose the arguments and commit of the runs before it)
+        _write_run_copy(out / RUNS_DIR / f"run-{run_id}.json",
+                        run_record(PROG, args, dict(job.vehicles), {**record, "run_id": run_id}))
         state = "interrupted"
         try:
             st = runner.run(pending)
@@ -845,7 +856,10 @@ def status_command(args: argparse.Namespace) -> int:
         print(f"  job {r['job']} / {r['solver']}: {r['status']} {r['n']}")
     if s["runs"]:
         last = s["runs"][-1]
-        print(f"runs: {len(s['runs'])} (last: {last['state']}, {last['done']} task(s), "
+        state = last["state"]
+        if state == "running" and not is_held(p.parent):
+            state = "killed (it ended without logging its end; --resume continues it)"
+        print(f"runs: {len(s['runs'])} (last: {state}, {last['done']} task(s) logged, "
               f"{last['executor']}); worker time {s['worker_time_s']:.1f} s")
     if s["best"]:
         print("best lap per circuit:")

@@ -416,7 +416,7 @@ def test_chunk_failing_outside_the_solver_is_split_retried_then_crashed(tmp_path
     assert "RuntimeError: worker lost" in df.loc[victim.key, "message"]
 
 
-def test_resume_after_kill9_equals_uninterrupted_run(small_run, tmp_path):
+def test_resume_after_kill9_equals_uninterrupted_run(small_run, tmp_path, capsys):
     # the 24 laps in chunks of 2, each slowed by 0.15 s (test hook): killed mid-way
     job, ref_out = small_run
     out = tmp_path / "killed"
@@ -448,6 +448,10 @@ def test_resume_after_kill9_equals_uninterrupted_run(small_run, tmp_path):
     partial = table(out)
     assert 4 <= len(partial) < 24
     assert partial["key"].is_unique
+    # the killed run is not reported as still running
+    capsys.readouterr()
+    assert batch.main(["status", str(out)]) == 0
+    assert "last: killed" in capsys.readouterr().out
     # resume to completion: the same table as the uninterrupted run, no duplicates
     assert run([str(job), "--out", str(out), "--workers", "2", "--resume"]) == 0
     final = table(out)
@@ -461,7 +465,15 @@ def test_resume_after_kill9_equals_uninterrupted_run(small_run, tmp_path):
     jr = Journal(journal_path(out), readonly=True)
     runs = jr.summary()["runs"]
     jr.close()
-    assert [r["state"] for r in runs] == ["running", "complete"]  # the first was killed
+    assert [r["state"] for r in runs] == ["killed", "complete"]  # marked by the resume
+    # each run keeps its own record: the killed run's arguments are not lost to the resume
+    recs = {p.name: json.loads(p.read_text()) for p in (out / "runs").glob("run-*.json")}
+    assert sorted(recs) == [f"run-{r['id']}.json" for r in runs]
+    first, second = (recs[f"run-{r['id']}.json"] for r in runs)
+    assert first["arguments"]["resume"] is False and second["arguments"]["resume"] is True
+    last = json.loads((out / "run.json").read_text())
+    assert second["arguments"] == last["arguments"] and second["git"] == last["git"]
+    assert second["extra"]["run_id"] == runs[1]["id"]
 
 
 def test_ctrl_c_stops_cleanly_and_keeps_results(small_run, tmp_path):
