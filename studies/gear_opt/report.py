@@ -216,7 +216,9 @@ def _summary(study: Study, f: dict[str, Any]) -> str:
     if f["moves"]:
         lines.append(
             f"- The optimum moves between circuits: best FD {_f(f['fd_span'][0])} to "
-            f"{_f(f['fd_span'][1])} in the flying/standing mode.")
+            f"{_f(f['fd_span'][1])} in the flying/standing mode"
+            + (" (with the search beyond the swept ranges, where it found a better gearing)."
+               if any(r["ext"] is not None for r in f["circuits"]) else "."))
     for oc in study.ocp[:1]:
         label, res = oc.joint
         if res is not None and res.success:
@@ -337,7 +339,9 @@ def report_md(study: Study, f: dict[str, Any]) -> str:
         if veh.motor is not None else
         ("high motor reduction wasted at the tyre limit", "yes (MR 15)", "no motor", "-"),
         ("the optimum moves between circuits", "(one circuit only)",
-         f"flying/standing optimum FD {_f(f['fd_span'][0])} to {_f(f['fd_span'][1])}, "
+         f"flying/standing optimum FD {_f(f['fd_span'][0])} to {_f(f['fd_span'][1])}"
+         + (" (beyond the swept ranges where better)"
+            if any(r["ext"] is not None for r in f["circuits"]) else "") + ", "
          f"motor overall ratio MR x FD {_f(f['prod_span'][0])} to "
          f"{_f(f['prod_span'][1])}",
          "yes" if f["moves"] else "no"),
