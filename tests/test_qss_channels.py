@@ -328,7 +328,7 @@ def test_compiled_powertrain_equals_physics(name):
     from hybridlap import powertrain as pw
 
     veh = hybridlap.load_vehicle("fs_combustion") if name == "fs_combustion" else \
-        hybridlap.load_vehicle("paper", VARIANTS[name])
+        hybridlap.load_vehicle("paper").with_(VARIANTS[name])
     pk = pw.pack(veh)
     E, M = tuple(pk.E), tuple(pk.M)
     et = ph.engine_tables(veh)
@@ -370,7 +370,7 @@ def test_channel_pass_equals_the_reference_on_variants(name):
     """
     track = hybridlap.load_track("paper_800m", ds=2.0)
     for lt in (False, True):
-        veh = hybridlap.load_vehicle("paper", VARIANTS[name])
+        veh = hybridlap.load_vehicle("paper").with_(VARIANTS[name])
         veh = axles.with_load_transfer(veh, 0.3) if lt else veh.with_(
             {"chassis.cog_height": 0.0})
         new = qss.solve(veh, track)
