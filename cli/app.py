@@ -519,8 +519,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "on open ones) or the paper's 1st-gear 3,500 rpm start")
     q.add_argument("--v0", type=nonneg_number, default=None, metavar="M_S",
                    help="start speed (m/s) of an open lap")
-    add_output_options(q, out_help="write channels.csv, speed.png, summary.json and "
-                                   "run.json to DIR")
+    add_output_options(q, out_help="write channels.csv, speed.png, track_map.png, "
+                                   "summary.json and run.json to DIR")
     add_force(q)
     q.set_defaults(func=cmd_qss)
 

@@ -322,7 +322,8 @@ def _request(vehicle: Vehicle, track: Track, free: Any, transcription: Any, widt
              battery_budget: float | None, charge_sustaining: bool,
              fuel_budget: float | None) -> Request | LapResult:
     """Check the arguments of :func:`solve` and mesh the track (or return the failure)."""
-    free = tuple(free)
+    free = (free,) if isinstance(free, str) else tuple(free)
+    free = tuple(f if not isinstance(f, str) or "." in f else f"driveline.{f}" for f in free)
     energy = _check_budgets(vehicle, battery_budget, charge_sustaining, fuel_budget)
     budgets = {"battery_budget": battery_budget, "charge_sustaining": bool(charge_sustaining),
                "fuel_budget": fuel_budget}
@@ -333,10 +334,16 @@ def _request(vehicle: Vehicle, track: Track, free: Any, transcription: Any, widt
     if "driveline.motor_ratio" in free and vehicle.motor is None:
         free = tuple(f for f in free if f != "driveline.motor_ratio")
     bnd = dict(DEFAULT_BOUNDS)
-    for k, (lo, hi) in (bounds or {}).items():
+    for k, pair in (bounds or {}).items():
+        k = k if "." in k else f"driveline.{k}"  # "final_drive" as --free spells it
         if k not in RATIO_PATHS:
             raise InputError(f"unknown bound {k!r}; expected {', '.join(RATIO_PATHS)}",
                              where="bounds")
+        try:
+            lo, hi = (float(x) for x in pair)
+        except (TypeError, ValueError):
+            raise InputError(f"bounds for {k} must be a pair (lo, hi) of numbers, got "
+                             f"{pair!r}", where="bounds") from None
         if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):
             raise InputError(f"bounds for {k} must satisfy 0 < lo <= hi, got ({lo}, {hi})",
                              where="bounds")

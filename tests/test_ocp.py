@@ -257,6 +257,25 @@ def test_fixed_ratio_the_car_cannot_move_with_fails():
 def test_bad_free_name_is_an_input_error():
     with pytest.raises(hybridlap.InputError, match="free"):
         ocp.solve(_veh(), _track("skidpad", 4.0), free=("gearbox.primary",), ds=None)
+    # a bound that is not a pair of numbers
+    for bad in ((1.0, 2.0, 3.0), 2.0, ("a", "b")):
+        with pytest.raises(hybridlap.InputError, match="pair"):
+            ocp.solve(_veh(), _track("skidpad", 4.0), ds=None,
+                      bounds={"driveline.final_drive": bad})
+
+
+def test_short_ratio_names_as_the_cli_spells_them(monkeypatch):
+    """``free`` and ``bounds`` take ``final_drive`` as ``--free`` does."""
+    from hybridlap.ocp import solver
+
+    seen = []
+    monkeypatch.setattr(solver, "Strategy", lambda req, problems: seen.append(req) or (
+        _ for _ in ()).throw(RuntimeError("stop")))
+    with pytest.raises(RuntimeError, match="stop"):
+        ocp.solve(_veh(), _track("skidpad", 4.0), ds=None, free="final_drive",
+                  bounds={"final_drive": (1.5, 2.5)})
+    assert seen[0].free == ("driveline.final_drive",)
+    assert seen[0].bounds["driveline.final_drive"] == (1.5, 2.5)
 
 
 def test_a_warm_start_without_a_path_or_a_fractional_mesh_is_an_input_error():

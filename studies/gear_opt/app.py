@@ -318,8 +318,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         for c in study.cases:
             o = c.optimum
             if o.success:
+                mr = f"motor reduction {o.motor_ratio:6.3f}" if veh.motor is not None \
+                    else "no motor"
                 print(f"{c.track.name:>20} {c.mode:>8}: final drive {o.final_drive:7.3f}, "
-                      f"motor reduction {o.motor_ratio:6.3f}, lap {o.lap_time:8.3f} s "
+                      f"{mr}, lap {o.lap_time:8.3f} s "
                       f"({o.method}{', ' + o.at_bound if o.at_bound else ''})")
             else:
                 print(f"{c.track.name:>20} {c.mode:>8}: no feasible gearing")
