@@ -404,6 +404,8 @@ def _finish(req: Request, res: LapResult, strat: Strategy, width: bool) -> LapRe
         "build_time_s": res.stats.get("build_time_s", 0.0),
         "stages": req.options.stages if req.free and not req.energy else "one",
         "free": ",".join(req.free), "width": bool(width),
+        # the tolerance solved to (a standing start tightens the options' to 1e-10)
+        "tol": req.options.tol,
     }
     changes: dict[str, Any] = {}
     if res.success:

@@ -667,6 +667,7 @@ def test_rev_limit_in_top_gear_caps_the_ocp_as_the_qss():
     rq = qss.solve(veh, track, start="standing")
     ro = ocp.solve(veh, track, start="standing", width=False, ds=None)
     assert rq.success and ro.success, (rq.message, ro.message)
+    assert ro.stats["tol"] == 1e-10  # a standing start says it tightened the tolerance
     for res in (rq, ro):  # both reach the cap and hold it, never above
         assert np.max(res.v) <= cap * (1 + 1e-6)
         assert np.sum(res.v >= cap * (1 - 1e-4)) > 10
