@@ -316,34 +316,40 @@ def solve(vehicle: Vehicle, track: Track, free: tuple[str, ...] | list[str] = ()
     return _finish(req, res, strat, width)
 
 
+def _ratio_path(name: Any) -> Any:
+    """``"final_drive"`` as ``--free`` spells it -> ``"driveline.final_drive"``."""
+    return f"driveline.{name}" if isinstance(name, str) and "." not in name else name
+
+
 def _request(vehicle: Vehicle, track: Track, free: Any, transcription: Any, width: bool,
              n: int | None, ds: float | None, bounds: Any, start: str, v0: float | None,
              options: SolverOptions | None, verbose: bool, recover: bool,
              battery_budget: float | None, charge_sustaining: bool,
              fuel_budget: float | None) -> Request | LapResult:
     """Check the arguments of :func:`solve` and mesh the track (or return the failure)."""
-    free = (free,) if isinstance(free, str) else tuple(free)
-    free = tuple(f if not isinstance(f, str) or "." in f else f"driveline.{f}" for f in free)
+    given = (free,) if isinstance(free, str) else tuple(free)
     energy = _check_budgets(vehicle, battery_budget, charge_sustaining, fuel_budget)
     budgets = {"battery_budget": battery_budget, "charge_sustaining": bool(charge_sustaining),
                "fuel_budget": fuel_budget}
-    for f in free:
-        if f not in RATIO_PATHS:
-            raise InputError(f"cannot free {f!r}; expected any of {', '.join(RATIO_PATHS)}",
-                             where="free")
+    for f in given:
+        if _ratio_path(f) not in RATIO_PATHS:
+            raise InputError(f"cannot free {f!r}; expected any of {', '.join(RATIO_PATHS)} "
+                             "(or final_drive, motor_ratio)", where="free")
+    free = tuple(_ratio_path(f) for f in given)
     if "driveline.motor_ratio" in free and vehicle.motor is None:
         free = tuple(f for f in free if f != "driveline.motor_ratio")
     bnd = dict(DEFAULT_BOUNDS)
-    for k, pair in (bounds or {}).items():
-        k = k if "." in k else f"driveline.{k}"  # "final_drive" as --free spells it
+    for given, pair in (bounds or {}).items():
+        k = _ratio_path(given)
         if k not in RATIO_PATHS:
-            raise InputError(f"unknown bound {k!r}; expected {', '.join(RATIO_PATHS)}",
+            raise InputError(f"unknown bound {given!r}; expected {', '.join(RATIO_PATHS)}",
                              where="bounds")
-        try:
-            lo, hi = (float(x) for x in pair)
-        except (TypeError, ValueError):
+        if not isinstance(pair, tuple | list) or len(pair) != 2 or any(
+                isinstance(x, bool) or not isinstance(x, int | float | np.integer | np.floating)
+                for x in pair):
             raise InputError(f"bounds for {k} must be a pair (lo, hi) of numbers, got "
-                             f"{pair!r}", where="bounds") from None
+                             f"{pair!r}", where="bounds")
+        lo, hi = float(pair[0]), float(pair[1])
         if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):
             raise InputError(f"bounds for {k} must satisfy 0 < lo <= hi, got ({lo}, {hi})",
                              where="bounds")
@@ -404,8 +410,10 @@ def _finish(req: Request, res: LapResult, strat: Strategy, width: bool) -> LapRe
         "build_time_s": res.stats.get("build_time_s", 0.0),
         "stages": req.options.stages if req.free and not req.energy else "one",
         "free": ",".join(req.free), "width": bool(width),
-        # the tolerance solved to (a standing start tightens the options' to 1e-10)
-        "tol": req.options.tol,
+        # the tolerance solved to (a standing start tightens the options' to 1e-10; a
+        # ``tol`` in ``extra`` is what Ipopt takes)
+        "ipopt_tol": float(req.options.extra.get("ipopt.tol",
+                                                 req.options.extra.get("tol", req.options.tol))),
     }
     changes: dict[str, Any] = {}
     if res.success:

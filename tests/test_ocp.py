@@ -258,7 +258,7 @@ def test_bad_free_name_is_an_input_error():
     with pytest.raises(hybridlap.InputError, match="free"):
         ocp.solve(_veh(), _track("skidpad", 4.0), free=("gearbox.primary",), ds=None)
     # a bound that is not a pair of numbers
-    for bad in ((1.0, 2.0, 3.0), 2.0, ("a", "b")):
+    for bad in ((1.0, 2.0, 3.0), 2.0, ("a", "b"), "13", b"13"):
         with pytest.raises(hybridlap.InputError, match="pair"):
             ocp.solve(_veh(), _track("skidpad", 4.0), ds=None,
                       bounds={"driveline.final_drive": bad})
@@ -275,6 +275,8 @@ def test_short_ratio_names_as_the_cli_spells_them(monkeypatch):
         ocp.solve(_veh(), _track("skidpad", 4.0), ds=None, free="final_drive",
                   bounds={"final_drive": (1.5, 2.5)})
     assert seen[0].free == ("driveline.final_drive",)
+    with pytest.raises(hybridlap.InputError, match="unknown bound 'foo'"):
+        ocp.solve(_veh(), _track("skidpad", 4.0), ds=None, bounds={"foo": (1.0, 2.0)})
     assert seen[0].bounds["driveline.final_drive"] == (1.5, 2.5)
 
 
@@ -667,7 +669,7 @@ def test_rev_limit_in_top_gear_caps_the_ocp_as_the_qss():
     rq = qss.solve(veh, track, start="standing")
     ro = ocp.solve(veh, track, start="standing", width=False, ds=None)
     assert rq.success and ro.success, (rq.message, ro.message)
-    assert ro.stats["tol"] == 1e-10  # a standing start says it tightened the tolerance
+    assert ro.stats["ipopt_tol"] == 1e-10  # a standing start says it tightened it
     for res in (rq, ro):  # both reach the cap and hold it, never above
         assert np.max(res.v) <= cap * (1 + 1e-6)
         assert np.sum(res.v >= cap * (1 - 1e-4)) > 10

@@ -116,7 +116,7 @@ def test_out_writes_csvs_summary_and_figures(capsys, tmp_path):
     assert summary["column_units"]["v_mps"] == "m/s"
     # every numeric key names its unit, or is a count or a ratio
     plain = {"final_drive", "motor_ratio", "n_points", "iterations", "iterations_total",
-             "solution_id", "top_speed_share"}
+             "solution_id", "top_speed_share", "ipopt_tol"}
     for k, v in summary.items():
         if isinstance(v, int | float) and not isinstance(v, bool):
             assert k.endswith(("_s", "_mps", "_j", "_w", "_a", "_kg", "_m")) or k in plain, k

@@ -102,7 +102,7 @@ class LapResult:
         ``recovered``             (-)    a recovery step gave the lap                ocp
         ``stages``                (-)    the strategy: ``joint`` or ``two_stage``    ocp
         ``free``, ``width``       (-)    freed ratios (comma list), width used       ocp
-        ``tol``                   (-)    Ipopt's tolerance solved to (as used)       ocp
+        ``ipopt_tol``             (-)    Ipopt's tolerance solved to (as used)       ocp
         ``qss_lap_time_s``        s      QSS centreline lap at the OCP's ratios      ocp
         ``spurious_lap_time_s``   s      a rejected lap slower than QSS              ocp
         ``joint_status``          (-)    status of a joint solve not kept            ocp
