@@ -698,6 +698,9 @@ def _read_grid(ctx: _Ctx, specs: list[tuple[str, Any, int]],
         for label, veh in vehicles:
             try:
                 require_file_key(key)
+            except InputError as exc:
+                raise ctx.error(where, exc.detail, key) from None
+            try:
                 veh.get(key)
             except InputError as exc:
                 raise ctx.error(where, f"not a parameter of vehicle {label!r}: {exc.detail}",

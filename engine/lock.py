@@ -129,20 +129,20 @@ def is_held(out_dir: str | Path) -> bool:
     out_dir : str or Path
         The output folder.
     """
+    # from the holder's record, without taking the lock (a probe would refuse a run that
+    # starts at that moment): held, and its pid alive here (another host's: assume alive)
     path = Path(out_dir) / LOCK_NAME
     try:
         fd = os.open(path, os.O_RDONLY)
     except OSError:
         return False
     try:
-        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
-    except OSError:
-        return True
-    else:
-        fcntl.flock(fd, fcntl.LOCK_UN)
-        return False
+        rec = _read(fd)
     finally:
         os.close(fd)
+    if rec.get("state") != "held" or not isinstance(rec.get("pid"), int):
+        return False
+    return rec.get("host") != socket.gethostname() or pid_alive(rec["pid"])
 
 
 def _read(fd: int) -> dict[str, Any]:

@@ -797,10 +797,11 @@ def _run_locked(args: argparse.Namespace, job: Job, out: Path, jpath: Path,
                                    len(job.tasks), len(job.tasks) - len(pending))
         # run.json is the last run's; each run's own record stays in runs/ (a resume
         # does not lose the arguments and commit of the runs before it)
-        _write_run_copy(out / RUNS_DIR / f"run-{run_id}.json",
-                        run_record(PROG, args, dict(job.vehicles), {**record, "run_id": run_id}))
         state = "interrupted"
         try:
+            _write_run_copy(out / RUNS_DIR / f"run-{run_id}.json",
+                            run_record(PROG, args, dict(job.vehicles),
+                                       {**record, "run_id": run_id}))
             st = runner.run(pending)
             state = "interrupted" if st.interrupted else "complete"
         except BaseException:
@@ -845,6 +846,9 @@ def status_command(args: argparse.Namespace) -> int:
         raise damaged(p, str(exc)) from None
     finally:
         jr.close()
+    for r in s["runs"]:  # a run that ended without logging its end: killed
+        if r["state"] == "running" and (r is not s["runs"][-1] or not is_held(p.parent)):
+            r["state"] = "killed"
     if args.json:
         print(json.dumps(s, indent=2, default=str))
         return 0
@@ -857,7 +861,7 @@ def status_command(args: argparse.Namespace) -> int:
     if s["runs"]:
         last = s["runs"][-1]
         state = last["state"]
-        if state == "running" and not is_held(p.parent):
+        if state == "killed":
             state = "killed (it ended without logging its end; --resume continues it)"
         print(f"runs: {len(s['runs'])} (last: {state}, {last['done']} task(s) logged, "
               f"{last['executor']}); worker time {s['worker_time_s']:.1f} s")

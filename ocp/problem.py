@@ -377,13 +377,20 @@ def _check_ipopt_options(extra: dict[str, Any]) -> None:
     for k, v in extra.items():
         name = k if "." in k else f"ipopt.{k}"
         try:
-            ca.nlpsol("check", "ipopt", {"x": x, "f": x * x},
-                      {name: v, "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes"})
+            check = ca.nlpsol("check", "ipopt", {"x": x, "f": x * x},
+                              {name: v, "ipopt.print_level": 0, "print_time": False,
+                               "ipopt.sb": "yes", "error_on_fail": False})
         except RuntimeError as exc:
             why = str(exc).strip().splitlines()[-1].split(": ", 1)[-1]
             raise InputError(f"solver option extra.{k} = {v!r}: {why} (expected an Ipopt "
                              "option by name, of its type)", "SolverOptions",
                              f"extra.{k}") from None
+        if name.startswith("ipopt."):  # Ipopt checks a value only when it runs
+            check(x0=1.0)
+            if check.stats().get("return_status") == "Invalid_Option":
+                raise InputError(f"solver option extra.{k} = {v!r}: Ipopt refuses the value "
+                                 "(Invalid_Option; e.g. a linear solver this Ipopt does not "
+                                 "have: mumps and spral are)", "SolverOptions", f"extra.{k}")
     _IPOPT_CHECKED.add(key)
 
 

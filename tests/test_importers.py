@@ -365,18 +365,25 @@ def test_nan_in_tum_file(tmp_path: Path) -> None:
     expect_error(p, "nan.csv", "line 4", "x_m", "expected a finite number (m)")
 
 
-def test_a_spike_in_a_point_file_names_its_line(tmp_path: Path) -> None:
+@pytest.mark.parametrize("name, row, line, neighbours", [
+    ("norisring", 99, 100, "lines 99 and 101"),
+    # the first and the last point of a loop: else it loads as an open track
+    ("fsds_competition_1", 1, 2, "lines 88 and 3"),
+    ("fsds_competition_1", 87, 88, "lines 87 and 2"),
+])
+def test_a_spike_in_a_point_file_names_its_line(tmp_path: Path, name: str, row: int, line: int,
+                                                neighbours: str) -> None:
     """One point moved 600 m off a bundled circuit (a typo): an error naming its line, not
     a track 1.1 km longer with every corner smoothed away."""
-    lines = (ROOT / "circuits" / "norisring.csv").read_text().splitlines()
-    cells = lines[99].split(",")
+    lines = (ROOT / "circuits" / f"{name}.csv").read_text().splitlines()
+    cells = lines[row].split(",")
     cells[0] = str(float(cells[0]) + 600.0)
-    lines[99] = ",".join(cells)  # file line 100
+    lines[row] = ",".join(cells)
     p = tmp_path / "spike.csv"
     p.write_text("\n".join(lines) + "\n")
-    expect_error(p, "spike.csv", "line 100", "from its neighbours (lines 99 and 101)",
+    expect_error(p, "spike.csv", f"line {line}:", f"from its neighbours ({neighbours})",
                  "continuous centreline")
-    assert load_track("norisring").n > 2000  # the circuit itself is fine
+    assert load_track(name).n > 300  # the circuit itself is fine
 
 
 def test_text_in_fs_file(tmp_path: Path) -> None:

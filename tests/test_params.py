@@ -214,6 +214,13 @@ def test_si_names_are_refused_where_file_units_are_expected(tmp_path, path, valu
     assert load_vehicle("paper").with_({path: 0.99 * v0}).get(path) == pytest.approx(0.99 * v0)
 
 
+def test_si_names_in_si_units_already_are_accepted(paper):
+    """``torque`` for ``torque_nm``: the same unit, nothing to misread."""
+    torque = paper.to_dict()["engine"]["torque_nm"]
+    v = load_vehicle("paper", {"engine.torque": [0.9 * t for t in torque]})
+    assert v.engine.torque == pytest.approx(tuple(0.9 * t for t in torque))
+
+
 def test_get_dotted_paths(paper):
     assert paper.get("mass") == paper.mass
     assert paper.get("driveline.final_drive") == paper.driveline.final_drive

@@ -73,8 +73,10 @@ def test_git_commit_counts_an_untracked_module_as_dirty(tmp_path):
     _git(tmp_path, "commit", "-q", "-m", "x")
     (tmp_path / "notes.txt").write_text("not code\n")
     assert git_commit(tmp_path)["dirty"] is False
-    (tmp_path / "sub").mkdir()
-    (tmp_path / "sub" / "b.py").write_text("y = 2\n")
+    (tmp_path / "env" / "lib").mkdir(parents=True)  # a venv's modules: not the source
+    (tmp_path / "env" / "lib" / "site.py").write_text("z = 3\n")
+    assert git_commit(tmp_path)["dirty"] is False
+    (tmp_path / "b.py").write_text("y = 2\n")  # a new module beside the tracked one
     assert git_commit(tmp_path)["dirty"] is True
 
 

@@ -585,20 +585,27 @@ SPIKE_FACTOR = 20.0
 SPIKE_MIN_M = 20.0
 
 
-def _check_spikes(f: _File, x: np.ndarray, y: np.ndarray, step: np.ndarray, spacing: float,
+def _check_spikes(f: _File, x: np.ndarray, y: np.ndarray, spacing: float,
                   linenos: np.ndarray) -> None:
     """Refuse a point far off the line through its neighbours (naming its line)."""
-    if len(x) < 3:
+    n = len(x)
+    if n < 4:
         return
     far = max(SPIKE_FACTOR * spacing, SPIKE_MIN_M)
-    skip = np.hypot(x[2:] - x[:-2], y[2:] - y[:-2])  # the neighbours of points 1..n-2
-    out = np.nonzero((step[:-1] > far) & (step[1:] > far)
-                     & (skip < 0.5 * np.minimum(step[:-1], step[1:])))[0]
+    # each point with its neighbours, the first and last with each other as well (a loop
+    # whose first or last point is off would otherwise load as an open track)
+    prev, nxt = np.roll(np.arange(n), 1), np.roll(np.arange(n), -1)
+    d_in = np.hypot(x - x[prev], y - y[prev])
+    d_out = np.hypot(x[nxt] - x, y[nxt] - y)
+    skip = np.hypot(x[nxt] - x[prev], y[nxt] - y[prev])
+    out = np.nonzero((d_in > far) & (d_out > far) & (skip < 0.5 * np.minimum(d_in, d_out))
+                     & (skip <= far))[0]
     if out.size:
-        i = int(out[0]) + 1
-        raise f.err(f"the point ({x[i]:.6g}, {y[i]:.6g}) m is {step[i - 1]:.1f} m and "
-                    f"{step[i]:.1f} m from its neighbours (lines {linenos[i - 1]} and "
-                    f"{linenos[i + 1]}), which are {skip[i - 1]:.1f} m apart, against a "
+        i = int(out[0])
+        a, b = int(prev[i]), int(nxt[i])
+        raise f.err(f"the point ({x[i]:.6g}, {y[i]:.6g}) m is {d_in[i]:.1f} m and "
+                    f"{d_out[i]:.1f} m from its neighbours (lines {linenos[a]} and "
+                    f"{linenos[b]}), which are {skip[i]:.1f} m apart, against a "
                     f"median spacing of {spacing:.3g} m; expected a continuous centreline "
                     "(a mistyped or glitched point?)", int(linenos[i]))
 
@@ -633,7 +640,7 @@ def _from_points(f: _File, x: np.ndarray, y: np.ndarray, wr: np.ndarray, wl: np.
     step = np.hypot(np.diff(x), np.diff(y))
     spacing = float(np.median(step))
     total = float(step.sum())
-    _check_spikes(f, x, y, step, spacing, linenos)
+    _check_spikes(f, x, y, spacing, linenos)
     # before smoothing and fitting: a track too long or a mesh too fine is refused first
     if ds is None:
         check_mesh(total, max(min(spacing, 1.0), MIN_DS), f.label,

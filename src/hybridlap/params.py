@@ -462,8 +462,8 @@ def _si_name_message(f: dataclasses.Field, given: str, path: str | None = None) 
     :meth:`Vehicle.with_` in code.
     """
     key = _key(f)
-    if given != f.name or key == f.name:
-        return None
+    if given != f.name or key == f.name or f.metadata["scale"] == 1.0:
+        return None  # (``torque`` for ``torque_nm``: the same unit, nothing to misread)
     where = path.rsplit(".", 1)[0] + "." if path and "." in path else ""
     suffix = key[len(f.name) + 1:]
     unit = _FILE_UNITS.get(suffix, suffix)

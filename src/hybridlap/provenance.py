@@ -59,10 +59,13 @@ def git_commit(path: str | Path | None = None) -> dict[str, Any] | None:
             return None
         st = git("status", "--porcelain", "--untracked-files=no")
         new = git("ls-files", "--others", "--exclude-standard", "--full-name", ":/*.py")
+        tracked = git("ls-files", "--full-name", ":/*.py")
     except (OSError, subprocess.SubprocessError):
         return None
-    return {"commit": sha.stdout.strip(),
-            "dirty": bool(st.stdout.strip() or new.stdout.strip())}
+    # an untracked module in a folder of tracked ones (a venv's files are not)
+    dirs = {os.path.dirname(p) for p in tracked.stdout.splitlines()}
+    added = [p for p in new.stdout.splitlines() if os.path.dirname(p) in dirs]
+    return {"commit": sha.stdout.strip(), "dirty": bool(st.stdout.strip() or added)}
 
 
 def machine() -> dict[str, Any]:
