@@ -61,7 +61,7 @@ class OutputLock:
         self.dir.mkdir(parents=True, exist_ok=True)
         fd = os.open(self.path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o644)
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            _flock_retry(fd)
         except BlockingIOError:
             holder = _read(fd)
             os.close(fd)
@@ -121,6 +121,23 @@ class OutputLock:
         self.release()
 
 
+#: how long acquire() retries a lock that is busy, for ``batch status``'s probe (s)
+PROBE_WAIT_S = 1.0
+
+
+def _flock_retry(fd: int) -> None:
+    """Take the exclusive lock, retrying for PROBE_WAIT_S; BlockingIOError if still busy."""
+    deadline = time.monotonic() + PROBE_WAIT_S
+    while True:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return
+        except BlockingIOError:
+            if time.monotonic() >= deadline:
+                raise
+            time.sleep(0.01)
+
+
 def is_held(out_dir: str | Path) -> bool:
     """Whether a live process holds the lock of the batch folder ``out_dir`` (no change).
 
@@ -129,20 +146,22 @@ def is_held(out_dir: str | Path) -> bool:
     out_dir : str or Path
         The output folder.
     """
-    # from the holder's record, without taking the lock (a probe would refuse a run that
-    # starts at that moment): held, and its pid alive here (another host's: assume alive)
+    # the kernel's word (a dead holder's flock is gone, whatever its record says): a
+    # shared probe, held for microseconds; acquire() retries past it (PROBE_WAIT_S)
     path = Path(out_dir) / LOCK_NAME
     try:
         fd = os.open(path, os.O_RDONLY)
     except OSError:
         return False
     try:
-        rec = _read(fd)
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except OSError:
+        return True
+    else:
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return False
     finally:
         os.close(fd)
-    if rec.get("state") != "held" or not isinstance(rec.get("pid"), int):
-        return False
-    return rec.get("host") != socket.gethostname() or pid_alive(rec["pid"])
 
 
 def _read(fd: int) -> dict[str, Any]:

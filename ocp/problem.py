@@ -369,28 +369,52 @@ _IPOPT_CHECKED: set[tuple] = set()
 
 
 def _check_ipopt_options(extra: dict[str, Any]) -> None:
-    """Raise InputError for an ``extra`` key Ipopt (through CasADi) does not know."""
+    """Raise InputError for an ``extra`` key or value Ipopt (through CasADi) refuses."""
     key = tuple(sorted((k, repr(v)) for k, v in extra.items()))
     if key in _IPOPT_CHECKED:
         return
     x = ca.SX.sym("x")
-    for k, v in extra.items():
-        name = k if "." in k else f"ipopt.{k}"
+    quiet = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+             "error_on_fail": False}
+
+    def bad(k: str, v: Any, why: str) -> InputError:
+        return InputError(f"solver option extra.{k} = {v!r}: {why}", "SolverOptions",
+                          f"extra.{k}")
+
+    def refused(opts: dict[str, Any]) -> bool:
+        trial = ca.nlpsol("check", "ipopt", {"x": x, "f": x * x}, {**opts, **quiet})
+        trial(x0=1.0)
+        return trial.stats().get("return_status") == "Invalid_Option"
+
+    names = {k: k if "." in k else f"ipopt.{k}" for k in extra}
+    for k, v in extra.items():  # names and types: refused when the solver is made
         try:
-            check = ca.nlpsol("check", "ipopt", {"x": x, "f": x * x},
-                              {name: v, "ipopt.print_level": 0, "print_time": False,
-                               "ipopt.sb": "yes", "error_on_fail": False})
+            ca.nlpsol("check", "ipopt", {"x": x, "f": x * x}, {names[k]: v, **quiet})
         except RuntimeError as exc:
             why = str(exc).strip().splitlines()[-1].split(": ", 1)[-1]
-            raise InputError(f"solver option extra.{k} = {v!r}: {why} (expected an Ipopt "
-                             "option by name, of its type)", "SolverOptions",
-                             f"extra.{k}") from None
-        if name.startswith("ipopt."):  # Ipopt checks a value only when it runs
-            check(x0=1.0)
-            if check.stats().get("return_status") == "Invalid_Option":
-                raise InputError(f"solver option extra.{k} = {v!r}: Ipopt refuses the value "
-                                 "(Invalid_Option; e.g. a linear solver this Ipopt does not "
-                                 "have: mumps and spral are)", "SolverOptions", f"extra.{k}")
+            raise bad(k, v, f"{why} (expected an Ipopt option by name, of its type)") \
+                from None
+    for k, v in extra.items():  # the output options the trial below must not touch
+        if names[k] in ("ipopt.print_level", "ipopt.file_print_level") and (
+                isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 12):
+            raise bad(k, v, "expected a whole number 0..12")
+        if names[k] == "ipopt.sb" and v not in ("yes", "no"):
+            raise bad(k, v, 'expected "yes" or "no"')
+    # values: Ipopt checks them only when it runs, so one run of a one-variable problem
+    # with every other Ipopt option together (some work only together: a linear solver
+    # and the library that holds it)
+    skip = {"ipopt.print_level", "ipopt.file_print_level", "ipopt.sb", "ipopt.output_file",
+            "ipopt.option_file_name"}
+    trial = {names[k]: v for k, v in extra.items()
+             if names[k].startswith("ipopt.") and names[k] not in skip}
+    if trial and refused(trial):
+        alone = [k for k in extra if names[k] in trial and refused({names[k]: extra[k]})]
+        if alone:
+            k = alone[0]
+            raise bad(k, extra[k], "Ipopt refuses the value (Invalid_Option; e.g. a "
+                      "linear solver this Ipopt does not have: mumps and spral are)")
+        raise InputError(f"solver options extra = {extra!r}: Ipopt refuses them together "
+                         "(Invalid_Option)", "SolverOptions", "extra")
     _IPOPT_CHECKED.add(key)
 
 

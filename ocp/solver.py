@@ -316,6 +316,15 @@ def solve(vehicle: Vehicle, track: Track, free: tuple[str, ...] | list[str] = ()
     return _finish(req, res, strat, width)
 
 
+def _ipopt_tol(options: SolverOptions) -> float:
+    """Return the tolerance Ipopt gets: ``tol``, unless ``extra`` sets it (the last wins)."""
+    tol = options.tol
+    for k, v in options.extra.items():
+        if k in ("tol", "ipopt.tol"):
+            tol = v
+    return float(tol)
+
+
 def _ratio_path(name: Any) -> Any:
     """``"final_drive"`` as ``--free`` spells it -> ``"driveline.final_drive"``."""
     return f"driveline.{name}" if isinstance(name, str) and "." not in name else name
@@ -344,15 +353,15 @@ def _request(vehicle: Vehicle, track: Track, free: Any, transcription: Any, widt
         if k not in RATIO_PATHS:
             raise InputError(f"unknown bound {given!r}; expected {', '.join(RATIO_PATHS)}",
                              where="bounds")
-        if not isinstance(pair, tuple | list) or len(pair) != 2 or any(
-                isinstance(x, bool) or not isinstance(x, int | float | np.integer | np.floating)
-                for x in pair):
-            raise InputError(f"bounds for {k} must be a pair (lo, hi) of numbers, got "
+        if isinstance(pair, str | bytes) or np.ndim(pair) != 1 or len(pair) != 2 or any(
+                isinstance(x, bool | np.bool_)
+                or not isinstance(x, int | float | np.integer | np.floating) for x in pair):
+            raise InputError(f"bounds for {given!r} must be a pair (lo, hi) of numbers, got "
                              f"{pair!r}", where="bounds")
         lo, hi = float(pair[0]), float(pair[1])
         if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):
-            raise InputError(f"bounds for {k} must satisfy 0 < lo <= hi, got ({lo}, {hi})",
-                             where="bounds")
+            raise InputError(f"bounds for {given!r} must satisfy 0 < lo <= hi, got ({lo}, "
+                             f"{hi})", where="bounds")
         bnd[k] = (float(lo), float(hi))
     if start not in ("flying", "standing"):
         raise InputError(f"OCP start must be 'flying' or 'standing', got {start!r}",
@@ -412,8 +421,7 @@ def _finish(req: Request, res: LapResult, strat: Strategy, width: bool) -> LapRe
         "free": ",".join(req.free), "width": bool(width),
         # the tolerance solved to (a standing start tightens the options' to 1e-10; a
         # ``tol`` in ``extra`` is what Ipopt takes)
-        "ipopt_tol": float(req.options.extra.get("ipopt.tol",
-                                                 req.options.extra.get("tol", req.options.tol))),
+        "ipopt_tol": _ipopt_tol(req.options),
     }
     changes: dict[str, Any] = {}
     if res.success:

@@ -452,6 +452,8 @@ def test_resume_after_kill9_equals_uninterrupted_run(small_run, tmp_path, capsys
     capsys.readouterr()
     assert batch.main(["status", str(out)]) == 0
     assert "last: killed" in capsys.readouterr().out
+    assert batch.main(["status", str(out), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["runs"][-1]["state"] == "killed"
     # resume to completion: the same table as the uninterrupted run, no duplicates
     assert run([str(job), "--out", str(out), "--workers", "2", "--resume"]) == 0
     final = table(out)

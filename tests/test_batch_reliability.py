@@ -140,6 +140,30 @@ def test_lock_is_exclusive_and_released():
         assert json.loads((Path(d) / LOCK_NAME).read_text())["state"] == "released"
 
 
+def test_status_probe_sees_a_live_run_and_does_not_refuse_a_starting_one(tmp_path):
+    """``batch status`` asks the kernel whether the folder is held (a live run: yes, at
+    once; a released lock: no), and a run that starts during its probe is not refused."""
+    import fcntl
+    import threading
+
+    from hybridlap.engine.lock import is_held
+
+    assert not is_held(tmp_path)  # no lock file yet
+    with OutputLock(tmp_path):
+        assert is_held(tmp_path)
+    assert not is_held(tmp_path)
+    # a probe holding its shared lock for 0.2 s while a run starts
+    fd = os.open(tmp_path / LOCK_NAME, os.O_RDONLY)
+    fcntl.flock(fd, fcntl.LOCK_SH)
+    t = threading.Timer(0.2, lambda: (fcntl.flock(fd, fcntl.LOCK_UN), os.close(fd)))
+    t.start()
+    try:
+        with OutputLock(tmp_path) as lock:
+            assert lock.fd is not None
+    finally:
+        t.join()
+
+
 def test_second_run_refuses_then_takes_over_a_dead_runs_lock(tmp_path, capsys):
     """A real batch run holds --out; a second run refuses naming its pid and host; after
     kill -9 the kernel has dropped the lock, and a --resume takes it over."""
@@ -490,9 +514,22 @@ CHECKED = [
 ]
 
 
+def _ipopt_has(linear_solver: str) -> bool:
+    import casadi as ca
+
+    x = ca.SX.sym("x")
+    f = ca.nlpsol("has", "ipopt", {"x": x, "f": x * x},
+                  {"ipopt.linear_solver": linear_solver, "ipopt.print_level": 0,
+                   "print_time": False, "ipopt.sb": "yes", "error_on_fail": False})
+    f(x0=1.0)
+    return f.stats()["return_status"] != "Invalid_Option"
+
+
 @pytest.mark.parametrize("text,key,what", CHECKED)
 def test_check_checks_every_option(tmp_path, capsys, text, key, what):
     pytest.importorskip("casadi")
+    if key == "extra.linear_solver" and _ipopt_has("ma27"):
+        pytest.skip("this Ipopt has HSL's MA27")
     job = write(tmp_path, text)
     assert run([str(job), "--check"]) == 2
     err = one_line(capsys.readouterr().err)

@@ -278,6 +278,14 @@ def test_short_ratio_names_as_the_cli_spells_them(monkeypatch):
     with pytest.raises(hybridlap.InputError, match="unknown bound 'foo'"):
         ocp.solve(_veh(), _track("skidpad", 4.0), ds=None, bounds={"foo": (1.0, 2.0)})
     assert seen[0].bounds["driveline.final_drive"] == (1.5, 2.5)
+    seen.clear()
+    with pytest.raises(RuntimeError, match="stop"):  # an array pair too
+        ocp.solve(_veh(), _track("skidpad", 4.0), ds=None, bounds={"final_drive": np.array(
+            [1.5, 2.5])}, options=ocp.SolverOptions(extra={"ipopt.tol": 1e-6, "tol": 1e-4}))
+    assert seen[0].bounds["driveline.final_drive"] == (1.5, 2.5)
+    assert ocp.solver._ipopt_tol(seen[0].options) == 1e-4  # the later key, as Ipopt gets it
+    with pytest.raises(hybridlap.InputError, match="bounds for 'final_drive' must satisfy"):
+        ocp.solve(_veh(), _track("skidpad", 4.0), ds=None, bounds={"final_drive": (2, 1)})
 
 
 def test_a_warm_start_without_a_path_or_a_fractional_mesh_is_an_input_error():

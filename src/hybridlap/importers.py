@@ -586,20 +586,27 @@ SPIKE_MIN_M = 20.0
 
 
 def _check_spikes(f: _File, x: np.ndarray, y: np.ndarray, spacing: float,
-                  linenos: np.ndarray) -> None:
+                  linenos: np.ndarray, closed: bool | None) -> None:
     """Refuse a point far off the line through its neighbours (naming its line)."""
     n = len(x)
     if n < 4:
         return
     far = max(SPIKE_FACTOR * spacing, SPIKE_MIN_M)
-    # each point with its neighbours, the first and last with each other as well (a loop
-    # whose first or last point is off would otherwise load as an open track)
+    # each point with its neighbours; the first and the last with each other too unless
+    # the file says it is open (a loop whose first or last point is off would load as
+    # an open track), and then only where they are much closer than the point is
     prev, nxt = np.roll(np.arange(n), 1), np.roll(np.arange(n), -1)
     d_in = np.hypot(x - x[prev], y - y[prev])
     d_out = np.hypot(x[nxt] - x, y[nxt] - y)
     skip = np.hypot(x[nxt] - x[prev], y[nxt] - y[prev])
-    out = np.nonzero((d_in > far) & (d_out > far) & (skip < 0.5 * np.minimum(d_in, d_out))
-                     & (skip <= far))[0]
+    hit = (d_in > far) & (d_out > far) & (skip < 0.5 * np.minimum(d_in, d_out)) \
+        & (skip <= far)
+    ends = np.array([0, n - 1])
+    if closed is False:
+        hit[ends] = False
+    else:
+        hit[ends] &= skip[ends] * SPIKE_FACTOR < np.minimum(d_in[ends], d_out[ends])
+    out = np.nonzero(hit)[0]
     if out.size:
         i = int(out[0])
         a, b = int(prev[i]), int(nxt[i])
@@ -640,7 +647,7 @@ def _from_points(f: _File, x: np.ndarray, y: np.ndarray, wr: np.ndarray, wl: np.
     step = np.hypot(np.diff(x), np.diff(y))
     spacing = float(np.median(step))
     total = float(step.sum())
-    _check_spikes(f, x, y, spacing, linenos)
+    _check_spikes(f, x, y, spacing, linenos, closed)
     # before smoothing and fitting: a track too long or a mesh too fine is refused first
     if ds is None:
         check_mesh(total, max(min(spacing, 1.0), MIN_DS), f.label,
