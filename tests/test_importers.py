@@ -386,6 +386,18 @@ def test_a_spike_in_a_point_file_names_its_line(tmp_path: Path, name: str, row: 
     assert load_track(name).n > 300  # the circuit itself is fine
 
 
+def test_a_long_first_step_of_an_open_track_is_not_a_spike(tmp_path: Path) -> None:
+    """An out-and-back track declared open, its start and end 10 m apart after a 100 m
+    first step: the ends are not each other's neighbours."""
+    out = [(0.0, 0.0)] + [(float(x), 0.0) for x in range(100, 501)]
+    back = [(float(x), 10.0) for x in range(500, 99, -1)]
+    p = tmp_path / "out_and_back.csv"
+    p.write_text("# closed: false\n# x_m,y_m,w_tr_right_m,w_tr_left_m\n"
+                 + "".join(f"{x},{y},2,2\n" for x, y in out + back))
+    t = load_track(p)
+    assert not t.closed and t.length > 890
+
+
 def test_text_in_fs_file(tmp_path: Path) -> None:
     x, y = circle_xy(30)
     p = write_fs(tmp_path / "text.csv", x, y)
