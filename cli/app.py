@@ -491,10 +491,17 @@ def _forward(command: str, argv: list[str]) -> int:
     if entry is None:
         raise InputError(f"the '{command}' command is not available "
                          f"({module} has no main(argv))")
+    # the study names itself as called (its errors, --help and run.json's command)
+    own = getattr(mod, "PROG", None)
+    if isinstance(own, str):
+        mod.PROG = f"hybridlap {command}"
     try:
         rc = entry(argv)
     except SystemExit as exc:  # a study's argparse --help / --version
         rc = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
+    finally:
+        if isinstance(own, str):
+            mod.PROG = own
     return 0 if rc is None else int(rc)
 
 

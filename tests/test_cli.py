@@ -416,3 +416,13 @@ def test_forwarding_missing_module_exits_2(monkeypatch, capsys, command, module)
     monkeypatch.setitem(sys.modules, module, None)  # makes the import fail
     rc, _, err = run(capsys, command, "--help")
     assert_one_line_error(rc, err, command, module)
+
+
+def test_a_forwarded_study_names_itself_as_called(capsys):
+    """``hybridlap gear-opt`` says so in its errors (it said python -m studies.gear_opt),
+    and the study's own name is back afterwards."""
+    from hybridlap.studies.gear_opt import app as go_app
+
+    rc, _, err = run(capsys, "gear-opt", "--fd-range", "1:30:1001", "--quick")
+    assert rc == 2 and err.startswith("hybridlap gear-opt: error: argument --fd-range"), err
+    assert go_app.PROG == "python -m studies.gear_opt"
