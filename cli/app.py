@@ -493,14 +493,15 @@ def _forward(command: str, argv: list[str]) -> int:
                          f"({module} has no main(argv))")
     # the study names itself as called (its errors, --help and run.json's command)
     own = getattr(mod, "PROG", None)
-    if isinstance(own, str):
+    named = isinstance(own, str) and own.startswith("python -m ")  # the studies
+    if named:
         mod.PROG = f"hybridlap {command}"
     try:
         rc = entry(argv)
     except SystemExit as exc:  # a study's argparse --help / --version
         rc = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
     finally:
-        if isinstance(own, str):
+        if named:
             mod.PROG = own
     return 0 if rc is None else int(rc)
 
