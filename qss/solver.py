@@ -300,6 +300,12 @@ def _solve(vehicle: Vehicle, track: Track, start: str, ds: float | None, v0: flo
     stats["top_speed_share"] = share
     stats["top_speed_cause"] = why
     note = capped_note(share, vtop, why)
+    if v0 is not None and v0 > vtop * (1.0 + 1e-9):
+        # not an error: a sweep or the OCP's check may give one v0 for many gearings
+        stats["v0_capped"] = True
+        note = (f"{note}; " if note else "") + (
+            f"the given start speed {v0:.4g} m/s is above the car's top speed here "
+            f"({vtop:.4g} m/s), so the lap starts at that (v0 is in m/s)")
     res = LapResult("qss", True, "ok", "QSS lap complete" + (f"; {note}" if note else ""),
                     lap_time, ch, **common, stats=stats)
     if not full:

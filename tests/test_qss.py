@@ -426,6 +426,11 @@ def test_sweep_and_solve_reject_bad_input(oval_track, straight_track):
         qss.solve(veh, straight_track(), start="flying")
     with pytest.raises(InputError, match="v0"):
         qss.solve(veh, straight_track(), start="standing", v0=-1.0)
+    # a start speed above the top speed (km/h taken for m/s?) is said, not silently cut
+    fast = qss.solve(veh, straight_track(), start="standing", v0=1e3)
+    assert fast.success and fast.stats["v0_capped"] and "start speed 1000 m/s" in fast.message
+    assert "v0_capped" not in qss.solve(veh, straight_track(), start="standing",
+                                         v0=1.0).stats
     with pytest.raises(InputError, match="spacing"):
         qss.solve(veh, straight_track(75.0), ds=100.0)
 

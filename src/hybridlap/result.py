@@ -74,6 +74,7 @@ class LapResult:
         ``closed``                (-)    lap solved as a closed (periodic) lap       both
         ``vtop_mps``              m/s    top speed at the gearing                    qss
         ``top_speed_share``       (-)    share of the distance at that top speed     both
+        ``v0_capped``             (-)    the given v0 was above the top speed        qss
         ``top_speed_cause``       (-)    what sets the top speed (motor, rev limit)  qss
         ``start``                 (-)    start rule (flying, standing, paper, given) qss
         ``strategy``, ``knob``    (-)    energy rule and its setting                 qss
