@@ -50,6 +50,7 @@ from hybridlap.options import (
     prepare_out,
     whole_number,
 )
+from hybridlap.params import RATIO_ALIASES, RATIO_PATHS
 from hybridlap.provenance import write_run_json
 from hybridlap.result import REFERENCE_COLUMNS, reference_frame
 from hybridlap.smoothing import OPTION_HELP as SMOOTHING_HELP
@@ -57,8 +58,8 @@ from hybridlap.smoothing import parse_option
 
 from .app import PROG, _one_line, _track_record
 
-#: short names accepted by ``--free``
-FREE_ALIASES = {"final_drive": "driveline.final_drive", "motor_ratio": "driveline.motor_ratio"}
+#: short names accepted by ``--free`` (the model's, as ``ocp.solve`` takes them)
+FREE_ALIASES = RATIO_ALIASES
 
 #: keys always present in the ``--json`` object
 JSON_KEYS = ("lap_time_s", "success", "status", "message", "iterations", "solve_time_s",
@@ -94,8 +95,6 @@ def parse_free(text: str | None) -> tuple[str, ...]:
     InputError
         For an unknown name or an empty item.
     """
-    from hybridlap.ocp.problem import RATIO_PATHS
-
     if text is None:
         return ()
     out: list[str] = []

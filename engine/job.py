@@ -58,7 +58,7 @@ import numpy as np
 import hybridlap
 from hybridlap import InputError, Track, Vehicle
 from hybridlap.errors import MAX_INPUT_BYTES, read_input
-from hybridlap.params import require_file_key
+from hybridlap.params import RATIO_PATHS, require_file_key
 from hybridlap.track import MAX_POINTS, MIN_DS, check_mesh
 
 SOLVERS = ("qss", "ocp")
@@ -73,7 +73,6 @@ SELECTORS = ("bundled:all", "bundled:closed", "bundled:open")
 #: fallback OCP option names, used when the ocp package cannot be inspected
 OCP_FALLBACK_OPTIONS = ("free", "transcription", "width", "n", "ds", "bounds", "start", "v0",
                         "options", "recover", "verbose")
-RATIO_PATHS = ("driveline.final_drive", "driveline.motor_ratio")
 DEFAULT_CHUNK = 50
 #: most tasks a job may have unless ``--max-tasks`` (``load_job(max_tasks=...)``) raises it
 MAX_TASKS = 100_000

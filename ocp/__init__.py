@@ -15,8 +15,10 @@ if __name__ != "hybridlap.ocp":  # pragma: no cover - ``import ocp`` from a chec
                    "'from hybridlap import ocp'", DeprecationWarning, stacklevel=2)
     _sys.modules[__name__] = _importlib.import_module("hybridlap.ocp")
 else:
+    from hybridlap.params import RATIO_PATHS
+
     from .cache import PROBLEMS, ProblemCache, ProblemKey
-    from .problem import RATIO_PATHS, OCPProblem, SolverOptions
+    from .problem import OCPProblem, SolverOptions
     from .solver import DEFAULT_BOUNDS, get_problem, solve
     from .strategy import Request, Strategy
     from .transcription import METHODS, Radau, Trapezoidal, make_transcription

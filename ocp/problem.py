@@ -24,7 +24,7 @@ import numpy as np
 from hybridlap import physics as ph
 from hybridlap.energy import add_energy
 from hybridlap.errors import InputError
-from hybridlap.params import G, Vehicle
+from hybridlap.params import RATIO_PATHS, G, Vehicle  # noqa: F401 - RATIO_PATHS kept here too
 from hybridlap.result import LapResult
 from hybridlap.track import Track
 
@@ -49,7 +49,6 @@ from .model import (
 )
 from .transcription import Transcription, make_transcription
 
-RATIO_PATHS = ("driveline.final_drive", "driveline.motor_ratio")
 V_SCALE = 20.0  #: m/s, speed scale (order one for 5-40 m/s)
 RATIO_SCALE = (5.0, 3.0)  #: scales of final drive and motor reduction (-)
 #: Ipopt options of a re-solve from the problem's own last lap (``fast_resolve``): a small

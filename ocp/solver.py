@@ -25,12 +25,12 @@ import numpy as np
 
 from hybridlap import energy as en
 from hybridlap.errors import InputError
-from hybridlap.params import Vehicle
+from hybridlap.params import RATIO_ALIASES, RATIO_PATHS, Vehicle
 from hybridlap.result import LapResult, capped_note, capped_share
 from hybridlap.track import Track
 
 from .cache import PROBLEMS, ProblemCache, structure
-from .problem import RATIO_PATHS, OCPProblem, SolverOptions
+from .problem import OCPProblem, SolverOptions
 from .strategy import Request, Strategy
 from .transcription import Transcription, make_transcription
 
@@ -317,17 +317,13 @@ def solve(vehicle: Vehicle, track: Track, free: tuple[str, ...] | list[str] = ()
 
 
 def _ipopt_tol(options: SolverOptions) -> float:
-    """Return the tolerance Ipopt gets: ``tol``, unless ``extra`` sets it (the last wins)."""
-    tol = options.tol
-    for k, v in options.extra.items():
-        if k in ("tol", "ipopt.tol"):
-            tol = v
-    return float(tol)
+    """Return the tolerance Ipopt gets (``tol``, or a ``tol`` in ``extra``)."""
+    return float(options.casadi()["ipopt.tol"])
 
 
 def _ratio_path(name: Any) -> Any:
     """``"final_drive"`` as ``--free`` spells it -> ``"driveline.final_drive"``."""
-    return f"driveline.{name}" if isinstance(name, str) and "." not in name else name
+    return RATIO_ALIASES.get(name, name) if isinstance(name, str) else name
 
 
 def _request(vehicle: Vehicle, track: Track, free: Any, transcription: Any, width: bool,

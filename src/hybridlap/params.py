@@ -24,6 +24,9 @@ WH = 3600.0  #: J per Wh
 DEG = math.pi / 180.0  #: rad per degree
 G = 9.81  #: gravitational acceleration, m/s^2
 DRIVEN_AXLES = ("rear", "all")  #: values of ``driveline.driven_axle``
+#: the gear ratios an optimiser may free (dotted parameter paths), and their short names
+RATIO_PATHS = ("driveline.final_drive", "driveline.motor_ratio")
+RATIO_ALIASES = {"final_drive": "driveline.final_drive", "motor_ratio": "driveline.motor_ratio"}
 
 
 def param(unit: str, desc: str, default: Any = dataclasses.MISSING, *, lo: float | None = None,
