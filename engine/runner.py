@@ -66,7 +66,7 @@ from typing import Any
 import hybridlap
 from hybridlap import InputError
 from hybridlap.progress import Progress
-from hybridlap.provenance import run_record, write_run_json
+from hybridlap.provenance import RUN_FILE, run_record, write_record
 
 from .job import MAX_TASKS, Job, Task, code_version, load_job
 from .journal import Journal, damaged, export_frame, journal_path
@@ -76,11 +76,6 @@ from .worker import pin_threads_env, run_chunk, setup_worker
 PROG = "hybridlap batch"
 #: each run's own ``run.json`` record, ``runs/run-<id>.json`` (the id of the journal's runs)
 RUNS_DIR = "runs"
-
-
-def _write_run_copy(path: Path, rec: dict[str, Any]) -> None:
-    path.parent.mkdir(exist_ok=True)
-    path.write_text(json.dumps(rec, indent=2) + "\n", encoding="utf-8")
 EXPORTS = ("parquet", "csv")
 
 
@@ -778,9 +773,11 @@ def _run_locked(args: argparse.Namespace, job: Job, out: Path, jpath: Path,
     journal = Journal(jpath)
     try:
         journal.mark_dead_runs()  # we hold the lock: a run still "running" was killed
-        record = {"job": str(job.path), "job_sha256": job.text_sha,
-                  "circuits": [c.describe() for c in job.circuits], "tasks": len(job.tasks)}
-        write_run_json(out, "hybridlap batch", args, dict(job.vehicles), record)
+        record = run_record(PROG, args, dict(job.vehicles),
+                            {"job": str(job.path), "job_sha256": job.text_sha,
+                             "circuits": [c.describe() for c in job.circuits],
+                             "tasks": len(job.tasks)})
+        write_record(out / RUN_FILE, record)
         skip = journal.finished_keys(("ok",) if args.retry_failed else None)
         keys = {t.key for t in job.tasks}
         other = len(journal.finished_keys() - keys)
@@ -799,9 +796,8 @@ def _run_locked(args: argparse.Namespace, job: Job, out: Path, jpath: Path,
         # does not lose the arguments and commit of the runs before it)
         state = "interrupted"
         try:
-            _write_run_copy(out / RUNS_DIR / f"run-{run_id}.json",
-                            run_record(PROG, args, dict(job.vehicles),
-                                       {**record, "run_id": run_id}))
+            write_record(out / RUNS_DIR / f"run-{run_id}.json",
+                         {**record, "extra": {**record["extra"], "run_id": run_id}})
             st = runner.run(pending)
             state = "interrupted" if st.interrupted else "complete"
         except BaseException:

@@ -165,9 +165,25 @@ def write_run_json(out: str | Path, command: str, arguments: Mapping[str, Any] |
     Path
         The file written.
     """
-    folder = Path(out)
-    folder.mkdir(parents=True, exist_ok=True)
-    path = folder / RUN_FILE
-    rec = run_record(command, arguments, vehicles, extra)
+    return write_record(Path(out) / RUN_FILE, run_record(command, arguments, vehicles, extra))
+
+
+def write_record(path: str | Path, rec: Mapping[str, Any]) -> Path:
+    """Write a record of :func:`run_record` to the file ``path`` (its folder created).
+
+    Parameters
+    ----------
+    path : str or Path
+        The file, e.g. ``DIR/run.json``.
+    rec : mapping
+        The record.
+
+    Returns
+    -------
+    Path
+        The file written.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(rec, indent=2, sort_keys=False) + "\n", encoding="utf-8")
     return path
