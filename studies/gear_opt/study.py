@@ -225,17 +225,16 @@ def run(veh: Vehicle, tracks: Sequence[Track], fds: np.ndarray, mrs: np.ndarray,
     n_dense = 5 if quick else 11
     cases = []
     for track in tracks:
-        for mode in modes_for(track):
-            grid = qss.sweep(veh, track, fds, mrs, start=mode, progress=progress)
-            if mode == modes_for(track)[0] and not np.any(np.isfinite(grid)) and not any(
-                    np.any(np.isfinite(qss.sweep(veh, track, fds, mrs, start=m)))
-                    for m in modes_for(track)[1:]):
-                raise InputError(
-                    f"no gearing in the grid completes a lap on circuit {track.name!r}: "
-                    f"final drive {fds[0]:g} to {fds[-1]:g}, motor reduction {mrs[0]:g} to "
-                    f"{mrs[-1]:g}; expected ranges where the car can move (the defaults: "
-                    f"--fd-range {DEFAULT_FD_RANGE} --mr-range {DEFAULT_MR_RANGE})",
-                    "--fd-range")
+        grids = [qss.sweep(veh, track, fds, mrs, start=mode, progress=progress)
+                 for mode in modes_for(track)]
+        if not any(np.any(np.isfinite(g)) for g in grids):
+            raise InputError(
+                f"no gearing in the grid completes a lap on circuit {track.name!r}: "
+                f"final drive {fds[0]:g} to {fds[-1]:g}, motor reduction {mrs[0]:g} to "
+                f"{mrs[-1]:g}; expected ranges where the car can move (the defaults: "
+                f"--fd-range {DEFAULT_FD_RANGE} --mr-range {DEFAULT_MR_RANGE})",
+                "--fd-range")
+        for mode, grid in zip(modes_for(track), grids, strict=True):
             opt = optimize_ratios(veh, track, fds, mrs, grid, mode, n_dense)
             case = Case(track, mode, grid, opt)
             for name, car in cars.items():
